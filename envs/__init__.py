@@ -1,0 +1,1 @@
+"""MJX environments (installed as ``mjx_async.envs``)."""

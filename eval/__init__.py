@@ -1,0 +1,1 @@
+"""Metrics, experiment suites, tables and plots (installed as ``mjx_async.eval``)."""

@@ -1,0 +1,5 @@
+"""The ``mjx-async`` command line (filled in below)."""
+
+
+def main() -> None:
+    raise SystemExit(0)

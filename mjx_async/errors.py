@@ -1,0 +1,36 @@
+"""The project's one exception hierarchy.
+
+Every error raised on bad input names what is wrong: the file, the field, the shape or
+the value. Bad input is rejected at the edge (loaders, config constructors, the CLI),
+never deep inside a JAX trace.
+"""
+
+from __future__ import annotations
+
+
+class MjxAsyncError(Exception):
+    """Base class of every error this project raises on purpose."""
+
+
+class ConfigError(MjxAsyncError, ValueError):
+    """An invalid configuration value (names the field and the value)."""
+
+
+class RobotModelError(MjxAsyncError):
+    """The robot model or its assets are missing or do not match expectations."""
+
+
+class VersionMismatchError(MjxAsyncError):
+    """Installed mujoco / mujoco-mjx versions do not match the pins."""
+
+
+class MotionError(MjxAsyncError, ValueError):
+    """Invalid motion data (names the clip or file, the field and what is wrong)."""
+
+
+class MotionFormatError(MotionError):
+    """A motion file that cannot be parsed (wrong columns, wrong keys, unsafe pickle, ...)."""
+
+
+class McapError(MjxAsyncError):
+    """A malformed or truncated MCAP stream."""

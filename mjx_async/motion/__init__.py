@@ -1,0 +1,1 @@
+"""Motion clips: the validated ``MotionClip``, loaders, FK-derived quantities, banks."""

@@ -1,0 +1,210 @@
+"""The validated ``MotionClip``: one G1 reference motion on the host, in numpy.
+
+A clip is the minimal, format-independent description of a motion: the rate, the root
+(pelvis) pose in the world frame, and the 29 joint angles in ``robot.JOINT_NAMES`` order.
+Everything else (body and keypoint poses, velocities) is derived by forward kinematics
+(``mjx_async.motion.kinematics``).
+
+Validation runs in the constructor, so a ``MotionClip`` that exists is valid:
+
+* ``fps`` finite and > 0; at least 2 frames;
+* shapes ``root_pos_w [T, 3]``, ``root_quat_w [T, 4]`` (w, x, y, z), ``joint_pos [T, 29]``;
+* every value finite;
+* root quaternions of unit norm within ``QUAT_NORM_TOL`` (then renormalized), else an error;
+* joint angles no more than ``JOINT_LIMIT_TOL_RAD`` outside the model's limits (values
+  within that tolerance are kept as they are; ``info`` reports them).
+
+Errors are ``MotionError`` and name the clip (its ``source``), the field and the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjx_async.errors import MotionError, MotionFormatError
+
+#: Largest accepted deviation of a root quaternion's norm from 1 (then renormalized).
+QUAT_NORM_TOL = 1e-2
+#: Largest accepted excursion of a joint angle beyond its limit (rad).
+JOINT_LIMIT_TOL_RAD = 0.2
+#: The project's control rate (Hz): clips are resampled to it for the envs.
+CONTROL_FPS = 50.0
+
+#: Format tag stored in the internal npz files.
+NPZ_FORMAT = "mjx_async.motion_clip/1"
+
+
+def _joint_range() -> np.ndarray:
+    from mjx_async.robot import load_g1
+
+    return load_g1().joint_range_rad
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MotionClip:
+    """One reference motion of the G1.
+
+    Attributes:
+      name: short identifier (unique inside a motion set).
+      fps: frame rate (Hz), > 0.
+      root_pos_w: [T, 3] pelvis position in the world frame (m).
+      root_quat_w: [T, 4] pelvis orientation in the world frame, w, x, y, z (unit).
+      joint_pos: [T, 29] joint angles (rad), ``robot.JOINT_NAMES`` order.
+      source: where the clip came from (a file path, or ``procedural:<kind>``).
+      metadata: plain string metadata (generator parameters, licence, ...).
+    """
+
+    name: str
+    fps: float
+    root_pos_w: np.ndarray
+    root_quat_w: np.ndarray
+    joint_pos: np.ndarray
+    source: str = ""
+    metadata: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        where = self.source or self.name
+        fps = _as_float(self.fps, where, "fps")
+        if not np.isfinite(fps) or fps <= 0.0:
+            raise MotionError(f"{where}: fps must be a positive finite number, got {self.fps!r}")
+        object.__setattr__(self, "fps", fps)
+        from mjx_async.robot import JOINT_NAMES
+
+        arrays = {}
+        for field, width in (
+            ("root_pos_w", 3),
+            ("root_quat_w", 4),
+            ("joint_pos", len(JOINT_NAMES)),
+        ):
+            arrays[field] = _as_matrix(getattr(self, field), where, field, width)
+        lengths = {f: a.shape[0] for f, a in arrays.items()}
+        if len(set(lengths.values())) != 1:
+            raise MotionError(f"{where}: fields have different frame counts {lengths}")
+        n = lengths["root_pos_w"]
+        if n < 2:
+            raise MotionError(f"{where}: a clip needs at least 2 frames, got {n}")
+        norms = np.linalg.norm(arrays["root_quat_w"], axis=1)
+        bad = np.nonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)[0]
+        if bad.size:
+            raise MotionError(
+                f"{where}: root_quat_w is not a unit quaternion at frame {int(bad[0])} "
+                f"(norm {norms[bad[0]]:.6f}; {bad.size} frames off by more than {QUAT_NORM_TOL})"
+            )
+        quat = arrays["root_quat_w"] / norms[:, None]
+        # q and -q are one rotation: pick signs so consecutive frames lie in one hemisphere
+        # (first frame w >= 0), which keeps slerp and finite differences continuous.
+        dots = np.sum(quat[1:] * quat[:-1], axis=1)
+        signs = np.cumprod(
+            np.concatenate([[1.0 if quat[0, 0] >= 0 else -1.0], np.where(dots < 0, -1.0, 1.0)])
+        )
+        quat = quat * signs[:, None]
+        arrays["root_quat_w"] = quat
+        rng = _joint_range()
+        q = arrays["joint_pos"]
+        excess = np.maximum(rng[:, 0] - q, q - rng[:, 1])
+        worst = np.unravel_index(np.argmax(excess), excess.shape)
+        if excess[worst] > JOINT_LIMIT_TOL_RAD:
+            frame, j = int(worst[0]), int(worst[1])
+            raise MotionError(
+                f"{where}: joint_pos[{frame}, {j}] ({JOINT_NAMES[j]}) = {q[worst]:.4f} rad is "
+                f"{excess[worst]:.4f} rad outside its limits [{rng[j, 0]:.4f}, {rng[j, 1]:.4f}]"
+            )
+        for field, a in arrays.items():
+            a.setflags(write=False)
+            object.__setattr__(self, field, a)
+        if not isinstance(self.name, str) or not self.name:
+            raise MotionError(f"{where}: name must be a non-empty string, got {self.name!r}")
+        object.__setattr__(self, "metadata", {str(k): str(v) for k, v in self.metadata.items()})
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.root_pos_w.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return (self.num_frames - 1) / self.fps
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """[T, 36] MuJoCo qpos (root xyz, root quat wxyz, 29 joints)."""
+        return np.concatenate([self.root_pos_w, self.root_quat_w, self.joint_pos], axis=1)
+
+    def replace(self, **changes: Any) -> MotionClip:
+        return dataclasses.replace(self, **changes)
+
+
+def _as_float(value: Any, where: str, field: str) -> float:
+    try:
+        return float(np.asarray(value).item())
+    except (TypeError, ValueError) as exc:
+        raise MotionError(f"{where}: {field} must be a number, got {value!r}") from exc
+
+
+def _as_matrix(value: Any, where: str, field: str, width: int) -> np.ndarray:
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MotionError(f"{where}: {field} is not numeric ({exc})") from exc
+    if a.ndim != 2 or a.shape[1] != width:
+        raise MotionError(f"{where}: {field} must have shape [T, {width}], got {list(a.shape)}")
+    if not np.all(np.isfinite(a)):
+        frame, col = np.argwhere(~np.isfinite(a))[0]
+        raise MotionError(f"{where}: {field}[{frame}, {col}] is {a[frame, col]} (NaN or Inf)")
+    return a
+
+
+def save_clip(clip: MotionClip, path: str | os.PathLike[str]) -> Path:
+    """Write ``clip`` to the internal npz format, atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(
+            f,
+            format=np.array(NPZ_FORMAT),
+            name=np.array(clip.name),
+            fps=np.array(clip.fps),
+            root_pos_w=clip.root_pos_w,
+            root_quat_w=clip.root_quat_w,
+            joint_pos=clip.joint_pos,
+            source=np.array(clip.source),
+            metadata=np.array(json.dumps(clip.metadata, sort_keys=True)),
+        )
+    os.replace(tmp, path)
+    return path
+
+
+def load_clip(path: str | os.PathLike[str]) -> MotionClip:
+    """Read a clip written by ``save_clip`` (validated again on load)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise MotionFormatError(f"{path}: not a readable npz file ({exc})") from exc
+    if str(data.get("format", "")) != NPZ_FORMAT:
+        raise MotionFormatError(f"{path}: not an mjx_async motion clip (format {NPZ_FORMAT!r})")
+    missing = [
+        k for k in ("name", "fps", "root_pos_w", "root_quat_w", "joint_pos") if k not in data
+    ]
+    if missing:
+        raise MotionFormatError(f"{path}: missing fields {missing}")
+    try:
+        metadata = json.loads(str(data.get("metadata", "{}")))
+    except json.JSONDecodeError as exc:
+        raise MotionFormatError(f"{path}: metadata is not valid JSON ({exc})") from exc
+    return MotionClip(
+        name=str(data["name"]),
+        fps=data["fps"],
+        root_pos_w=data["root_pos_w"],
+        root_quat_w=data["root_quat_w"],
+        joint_pos=data["joint_pos"],
+        source=str(data.get("source", path)) or str(path),
+        metadata=metadata,
+    )

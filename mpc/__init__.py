@@ -1,0 +1,1 @@
+"""mink receding-horizon completion of sparse plans (installed as ``mjx_async.mpc``)."""

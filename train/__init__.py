@@ -1,0 +1,1 @@
+"""Optax-free PPO, distillation and checkpoints (installed as ``mjx_async.train``)."""
