@@ -1,0 +1,107 @@
+"""Offscreen rendering of G1 motions with MuJoCo's renderer (EGL or OSMesa).
+
+Rendering needs an OpenGL context without a display. ``MUJOCO_GL`` is read by mujoco when
+its rendering module is first imported; this module never sets it at import: callers (the
+CLI) choose it with ``select_gl_backend`` before the first render. Where no backend works,
+``RenderUnavailableError`` says so and nothing is written.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from mjx_async.errors import MjxAsyncError
+
+
+class RenderUnavailableError(MjxAsyncError):
+    """No offscreen OpenGL context could be created on this machine."""
+
+
+def select_gl_backend() -> str:
+    """Pick ``MUJOCO_GL`` (keeps the user's choice; else EGL) and return it."""
+    backend = os.environ.get("MUJOCO_GL") or "egl"
+    os.environ["MUJOCO_GL"] = backend
+    return backend
+
+
+def render_qpos_frames(
+    qpos: np.ndarray,
+    *,
+    width: int = 480,
+    height: int = 360,
+    distance_m: float = 3.0,
+    azimuth_deg: float = 140.0,
+    elevation_deg: float = -15.0,
+    markers_w: np.ndarray | None = None,
+) -> Iterable[np.ndarray]:
+    """Yield RGB frames ``[height, width, 3]`` (uint8) of the G1 at each qpos.
+
+    Args:
+      qpos: [T, nq] MuJoCo qpos per frame.
+      markers_w: optional [T, K, 3] world points drawn as small red spheres (for example
+        the reference keypoints beside the robot's own).
+    The camera follows the pelvis at a fixed distance and angle.
+    """
+    import mujoco
+
+    from mjx_async.robot import load_render_model
+
+    model = load_render_model()
+    data = mujoco.MjData(model)
+    try:
+        renderer = mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:  # no GL context: EGL/OSMesa missing or broken
+        raise RenderUnavailableError(
+            f"offscreen rendering is not available (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {exc}"
+        ) from exc
+    camera = mujoco.MjvCamera()
+    camera.distance = distance_m
+    camera.azimuth = azimuth_deg
+    camera.elevation = elevation_deg
+    try:
+        for t in range(qpos.shape[0]):
+            data.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(model, data)
+            camera.lookat[:] = [data.qpos[0], data.qpos[1], 0.8]
+            renderer.update_scene(data, camera)
+            if markers_w is not None:
+                scene = renderer.scene
+                for p in markers_w[t]:
+                    if scene.ngeom >= scene.maxgeom:
+                        break
+                    mujoco.mjv_initGeom(
+                        scene.geoms[scene.ngeom],
+                        mujoco.mjtGeom.mjGEOM_SPHERE,
+                        np.array([0.025, 0.0, 0.0]),
+                        np.asarray(p, dtype=np.float64),
+                        np.eye(3).ravel(),
+                        np.array([1.0, 0.1, 0.1, 0.8], dtype=np.float32),
+                    )
+                    scene.ngeom += 1
+            yield renderer.render().copy()
+    finally:
+        renderer.close()
+
+
+def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike[str], fps: float) -> Path:
+    """Encode RGB frames to an mp4 (H.264 via imageio-ffmpeg), atomically."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8)
+    try:
+        for frame in frames:
+            writer.append_data(frame)
+    except BaseException:
+        writer.close()
+        tmp.unlink(missing_ok=True)
+        raise
+    writer.close()
+    os.replace(tmp, path)
+    return path
