@@ -72,7 +72,7 @@ def test_asset_dir_with_xml_files_only(tmp_path, monkeypatch):
 
 
 def test_missing_asset_dir_is_a_clear_error(tmp_path):
-    with pytest.raises(RobotModelError, match="scene_mjx.xml"):
+    with pytest.raises(RobotModelError, match=r"scene_mjx\.xml"):
         robot.load_physics_model(tmp_path)
 
 

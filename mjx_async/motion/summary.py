@@ -38,7 +38,8 @@ def summarize_clips(clips: Sequence[MotionClip]) -> str:
         rows.append(
             f"{clip.name:<28} {q.duration_s:7.1f} s {q.fps:6.1f} Hz  "
             f"pelvis z {q.pelvis_height_min_m:.2f}-{q.pelvis_height_max_m:.2f} m  "
-            f"lowest foot {q.lowest_foot_height_min_m * 100:+.1f}..{q.lowest_foot_height_max_m * 100:+.1f} cm  "
+            f"lowest foot {q.lowest_foot_height_min_m * 100:+.1f}.."
+            f"{q.lowest_foot_height_max_m * 100:+.1f} cm  "
             f"slip {q.foot_slip_m * 100:.2f} cm  pen {q.foot_penetration_m * 1000:.1f} mm  "
             f"limit viol {q.joint_limit_violations}"
         )
