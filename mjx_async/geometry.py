@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 from jax import Array
-from jax.typing import ArrayLike
+from jax.typing import ArrayLike, DTypeLike
 
 _EPS = 1e-8
 #: Below this angle (rad) the Taylor expansions are used.
@@ -34,7 +34,7 @@ _SMALL_ANGLE = 1e-3
 # --------------------------------------------------------------------------- quaternions
 
 
-def quat_identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> Array:
+def quat_identity(shape: tuple[int, ...] = (), dtype: DTypeLike = jnp.float32) -> Array:
     """Identity quaternions of the given batch shape: ``[*shape, 4]``."""
     return jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0, 0.0], dtype=dtype), (*shape, 4))
 
@@ -42,9 +42,11 @@ def quat_identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> Array:
 def quat_normalize(q: ArrayLike) -> Array:
     """``q / |q|`` for ``[..., 4]`` quaternions (a zero quaternion maps to identity)."""
     q = jnp.asarray(q)
-    norm = jnp.linalg.norm(q, axis=-1, keepdims=True)
-    safe = jnp.where(norm > _EPS, norm, 1.0)
-    return jnp.where(norm > _EPS, q / safe, quat_identity(q.shape[:-1], q.dtype))
+    # |q| from a guarded sum of squares: the gradient of jnp.linalg.norm is NaN at zero.
+    norm2 = jnp.sum(q * q, axis=-1, keepdims=True)
+    ok = norm2 > _EPS * _EPS
+    safe = jnp.sqrt(jnp.where(ok, norm2, 1.0))
+    return jnp.where(ok, q / safe, quat_identity(q.shape[:-1], q.dtype))
 
 
 def quat_canonical(q: ArrayLike) -> Array:
@@ -104,18 +106,29 @@ def quat_from_axis_angle(axis: ArrayLike, angle_rad: ArrayLike) -> Array:
     return jnp.concatenate([jnp.cos(half), jnp.sin(half) * axis], axis=-1)
 
 
+def _quat_about_basis_axis(angle_rad: ArrayLike, axis: int) -> Array:
+    """Rotation by ``angle_rad [...]`` about basis axis ``axis`` (0, 1, 2), in its dtype."""
+    half = 0.5 * jnp.asarray(angle_rad)
+    zero = jnp.zeros_like(half)
+    parts = [jnp.cos(half), zero, zero, zero]
+    parts[1 + axis] = jnp.sin(half)
+    return jnp.stack(parts, axis=-1)
+
+
 def quat_from_yaw(yaw_rad: ArrayLike) -> Array:
     """Rotation about the world z axis by ``yaw_rad [...]``: ``[..., 4]``."""
-    half = 0.5 * jnp.asarray(yaw_rad)
-    zero = jnp.zeros_like(half)
-    return jnp.stack([jnp.cos(half), zero, zero, jnp.sin(half)], axis=-1)
+    return _quat_about_basis_axis(yaw_rad, 2)
 
 
 def quat_from_euler_xyz(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLike) -> Array:
-    """Quaternion of intrinsic z-y'-x'' (yaw, then pitch, then roll) Euler angles."""
-    qx = quat_from_axis_angle(jnp.array([1.0, 0.0, 0.0]), roll_rad)
-    qy = quat_from_axis_angle(jnp.array([0.0, 1.0, 0.0]), pitch_rad)
-    qz = quat_from_axis_angle(jnp.array([0.0, 0.0, 1.0]), yaw_rad)
+    """Quaternion of intrinsic z-y'-x'' (yaw, then pitch, then roll) Euler angles.
+
+    Equivalently extrinsic x-y-z: roll about the fixed x axis first, then pitch about
+    the fixed y axis, then yaw about the fixed z axis; ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
+    """
+    qx = _quat_about_basis_axis(roll_rad, 0)
+    qy = _quat_about_basis_axis(pitch_rad, 1)
+    qz = _quat_about_basis_axis(yaw_rad, 2)
     return quat_mul(qz, quat_mul(qy, qx))
 
 
@@ -162,7 +175,11 @@ def matrix_to_quat(mat: ArrayLike) -> Array:
 def quat_angle(q: ArrayLike) -> Array:
     """Rotation angle in [0, pi] of unit quaternions ``[..., 4]``."""
     q = jnp.asarray(q)
-    vec_norm = jnp.linalg.norm(q[..., 1:], axis=-1)
+    # Guarded |v| so the gradient is finite (zero) at the identity, where
+    # jnp.linalg.norm would give NaN.
+    s2 = jnp.sum(q[..., 1:] * q[..., 1:], axis=-1)
+    nonzero = s2 > 0.0
+    vec_norm = jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, s2, 1.0)), 0.0)
     return 2.0 * jnp.arctan2(vec_norm, jnp.abs(q[..., 0]))
 
 
@@ -186,12 +203,18 @@ def slerp(q0: ArrayLike, q1: ArrayLike, t: ArrayLike) -> Array:
     dot = jnp.sum(q0 * q1, axis=-1, keepdims=True)
     q1 = jnp.where(dot < 0.0, -q1, q1)
     dot = jnp.abs(dot)
-    theta = jnp.arccos(jnp.clip(dot, -1.0, 1.0))
-    small = theta < _SMALL_ANGLE
-    safe_theta = jnp.where(small, 1.0, theta)
-    sin_theta = jnp.sin(safe_theta)
-    w0 = jnp.where(small, 1.0 - t, jnp.sin((1.0 - t) * safe_theta) / sin_theta)
-    w1 = jnp.where(small, t, jnp.sin(t * safe_theta) / sin_theta)
+    # theta (half the rotation angle between the endpoints, in [0, pi/2]) from atan2 of the
+    # part of q1 orthogonal to q0: arccos(dot) loses half the digits near theta = 0 and its
+    # derivative is infinite there, which made the gradient NaN even through the where.
+    perp = q1 - dot * q0
+    sin2 = jnp.sum(perp * perp, axis=-1, keepdims=True)
+    small = sin2 < _SMALL_ANGLE**2
+    theta = jnp.arctan2(jnp.sqrt(jnp.where(small, 1.0, sin2)), dot)
+    sin_theta = jnp.sin(theta)
+    # sin(a theta) / sin(theta) = a (1 + (1 - a^2) theta^2 / 6) + O(theta^4); sin2 ~ theta^2
+    s = 1.0 - t
+    w0 = jnp.where(small, s * (1.0 + (1.0 - s * s) * sin2 / 6.0), jnp.sin(s * theta) / sin_theta)
+    w1 = jnp.where(small, t * (1.0 + (1.0 - t * t) * sin2 / 6.0), jnp.sin(t * theta) / sin_theta)
     return quat_normalize(w0 * q0 + w1 * q1)
 
 
@@ -216,9 +239,9 @@ def so3_exp(rotvec: ArrayLike) -> Array:
     small = theta2 < _SMALL_ANGLE**2
     theta = jnp.sqrt(jnp.where(small, 1.0, theta2))
     half = 0.5 * theta
-    # sin(theta/2)/theta, Taylor: 1/2 - theta^2/48
-    k = jnp.where(small, 0.5 - theta2 / 48.0, jnp.sin(half) / theta)
-    c = jnp.where(small, 1.0 - theta2 / 8.0, jnp.cos(half))
+    # sin(theta/2)/theta and cos(theta/2), Taylor to theta^4 (float64-exact below 1e-3)
+    k = jnp.where(small, 0.5 - theta2 / 48.0 + theta2 * theta2 / 3840.0, jnp.sin(half) / theta)
+    c = jnp.where(small, 1.0 - theta2 / 8.0 + theta2 * theta2 / 384.0, jnp.cos(half))
     return jnp.concatenate([c, k * w], axis=-1)
 
 
@@ -231,9 +254,11 @@ def so3_log(q: ArrayLike) -> Array:
     small = s2 < _SMALL_ANGLE**2
     s = jnp.sqrt(jnp.where(small, 1.0, s2))
     angle = 2.0 * jnp.arctan2(s, w)
-    # angle / |v| = 2 atan(s / w) / s; Taylor around s = 0: 2/w * (1 - s^2 / (3 w^2))
+    # angle / |v| = 2 atan(s / w) / s; Taylor around s = 0:
+    # 2/w * (1 - r / 3 + r^2 / 5) with r = s^2 / w^2
     safe_w = jnp.where(small, w, 1.0)
-    k = jnp.where(small, 2.0 / safe_w * (1.0 - s2 / (3.0 * safe_w * safe_w)), angle / s)
+    r = s2 / (safe_w * safe_w)
+    k = jnp.where(small, 2.0 / safe_w * (1.0 - r / 3.0 + r * r / 5.0), angle / s)
     return k * v
 
 
@@ -243,7 +268,10 @@ def so3_left_jacobian(rotvec: ArrayLike) -> Array:
     theta2 = jnp.sum(w * w, axis=-1)[..., None, None]
     small = theta2 < _SMALL_ANGLE**2
     theta = jnp.sqrt(jnp.where(small, 1.0, theta2))
-    a = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / (theta * theta))
+    # (1 - cos theta) / theta^2 written as 2 sin^2(theta/2) / theta^2: no cancellation
+    # (1 - cos theta lost ~10% of its value in float32 at theta ~ 1e-3).
+    sin_half = jnp.sin(0.5 * theta)
+    a = jnp.where(small, 0.5 - theta2 / 24.0, 2.0 * sin_half * sin_half / (theta * theta))
     b = jnp.where(small, 1.0 / 6.0 - theta2 / 120.0, (theta - jnp.sin(theta)) / (theta**3))
     wx = so3_hat(w)
     eye = jnp.broadcast_to(jnp.eye(3, dtype=wx.dtype), wx.shape)
@@ -294,7 +322,7 @@ def heading_frame(pos_w: ArrayLike, quat_w: ArrayLike, *, keep_height: bool = Fa
     pos = jnp.asarray(pos_w)
     if not keep_height:
         pos = pos * jnp.array([1.0, 1.0, 0.0], dtype=pos.dtype)
-    return jnp.concatenate([pos, heading_quat(quat_w).astype(pos.dtype)], axis=-1)
+    return se3(pos, heading_quat(quat_w).astype(pos.dtype))
 
 
 def projected_gravity(quat_w: ArrayLike) -> Array:
@@ -347,7 +375,7 @@ def se3_quat(T: ArrayLike) -> Array:
     return jnp.asarray(T)[..., 3:]
 
 
-def se3_identity(shape: tuple[int, ...] = (), dtype=jnp.float32) -> Array:
+def se3_identity(shape: tuple[int, ...] = (), dtype: DTypeLike = jnp.float32) -> Array:
     """Identity poses ``[*shape, 7]``."""
     return jnp.broadcast_to(jnp.array([0, 0, 0, 1, 0, 0, 0], dtype=dtype), (*shape, 7))
 
