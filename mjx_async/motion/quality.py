@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 
 from mjx_async import geometry as geo
 from mjx_async.motion.clip import MotionClip
-from mjx_async.motion.kinematics import ClipKinematics, clip_kinematics
+from mjx_async.motion.kinematics import ClipKinematics, _bucket, _pad_last, clip_kinematics
 
 #: A foot within this height of the clip's floor level may be in stance (m).
 STANCE_HEIGHT_M = 0.025
@@ -141,14 +142,28 @@ def stance_slip_m(foot_pos_w: np.ndarray, stance: np.ndarray) -> float:
     return slip
 
 
+@jax.jit
+def _keypoints_in_heading_frame(root_pos_w, root_quat_w, kp_pos_w):
+    heading = geo.heading_frame(root_pos_w, root_quat_w)  # [P, 7]
+    return geo.se3_apply(geo.se3_inverse(heading)[:, None], kp_pos_w)
+
+
 def clip_quality(clip: MotionClip, kinematics: ClipKinematics | None = None) -> ClipQuality:
     """Compute the quality figures of ``clip`` (FK once; pass ``kinematics`` to reuse it)."""
     from mjx_async.robot import JOINT_NAMES, load_g1
 
     kin = clip_kinematics(clip) if kinematics is None else kinematics
     kp_pos_w = np.asarray(kin.keypoint_pose_w[..., :3], dtype=np.float64)  # [T, 3, 3]
-    heading = geo.heading_frame(clip.root_pos_w, clip.root_quat_w)  # [T, 7]
-    kp_pos_h = np.asarray(geo.se3_apply(geo.se3_inverse(heading)[:, None], kp_pos_w), np.float64)
+    # Padded to the FK's bucket length: one compile serves clips of many lengths.
+    n, padded = clip.num_frames, _bucket(clip.num_frames)
+    kp_pos_h = np.asarray(
+        _keypoints_in_heading_frame(
+            _pad_last(clip.root_pos_w, padded),
+            _pad_last(clip.root_quat_w, padded),
+            _pad_last(kp_pos_w, padded),
+        ),
+        np.float64,
+    )[:n]
 
     foot = np.asarray(kin.foot_pos_w, dtype=np.float64)
     lowest = foot[..., 2].min(axis=1)
