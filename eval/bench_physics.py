@@ -1,0 +1,179 @@
+"""Raw physics throughput of the G1 model: MJX (batched, jitted) beside C MuJoCo.
+
+This is the baseline every env benchmark is compared with: the same model, the same
+substeps per 50 Hz control step, random PD targets about the home pose, no env logic.
+Both are run in the same process so their ratio is meaningful; absolute figures count
+only when taken on the GPU.
+
+    python -m mjx_async.eval.bench_physics --envs 4096 16384 --cpu-batch 512
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsBenchResult:
+    """One throughput measurement."""
+
+    backend: str  # "mjx" or "c-mujoco"
+    num_envs: int
+    substeps: int
+    physics_steps_per_s: float
+    env_steps_per_s: float
+    seconds: float
+    note: str = ""
+
+
+def _control_noise(rng: np.random.Generator, shape: tuple[int, ...], scale: float) -> np.ndarray:
+    return (scale * rng.standard_normal(shape)).astype(np.float32)
+
+
+def bench_mjx(
+    num_envs: int,
+    *,
+    control_steps_per_call: int = 20,
+    calls: int = 5,
+    target_noise_rad: float = 0.1,
+    seed: int = 0,
+) -> PhysicsBenchResult:
+    """MJX physics: ``num_envs`` G1s, ``control_steps_per_call`` 50 Hz steps per jit call."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from mjx_async.robot import load_g1
+    from mjx_async.versions import check_versions
+
+    check_versions()
+    g1 = load_g1()
+    substeps = round(g1.control_dt_s / g1.physics_dt_s)
+    mx = mjx.put_model(g1.model)
+    home_q = jnp.asarray(g1.default_qpos, jnp.float32)
+    home_ctrl = jnp.asarray(g1.default_joint_pos_rad, jnp.float32)
+
+    def init(key):
+        d = mjx.make_data(mx)
+        noise = 0.02 * jax.random.normal(key, (g1.num_joints,))
+        return d.replace(qpos=home_q.at[7:].add(noise), ctrl=home_ctrl)
+
+    def control_step(d, key):
+        ctrl = home_ctrl + target_noise_rad * jax.random.normal(key, (g1.num_joints,))
+        d = d.replace(ctrl=ctrl)
+        d = jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(mx, x), d)
+        return d, None
+
+    def rollout(d, key):
+        keys = jax.random.split(key, control_steps_per_call)
+        d, _ = jax.lax.scan(control_step, d, keys)
+        return d
+
+    batched = jax.jit(jax.vmap(rollout), donate_argnums=0)
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
+    data = jax.jit(jax.vmap(init))(keys)
+    data = batched(data, keys)  # compile + warm-up
+    jax.block_until_ready(data.qpos)
+    start = time.perf_counter()
+    for i in range(calls):
+        data = batched(data, jax.random.split(jax.random.PRNGKey(i + 1), num_envs))
+    jax.block_until_ready(data.qpos)
+    seconds = time.perf_counter() - start
+    env_steps = num_envs * control_steps_per_call * calls
+    finite = bool(jnp.all(jnp.isfinite(data.qpos)))
+    return PhysicsBenchResult(
+        backend=f"mjx ({jax.default_backend()})",
+        num_envs=num_envs,
+        substeps=substeps,
+        physics_steps_per_s=env_steps * substeps / seconds,
+        env_steps_per_s=env_steps / seconds,
+        seconds=seconds,
+        note="" if finite else "non-finite state!",
+    )
+
+
+def bench_c_mujoco(
+    num_envs: int,
+    *,
+    control_steps: int = 20,
+    threads: int | None = None,
+    target_noise_rad: float = 0.1,
+    seed: int = 0,
+) -> PhysicsBenchResult:
+    """C MuJoCo through ``mujoco.rollout`` on ``threads`` cores (default: all)."""
+    import mujoco
+    from mujoco import rollout
+
+    from mjx_async.robot import load_g1
+
+    g1 = load_g1()
+    model = g1.model
+    substeps = round(g1.control_dt_s / g1.physics_dt_s)
+    threads = threads or os.cpu_count() or 1
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    rng = np.random.default_rng(seed)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    d = mujoco.MjData(model)
+    d.qpos[:] = g1.default_qpos
+    state0 = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, d, state0, spec)
+    initial = np.tile(state0, (num_envs, 1))
+    targets = g1.default_joint_pos_rad + _control_noise(
+        rng, (num_envs, control_steps, g1.num_joints), target_noise_rad
+    )
+    control = np.repeat(targets, substeps, axis=1)  # hold each target for the substeps
+    rollout.rollout(model, datas, initial[:1], control[:1, :substeps])  # warm-up
+    start = time.perf_counter()
+    rollout.rollout(model, datas, initial, control)
+    seconds = time.perf_counter() - start
+    env_steps = num_envs * control_steps
+    return PhysicsBenchResult(
+        backend=f"c-mujoco ({threads} threads)",
+        num_envs=num_envs,
+        substeps=substeps,
+        physics_steps_per_s=env_steps * substeps / seconds,
+        env_steps_per_s=env_steps / seconds,
+        seconds=seconds,
+    )
+
+
+def format_results(results: Sequence[PhysicsBenchResult]) -> str:
+    """A markdown table, each row with its ratio to the C MuJoCo row."""
+    cpu = [r for r in results if r.backend.startswith("c-mujoco")]
+    base = cpu[0].physics_steps_per_s if cpu else None
+    lines = [
+        "| backend | envs | substeps | physics steps/s | env steps/s | x C MuJoCo | note |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        ratio = f"{r.physics_steps_per_s / base:.2f}" if base else "-"
+        lines.append(
+            f"| {r.backend} | {r.num_envs} | {r.substeps} | {r.physics_steps_per_s:,.0f} | "
+            f"{r.env_steps_per_s:,.0f} | {ratio} | {r.note} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", type=int, nargs="+", default=[4096, 8192, 16384])
+    parser.add_argument("--cpu-batch", type=int, default=256, help="C MuJoCo rollouts")
+    parser.add_argument("--steps", type=int, default=20, help="control steps per jit call")
+    parser.add_argument("--calls", type=int, default=5)
+    args = parser.parse_args(argv)
+    results = [bench_c_mujoco(args.cpu_batch, control_steps=args.steps)]
+    for n in args.envs:
+        results.append(bench_mjx(n, control_steps_per_call=args.steps, calls=args.calls))
+        print(format_results(results), flush=True)
+    print(format_results(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
