@@ -9,3 +9,5 @@ for d in envs mpc train eval; do ln -sfn "$PWD/$d" "/tmp/pkg/mjx_async/$d"; done
 export PYTHONPATH=/tmp/pkg:/tmp/site
 export MJX_ASYNC_G1_ASSETS="$PWD/.device_assets/unitree_g1"
 export PYTHONUNBUFFERED=1
+# Run modules with `python3 -P -m mjx_async....`: -P keeps the repository root off
+# sys.path, so the /tmp/pkg overlay (which has envs/ mpc/ train/ eval/ inside) is found.
