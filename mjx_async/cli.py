@@ -75,6 +75,96 @@ def _cmd_motions_render(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- mpc
+
+
+def _motion_files(paths: Sequence[Path]) -> list[Path]:
+    from mjx_async.errors import MotionError
+    from mjx_async.motion.io import FORMAT_SUFFIXES
+
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            files.extend(
+                sorted(
+                    f for f in p.iterdir() if f.is_file() and f.suffix.lower() in FORMAT_SUFFIXES
+                )
+            )
+        else:
+            files.append(p)
+    if not files:
+        raise MotionError(f"no motion files in {[str(p) for p in paths]}")
+    return files
+
+
+def _cmd_mpc_complete(args: argparse.Namespace) -> int:
+    from mjx_async.motion.io import detect_format, load_motion
+    from mjx_async.mpc.batches import BatchSettings, complete_clips
+    from mjx_async.mpc.config import MpcConfig
+
+    clips = []
+    for f in _motion_files(args.motions):
+        fps = args.fps if detect_format(f) == "csv" else None
+        clips.append(load_motion(f, fps=fps))
+    settings = BatchSettings(MpcConfig(), args.plan_rate, args.horizon, args.tau)
+    done = complete_clips(clips, args.out, settings, workers=args.workers, overwrite=args.overwrite)
+    for row in sorted(done, key=lambda r: str(r["clip"])):
+        print(
+            f"{row['clip']}: {row['plans']} plans in {row['seconds']:.1f} s, "
+            f"{100 * row['reachable_fraction']:.0f}% reachable, mean keypoint residual "
+            f"{100 * row['mean_residual_pos_m']:.2f} cm"
+        )
+    print(f"{len(done)} clip(s) completed, {len(clips) - len(done)} already done -> {args.out}")
+    return 0
+
+
+def _cmd_mpc_accuracy(args: argparse.Namespace) -> int:
+    from mjx_async.mpc.accuracy import accuracy_rows, markdown_table
+
+    print(markdown_table(accuracy_rows(args.paths)))
+    return 0
+
+
+def _cmd_mpc_plot(args: argparse.Namespace) -> int:
+    if args.video is not None:
+        from mjx_async.render import select_gl_backend
+
+        select_gl_backend()  # before anything imports mujoco
+    from mjx_async.mpc.plot import plot_guidance_file
+
+    out = args.out or Path(args.path).with_name(f"{Path(args.path).stem}_plan{args.plan}.png")
+    print(plot_guidance_file(args.path, args.plan, out))
+    if args.video is not None:
+        from mjx_async.mpc.batches import load_guidance
+        from mjx_async.mpc.plot import completion_video_frames, guidance_plan
+        from mjx_async.render import write_video
+
+        p = guidance_plan(load_guidance(args.path), args.plan)
+        frames = completion_video_frames(
+            p["plan_bk"], p["base_pose_bk"], p["q_up"], root_pose_w_tk=p["root_pose_w_tk"]
+        )
+        # Each waypoint is shown twice (repeat=2): real time is 2 / tau frames per second.
+        print(write_video(frames, args.video, fps=2.0 / float(p["tau_s"])))
+    return 0
+
+
+# --------------------------------------------------------------------------- bench
+
+
+def _cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from mjx_async.mpc.bench import run_bench
+
+    print(
+        run_bench(
+            num_plans=args.plans,
+            num_clips=args.clips,
+            clip_seconds=args.clip_seconds,
+            workers=args.workers,
+        )
+    )
+    return 0
+
+
 # --------------------------------------------------------------------------- quickstart
 
 
@@ -177,6 +267,55 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--seconds", type=float, default=None, help="render only the start")
     _add_source_format(render)
     render.set_defaults(func=_cmd_motions_render)
+
+    mpc = sub.add_parser(
+        "mpc", help="mink MPC completion of sparse plans: guidance batches, accuracy, plots"
+    )
+    psub = mpc.add_subparsers(dest="mpc_command", metavar="SUBCOMMAND", required=True)
+    comp = psub.add_parser(
+        "complete",
+        help="complete every plan of whole clips into guidance npz files (resumable)",
+        description="Build the sparse plan at every planning time of a grid, complete it "
+        "with the mink MPC and write one guidance file per clip (all cores; finished clips "
+        "are kept when the command is run again).",
+    )
+    comp.add_argument(
+        "--motions", type=Path, nargs="+", required=True, help="motion files or folders"
+    )
+    comp.add_argument("--plan-rate", type=float, required=True, help="planning rate (Hz)")
+    comp.add_argument("--out", type=Path, required=True, help="output folder")
+    comp.add_argument("--fps", type=float, default=None, help="frame rate of CSV motions")
+    comp.add_argument("--horizon", type=int, default=20, help="waypoints per plan")
+    comp.add_argument("--tau", type=float, default=0.05, help="waypoint spacing (s)")
+    comp.add_argument("--workers", type=int, default=None, help="processes (default: all)")
+    comp.add_argument(
+        "--overwrite", action="store_true", help="recompute files written with other settings"
+    )
+    comp.set_defaults(func=_cmd_mpc_complete)
+    acc = psub.add_parser(
+        "accuracy", help="completed vs true base and keypoint residuals of guidance files"
+    )
+    acc.add_argument("paths", type=Path, nargs="+", help="guidance files or folders")
+    acc.set_defaults(func=_cmd_mpc_accuracy)
+    mplot = psub.add_parser("plot", help="PNG (and mp4) of one completed plan")
+    mplot.add_argument("path", type=Path, help="a guidance file")
+    mplot.add_argument("--plan", type=int, default=0, help="plan index k")
+    mplot.add_argument("--out", type=Path, default=None, help="PNG path (default: beside it)")
+    mplot.add_argument(
+        "--video", type=Path, default=None, help="also render an mp4 (needs EGL/OSMesa)"
+    )
+    mplot.set_defaults(func=_cmd_mpc_plot)
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
+    bmpc = bsub.add_parser(
+        "mpc", help="time to complete one plan (one core) and batch plans/s (all cores)"
+    )
+    bmpc.add_argument("--plans", type=int, default=200, help="plans for the one-core timing")
+    bmpc.add_argument("--clips", type=int, default=8, help="synthetic clips for throughput")
+    bmpc.add_argument("--clip-seconds", type=float, default=20.0, help="length of each clip")
+    bmpc.add_argument("--workers", type=int, default=None, help="processes (default: all)")
+    bmpc.set_defaults(func=_cmd_bench_mpc)
     return parser
 
 

@@ -18,6 +18,12 @@ COMMANDS = [
     ["motions", "info"],
     ["motions", "plot"],
     ["motions", "render"],
+    ["mpc"],
+    ["mpc", "complete"],
+    ["mpc", "accuracy"],
+    ["mpc", "plot"],
+    ["bench"],
+    ["bench", "mpc"],
 ]
 
 
