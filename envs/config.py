@@ -1,0 +1,294 @@
+"""Frozen configuration dataclasses of the tracking envs, and their factory functions.
+
+Every config validates itself in ``__post_init__`` and raises ``ConfigError`` naming the
+field and the bad value. Factories (``teacher_config``, ``student_config``, ...) return
+fresh objects; derive variants with ``dataclasses.replace``.
+
+Reward terms are data: ``RewardConfig.terms`` is a tuple of ``RewardTerm(name, weight,
+params)``; the names are keys of ``mjx_async.envs.rewards.REWARD_TERMS`` and the params
+are ``(key, value)`` pairs passed to the term function as a dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+from mjx_async.errors import ConfigError
+
+ObservationSet = Literal["teacher", "student"]
+OBSERVATION_SETS: tuple[str, ...] = ("teacher", "student")
+
+
+def _check_range(owner: str, field: str, value: float, lo: float, hi: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
+        raise ConfigError(f"{owner}.{field} must be in [{lo}, {hi}], got {value!r}")
+
+
+def _check_int(owner: str, field: str, value: int, lo: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+        raise ConfigError(f"{owner}.{field} must be an integer >= {lo}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """The simulated asynchronous planner (paper Sec. IV-A).
+
+    Attributes:
+      update_rate_hz: plan updates per second, in [0.5, 10] (ignored if ``synchronous``).
+      synchronous: refresh the plan every control step (the synchronous baseline).
+      horizon: waypoints per plan ``H``.
+      waypoint_rate_hz: waypoint rate ``nu = 1 / tau`` (Hz).
+      update_jitter_s: each update interval is drawn from ``1 / rate +- U(jitter)`` (s).
+      latency_steps: control steps between planning time ``t_k`` and the plan's arrival:
+        the plan is built from the reference at ``t - latency`` and its step counter starts
+        at ``latency`` (the robot keypoints used are those at arrival).
+      drop_prob: probability that a scheduled update is lost (the stale plan is kept).
+    """
+
+    update_rate_hz: float = 1.0
+    synchronous: bool = False
+    horizon: int = 20
+    waypoint_rate_hz: float = 20.0
+    update_jitter_s: float = 0.0
+    latency_steps: int = 0
+    drop_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        name = "PlannerConfig"
+        if not self.synchronous:
+            _check_range(name, "update_rate_hz", self.update_rate_hz, 0.5, 10.0)
+        _check_int(name, "horizon", self.horizon, 1)
+        _check_range(name, "waypoint_rate_hz", self.waypoint_rate_hz, 1e-3, 1e3)
+        _check_range(name, "update_jitter_s", self.update_jitter_s, 0.0, 1.0)
+        _check_int(name, "latency_steps", self.latency_steps, 0)
+        _check_range(name, "drop_prob", self.drop_prob, 0.0, 1.0)
+
+    @property
+    def tau_s(self) -> float:
+        """Waypoint spacing ``tau`` (s)."""
+        return 1.0 / self.waypoint_rate_hz
+
+    def update_period_steps(self, control_dt_s: float) -> int:
+        """Nominal control steps between updates (1 when synchronous)."""
+        if self.synchronous:
+            return 1
+        return max(1, round(1.0 / (self.update_rate_hz * control_dt_s)))
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardTerm:
+    """One weighted reward term: ``weight * REWARD_TERMS[name](..., params)``.
+
+    Attributes:
+      name: key of ``mjx_async.envs.rewards.REWARD_TERMS``.
+      weight: multiplier (negative for penalties).
+      params: ``(key, value)`` pairs handed to the term as a dict.
+    """
+
+    name: str
+    weight: float
+    params: tuple[tuple[str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"RewardTerm.name must be a non-empty string, got {self.name!r}")
+        if not (isinstance(self.weight, int | float) and math.isfinite(self.weight)):
+            raise ConfigError(f"RewardTerm({self.name}).weight must be finite, got {self.weight}")
+        for item in self.params:
+            if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)):
+                raise ConfigError(
+                    f"RewardTerm({self.name}).params must be (str, value) pairs, got {item!r}"
+                )
+
+    def param_dict(self) -> dict[str, float]:
+        return dict(self.params)
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """The reward: a tuple of ``RewardTerm`` s, summed. Each is logged as ``reward/<name>``."""
+
+    terms: tuple[RewardTerm, ...] = ()
+
+    def __post_init__(self) -> None:
+        from mjx_async.envs.rewards import REWARD_TERMS
+
+        if not isinstance(self.terms, tuple):
+            raise ConfigError(f"RewardConfig.terms must be a tuple, got {type(self.terms)}")
+        names = [t.name for t in self.terms]
+        unknown = [n for n in names if n not in REWARD_TERMS]
+        if unknown:
+            raise ConfigError(
+                f"RewardConfig.terms has unknown term(s) {unknown}; known: {sorted(REWARD_TERMS)}"
+            )
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ConfigError(f"RewardConfig.terms lists {dup} more than once")
+
+
+@dataclasses.dataclass(frozen=True)
+class TerminationConfig:
+    """Early termination thresholds (a clip ending is a truncation, not listed here).
+
+    Attributes:
+      terms: names in ``mjx_async.envs.terminations.TERMINATION_TERMS`` that are active.
+      anchor_height_error_m: |z_ref - z| of the pelvis.
+      orientation_error: |g_ref - g| of the projected gravity (unitless, in [0, 2]).
+      end_effector_height_error_m: |z_ref - z| of either hand keypoint or foot site.
+      fall_height_m: pelvis height under which the ``fallen`` metric is set.
+    """
+
+    terms: tuple[str, ...] = ("anchor_height", "anchor_orientation", "ee_height", "nan_state")
+    anchor_height_error_m: float = 0.25
+    orientation_error: float = 0.8
+    end_effector_height_error_m: float = 0.25
+    fall_height_m: float = 0.35
+
+    def __post_init__(self) -> None:
+        from mjx_async.envs.terminations import TERMINATION_TERMS
+
+        unknown = [n for n in self.terms if n not in TERMINATION_TERMS]
+        if unknown:
+            raise ConfigError(
+                f"TerminationConfig.terms has unknown term(s) {unknown}; "
+                f"known: {sorted(TERMINATION_TERMS)}"
+            )
+        name = "TerminationConfig"
+        _check_range(name, "anchor_height_error_m", self.anchor_height_error_m, 1e-3, 10.0)
+        _check_range(name, "orientation_error", self.orientation_error, 1e-3, 2.0)
+        _check_range(
+            name, "end_effector_height_error_m", self.end_effector_height_error_m, 1e-3, 10.0
+        )
+        _check_range(name, "fall_height_m", self.fall_height_m, 0.0, 2.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """One tracking env.
+
+    Attributes:
+      observation_set: ``"teacher"`` (privileged whole-body) or ``"student"`` (eq. 4).
+      control_dt_s: policy period (s); must be a whole multiple of the physics timestep.
+      action_scale: ``ctrl = default_pose + action_scale * action`` (rad).
+      action_clip: actions are clipped to ``[-action_clip, action_clip]`` first.
+      history_len: ``L_h``, steps of proprioception + action history.
+      max_episode_steps: episode length cap (a truncation).
+      teacher_future_frames: future reference frames (in control steps) in the teacher obs.
+      use_time_index: put ``i_hat`` in the student observation (off: the ablation).
+      min_steps_left: reset times leave at least this many steps before the clip end.
+      planner, reward, termination: component configs.
+    """
+
+    observation_set: ObservationSet = "student"
+    control_dt_s: float = 0.02
+    action_scale: float = 0.25
+    action_clip: float = 10.0
+    history_len: int = 25
+    max_episode_steps: int = 1000
+    teacher_future_frames: tuple[int, ...] = (1, 5, 10, 20)
+    use_time_index: bool = True
+    min_steps_left: int = 1
+    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+    termination: TerminationConfig = dataclasses.field(default_factory=TerminationConfig)
+
+    def __post_init__(self) -> None:
+        name = "EnvConfig"
+        if self.observation_set not in OBSERVATION_SETS:
+            raise ConfigError(
+                f"EnvConfig.observation_set must be one of {OBSERVATION_SETS}, "
+                f"got {self.observation_set!r}"
+            )
+        _check_range(name, "control_dt_s", self.control_dt_s, 1e-4, 1.0)
+        _check_range(name, "action_scale", self.action_scale, 0.0, 10.0)
+        _check_range(name, "action_clip", self.action_clip, 1e-3, 1e3)
+        _check_int(name, "history_len", self.history_len, 1)
+        _check_int(name, "max_episode_steps", self.max_episode_steps, 1)
+        _check_int(name, "min_steps_left", self.min_steps_left, 1)
+        if not self.teacher_future_frames or any(
+            not isinstance(f, int) or f < 0 for f in self.teacher_future_frames
+        ):
+            raise ConfigError(
+                "EnvConfig.teacher_future_frames must be a non-empty tuple of ints >= 0, "
+                f"got {self.teacher_future_frames!r}"
+            )
+        for field, cls in (
+            ("planner", PlannerConfig),
+            ("reward", RewardConfig),
+            ("termination", TerminationConfig),
+        ):
+            if not isinstance(getattr(self, field), cls):
+                raise ConfigError(f"EnvConfig.{field} must be a {cls.__name__}")
+
+    def substeps(self, physics_dt_s: float) -> int:
+        """Physics steps per control step (0.02 s / 0.004 s -> 5).
+
+        Raises:
+          ConfigError: ``control_dt_s`` is not a whole multiple of ``physics_dt_s``.
+        """
+        ratio = self.control_dt_s / physics_dt_s
+        n = round(ratio)
+        if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+            raise ConfigError(
+                f"EnvConfig.control_dt_s={self.control_dt_s} is not a whole multiple of the "
+                f"model timestep {physics_dt_s}"
+            )
+        return n
+
+
+# --------------------------------------------------------------------------- factories
+
+
+def regularization_terms() -> tuple[RewardTerm, ...]:
+    """Action-rate, joint-limit and torque penalties shared by teacher and student."""
+    return (
+        RewardTerm("action_rate", -0.1),
+        RewardTerm("joint_limit", -10.0, (("soft_fraction", 0.95),)),
+        RewardTerm("torque", -1e-2),
+    )
+
+
+def teacher_reward() -> RewardConfig:
+    """Whole-body tracking reward of the privileged teacher (exp kernels, mjlab-style)."""
+    return RewardConfig(
+        terms=(
+            RewardTerm("anchor_pos", 0.5, (("sigma", 0.3),)),
+            RewardTerm("anchor_ori", 0.5, (("sigma", 0.4),)),
+            RewardTerm("body_pos", 1.0, (("sigma", 0.3),)),
+            RewardTerm("body_ori", 1.0, (("sigma", 0.4),)),
+            RewardTerm("body_linvel", 1.0, (("sigma", 1.0),)),
+            RewardTerm("body_angvel", 1.0, (("sigma", 3.14),)),
+            *regularization_terms(),
+        )
+    )
+
+
+def track_3pt_term() -> RewardTerm:
+    """Appendix B sliding-window reward with the paper's constants."""
+    return RewardTerm(
+        "track_3pt",
+        1.0,
+        (("w_p", 40.0), ("w_R", 40.0), ("sigma_p", 0.05), ("sigma_R", 0.3)),
+    )
+
+
+def student_reward() -> RewardConfig:
+    """ASYNC-3PT student PPO reward: sliding-window 3-keypoint reward + regularization."""
+    return RewardConfig(terms=(track_3pt_term(), *regularization_terms()))
+
+
+def teacher_config() -> EnvConfig:
+    """The privileged whole-body teacher env (plans still cached, for the shared state)."""
+    return EnvConfig(observation_set="teacher", reward=teacher_reward())
+
+
+def student_config() -> EnvConfig:
+    """The ASYNC-3PT student env (1 Hz plans, H = 20 at 20 Hz, 25-step history)."""
+    return EnvConfig(observation_set="student", reward=student_reward())
+
+
+def student_no_time_index_config() -> EnvConfig:
+    """The ablation without ``i_hat`` in the observation."""
+    return dataclasses.replace(student_config(), use_time_index=False)

@@ -1,0 +1,65 @@
+"""Termination terms as small pure functions: ``fn(state, cfg) -> [] bool``.
+
+``state`` needs ``robot`` (``RobotState``) and ``ref`` (``MotionFrame``) fields; ``cfg`` is
+the ``TerminationConfig`` holding the thresholds. A clip ending is a truncation and is
+decided by the env, not here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from mjx_async import geometry as geo
+
+TerminationFn = Callable[[Any, Any], Array]
+
+
+def anchor_height(state: Any, cfg: Any) -> Array:
+    """Pelvis height differs from the reference by more than ``anchor_height_error_m``."""
+    z = geo.se3_pos(state.robot.root_pose_w)[..., 2]
+    return jnp.abs(state.ref.root_pos_w[..., 2] - z) > cfg.anchor_height_error_m
+
+
+def anchor_orientation(state: Any, cfg: Any) -> Array:
+    """``|g_ref - g|`` of the projected gravity exceeds ``orientation_error``."""
+    g_ref = geo.projected_gravity(state.ref.root_quat_w)
+    d = g_ref - state.robot.projected_gravity_b
+    return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.orientation_error
+
+
+def ee_height(state: Any, cfg: Any) -> Array:
+    """A hand keypoint or a foot site is off its reference height by the threshold."""
+    hands = slice(1, 3)
+    dz_hands = state.ref.keypoint_pose_w[..., hands, 2] - state.robot.keypoint_pose_w[..., hands, 2]
+    dz_feet = state.ref.foot_pos_w[..., 2] - state.robot.foot_pos_w[..., 2]
+    dz = jnp.concatenate([dz_hands, dz_feet], axis=-1)
+    return jnp.any(jnp.abs(dz) > cfg.end_effector_height_error_m, axis=-1)
+
+
+def nan_state(state: Any, cfg: Any) -> Array:
+    """Any non-finite value in the robot state (physics blew up)."""
+    del cfg
+    leaves = jax.tree.leaves(state.robot)
+    return ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+#: name -> termination term.
+TERMINATION_TERMS: dict[str, TerminationFn] = {
+    "anchor_height": anchor_height,
+    "anchor_orientation": anchor_orientation,
+    "ee_height": ee_height,
+    "nan_state": nan_state,
+}
+
+
+def terminated(state: Any, cfg: Any) -> Array:
+    """OR of the active terms in ``cfg.terms``: ``[] bool``."""
+    out = jnp.zeros((), bool)
+    for name in cfg.terms:
+        out = out | TERMINATION_TERMS[name](state, cfg)
+    return out

@@ -1,0 +1,426 @@
+"""``TrackingEnv``: the MJX G1 tracking env of the teacher and the ASYNC-3PT student.
+
+The env object holds constants only (the MJX model, the motion bank, index arrays looked up
+by name, the config). ``reset(key)`` and ``step(state, action)`` are pure functions of
+``EnvState`` pytrees for one env; ``jax.vmap`` them for a batch and ``jax.jit`` the result::
+
+    env = TrackingEnv(bank, student_config())
+    reset = jax.jit(jax.vmap(env.reset))
+    step = jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(key, num_envs))
+    state = step(state, actions)          # auto-resets finished envs
+
+One control step (``control_dt_s``, 5 physics steps of 4 ms by default):
+
+1. split the state's key once (next key, planner interval, planner drop, reset);
+2. PD targets ``ctrl = default_pose + action_scale * clip(action)`` through the model's
+   position actuators, ``substeps`` MJX steps in a ``lax.fori_loop``;
+3. the reference advances one frame (the bank is at the control rate);
+4. the plan cache advances one step (``n_t += 1``); rewards, terminations and metrics are
+   evaluated against this cache (the plan the action was chosen against);
+5. if an update is due and not dropped, the cache is rebuilt from the reference and the
+   robot's keypoints (eqs. 1-3); a dropped update keeps the stale plan;
+6. history buffers, observations (configured set + teacher) and estimator targets.
+
+``step`` then replaces finished envs (terminated or truncated) with a fresh ``reset``,
+keeping the finished step's ``reward``, ``reward_terms``, ``terminated``, ``truncated``,
+``metrics`` and its observation in ``final_obs``. ``step_no_reset`` skips the auto-reset.
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jax import Array
+from mujoco import mjx
+
+from mjx_async import geometry as geo
+from mjx_async.envs import observations as obs_lib
+from mjx_async.envs import terminations as term_lib
+from mjx_async.envs.config import EnvConfig
+from mjx_async.envs.plan_cache import (
+    PlanCache,
+    advance_cache,
+    frame_drift,
+    interval_steps,
+    planner_tick,
+    reference_keypoints_at,
+    update_cache,
+)
+from mjx_async.envs.rewards import (
+    REWARD_TERMS,
+    joint_limit_margin,
+    local_keypoint_error,
+    planning_frame_pos_rot_error,
+)
+from mjx_async.envs.state import EnvConstants, EnvState, EstimatorTarget, Metrics, RobotState
+from mjx_async.errors import ConfigError
+from mjx_async.motion.bank import MotionBank, bank_frame
+from mjx_async.robot import G1, load_g1
+from mjx_async.versions import check_versions
+
+T = TypeVar("T")
+
+
+def _strong(tree: T) -> T:
+    """Drop weak types so reset outputs match step outputs leaf for leaf (no retrace)."""
+    return jax.tree.map(lambda x: jax.lax.convert_element_type(x, jnp.asarray(x).dtype), tree)
+
+
+class TrackingEnv:
+    """Whole-body (teacher) or sparse 3-keypoint (student) tracking of a ``MotionBank``.
+
+    Args:
+      bank: reference clips at the control rate (``bank.fps == 1 / control_dt_s``).
+      config: the ``EnvConfig`` (``teacher_config()`` / ``student_config()``).
+      robot: the G1 constants (default ``load_g1()``).
+
+    Raises:
+      ConfigError: the bank's frame rate or body count does not match the env / model.
+    """
+
+    def __init__(self, bank: MotionBank, config: EnvConfig, robot: G1 | None = None) -> None:
+        check_versions()
+        robot = load_g1() if robot is None else robot
+        model = robot.model
+        if abs(bank.fps * config.control_dt_s - 1.0) > 1e-6:
+            raise ConfigError(
+                f"MotionBank.fps={bank.fps} does not match EnvConfig.control_dt_s="
+                f"{config.control_dt_s} (the bank must be at the control rate)"
+            )
+        if bank.body_pos_w.shape[2] != model.nbody - 1:
+            raise ConfigError(
+                f"MotionBank has {bank.body_pos_w.shape[2]} bodies, the model "
+                f"{model.nbody - 1} (without the world)"
+            )
+        self.config = config
+        self.bank = bank
+        self.robot = robot
+        self.mjx_model = mjx.put_model(model)
+        self.substeps = config.substeps(robot.physics_dt_s)
+
+        root_jnt = int(model.body_jntadr[robot.root_body_id])
+        if root_jnt < 0 or model.jnt_type[root_jnt] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ConfigError(f"root body '{robot.body_names[robot.root_body_id - 1]}' is not free")
+        self._root_qpos = int(model.jnt_qposadr[root_jnt])
+        self._root_dof = int(model.jnt_dofadr[root_jnt])
+        self._root_body = int(robot.root_body_id)
+        self._joint_qpos = np.asarray(robot.joint_qpos_adr)
+        self._joint_dof = np.asarray(robot.joint_dof_adr)
+        self._actuators = np.asarray(robot.actuator_ids)
+        self._kp_sites = np.asarray(robot.keypoint_site_ids)
+        self._kp_bodies = np.asarray(robot.keypoint_body_ids)
+        self._kp_site_quat = jnp.asarray(model.site_quat[self._kp_sites], jnp.float32)
+        self._foot_sites = np.asarray(robot.foot_site_ids)
+        self._bodies = np.arange(1, model.nbody)
+        self._body_rootid = np.asarray(model.body_rootid[1:])
+        self._default_joint = jnp.asarray(robot.default_joint_pos_rad, jnp.float32)
+
+        p = config.planner
+        self.consts = EnvConstants(
+            joint_range_rad=jnp.asarray(robot.joint_range_rad, jnp.float32),
+            torque_limit_nm=jnp.asarray(robot.torque_limit_nm, jnp.float32),
+            default_joint_pos_rad=self._default_joint,
+            control_dt_s=config.control_dt_s,
+            waypoint_rate_hz=p.waypoint_rate_hz,
+            horizon=p.horizon,
+        )
+        self._period_steps = p.update_period_steps(config.control_dt_s)
+        self._jitter_steps = p.update_jitter_s / config.control_dt_s
+        self._reward_terms = tuple(
+            (t.name, float(t.weight), t.param_dict()) for t in config.reward.terms
+        )
+        self.obs_terms = obs_lib.observation_terms(config.observation_set, config.use_time_index)
+        self.teacher_obs_terms = obs_lib.observation_terms("teacher")
+
+    # ------------------------------------------------------------------ sizes
+
+    @property
+    def num_joints(self) -> int:
+        return len(self._joint_qpos)
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(self._kp_sites)
+
+    @property
+    def num_bodies(self) -> int:
+        return len(self._bodies)
+
+    @property
+    def action_size(self) -> int:
+        return self.num_joints
+
+    @property
+    def observation_size(self) -> int:
+        """Size of ``state.obs`` (the configured set)."""
+        return obs_lib.observation_size(self, self.obs_terms)
+
+    @property
+    def teacher_observation_size(self) -> int:
+        """Size of ``state.teacher_obs``."""
+        return obs_lib.observation_size(self, self.teacher_obs_terms)
+
+    @property
+    def reward_names(self) -> tuple[str, ...]:
+        return tuple(n for n, _, _ in self._reward_terms)
+
+    # ------------------------------------------------------------------ pieces
+
+    def robot_state(self, data: mjx.Data) -> RobotState:
+        """``RobotState`` from MJX data (after ``forward`` / ``step``)."""
+        qpos, qvel = data.qpos, data.qvel
+        r = self._root_qpos
+        root_quat = geo.quat_normalize(qpos[r + 3 : r + 7])
+        kp_quat = geo.quat_mul(data.xquat[self._kp_bodies], self._kp_site_quat)
+        cvel = data.cvel[self._bodies]  # (angular, linear) at the subtree com, world axes
+        com = data.subtree_com[self._body_rootid]
+        xpos = data.xpos[self._bodies]
+        linvel = cvel[:, 3:] + jnp.cross(cvel[:, :3], xpos - com)
+        return RobotState(
+            root_pose_w=geo.se3(qpos[r : r + 3], root_quat),
+            root_linvel_w=qvel[self._root_dof : self._root_dof + 3],
+            root_angvel_b=qvel[self._root_dof + 3 : self._root_dof + 6],
+            projected_gravity_b=geo.projected_gravity(root_quat),
+            joint_pos=qpos[self._joint_qpos],
+            joint_vel=qvel[self._joint_dof],
+            joint_torque=data.actuator_force[self._actuators],
+            keypoint_pose_w=geo.se3(data.site_xpos[self._kp_sites], kp_quat),
+            body_pos_w=xpos,
+            body_quat_w=data.xquat[self._bodies],
+            body_linvel_w=linvel,
+            body_angvel_w=cvel[:, :3],
+            foot_pos_w=data.site_xpos[self._foot_sites],
+        )
+
+    def new_cache(
+        self, key: Array, clip_idx: Array, frame_idx: Array, robot: RobotState
+    ) -> PlanCache:
+        """A planner update at ``frame_idx`` (eqs. 1-3), ``latency_steps`` old."""
+        p = self.config.planner
+        dt = self.config.control_dt_s
+        frame_k = jnp.maximum(frame_idx - p.latency_steps, 0)
+        t_k = frame_k.astype(jnp.float32) * dt
+        times = t_k + p.tau_s * jnp.arange(p.horizon, dtype=jnp.float32)
+        ref_future = reference_keypoints_at(self.bank, clip_idx, times)
+        ref_k = bank_frame(self.bank, clip_idx, frame_k)
+        steps_to_next = interval_steps(
+            key, self._period_steps, self._jitter_steps, synchronous=p.synchronous
+        )
+        return update_cache(
+            ref_future,
+            ref_k.keypoint_pose_w,
+            geo.se3(ref_k.root_pos_w, ref_k.root_quat_w),
+            robot.root_pose_w,
+            robot.keypoint_pose_w,
+            steps_to_next,
+            steps_since_update=jnp.asarray(p.latency_steps, jnp.int32),
+        )
+
+    def metrics(self, state: EnvState) -> Metrics:
+        """Per-step metrics of ``state`` (its ``cache`` is the plan being tracked)."""
+        robot, ref = state.robot, state.ref
+        pos, rot = planning_frame_pos_rot_error(
+            state.cache, robot.keypoint_pose_w, self.config.control_dt_s, self.config.planner.tau_s
+        )
+        lpos, lrot = local_keypoint_error(
+            geo.se3(ref.root_pos_w, ref.root_quat_w),
+            ref.keypoint_pose_w,
+            robot.root_pose_w,
+            robot.keypoint_pose_w,
+        )
+        return Metrics(
+            planning_pos_err_m=pos,
+            planning_rot_err_rad=rot,
+            local_pos_err_m=lpos,
+            local_rot_err_rad=lrot,
+            joint_limit_margin=joint_limit_margin(robot.joint_pos, self.consts.joint_range_rad),
+            fallen=geo.se3_pos(robot.root_pose_w)[2] < self.config.termination.fall_height_m,
+        )
+
+    def estimator_target(self, cache: PlanCache, robot: RobotState) -> EstimatorTarget:
+        """Frame drift ``b_{t_k} -> b_t`` (pos + 6-D rot) and base height."""
+        drift = frame_drift(cache, robot.root_pose_w)
+        return EstimatorTarget(
+            drift_pos=geo.se3_pos(drift),
+            drift_rot6d=geo.rot6d_from_quat(geo.se3_quat(drift)),
+            base_height_m=geo.se3_pos(robot.root_pose_w)[2],
+        )
+
+    def _with_observations(self, state: EnvState) -> EnvState:
+        obs = obs_lib.observation(self, state, self.obs_terms)
+        teacher = (
+            obs
+            if self.obs_terms == self.teacher_obs_terms
+            else obs_lib.observation(self, state, self.teacher_obs_terms)
+        )
+        return state.replace(obs=obs, teacher_obs=teacher, final_obs=obs)
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self, key: Array) -> EnvState:
+        """Reference state initialization at a random clip and frame.
+
+        Args:
+          key: PRNG key (``jax.random.PRNGKey``), ``[2]`` uint32.
+        """
+        k_clip, k_frame, k_rest = jax.random.split(key, 3)
+        clip = jax.random.randint(k_clip, (), 0, self.bank.num_clips, dtype=jnp.int32)
+        last_start = jnp.maximum(self.bank.lengths[clip] - 1 - self.config.min_steps_left, 0)
+        frame = jax.random.randint(k_frame, (), 0, last_start + 1, dtype=jnp.int32)
+        return self.reset_at(k_rest, clip, frame)
+
+    def reset_at(self, key: Array, clip_idx: Array, frame_idx: Array) -> EnvState:
+        """Start on the reference of clip ``clip_idx`` at frame ``frame_idx`` (scalars)."""
+        k_plan, k_next = jax.random.split(key)
+        clip_idx = jnp.asarray(clip_idx, jnp.int32)
+        frame_idx = jnp.asarray(frame_idx, jnp.int32)
+        ref = bank_frame(self.bank, clip_idx, frame_idx)
+        data = mjx.make_data(self.mjx_model)
+        r, v = self._root_qpos, self._root_dof
+        qpos = (
+            data.qpos.at[r : r + 3]
+            .set(ref.root_pos_w)
+            .at[r + 3 : r + 7]
+            .set(ref.root_quat_w)
+            .at[self._joint_qpos]
+            .set(ref.joint_pos)
+        )
+        ang_b = geo.quat_rotate_inv(ref.root_quat_w, ref.root_angvel_w)
+        qvel = (
+            data.qvel.at[v : v + 3]
+            .set(ref.root_linvel_w)
+            .at[v + 3 : v + 6]
+            .set(ang_b)
+            .at[self._joint_dof]
+            .set(ref.joint_vel)
+        )
+        ctrl = data.ctrl.at[self._actuators].set(self._default_joint)
+        data = mjx.forward(self.mjx_model, data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        robot = self.robot_state(data)
+        cache = self.new_cache(k_plan, clip_idx, frame_idx, robot)
+        prop = obs_lib.proprioception(robot)
+        L = self.config.history_len
+        zero = jnp.zeros((), jnp.float32)
+        state = EnvState(
+            data=data,
+            robot=robot,
+            ref=ref,
+            clip_idx=clip_idx,
+            frame_idx=frame_idx,
+            step_count=jnp.zeros((), jnp.int32),
+            cache=cache,
+            prop_history=jnp.tile(prop[None], (L, 1)),
+            action_history=jnp.zeros((L, self.action_size), jnp.float32),
+            last_action=jnp.zeros((self.action_size,), jnp.float32),
+            key=k_next,
+            obs=jnp.zeros((self.observation_size,), jnp.float32),
+            teacher_obs=jnp.zeros((self.teacher_observation_size,), jnp.float32),
+            final_obs=jnp.zeros((self.observation_size,), jnp.float32),
+            estimator=self.estimator_target(cache, robot),
+            reward=zero,
+            reward_terms={n: zero for n in self.reward_names},
+            terminated=jnp.zeros((), bool),
+            truncated=jnp.zeros((), bool),
+            metrics=None,  # type: ignore[arg-type]
+        )
+        state = state.replace(metrics=self.metrics(state))
+        return _strong(self._with_observations(state))
+
+    # ------------------------------------------------------------------ step
+
+    def _advance(
+        self, state: EnvState, action: Array, key: Array, k_plan: Array, k_drop: Array
+    ) -> EnvState:
+        cfg = self.config
+        action = jnp.clip(jnp.asarray(action, jnp.float32), -cfg.action_clip, cfg.action_clip)
+        target = self._default_joint + cfg.action_scale * action
+        data = state.data.replace(ctrl=state.data.ctrl.at[self._actuators].set(target))
+        data = jax.lax.fori_loop(0, self.substeps, lambda _, d: mjx.step(self.mjx_model, d), data)
+        robot = self.robot_state(data)
+        frame = state.frame_idx + 1
+        step_count = state.step_count + 1
+        tracked_cache = advance_cache(state.cache)
+        prev_prop = obs_lib.proprioception(state.robot)
+        after = state.replace(
+            data=data,
+            robot=robot,
+            ref=bank_frame(self.bank, state.clip_idx, frame),
+            frame_idx=frame,
+            step_count=step_count,
+            cache=tracked_cache,
+            prop_history=jnp.concatenate([state.prop_history[1:], prev_prop[None]]),
+            action_history=jnp.concatenate([state.action_history[1:], action[None]]),
+            last_action=action,
+            key=key,
+        )
+        terminated = term_lib.terminated(after, cfg.termination)
+        terms = {}
+        for name, weight, params in self._reward_terms:
+            value = weight * REWARD_TERMS[name](self.consts, state, after, params)
+            terms[name] = jnp.where(jnp.isfinite(value), value, 0.0).astype(jnp.float32)
+        reward = sum(terms.values(), jnp.zeros((), jnp.float32))
+        clip_end = frame >= self.bank.lengths[state.clip_idx] - 1
+        truncated = (clip_end | (step_count >= cfg.max_episode_steps)) & ~terminated
+        metrics = self.metrics(after)
+
+        dropped = jax.random.uniform(k_drop, ()) < cfg.planner.drop_prob
+        fresh = self.new_cache(k_plan, state.clip_idx, frame, robot)
+        cache = planner_tick(tracked_cache, fresh, dropped)
+        after = after.replace(
+            cache=cache,
+            estimator=self.estimator_target(cache, robot),
+            reward=reward,
+            reward_terms=terms,
+            terminated=terminated,
+            truncated=truncated,
+            metrics=metrics,
+        )
+        return self._with_observations(after)
+
+    def step_no_reset(self, state: EnvState, action: Array) -> EnvState:
+        """One control step without auto-reset.
+
+        Args:
+          state: the current ``EnvState``.
+          action: ``[29]`` normalized joint targets.
+        """
+        key, k_plan, k_drop, _ = jax.random.split(state.key, 4)
+        return self._advance(state, action, key, k_plan, k_drop)
+
+    def step(self, state: EnvState, action: Array) -> EnvState:
+        """One control step; a finished env (terminated or truncated) is reset.
+
+        The returned state of a finished env is the fresh reset state, except ``reward``,
+        ``reward_terms``, ``terminated``, ``truncated``, ``metrics`` and ``final_obs``, which
+        describe the finished step.
+
+        Args:
+          state: the current ``EnvState``.
+          action: ``[29]`` normalized joint targets.
+        """
+        key, k_plan, k_drop, k_reset = jax.random.split(state.key, 4)
+        nxt = self._advance(state, action, key, k_plan, k_drop)
+        fresh = self.reset(k_reset)
+        done = nxt.terminated | nxt.truncated
+        out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, nxt)
+        return out.replace(
+            key=key,
+            reward=nxt.reward,
+            reward_terms=nxt.reward_terms,
+            terminated=nxt.terminated,
+            truncated=nxt.truncated,
+            metrics=nxt.metrics,
+            final_obs=nxt.obs,
+        )
+
+
+def reward_log(state: EnvState) -> dict[str, Array]:
+    """``{"reward/<name>": value}`` of every term plus ``"reward/total"``."""
+    out = {f"reward/{k}": v for k, v in state.reward_terms.items()}
+    out["reward/total"] = state.reward
+    return out
