@@ -1,1 +1,46 @@
-"""Optax-free PPO, distillation and checkpoints (installed as ``mjx_async.train``)."""
+"""Optax-free PPO, distillation and checkpoints (installed as ``mjx_async.train``).
+
+Modules:
+
+* ``optim``: Adam / AdamW over pytrees, global-norm clipping, LR schedules, KL-adaptive LR.
+* ``networks``: MLPs, Gaussian policy, value function and the student (history encoder +
+  estimator head) as pure ``init`` / ``apply`` functions over parameter pytrees.
+* ``normalizer``: running mean / variance observation normaliser.
+* ``ppo``: GAE, PPO losses, ``PPOConfig``, ``init`` / ``rollout`` / ``update`` and
+  ``make_train(cfg, env) -> train(key)``.
+* ``env_protocol``: the duck-typed env interface the trainer is written against.
+* ``toy``: a point-mass task implementing that interface (tests and smoke runs).
+"""
+
+from mjx_async.train.env_protocol import Env, EnvState
+from mjx_async.train.ppo import (
+    IterationMetrics,
+    PPOConfig,
+    TrainState,
+    Transition,
+    evaluate,
+    gae,
+    init,
+    make_iteration,
+    make_train,
+    rollout,
+    train_iteration,
+    update,
+)
+
+__all__ = [
+    "Env",
+    "EnvState",
+    "IterationMetrics",
+    "PPOConfig",
+    "TrainState",
+    "Transition",
+    "evaluate",
+    "gae",
+    "init",
+    "make_iteration",
+    "make_train",
+    "rollout",
+    "train_iteration",
+    "update",
+]
