@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import se3np
+from mjx_async import geometry_np as se3np
+
 from .batches import load_guidance
 
 #: Column order of ``accuracy_rows`` / ``markdown_table``.

@@ -79,9 +79,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_async import geometry_np as se3np
+from mjx_async.fileio import atomic_savez
 from mjx_async.robot import KEYPOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
-from . import se3np
 from .config import MpcConfig, MpcError
 
 #: Format tag of the guidance files.
@@ -367,23 +368,11 @@ def _file_arrays(
     return out
 
 
-def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_clip(
     job: ClipJob, settings: BatchSettings, arrays: dict[str, np.ndarray]
 ) -> dict[str, float | str | int]:
     """Write one clip's guidance file atomically; a short summary for the log."""
-    _atomic_savez(job.out_path, _file_arrays(job, settings, arrays))
+    atomic_savez(job.out_path, _file_arrays(job, settings, arrays))
     valid = arrays["waypoint_valid"]
     return {
         "clip": job.name,

@@ -49,9 +49,9 @@ import mink
 import mujoco
 import numpy as np
 
+from mjx_async import geometry_np as se3np
 from mjx_async.robot import KEYPOINT_NAMES, KEYPOINT_SITE_NAMES, ROOT_BODY, UPPER_BODY_JOINT_NAMES
 
-from . import se3np
 from .config import MpcConfig, MpcError
 from .model import BASE_NQ, BASE_NV, collision_groups, collision_pairs, home_upper_body, mpc_model
 from .tasks import BaseHeightTask, TangentDampingTask

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_async import geometry_np as se3np
 from mjx_async.robot import KEYPOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
-from . import se3np
 from .batches import load_guidance
 
 _COLORS = ("tab:purple", "tab:blue", "tab:red")

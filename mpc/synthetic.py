@@ -15,9 +15,9 @@ import dataclasses
 
 import numpy as np
 
+from mjx_async import geometry_np as se3np
 from mjx_async.robot import UPPER_BODY_JOINT_NAMES
 
-from . import se3np
 from .completion import DEFAULT_TAU_S, NUM_UP, PlanCompleter
 from .model import home_upper_body, upper_body_limits
 

@@ -124,7 +124,7 @@ def test_warm_start_changes_nothing_but_the_solver_work(completer):
     warm = PlanCompleter(dataclasses.replace(MpcConfig(), warm_start=True))
     first = warm.complete(sp.plan_bk, sp.q_up[0])
     # the next plan, 2 waypoints later, re-expressed in the base frame at that time
-    from mjx_async.mpc import se3np
+    from mjx_async import geometry_np as se3np
 
     T_k = sp.base_pose_bk[2]
     nxt = se3np.se3_relative(T_k[None, None], sp.plan_bk)

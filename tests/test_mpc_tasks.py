@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from mjx_async import geometry_np as se3np
 from mjx_async.errors import ConfigError
-from mjx_async.mpc import se3np
 from mjx_async.mpc.model import (
     BASE_NV,
     collision_pairs,

@@ -161,23 +161,19 @@ def _as_matrix(value: Any, where: str, field: str, width: int) -> np.ndarray:
 
 def save_clip(clip: MotionClip, path: str | os.PathLike[str]) -> Path:
     """Write ``clip`` to the internal npz format, atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(
-            f,
-            format=np.array(NPZ_FORMAT),
-            name=np.array(clip.name),
-            fps=np.array(clip.fps),
-            root_pos_w=clip.root_pos_w,
-            root_quat_w=clip.root_quat_w,
-            joint_pos=clip.joint_pos,
-            source=np.array(clip.source),
-            metadata=np.array(json.dumps(clip.metadata, sort_keys=True)),
-        )
-    os.replace(tmp, path)
-    return path
+    from mjx_async.fileio import atomic_savez
+
+    arrays = {
+        "format": np.array(NPZ_FORMAT),
+        "name": np.array(clip.name),
+        "fps": np.array(clip.fps),
+        "root_pos_w": clip.root_pos_w,
+        "root_quat_w": clip.root_quat_w,
+        "joint_pos": clip.joint_pos,
+        "source": np.array(clip.source),
+        "metadata": np.array(json.dumps(clip.metadata, sort_keys=True)),
+    }
+    return atomic_savez(path, arrays)
 
 
 def load_clip(path: str | os.PathLike[str]) -> MotionClip:

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from mjx_async.errors import MotionError, MotionFormatError
+from mjx_async.fileio import atomic_savez
 from mjx_async.motion.clip import NPZ_FORMAT, MotionClip, load_clip, save_clip
 
 #: Format names accepted by ``load_motion`` / ``import_motions``.
@@ -290,19 +291,6 @@ def load_mjlab_npz(path: str | os.PathLike[str]) -> MotionClip:
     )
 
 
-def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
-
-
 def save_mjlab_npz(clip: MotionClip, path: str | os.PathLike[str]) -> Path:
     """Write ``clip`` in the mjlab motion layout (float32, FK poses, FD velocities).
 
@@ -324,7 +312,7 @@ def save_mjlab_npz(clip: MotionClip, path: str | os.PathLike[str]) -> Path:
         "body_ang_vel_w": kin.body_angvel_w.astype(f32),
         "body_names": np.array(g1_kinematic_tree().body_names),
     }
-    return _atomic_savez(Path(path), arrays)
+    return atomic_savez(Path(path), arrays)
 
 
 # --------------------------------------------------------------------------- GMR pickle

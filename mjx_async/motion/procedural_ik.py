@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from mjx_async.errors import MotionError
+from mjx_async.geometry_np import quat_from_yaw
 from mjx_async.robot import G1, JOINT_NAMES, load_g1
 
 #: Geoms of each arm checked against the body and against the other arm.
@@ -92,21 +93,6 @@ def self_collision_groups() -> list[tuple[list[str], list[str]]]:
 # ----------------------------------------------------------------------------------------
 
 
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of [..., 4] quaternions."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
 def quat_from_rpy(roll_rad: np.ndarray, pitch_rad: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
     """[..., 4] quaternion of ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
     r, p, y = (np.asarray(v, dtype=float) * 0.5 for v in (roll_rad, pitch_rad, yaw_rad))
@@ -120,23 +106,6 @@ def quat_from_rpy(roll_rad: np.ndarray, pitch_rad: np.ndarray, yaw_rad: np.ndarr
         ],
         axis=-1,
     )
-
-
-def quat_from_yaw(yaw_rad: np.ndarray) -> np.ndarray:
-    """[..., 4] quaternion of a rotation about the world z axis."""
-    half = 0.5 * np.asarray(yaw_rad, dtype=float)
-    zero = np.zeros_like(half)
-    return np.stack([np.cos(half), zero, zero, np.sin(half)], axis=-1)
-
-
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate [..., 3] vectors by [..., 4] unit quaternions."""
-    q = np.asarray(q, dtype=float)
-    v = np.asarray(v, dtype=float)
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
 
 
 def yaw_rotate_xy(yaw_rad: np.ndarray, xy: np.ndarray) -> np.ndarray:

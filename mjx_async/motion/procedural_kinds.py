@@ -22,15 +22,9 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
+from mjx_async.geometry_np import quat_mul, quat_rotate
 from mjx_async.motion.procedural_gait import LEFT, RIGHT, gait_trajectories, plan_footsteps
-from mjx_async.motion.procedural_ik import (
-    IkTargets,
-    Keyframes,
-    quat_from_rpy,
-    quat_mul,
-    quat_rotate,
-    yaw_rotate_xy,
-)
+from mjx_async.motion.procedural_ik import IkTargets, Keyframes, quat_from_rpy, yaw_rotate_xy
 from mjx_async.robot import G1, load_g1
 
 FPS = 50.0

@@ -1,4 +1,4 @@
-"""Small NumPy quaternion / SE(3) helpers for the CPU-side MPC (no JAX).
+"""NumPy quaternion / SE(3) helpers for CPU-side hot loops (MPC, procedural IK; no JAX).
 
 Same conventions as ``mjx_async.geometry`` (which is JAX and would cost a dispatch per
 call inside the MPC's per-step loop): quaternions are ``[..., 4]`` (w, x, y, z), poses are
@@ -28,6 +28,13 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         ],
         axis=-1,
     )
+
+
+def quat_from_yaw(yaw_rad: np.ndarray) -> np.ndarray:
+    """``[..., 4]`` rotation about the world z axis by ``yaw_rad [...]``."""
+    half = 0.5 * np.asarray(yaw_rad, dtype=np.float64)
+    zero = np.zeros_like(half)
+    return np.stack([np.cos(half), zero, zero, np.sin(half)], axis=-1)
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
