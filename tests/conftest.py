@@ -36,6 +36,26 @@ def shared_motions() -> Path:
 
 
 @pytest.fixture(scope="session")
+def egl():
+    """Skip unless offscreen OpenGL through EGL works here (checked in a subprocess)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>');"
+        "r = mujoco.Renderer(m, 8, 8); r.close()"
+    )
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    try:
+        ok = subprocess.run([sys.executable, "-c", code], env=env, timeout=60).returncode == 0
+    except subprocess.TimeoutExpired:
+        ok = False
+    if not ok:
+        pytest.skip("no offscreen OpenGL (EGL) on this machine")
+    return env
+
+
+@pytest.fixture(scope="session")
 def g1():
     from mjx_async.robot import load_g1
 

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from mjx_async.cli import main
 from mjx_async.motion.clip import load_clip
@@ -59,21 +57,7 @@ def test_generate_plot_and_info_of_a_small_set(tmp_path, capsys):
     assert "2 clips" in capsys.readouterr().out
 
 
-def _egl_works() -> bool:
-    code = (
-        "import os; os.environ['MUJOCO_GL']='egl'; import mujoco;"
-        "m=mujoco.MjModel.from_xml_string('<mujoco/>'); r=mujoco.Renderer(m,8,8); r.close()"
-    )
-    env = {**os.environ, "MUJOCO_GL": "egl"}
-    try:
-        return subprocess.run([sys.executable, "-c", code], env=env, timeout=60).returncode == 0
-    except subprocess.TimeoutExpired:
-        return False
-
-
-def test_render_a_short_video(tmp_path):
-    if not _egl_works():
-        pytest.skip("no offscreen OpenGL (EGL) on this machine")
+def test_render_a_short_video(tmp_path, egl):
     from mjx_async.motion.clip import save_clip
     from mjx_async.motion.procedural import generate_clip
 
@@ -81,7 +65,7 @@ def test_render_a_short_video(tmp_path):
     video = tmp_path / "w.mp4"
     cmd = [sys.executable, "-m", "mjx_async.cli", "motions", "render", str(clip_path)]
     cmd += ["--out", str(video), "--seconds", "0.5", "--width", "160", "--height", "120"]
-    subprocess.run(cmd, check=True, timeout=300, env={**os.environ, "MUJOCO_GL": "egl"})
+    subprocess.run(cmd, check=True, timeout=300, env=egl)
     import imageio.v2 as imageio
 
     frames = [f for f in imageio.get_reader(video)]  # list() fails: len() is inf

@@ -162,6 +162,27 @@ def test_plot_of_a_completed_plan(serial_dir, tmp_path):
         plot_guidance_file(serial_dir / "synthetic_000.npz", 99, tmp_path / "x.png")
 
 
+def test_video_of_a_completed_plan(serial_dir, tmp_path, egl):
+    import subprocess
+    import sys
+
+    import imageio.v2 as imageio
+
+    video = tmp_path / "plan.mp4"
+    cmd = [
+        sys.executable,
+        "-m",
+        "mjx_async.cli",
+        "mpc",
+        "plot",
+        str(serial_dir / "synthetic_000.npz"),
+    ]
+    cmd += ["--plan", "1", "--out", str(tmp_path / "p.png"), "--video", str(video)]
+    subprocess.run(cmd, check=True, timeout=300, env=egl)
+    frames = [f for f in imageio.get_reader(video)]  # list() fails: len() is inf
+    assert len(frames) >= 20 and np.std(frames[0]) > 5.0
+
+
 def test_load_guidance_rejects_other_files(tmp_path):
     bad = tmp_path / "x.npz"
     np.savez(bad, a=np.zeros(3))
