@@ -10,8 +10,18 @@ Modules:
   ``make_train(cfg, env) -> train(key)``.
 * ``env_protocol``: the duck-typed env interface the trainer is written against.
 * ``toy``: a point-mass task implementing that interface (tests and smoke runs).
+* ``checkpoint``: atomic npz checkpoints of a state pytree (last K + best), template-checked
+  loading, ``latest_checkpoint``.
+* ``runner``: the host loop ``run_training`` (checkpoints, exact resume, CSV / TensorBoard
+  / plots, progress bar, NaN stop).
 """
 
+from mjx_async.train.checkpoint import (
+    CheckpointError,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from mjx_async.train.env_protocol import Env, EnvState
 from mjx_async.train.ppo import (
     IterationMetrics,
@@ -27,20 +37,28 @@ from mjx_async.train.ppo import (
     train_iteration,
     update,
 )
+from mjx_async.train.runner import RunResult, TrainingDivergedError, run_training
 
 __all__ = [
+    "CheckpointError",
     "Env",
     "EnvState",
     "IterationMetrics",
     "PPOConfig",
+    "RunResult",
     "TrainState",
+    "TrainingDivergedError",
     "Transition",
     "evaluate",
     "gae",
     "init",
+    "latest_checkpoint",
+    "load_checkpoint",
     "make_iteration",
     "make_train",
     "rollout",
+    "run_training",
+    "save_checkpoint",
     "train_iteration",
     "update",
 ]

@@ -1,0 +1,236 @@
+"""Policy export to npz and the NumPy-only runner: JAX parity, no-JAX import, bad files."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_async.export import NORMALIZER_EPS, ExportError, ExportMetadata, export_policy
+from mjx_async.numpy_policy import FORMAT_VERSION, NumpyPolicy, PolicyFormatError, load_policy
+from mjx_async.train import checkpoint as ckpt
+from mjx_async.train import networks as nets
+from mjx_async.train import ppo
+from mjx_async.train.normalizer import normalize, normalizer_update
+from mjx_async.train.toy import PointMass, point_mass_ppo_config
+
+N_OBS = 256
+
+
+def _metadata(**changes: object) -> ExportMetadata:
+    base = ExportMetadata(
+        joint_names=("force_x", "force_y"),
+        default_pose=(0.1, -0.2),
+        action_scale=(0.5, 0.25),
+        kp=40.0,
+        kd=(1.0, 2.0),
+        obs_segments=(("pos_m", 2), ("vel_mps", 2), ("target_offset_m", 2)),
+        control_dt_s=0.1,
+        planner_horizon=20,
+        waypoint_dt_s=0.1,
+        extra={"env": "PointMass"},
+    )
+    return dataclasses.replace(base, **changes)
+
+
+def _trained_like_state(cfg: ppo.PPOConfig) -> tuple[ppo.TrainState, np.ndarray]:
+    """A state with random (non-trivial) policy weights and a normaliser fitted to a rollout,
+    and the rollout's ``[N_OBS, 6]`` raw observations."""
+    env = PointMass()
+    state = ppo.init(cfg, env, jax.random.PRNGKey(7))
+    key = jax.random.PRNGKey(1)
+    env_state = jax.vmap(env.reset)(jax.random.split(key, 64))
+    obs = []
+    for i in range(N_OBS // 64):
+        obs.append(np.asarray(env_state.obs))
+        action = jax.random.uniform(jax.random.fold_in(key, i), (64, 2), minval=-1, maxval=1)
+        env_state = jax.vmap(env.step)(env_state, action)
+    raw = np.concatenate(obs)
+    norm = normalizer_update(state.normalizer, jnp.asarray(raw))
+    norm = norm.replace(m2=norm.m2 * 0.05)  # smaller variance: some inputs hit the clip
+    leaves, treedef = jax.tree_util.tree_flatten(state.params.policy.mean)
+    keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
+    noisy = [x + 0.15 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
+    policy = state.params.policy.replace(mean=jax.tree_util.tree_unflatten(treedef, noisy))
+    params = state.params.replace(policy=policy)
+    return state.replace(params=params, normalizer=norm), raw
+
+
+def _jax_mean(cfg: ppo.PPOConfig, state: ppo.TrainState, raw: np.ndarray) -> np.ndarray:
+    net = ppo.network_config(cfg, 6, 2)
+    obs = jnp.asarray(raw)
+    if cfg.normalize_obs:
+        obs = normalize(state.normalizer, obs, clip=cfg.obs_clip)  # as ppo.rollout does
+    mean, _ = nets.policy_apply(net.policy, state.params.policy, obs)
+    return np.asarray(mean)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray, np.ndarray]:
+    cfg = point_mass_ppo_config(policy_hidden=(32, 32))
+    state, raw = _trained_like_state(cfg)
+    path = export_policy(state, cfg, tmp_path_factory.mktemp("exp") / "p.npz", metadata=_metadata())
+    return path, raw, _jax_mean(cfg, state, raw)
+
+
+@pytest.mark.parametrize("activation", ["elu", "tanh", "relu"])
+@pytest.mark.parametrize("normalize_obs", [True, False])
+def test_numpy_policy_matches_jax(tmp_path: Path, activation: str, normalize_obs: bool) -> None:
+    cfg = point_mass_ppo_config(
+        policy_hidden=(32, 16), activation=activation, normalize_obs=normalize_obs
+    )
+    state, raw = _trained_like_state(cfg)
+    want = _jax_mean(cfg, state, raw)
+    assert np.std(want) > 0.1  # not a near-zero policy
+    policy = load_policy(export_policy(state, cfg, tmp_path / "p.npz", metadata=_metadata()))
+    got = policy.action(raw)
+    assert got.shape == (N_OBS, 2) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
+    if normalize_obs:
+        z = policy.normalize(raw)
+        assert np.any(np.abs(z) == cfg.obs_clip)  # the clip is exercised
+    np.testing.assert_allclose(policy(raw[0]), want[0], atol=1e-5, rtol=0)  # unbatched
+
+
+def test_exported_fields(exported: tuple[Path, np.ndarray, np.ndarray]) -> None:
+    path, raw, _ = exported
+    p = NumpyPolicy.load(path)
+    m = _metadata()
+    assert p.joint_names == m.joint_names
+    np.testing.assert_array_equal(p.kp, [40.0, 40.0])
+    np.testing.assert_array_equal(p.kd, [1.0, 2.0])
+    assert p.obs_segments == m.obs_segments
+    assert (p.control_dt_s, p.planner_horizon, p.waypoint_dt_s) == (0.1, 20, 0.1)
+    assert p.metadata == {"env": "PointMass"}
+    assert p.activation == "elu" and len(p.weights) == 3
+    assert (p.obs_size, p.action_size) == (6, 2)
+    with np.load(path, allow_pickle=False) as data:
+        assert int(data["format_version"]) == FORMAT_VERSION
+        np.testing.assert_allclose(data["obs_std"], np.sqrt(data["obs_var"] + NORMALIZER_EPS))
+        assert all(data[k].dtype != object for k in data.files)
+    action = p.action(raw)
+    np.testing.assert_allclose(
+        p.joint_targets(action),
+        np.array([0.1, -0.2], np.float32) + np.array([0.5, 0.25], np.float32) * action,
+        rtol=1e-6,
+    )
+    np.testing.assert_allclose(
+        p.pd_torque(np.array([1.0, 1.0]), np.array([0.5, 2.0]), np.array([0.1, -1.0])),
+        [40.0 * 0.5 - 1.0 * 0.1, 40.0 * -1.0 + 2.0 * 1.0],
+        rtol=1e-6,
+    )
+    with pytest.raises(PolicyFormatError, match=r"\[\.\.\., 6\]"):
+        p.action(np.zeros((3, 5)))
+    with pytest.raises(PolicyFormatError, match=r"\[\.\.\., 2\]"):
+        p.joint_targets(np.zeros(3))
+
+
+def test_normalizer_eps_matches_the_trainer() -> None:
+    assert inspect.signature(normalize).parameters["eps"].default == NORMALIZER_EPS
+
+
+def test_export_from_a_checkpoint_file_equals_export_from_the_state(tmp_path: Path) -> None:
+    cfg = point_mass_ppo_config(policy_hidden=(32, 32))
+    state, raw = _trained_like_state(cfg)
+    path = ckpt.save_checkpoint(tmp_path, state, iteration=3, env_steps=0, config={})
+    a = export_policy(path, cfg, tmp_path / "a.npz", metadata=_metadata())
+    b = export_policy(state, cfg, tmp_path / "b.npz", metadata=_metadata())
+    with np.load(a) as da, np.load(b) as db:
+        assert sorted(da.files) == sorted(db.files)
+        for k in da.files:
+            np.testing.assert_array_equal(da[k], db[k], err_msg=k)
+    np.testing.assert_allclose(
+        load_policy(a).action(raw), _jax_mean(cfg, state, raw), atol=1e-5, rtol=0
+    )
+
+
+def test_runner_does_not_import_jax(exported: tuple[Path, np.ndarray, np.ndarray]) -> None:
+    path, raw, want = exported
+    np.save(path.with_name("obs.npy"), raw)
+    code = (
+        "import sys, json, numpy as np\n"
+        "from mjx_async.numpy_policy import load_policy\n"
+        f"p = load_policy({str(path)!r})\n"
+        f"a = p.action(np.load({str(path.with_name('obs.npy'))!r}))\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib'))\n"
+        "print(json.dumps({'bad': bad, 'action': a.tolist()}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["bad"] == []
+    np.testing.assert_allclose(np.array(result["action"]), want, atol=1e-5, rtol=0)
+
+
+# ----------------------------------------------------------------------------- bad files
+
+
+def _rewrite(src: Path, dst: Path, drop: str | None = None, **changes: np.ndarray) -> Path:
+    with np.load(src) as data:
+        arrays = {k: data[k] for k in data.files if k != drop}
+    arrays.update(changes)
+    np.savez(dst, **arrays)
+    return dst
+
+
+def test_bad_policy_files_give_clear_errors(
+    exported: tuple[Path, np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    path = exported[0]
+    cases = [
+        ({"drop": "kp"}, r"missing key 'kp'"),
+        ({"drop": "layer_1_b"}, r"missing key 'layer_1_b'"),
+        ({"format_version": np.asarray(FORMAT_VERSION + 1)}, r"format_version 2"),
+        ({"default_pose": np.zeros(3, np.float32)}, r"'default_pose' has shape \(3,\)"),
+        ({"layer_1_w": np.zeros((31, 32), np.float32)}, r"layer 1: w has 31 inputs"),
+        ({"obs_segment_sizes": np.asarray([2, 2, 3])}, r"sum to 7"),
+        ({"activation": np.asarray("gelu")}, r"activation 'gelu'"),
+    ]
+    for i, (change, msg) in enumerate(cases):
+        drop = change.pop("drop", None)
+        bad = _rewrite(path, tmp_path / f"bad{i}.npz", drop=drop, **change)
+        with pytest.raises(PolicyFormatError, match=msg):
+            NumpyPolicy.load(bad)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"\x00" * 64)
+    with pytest.raises(PolicyFormatError, match="not a readable npz"):
+        NumpyPolicy.load(garbage)
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, kp=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(PolicyFormatError):
+        NumpyPolicy.load(pickled)
+    with pytest.raises(PolicyFormatError, match="does not exist"):
+        NumpyPolicy.load(tmp_path / "missing.npz")
+
+
+def test_export_rejects_mismatching_metadata(tmp_path: Path) -> None:
+    cfg = point_mass_ppo_config(policy_hidden=(32, 32))
+    state, _ = _trained_like_state(cfg)
+    out = tmp_path / "p.npz"
+    with pytest.raises(ExportError, match="joint_names has 3 names"):
+        export_policy(state, cfg, out, metadata=_metadata(joint_names=("a", "b", "c")))
+    with pytest.raises(ExportError, match="obs_segments"):
+        export_policy(state, cfg, out, metadata=_metadata(obs_segments=(("x", 5),)))
+    with pytest.raises(ExportError, match=r"default_pose must be a scalar or \[2\]"):
+        export_policy(state, cfg, out, metadata=_metadata(default_pose=(0.0, 0.0, 0.0)))
+    with pytest.raises(ExportError, match="implies 2"):
+        export_policy(
+            state, dataclasses.replace(cfg, policy_hidden=(32,)), out, metadata=_metadata()
+        )
+    with pytest.raises(ExportError, match="needs a checkpoint path or a state"):
+        export_policy(object(), cfg, out, metadata=_metadata())
+    ckpt_path = ckpt.save_checkpoint(
+        tmp_path, {"w": jnp.zeros(2)}, iteration=1, env_steps=0, config={}
+    )
+    with pytest.raises(ExportError, match=r"params\.policy"):
+        export_policy(ckpt_path, cfg, out, metadata=_metadata())
+    assert not out.exists()  # nothing written on any failure

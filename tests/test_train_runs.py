@@ -1,0 +1,455 @@
+"""Host training loop: exact resume, checkpoints (round trip, last-K, best, corruption),
+NaN stops, CSV / TensorBoard / plots."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_async.errors import ConfigError, MjxAsyncError
+from mjx_async.pytree import pytree_dataclass
+from mjx_async.train import checkpoint as ckpt
+from mjx_async.train import ppo, runner
+from mjx_async.train.toy import PointMass, PointMassState, point_mass_ppo_config
+
+ITERS = 6
+
+
+def _cfg(**changes: object) -> ppo.PPOConfig:
+    base = dict(
+        num_envs=16,
+        num_steps=8,
+        num_epochs=2,
+        num_minibatches=2,
+        num_iterations=ITERS,
+        policy_hidden=(16, 16),
+        value_hidden=(16, 16),
+    )
+    return point_mass_ppo_config(**{**base, **changes})
+
+
+def _leaves(state: object) -> list[tuple[str, np.ndarray]]:
+    flat = jax.tree_util.tree_flatten_with_path(jax.device_get(state))[0]
+    return [(ckpt.leaf_key(p), np.asarray(x)) for p, x in flat]
+
+
+def _assert_bitwise_equal(a: object, b: object) -> None:
+    la, lb = _leaves(a), _leaves(b)
+    assert [k for k, _ in la] == [k for k, _ in lb]
+    for (key, x), (_, y) in zip(la, lb, strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape, key
+        assert x.tobytes() == y.tobytes(), f"leaf {key} differs"
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory: pytest.TempPathFactory) -> runner.RunResult:
+    """An uninterrupted 6-iteration run, checkpoints every 2, keeping 2."""
+    run_dir = tmp_path_factory.mktemp("straight")
+    return runner.run_training(
+        _cfg(), PointMass(), run_dir, checkpoint_every=2, keep_last=2, progress=False
+    )
+
+
+# ----------------------------------------------------------------------------- resume
+
+
+class _InterruptError(Exception):
+    pass
+
+
+def test_interrupted_and_resumed_run_is_bitwise_identical(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    def crash_at_5(it: int, row: dict[str, float]) -> None:
+        if it == 5:
+            raise _InterruptError
+
+    with pytest.raises(_InterruptError):
+        runner.run_training(
+            _cfg(),
+            PointMass(),
+            tmp_path,
+            checkpoint_every=2,
+            progress=False,
+            on_iteration=crash_at_5,
+        )
+    latest = ckpt.latest_checkpoint(tmp_path)
+    assert latest is not None and ckpt.read_info(latest).iteration == 4
+    resumed = runner.run_training(
+        _cfg(), PointMass(), tmp_path, resume=True, checkpoint_every=2, progress=False
+    )
+    assert int(resumed.state.iteration) == ITERS
+    _assert_bitwise_equal(resumed.state, straight.state)
+    # The CSV was cut back to the checkpoint and continued: iterations 1..6 once each,
+    # and the resumed iterations logged the very same metrics.
+    rows = runner.read_metrics_csv(tmp_path / runner.CSV_NAME)
+    assert [int(r["iteration"]) for r in rows] == list(range(1, ITERS + 1))
+    for mine, ref in zip(rows, straight.history, strict=True):
+        for name in ("episode_return", "policy_loss", "value_loss", "approx_kl", "env_steps"):
+            assert mine[name] == ref[name], (name, mine["iteration"])
+    assert rows[-1]["wall_time_s"] >= rows[3]["wall_time_s"]
+
+
+def test_split_run_three_plus_three_is_bitwise_identical(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    first = runner.run_training(
+        _cfg(), PointMass(), tmp_path, num_iterations=3, checkpoint_every=100, progress=False
+    )
+    assert int(first.state.iteration) == 3
+    assert first.last_checkpoint == ckpt.checkpoint_path(tmp_path, 3)
+    second = runner.run_training(
+        _cfg(), PointMass(), tmp_path, resume=True, num_iterations=ITERS, progress=False
+    )
+    _assert_bitwise_equal(second.state, straight.state)
+
+
+def test_resume_with_a_different_config_is_refused(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    runner.run_training(_cfg(), PointMass(), tmp_path, num_iterations=1, progress=False)
+    with pytest.raises(ConfigError, match=r"ppo\.learning_rate"):
+        runner.run_training(
+            _cfg(learning_rate=1e-3), PointMass(), tmp_path, resume=True, progress=False
+        )
+    out = runner.run_training(
+        _cfg(learning_rate=1e-3),
+        PointMass(),
+        tmp_path,
+        resume=True,
+        num_iterations=2,
+        progress=False,
+        allow_config_change=True,
+    )
+    assert int(out.state.iteration) == 2
+    assert out.history[-1]["lr"] == pytest.approx(1e-3)
+
+
+def test_existing_run_dir_without_resume_is_refused(straight: runner.RunResult) -> None:
+    with pytest.raises(ConfigError, match="resume=True"):
+        runner.run_training(_cfg(), PointMass(), straight.run_dir, progress=False)
+
+
+def test_resume_with_nothing_to_resume_starts_fresh(
+    straight: runner.RunResult, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = runner.run_training(
+        _cfg(), PointMass(), tmp_path, resume=True, num_iterations=2, progress=True
+    )
+    assert int(out.state.iteration) == 2
+    err = capsys.readouterr().err
+    assert "starting fresh" in err
+    assert "2/2" in err  # the tqdm bar
+
+
+def test_tensorboard_missing_degrades_with_a_message(
+    straight: runner.RunResult,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)  # import -> ImportError
+    runner.run_training(_cfg(), PointMass(), tmp_path, num_iterations=1, progress=False)
+    assert "TensorBoard logging off" in capsys.readouterr().err
+    assert not (tmp_path / runner.TB_DIR).exists()
+    assert len(runner.read_metrics_csv(tmp_path / runner.CSV_NAME)) == 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"checkpoint_every": 0}, "checkpoint_every"),
+        ({"keep_last": 0}, "keep_last"),
+        ({"num_iterations": -1}, "num_iterations"),
+    ],
+)
+def test_bad_run_arguments_name_the_argument(
+    tmp_path: Path, kwargs: dict[str, int], field: str
+) -> None:
+    with pytest.raises(ConfigError, match=field):
+        runner.run_training(_cfg(), PointMass(), tmp_path, progress=False, **kwargs)
+
+
+# ----------------------------------------------------------------------------- logs
+
+
+def test_csv_config_tensorboard_and_plots_are_written(straight: runner.RunResult) -> None:
+    run_dir = straight.run_dir
+    rows = runner.read_metrics_csv(run_dir / runner.CSV_NAME)
+    assert len(rows) == ITERS
+    for col in (
+        *runner.CSV_COLUMNS,
+        "episode_return",
+        "reward",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "approx_kl",
+        "lr",
+        "total_loss",
+    ):
+        assert col in rows[0], col
+    cfg = _cfg()
+    assert [r["env_steps"] for r in rows] == [
+        float(i * cfg.num_envs * cfg.num_steps) for i in range(1, ITERS + 1)
+    ]
+    assert all(r["steps_per_s"] > 0 for r in rows)
+    assert rows[0]["lr"] == pytest.approx(cfg.learning_rate)
+
+    config = json.loads((run_dir / runner.CONFIG_NAME).read_text())
+    assert set(config) == {"ppo", "env", "networks", "run"}
+    assert config["ppo"]["learning_rate"] == cfg.learning_rate
+    assert config["ppo"]["adam"]["b2"] == cfg.adam.b2
+    assert config["env"]["max_steps"] == PointMass().max_steps
+    assert config["networks"]["policy"]["obs_size"] == 6
+    assert config["run"]["checkpoint_every"] == 2
+
+    png = run_dir / runner.PLOT_NAME
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    pytest.importorskip("tensorboardX")
+    assert list((run_dir / runner.TB_DIR).glob("events.out.tfevents.*"))
+
+
+def test_flatten_metrics_names_every_field(straight: runner.RunResult) -> None:
+    fields = [f.name for f in dataclasses.fields(ppo.RolloutStats)] + [
+        f.name for f in dataclasses.fields(ppo.UpdateMetrics)
+    ]
+    for name in fields:
+        assert name in straight.history[0], name
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+
+def _template(cfg: ppo.PPOConfig) -> ppo.TrainState:
+    return jax.eval_shape(lambda k: ppo.init(cfg, PointMass(), k), jax.random.PRNGKey(0))
+
+
+def test_checkpoint_round_trip_and_metadata(straight: runner.RunResult) -> None:
+    path = ckpt.latest_checkpoint(straight.run_dir)
+    assert path == ckpt.checkpoint_path(straight.run_dir, ITERS)
+    state, info = ckpt.load_checkpoint(path, like=_template(_cfg()))
+    _assert_bitwise_equal(state, straight.state)
+    assert isinstance(state, ppo.TrainState)
+    assert isinstance(state.env_state, PointMassState)
+    cfg = _cfg()
+    assert info.iteration == ITERS
+    assert info.env_steps == ITERS * cfg.num_envs * cfg.num_steps
+    assert info.metrics["policy_loss"] == straight.history[-1]["policy_loss"]
+    assert info.config["ppo"]["num_envs"] == cfg.num_envs
+    assert info.wall_time_s > 0
+    side = json.loads(path.with_suffix(".json").read_text())
+    assert side["iteration"] == ITERS
+
+
+def test_typed_prng_keys_round_trip(tmp_path: Path) -> None:
+    tree = {"key": jax.random.split(jax.random.key(3), 4), "x": jnp.arange(3.0)}
+    path = ckpt.save_checkpoint(tmp_path, tree, iteration=1, env_steps=0, config={})
+    loaded, _ = ckpt.load_checkpoint(path, like=tree)
+    assert jnp.issubdtype(loaded["key"].dtype, jax.dtypes.prng_key)
+    np.testing.assert_array_equal(
+        jax.random.key_data(loaded["key"]), jax.random.key_data(tree["key"])
+    )
+
+
+def test_template_mismatch_names_the_leaf(straight: runner.RunResult) -> None:
+    path = ckpt.latest_checkpoint(straight.run_dir)
+    with pytest.raises(ckpt.CheckpointError, match=r"params\.policy\.mean\[0\]\.w.*shape"):
+        ckpt.load_checkpoint(path, like=_template(_cfg(policy_hidden=(8, 16))))
+    with pytest.raises(ckpt.CheckpointError, match=r"params\.policy\.mean\[3\]\.w.*missing"):
+        ckpt.load_checkpoint(path, like=_template(_cfg(policy_hidden=(16, 16, 16))))
+    template = _template(_cfg())
+    wrong_dtype = template.replace(lr=jax.ShapeDtypeStruct((), jnp.float16))
+    with pytest.raises(ckpt.CheckpointError, match=r"'lr'.*float32.*float16"):
+        ckpt.load_checkpoint(path, like=wrong_dtype)
+    fewer = template.replace(env_state=template.env_state.replace(key=None))
+    with pytest.raises(ckpt.CheckpointError, match=r"env_state\.key.*not in the template"):
+        ckpt.load_checkpoint(path, like=fewer)
+
+
+def test_latest_checkpoint_edge_cases(tmp_path: Path) -> None:
+    assert ckpt.latest_checkpoint(tmp_path) is None
+    assert ckpt.best_checkpoint(tmp_path) is None
+    folder = ckpt.checkpoint_dir(tmp_path)
+    folder.mkdir()
+    (folder / "ckpt_00000009.npz.tmp").write_bytes(b"half")  # a crashed write
+    assert ckpt.latest_checkpoint(tmp_path) is None
+    for i in (2, 10):
+        ckpt.save_checkpoint(tmp_path, {"w": jnp.zeros(1)}, iteration=i, env_steps=0, config={})
+    assert ckpt.latest_checkpoint(tmp_path) == folder / "ckpt_00000010.npz"
+    assert ckpt.latest_checkpoint(folder) == folder / "ckpt_00000010.npz"
+
+
+def test_keep_last_k_and_best(tmp_path: Path) -> None:
+    metric = [1.0, 3.0, 2.0, float("nan"), 0.5]
+    for i, m in enumerate(metric, start=1):
+        ckpt.save_checkpoint(
+            tmp_path,
+            {"w": jnp.full((2,), float(i))},
+            iteration=i,
+            env_steps=10 * i,
+            config={"a": 1},
+            metrics={"ret": m},
+            keep_last=2,
+            best_metric="ret",
+        )
+    kept = ckpt.list_checkpoints(tmp_path)
+    assert [p.name for p in kept] == ["ckpt_00000004.npz", "ckpt_00000005.npz"]
+    assert sorted(p.name for p in ckpt.checkpoint_dir(tmp_path).glob("*.json")) == [
+        "ckpt_00000004.json",
+        "ckpt_00000005.json",
+    ]
+    best = ckpt.best_checkpoint(tmp_path)
+    assert best is not None
+    state, info = ckpt.load_checkpoint(best, like={"w": jnp.zeros((2,))})
+    assert info.iteration == 2 and info.metrics["ret"] == 3.0
+    np.testing.assert_array_equal(state["w"], [2.0, 2.0])
+    assert not list(ckpt.checkpoint_dir(tmp_path).glob("*.tmp"))
+    # "min" ranks the other way.
+    for i, m in enumerate([2.0, 1.0, 4.0], start=1):
+        ckpt.save_checkpoint(
+            tmp_path / "min",
+            {"w": jnp.zeros(1)},
+            iteration=i,
+            env_steps=0,
+            config={},
+            metrics={"loss": m},
+            best_metric="loss",
+            best_mode="min",
+        )
+    assert ckpt.read_info(ckpt.best_checkpoint(tmp_path / "min")).iteration == 2
+
+
+def test_corrupt_checkpoint_gives_a_clear_error_and_spares_the_previous(tmp_path: Path) -> None:
+    tree = {"w": jnp.arange(1000.0)}
+    good = ckpt.save_checkpoint(tmp_path, tree, iteration=1, env_steps=0, config={})
+    bad = ckpt.save_checkpoint(tmp_path, tree, iteration=2, env_steps=0, config={})
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(ckpt.CheckpointError, match=r"ckpt_00000002\.npz.*corrupt or truncated"):
+        ckpt.load_checkpoint(bad, like=tree)
+    bad.write_bytes(b"not a zip at all")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+        ckpt.read_checkpoint(bad)
+    np.savez(bad, w=np.arange(1000.0))  # an npz, but no metadata
+    with pytest.raises(ckpt.CheckpointError, match="not a checkpoint"):
+        ckpt.read_checkpoint(bad)
+    with pytest.raises(ckpt.CheckpointError, match="does not exist"):
+        ckpt.read_checkpoint(tmp_path / "nope.npz")
+    loaded, info = ckpt.load_checkpoint(good, like=tree)
+    assert info.iteration == 1
+    np.testing.assert_array_equal(loaded["w"], tree["w"])
+
+
+def test_a_failed_write_leaves_the_previous_checkpoint(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    tree = {"w": jnp.arange(4.0)}
+    ckpt.save_checkpoint(tmp_path, tree, iteration=1, env_steps=0, config={}, keep_last=1)
+
+    def exploding_savez(f: object, **arrays: object) -> None:
+        f.write(b"PK\x03\x04 half")  # type: ignore[attr-defined]
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", exploding_savez)
+    with pytest.raises(OSError, match="disk full"):
+        ckpt.save_checkpoint(tmp_path, tree, iteration=2, env_steps=0, config={}, keep_last=1)
+    monkeypatch.undo()
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["ckpt_00000001.npz"]
+    assert not list(ckpt.checkpoint_dir(tmp_path).glob("*.tmp"))
+    ckpt.load_checkpoint(ckpt.latest_checkpoint(tmp_path), like=tree)
+
+
+def test_resume_from_a_corrupt_latest_checkpoint_is_a_clear_error(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    runner.run_training(
+        _cfg(), PointMass(), tmp_path, num_iterations=2, checkpoint_every=1, progress=False
+    )
+    latest = ckpt.latest_checkpoint(tmp_path)
+    latest.write_bytes(latest.read_bytes()[:100])
+    with pytest.raises(ckpt.CheckpointError, match=r"ckpt_00000002\.npz"):
+        runner.run_training(_cfg(), PointMass(), tmp_path, resume=True, progress=False)
+    ckpt.load_checkpoint(ckpt.checkpoint_path(tmp_path, 1), like=_template(_cfg()))
+
+
+# ----------------------------------------------------------------------------- NaN
+
+
+@pytree_dataclass
+class _NaNState:
+    inner: PointMassState
+    t: jax.Array
+    obs: jax.Array
+    final_obs: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class _NaNRewardAfter:
+    """PointMass whose reward becomes NaN after ``nan_after_steps`` steps of each env."""
+
+    nan_after_steps: int
+    inner: PointMass = dataclasses.field(default_factory=PointMass)
+
+    @property
+    def observation_size(self) -> int:
+        return self.inner.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.inner.action_size
+
+    def _wrap(self, s: PointMassState, t: jax.Array, reward: jax.Array) -> _NaNState:
+        return _NaNState(s, t, s.obs, s.final_obs, reward, s.terminated, s.truncated)
+
+    def reset(self, key: jax.Array) -> _NaNState:
+        s = self.inner.reset(key)
+        return self._wrap(s, jnp.zeros((), jnp.int32), s.reward)
+
+    def step(self, state: _NaNState, action: jax.Array) -> _NaNState:
+        s = self.inner.step(state.inner, action)
+        t = state.t + 1
+        return self._wrap(s, t, jnp.where(t > self.nan_after_steps, jnp.nan, s.reward))
+
+
+def test_nan_metric_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
+    cfg = _cfg()
+    env = _NaNRewardAfter(nan_after_steps=3 * cfg.num_steps)  # NaN in iteration 4
+    with pytest.raises(runner.TrainingDivergedError, match=r"metric '\w+' is nan at iteration 4"):
+        runner.run_training(cfg, env, tmp_path, checkpoint_every=2, progress=False)
+    latest = ckpt.latest_checkpoint(tmp_path)
+    assert latest == ckpt.checkpoint_path(tmp_path, 2)
+    template = jax.eval_shape(lambda k: ppo.init(cfg, env, k), jax.random.PRNGKey(0))
+    state, info = ckpt.load_checkpoint(latest, like=template)
+    assert info.iteration == 2
+    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(state.params))
+    assert isinstance(runner.TrainingDivergedError("x"), MjxAsyncError)
+
+
+def test_nan_at_a_checkpoint_iteration_is_not_saved(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = _cfg(num_iterations=2)
+    real = runner._iteration_fn(cfg, PointMass())
+
+    def poisoned(state: ppo.TrainState) -> tuple[ppo.TrainState, ppo.IterationMetrics]:
+        state, metrics = real(state)
+        if int(state.iteration) == 2:
+            update = metrics.update.replace(approx_kl=jnp.asarray(jnp.inf))
+            metrics = metrics.replace(update=update)
+        return state, metrics
+
+    monkeypatch.setattr(runner, "_iteration_fn", lambda c, e: poisoned)
+    with pytest.raises(runner.TrainingDivergedError, match=r"'approx_kl' is inf at iteration 2"):
+        runner.run_training(cfg, PointMass(), tmp_path, checkpoint_every=1, progress=False)
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["ckpt_00000001.npz"]

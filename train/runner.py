@@ -1,0 +1,475 @@
+"""The host training loop: jitted PPO iterations, checkpoints, exact resume, logging.
+
+``run_training(cfg, env, run_dir)`` writes into ``run_dir``::
+
+    config.json          resolved configs (ppo, env, networks, run options)
+    metrics.csv          one row per iteration (see ``CSV_COLUMNS`` for the first columns)
+    tb/                  TensorBoard event files (if tensorboardX is importable)
+    learning_curves.png  learning curves (rewritten at every checkpoint and at the end)
+    checkpoints/         ckpt_<iteration>.npz (+ .json), best.npz (``train.checkpoint``)
+
+Each iteration is ``ppo.make_iteration(cfg, env)`` (jitted, donating); everything else
+(metrics to host, finiteness checks, files, the progress bar) runs outside jit. A
+checkpoint holds the full ``TrainState`` (params, Adam state, normaliser, PRNG key,
+iteration, env states and episode counters) plus the env-step count, so
+``resume=True`` continues the very same rollouts: on one machine, N iterations straight
+and k + resume (N - k) give bitwise identical parameters.
+
+A non-finite metric (loss, KL, reward, ...) or parameter stops the run with
+``TrainingDivergedError`` naming the metric and the iteration; the bad state is never
+written, the last good checkpoint stays.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from mjx_async.errors import ConfigError, MjxAsyncError
+from mjx_async.train import checkpoint as ckpt
+from mjx_async.train import ppo
+
+CONFIG_NAME = "config.json"
+CSV_NAME = "metrics.csv"
+PLOT_NAME = "learning_curves.png"
+TB_DIR = "tb"
+CSV_COLUMNS: tuple[str, ...] = (
+    "iteration",
+    "env_steps",
+    "wall_time_s",
+    "iteration_time_s",
+    "steps_per_s",
+)
+#: Curves drawn by ``plot_learning_curves`` (those present in the history).
+PLOT_METRICS: tuple[str, ...] = (
+    "episode_return",
+    "reward",
+    "episode_length",
+    "total_loss",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clip_fraction",
+    "grad_norm",
+    "lr",
+    "steps_per_s",
+)
+
+
+class TrainingDivergedError(MjxAsyncError, FloatingPointError):
+    """A metric or parameter became NaN or Inf (names it and the iteration)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """What ``run_training`` returns.
+
+    Attributes:
+      state: the final ``TrainState`` (device arrays).
+      run_dir: the run folder.
+      history: the CSV rows of the whole run (resumed parts included), oldest first.
+      last_checkpoint: the newest checkpoint written or resumed from (``None`` if none).
+    """
+
+    state: ppo.TrainState
+    run_dir: Path
+    history: list[dict[str, float]]
+    last_checkpoint: Path | None
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def flatten_metrics(metrics: ppo.IterationMetrics) -> dict[str, float]:
+    """``IterationMetrics`` -> ``{name: float}``, named by the field (``policy_loss``);
+    a field name shared by two groups keeps its group (``rollout/x``, ``update/x``)."""
+    host = jax.device_get(metrics)
+    flat = [
+        (ckpt.leaf_key(path).split("."), float(np.asarray(v)))
+        for path, v in jax.tree_util.tree_flatten_with_path(host)[0]
+    ]
+    counts: dict[str, int] = {}
+    for parts, _ in flat:
+        counts[parts[-1]] = counts.get(parts[-1], 0) + 1
+    return {(p[-1] if counts[p[-1]] == 1 else "/".join(p)): v for p, v in flat}
+
+
+def _first_non_finite(values: Mapping[str, float]) -> tuple[str, float] | None:
+    for name, v in values.items():
+        if not math.isfinite(v):
+            return name, v
+    return None
+
+
+def _non_finite_leaf(tree: Any) -> str | None:
+    for path, leaf in jax.tree_util.tree_flatten_with_path(jax.device_get(tree))[0]:
+        arr = np.asarray(leaf)
+        if np.issubdtype(arr.dtype, np.inexact) and not np.all(np.isfinite(arr)):
+            return ckpt.leaf_key(path)
+    return None
+
+
+def resolved_config(cfg: ppo.PPOConfig, env: Any, run: Mapping[str, Any]) -> dict[str, Any]:
+    """The JSON view of every config of a run: ``ppo``, ``env``, ``networks``, ``run``."""
+    net = ppo.network_config(cfg, env.observation_size, env.action_size)
+    return {
+        "ppo": ckpt.config_to_json(cfg),
+        "env": ckpt.config_to_json(env),
+        "networks": ckpt.config_to_json(net),
+        "run": ckpt.config_to_json(dict(run)),
+    }
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def read_metrics_csv(path: str | os.PathLike[str]) -> list[dict[str, float]]:
+    """Rows of a ``metrics.csv`` as floats (``[]`` if the file does not exist)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [
+            {k: float(v) if v not in ("", None) else math.nan for k, v in row.items()}
+            for row in csv.DictReader(f)
+        ]
+
+
+class _CsvLog:
+    """Append-only CSV with a header fixed by the first row; flushed every row."""
+
+    def __init__(self, path: Path, rows: list[dict[str, float]]) -> None:
+        self.path = path
+        self.columns: list[str] | None = list(rows[0]) if rows else None
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w", newline="") as f:
+            if self.columns:
+                w = csv.DictWriter(f, self.columns)
+                w.writeheader()
+                w.writerows(rows)
+        os.replace(tmp, path)
+        self._file = open(path, "a", newline="")  # noqa: SIM115 (closed in close())
+
+    def write(self, row: dict[str, float]) -> None:
+        if self.columns is None:
+            self.columns = list(row)
+            csv.DictWriter(self._file, self.columns).writeheader()
+        csv.DictWriter(self._file, self.columns, extrasaction="ignore").writerow(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class _TensorBoard:
+    """tensorboardX scalars under ``tb/``; a no-op (with one message) when unavailable."""
+
+    def __init__(self, logdir: Path, enabled: bool) -> None:
+        self.writer: Any = None
+        if not enabled:
+            return
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError as e:
+            print(
+                f"run_training: TensorBoard logging off ({e}); CSV still written", file=sys.stderr
+            )
+            return
+        self.writer = SummaryWriter(logdir=str(logdir))
+
+    def write(self, row: Mapping[str, float]) -> None:
+        if self.writer is None:
+            return
+        step = int(row["iteration"])
+        for name, v in row.items():
+            if name == "iteration":
+                continue
+            group = "perf" if name in CSV_COLUMNS else "train"
+            self.writer.add_scalar(f"{group}/{name}", v, global_step=step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def plot_learning_curves(
+    history: list[dict[str, float]], out_path: str | os.PathLike[str]
+) -> Path | None:
+    """Draw the ``PLOT_METRICS`` present in ``history`` against env steps into a PNG
+    (written atomically). Returns the path, or ``None`` when ``history`` is empty."""
+    if not history:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib import pyplot as plt
+
+    names = [m for m in PLOT_METRICS if m in history[0]]
+    cols = 3
+    rows = max(1, math.ceil(len(names) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.6 * rows), squeeze=False)
+    x = np.array([r["env_steps"] for r in history])
+    ended = np.array([r.get("episodes", 1.0) > 0 for r in history])
+    for ax, name in zip(axes.flat, names, strict=False):
+        y = np.array([r[name] for r in history])
+        if name in ("episode_return", "episode_length"):  # 0 means "no episode ended"
+            ax.plot(x[ended], y[ended], lw=1.2, marker=".", ms=3)
+        else:
+            ax.plot(x, y, lw=1.2)
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(names) :]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("env steps", fontsize=8)
+    fig.tight_layout()
+    out_path = Path(out_path)
+    tmp = out_path.with_name(out_path.name + ".tmp")
+    try:
+        fig.savefig(tmp, format="png", dpi=80)
+        os.replace(tmp, out_path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+    return out_path
+
+
+_ITERATION_CACHE: dict[Any, Callable[[ppo.TrainState], Any]] = {}
+
+
+def _iteration_fn(cfg: ppo.PPOConfig, env: Any) -> Callable[[ppo.TrainState], Any]:
+    """``ppo.make_iteration``, reused across runs with equal (hashable) cfg and env."""
+    try:
+        key = (cfg, env)
+        hash(key)
+    except TypeError:
+        return ppo.make_iteration(cfg, env)
+    if key not in _ITERATION_CACHE:
+        if len(_ITERATION_CACHE) >= 8:
+            _ITERATION_CACHE.pop(next(iter(_ITERATION_CACHE)))
+        _ITERATION_CACHE[key] = ppo.make_iteration(cfg, env)
+    return _ITERATION_CACHE[key]
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def run_training(
+    cfg: ppo.PPOConfig,
+    env: Any,
+    run_dir: str | os.PathLike[str],
+    *,
+    resume: bool = False,
+    num_iterations: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    checkpoint_every: int = 10,
+    keep_last: int = 3,
+    best_metric: str | None = "episode_return",
+    tensorboard: bool = True,
+    plots: bool = True,
+    on_iteration: Callable[[int, dict[str, float]], None] | None = None,
+    allow_config_change: bool = False,
+) -> RunResult:
+    """Train ``cfg`` on ``env`` in a host loop, with checkpoints and logs in ``run_dir``.
+
+    Args:
+      cfg: the PPO config.
+      env: an env following ``mjx_async.train.env_protocol.Env``.
+      run_dir: the run folder (created).
+      resume: continue from the latest checkpoint in ``run_dir`` (a fresh start if there
+        is none). Without it, a ``run_dir`` that already holds checkpoints is refused.
+      num_iterations: total iterations of the run, counted from 0 (a resumed run runs
+        the rest); default ``cfg.num_iterations``.
+      seed: PRNG seed of a fresh start (a resumed run continues its stored key).
+      progress: show a tqdm bar (iteration, env steps/s, episode return).
+      checkpoint_every: checkpoint every this many iterations (and at the end).
+      keep_last: ``ckpt_*.npz`` files to keep.
+      best_metric: metric for ``best.npz`` (higher is better); ``None`` for no best.
+      tensorboard: also write TensorBoard event files (skipped with a message if
+        tensorboardX is missing).
+      plots: write ``learning_curves.png`` at each checkpoint and at the end.
+      on_iteration: called as ``on_iteration(iteration, row)`` after each iteration's
+        logging and checkpoint (e.g. for eval); an exception it raises ends the run.
+      allow_config_change: let ``resume`` continue under a config that differs from the
+        checkpoint's (e.g. a lower learning rate after a divergence); the state must still
+        match in structure, shapes and dtypes. The differing fields are printed.
+
+    Returns:
+      A ``RunResult``.
+
+    Raises:
+      ConfigError: bad arguments, or ``resume`` with a config that differs from the
+        checkpoint's (names the differing fields).
+      TrainingDivergedError: a NaN / Inf metric or parameter (names it and the
+        iteration); the last good checkpoint is left as it was.
+      CheckpointError: the checkpoint to resume from is unreadable or does not match.
+    """
+    total = cfg.num_iterations if num_iterations is None else num_iterations
+    for name, value, lo in (
+        ("num_iterations", total, 0),
+        ("checkpoint_every", checkpoint_every, 1),
+        ("keep_last", keep_last, 1),
+        ("seed", seed, 0),
+    ):
+        if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+            raise ConfigError(f"run_training {name} must be an integer >= {lo}, got {value!r}")
+    ppo.check_env(env)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run_opts = {
+        "seed": seed,
+        "num_iterations": total,
+        "checkpoint_every": checkpoint_every,
+        "keep_last": keep_last,
+        "best_metric": best_metric,
+    }
+    config = resolved_config(cfg, env, run_opts)
+    steps_per_iteration = cfg.num_envs * cfg.num_steps
+
+    template = jax.eval_shape(functools.partial(ppo.init, cfg, env), jax.random.PRNGKey(seed))
+    latest = ckpt.latest_checkpoint(run_dir)
+    wall_offset = 0.0
+    history: list[dict[str, float]] = []
+    if latest is not None and not resume:
+        raise ConfigError(
+            f"run dir {run_dir} already holds checkpoints (latest {latest.name}); pass "
+            "resume=True to continue it or choose a new run dir"
+        )
+    if resume and latest is not None:
+        state, info = ckpt.load_checkpoint(latest, like=template)
+        diff = [
+            d
+            for part in ("ppo", "env", "networks")
+            for d in ckpt.config_diff(info.config.get(part), config[part], part)
+        ]
+        if diff and allow_config_change:
+            print(
+                f"run_training: resuming {latest.name} with changed {', '.join(diff)}",
+                file=sys.stderr,
+            )
+        elif diff:
+            raise ConfigError(
+                f"cannot resume {latest}: the config differs from the checkpoint's in "
+                f"{', '.join(diff)} (pass allow_config_change=True to continue anyway)"
+            )
+        wall_offset = info.wall_time_s
+        history = [
+            r for r in read_metrics_csv(run_dir / CSV_NAME) if r["iteration"] <= info.iteration
+        ]
+        if progress:
+            print(
+                f"run_training: resuming {run_dir} from iteration {info.iteration}", file=sys.stderr
+            )
+    else:
+        if resume and progress:
+            print(f"run_training: nothing to resume in {run_dir}; starting fresh", file=sys.stderr)
+        state = ppo.init(cfg, env, jax.random.PRNGKey(seed))
+    _write_json(run_dir / CONFIG_NAME, config)
+
+    iteration_fn = _iteration_fn(cfg, env)
+    start = int(state.iteration)
+    last_ckpt = latest if resume else None
+    csv_log = _CsvLog(run_dir / CSV_NAME, history)
+    tb = _TensorBoard(run_dir / TB_DIR, tensorboard)
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=total,
+        initial=min(start, total),
+        disable=not progress,
+        unit="it",
+        desc="ppo",
+        dynamic_ncols=True,
+    )
+    t_start = time.perf_counter()
+    row: dict[str, float] = {}
+    try:
+        it = start
+        while it < total:
+            t0 = time.perf_counter()
+            state, metrics = iteration_fn(state)
+            values = flatten_metrics(metrics)  # blocks until the iteration is done
+            it += 1
+            dt = time.perf_counter() - t0
+            row = {
+                "iteration": float(it),
+                "env_steps": float(it * steps_per_iteration),
+                "wall_time_s": wall_offset + time.perf_counter() - t_start,
+                "iteration_time_s": dt,
+                "steps_per_s": steps_per_iteration / max(dt, 1e-9),
+                **values,
+            }
+            bad = _first_non_finite(values)
+            if bad is not None:
+                csv_log.write(row)
+                where = f"last good checkpoint: {last_ckpt}" if last_ckpt else "no checkpoint"
+                raise TrainingDivergedError(
+                    f"metric {bad[0]!r} is {bad[1]} at iteration {it} of {run_dir}; "
+                    f"stopping without saving this state ({where})"
+                )
+            history.append(row)
+            csv_log.write(row)
+            tb.write(row)
+            bar.update(1)
+            bar.set_postfix(
+                steps_s=f"{row['steps_per_s']:.3g}",
+                ret=f"{row.get('episode_return', float('nan')):.3f}",
+                refresh=False,
+            )
+            if it % checkpoint_every == 0 or it == total:
+                leaf = _non_finite_leaf(state.params)
+                if leaf is not None:
+                    raise TrainingDivergedError(
+                        f"parameter {leaf!r} is not finite at iteration {it} of {run_dir}; "
+                        f"not saving it (last good checkpoint: {last_ckpt})"
+                    )
+                last_ckpt = ckpt.save_checkpoint(
+                    run_dir,
+                    state,
+                    iteration=it,
+                    env_steps=it * steps_per_iteration,
+                    config=config,
+                    metrics=values,
+                    wall_time_s=row["wall_time_s"],
+                    keep_last=keep_last,
+                    best_metric=best_metric,
+                )
+                if plots:
+                    _plot_quietly(history, run_dir / PLOT_NAME)
+            if on_iteration is not None:
+                on_iteration(it, row)
+    finally:
+        bar.close()
+        csv_log.close()
+        tb.close()
+    if plots:
+        _plot_quietly(history, run_dir / PLOT_NAME)
+    return RunResult(state=state, run_dir=run_dir, history=history, last_checkpoint=last_ckpt)
+
+
+def _plot_quietly(history: list[dict[str, float]], path: Path) -> None:
+    """Plotting must never end a run: a failure becomes a warning."""
+    try:
+        plot_learning_curves(history, path)
+    except Exception as e:
+        warnings.warn(f"run_training: could not write {path}: {e}", stacklevel=2)
