@@ -165,6 +165,212 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- train
+
+#: Procedural clips generated into ``RUN/motions`` when ``train`` gets no ``--motions``.
+DEFAULT_TRAIN_CLIPS = 8
+#: The CLI's record of a run (task, preset, overrides, motions, teacher), beside config.json.
+TRAIN_RECORD = "train.json"
+
+
+def _build_env(env_name: str, env_cfg: object, motions: Path) -> object:
+    """The named env on the clips of ``motions`` (a folder of internal npz clips)."""
+    from mjx_async.envs.registry import make_env
+    from mjx_async.motion.bank import MotionBank
+    from mjx_async.motion.io import load_motion_dir
+
+    bank = MotionBank.from_clips(load_motion_dir(motions))
+    return make_env(env_name, bank, env_cfg)  # type: ignore[arg-type]
+
+
+def _load_teacher(run: Path, env: object) -> tuple[object, Path]:
+    """The frozen distillation teacher of a PPO teacher run: the policy and observation
+    normaliser of its latest checkpoint, sized for ``env``'s teacher observation."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_async.errors import ConfigError
+    from mjx_async.train import checkpoint as ckpt
+    from mjx_async.train import distill, ppo
+    from mjx_async.train import networks as nets
+    from mjx_async.train.normalizer import normalizer_init
+    from mjx_async.train.presets import config_from_json
+
+    path = ckpt.latest_checkpoint(run)
+    if path is None:
+        raise ConfigError(f"--teacher {run}: no checkpoint in {ckpt.checkpoint_dir(run)}")
+    arrays, info = ckpt.read_checkpoint(path)
+    if "ppo" not in info.config:
+        raise ConfigError(
+            f"--teacher {run}: {path.name} is not a PPO teacher run (its config has "
+            f"{sorted(info.config)}, no 'ppo')"
+        )
+    tcfg = config_from_json(info.config["ppo"], f"{path}: ppo")
+    obs_size = int(env.teacher_observation_size)  # type: ignore[attr-defined]
+    net = ppo.network_config(tcfg, obs_size, int(env.action_size))  # type: ignore[attr-defined]
+    like = {
+        "params.policy": nets.policy_init(jax.random.PRNGKey(0), net.policy),
+        "normalizer": normalizer_init(obs_size),
+    }
+    filled = {}
+    for prefix, tree in like.items():
+        leaves, treedef = jax.tree_util.tree_flatten_with_path(tree)
+        values = []
+        for sub, leaf in leaves:
+            key = f"{prefix}.{ckpt.leaf_key(sub)}"
+            if key not in arrays:
+                raise ckpt.CheckpointError(f"teacher checkpoint {path}: leaf {key!r} is missing")
+            if arrays[key].shape != leaf.shape:
+                raise ConfigError(
+                    f"teacher checkpoint {path}: leaf {key!r} has shape {arrays[key].shape}, "
+                    f"the student env's teacher observation needs {leaf.shape}"
+                )
+            values.append(jnp.asarray(arrays[key], leaf.dtype))
+        filled[prefix] = jax.tree_util.tree_unflatten(treedef, values)
+    teacher = distill.Teacher(
+        params=filled["params.policy"],
+        normalizer=filled["normalizer"],
+        config=net.policy,
+        normalize_obs=tcfg.normalize_obs,
+        obs_clip=tcfg.obs_clip,
+    )
+    return teacher, path
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import json
+
+    from mjx_async.errors import ConfigError
+    from mjx_async.train import presets
+
+    task = presets.TASKS[args.task]
+    cfg, env_cfg = presets.apply_overrides(
+        presets.preset(args.task, args.preset), presets.env_config(args.task), args.set
+    )
+    if task.needs_teacher and args.teacher is None:
+        raise ConfigError(f"train {args.task} needs --teacher RUN (a finished teacher run)")
+    if not task.needs_teacher and args.teacher is not None:
+        raise ConfigError(f"train {args.task} takes no --teacher (got {args.teacher})")
+    run = Path(args.out)
+    record_path = run / TRAIN_RECORD
+    if record_path.is_file():
+        old = json.loads(record_path.read_text())
+        if old.get("task") != args.task:
+            raise ConfigError(
+                f"{record_path}: run {run} trains task {old.get('task')!r}, not {args.task!r}"
+            )
+    if args.motions is not None:
+        motions = Path(args.motions)
+    else:
+        from mjx_async.motion.procedural import generate_default_set
+
+        motions = run / "motions"
+        print(f"train: {DEFAULT_TRAIN_CLIPS} built-in procedural clips -> {motions}")
+        generate_default_set(motions, num_clips=DEFAULT_TRAIN_CLIPS, seed=0, progress=True)
+    env = _build_env(task.env_name, env_cfg, motions)
+    teacher, teacher_ckpt = None, None
+    if args.teacher is not None:
+        teacher, teacher_ckpt = _load_teacher(Path(args.teacher), env)
+    run.mkdir(parents=True, exist_ok=True)
+    record = {
+        "task": args.task,
+        "preset": args.preset,
+        "sets": list(args.set),
+        "env_name": task.env_name,
+        "motions": str(motions.resolve()),
+        "teacher_run": None if args.teacher is None else str(Path(args.teacher).resolve()),
+        "teacher_checkpoint": None if teacher_ckpt is None else str(teacher_ckpt.resolve()),
+    }
+    from mjx_async.train.runner import run_training
+
+    written: list[bool] = []
+
+    def write_record(iteration: int, row: dict[str, float]) -> None:
+        # Once this command has trained an iteration (a refused run keeps the old record).
+        if not written:
+            record_path.write_text(json.dumps(record, indent=1))
+            written.append(True)
+
+    result = run_training(
+        cfg,
+        env,
+        run,
+        teacher=teacher,  # type: ignore[arg-type]
+        resume=args.resume,
+        num_iterations=args.iterations,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+        on_iteration=write_record,
+    )
+    last = result.history[-1] if result.history else {}
+    print(
+        f"train {args.task}: iteration {int(last.get('iteration', 0))}, "
+        f"{int(last.get('env_steps', 0))} env steps, episode_return "
+        f"{last.get('episode_return', float('nan')):.4g}; checkpoint {result.last_checkpoint}"
+    )
+    return 0
+
+
+# --------------------------------------------------------------------------- export
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    import json
+
+    from mjx_async.errors import ConfigError
+    from mjx_async.export import ExportError, ExportMetadata, export_policy
+    from mjx_async.train import checkpoint as ckpt
+    from mjx_async.train.presets import config_from_json
+
+    run = Path(args.run)
+    path = Path(args.checkpoint) if args.checkpoint is not None else ckpt.latest_checkpoint(run)
+    if path is None:
+        raise ExportError(f"export: no checkpoint in {ckpt.checkpoint_dir(run)}")
+    info = ckpt.read_info(path)
+    if "distill" in info.config:
+        raise ExportError(
+            f"export: {path} is a student (distillation) run; the npz policy format holds a "
+            "Gaussian MLP over the flat observation only, and the student's history encoder "
+            "+ estimator + policy network is not supported by it yet. Nothing was written."
+        )
+    if "ppo" not in info.config:
+        raise ExportError(f"export: {path} has no 'ppo' config (parts {sorted(info.config)})")
+    record_path = run / TRAIN_RECORD
+    if not record_path.is_file():
+        raise ConfigError(f"export: {record_path} is missing (a run of `mjx-async train`?)")
+    record = json.loads(record_path.read_text())
+    cfg = config_from_json(info.config["ppo"], f"{path}: ppo")
+    env_cfg = config_from_json(info.config["env"], f"{path}: env")
+    env = _build_env(record["env_name"], env_cfg, Path(record["motions"]))
+    from mjx_async.envs.observations import OBS_TERMS
+
+    robot = env.robot  # type: ignore[attr-defined]
+    c = env.config  # type: ignore[attr-defined]
+    metadata = ExportMetadata(
+        joint_names=tuple(robot.joint_names),
+        default_pose=robot.default_joint_pos_rad,
+        action_scale=c.action_scale,
+        kp=robot.kp,
+        kd=robot.kd,
+        obs_segments=tuple((t, OBS_TERMS[t].size(env)) for t in env.obs_terms),  # type: ignore[attr-defined]
+        control_dt_s=c.control_dt_s,
+        planner_horizon=c.planner.horizon,
+        waypoint_dt_s=c.planner.tau_s,
+        extra={
+            "robot": "unitree_g1",
+            "task": record["task"],
+            "env": record["env_name"],
+            "run": str(run.resolve()),
+            "checkpoint": path.name,
+            "iteration": info.iteration,
+            "env_steps": info.env_steps,
+            "action_clip": c.action_clip,
+        },
+    )
+    print(export_policy(path, cfg, args.out, metadata=metadata))
+    return 0
+
+
 # --------------------------------------------------------------------------- quickstart
 
 
@@ -305,6 +511,72 @@ def build_parser() -> argparse.ArgumentParser:
         "--video", type=Path, default=None, help="also render an mp4 (needs EGL/OSMesa)"
     )
     mplot.set_defaults(func=_cmd_mpc_plot)
+
+    train = sub.add_parser(
+        "train",
+        help="train the teacher, the student (from a teacher run) or the student from scratch",
+        description="Train TASK with a named preset (train/presets.py) on a folder of "
+        "internal npz clips (default: a small built-in procedural set written into "
+        "RUN/motions). Config fields are changed only with --set FIELD=VALUE (dotted into "
+        "the preset's frozen config: e.g. num_envs=8 for the teacher, ppo.num_envs=8 or "
+        "student.encoder=conv for a student, env.planner.update_rate_hz=2 for the env). "
+        "RUN gets config.json, metrics.csv, checkpoints/, learning_curves.png, tb/ and "
+        "train.json.",
+    )
+    train.add_argument(
+        "task", choices=("teacher", "student", "student-scratch"), help="what to train"
+    )
+    train.add_argument(
+        "--preset",
+        required=True,
+        help="preset name: quick (CPU smoke run) or paper (one H100)",
+    )
+    train.add_argument("--out", type=Path, required=True, help="run folder RUN")
+    train.add_argument(
+        "--resume", action="store_true", help="continue the latest checkpoint of RUN"
+    )
+    train.add_argument(
+        "--motions", type=Path, default=None, help="folder of internal npz clips to train on"
+    )
+    train.add_argument(
+        "--teacher", type=Path, default=None, help="teacher run folder (task 'student')"
+    )
+    train.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        help="stop after this many iterations of the run in all (counted from 0, so a "
+        "resumed run runs the rest); the config's num_iterations (lr schedules, anneals) "
+        "is unchanged (default: it)",
+    )
+    train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
+    train.add_argument(
+        "--checkpoint-every", type=int, default=10, help="checkpoint every N iterations"
+    )
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a config field (repeatable)",
+    )
+    train.set_defaults(func=_cmd_train)
+
+    export = sub.add_parser(
+        "export",
+        help="export a teacher run's policy to a NumPy npz (mjx_async.numpy_policy)",
+        description="Write the latest (or --checkpoint) Gaussian MLP policy of RUN with its "
+        "observation normaliser and the env / robot metadata (joint names, default pose, "
+        "action scale, kp/kd, observation segments, control dt, planner horizon, waypoint "
+        "spacing). Student runs are not supported yet (their history-encoder network has "
+        "no npz format): the command says so and writes nothing.",
+    )
+    export.add_argument("run", type=Path, help="run folder of `mjx-async train`")
+    export.add_argument("--out", type=Path, required=True, help="policy npz to write")
+    export.add_argument(
+        "--checkpoint", type=Path, default=None, help="checkpoint file (default: the latest)"
+    )
+    export.set_defaults(func=_cmd_export)
 
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)

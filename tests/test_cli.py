@@ -24,6 +24,8 @@ COMMANDS = [
     ["mpc", "plot"],
     ["bench"],
     ["bench", "mpc"],
+    ["train"],
+    ["export"],
 ]
 
 

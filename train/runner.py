@@ -8,10 +8,13 @@
     learning_curves.png  learning curves (rewritten at every checkpoint and at the end)
     checkpoints/         ckpt_<iteration>.npz (+ .json), best.npz (``train.checkpoint``)
 
-Each iteration is ``ppo.make_iteration(cfg, env)`` (jitted, donating); everything else
-(metrics to host, finiteness checks, files, the progress bar) runs outside jit. A
-checkpoint holds the full ``TrainState`` (params, Adam state, normaliser, PRNG key,
-iteration, env states and episode counters) plus the env-step count, so
+Each iteration is ``ppo.make_iteration(cfg, env)`` for a ``PPOConfig``, or
+``distill.make_distill_iteration(cfg, env, teacher)`` for a ``DistillConfig`` (student
+distillation, or student-scratch with ``teacher=None``); both are jitted and donating, and
+everything else (metrics to host, finiteness checks, files, the progress bar) runs outside
+jit. A checkpoint holds the full state (``ppo.TrainState`` / ``distill.DistillState``:
+params, Adam state, normaliser, PRNG key, iteration, env states and episode counters) plus
+the env-step count, so
 ``resume=True`` continues the very same rollouts: on one machine, N iterations straight
 and k + resume (N - k) give bitwise identical parameters.
 
@@ -40,7 +43,7 @@ import numpy as np
 
 from mjx_async.errors import ConfigError, MjxAsyncError
 from mjx_async.train import checkpoint as ckpt
-from mjx_async.train import ppo
+from mjx_async.train import distill, ppo
 
 CONFIG_NAME = "config.json"
 CSV_NAME = "metrics.csv"
@@ -79,13 +82,13 @@ class RunResult:
     """What ``run_training`` returns.
 
     Attributes:
-      state: the final ``TrainState`` (device arrays).
+      state: the final ``TrainState`` / ``DistillState`` (device arrays).
       run_dir: the run folder.
       history: the CSV rows of the whole run (resumed parts included), oldest first.
       last_checkpoint: the newest checkpoint written or resumed from (``None`` if none).
     """
 
-    state: ppo.TrainState
+    state: Any
     run_dir: Path
     history: list[dict[str, float]]
     last_checkpoint: Path | None
@@ -123,12 +126,25 @@ def _non_finite_leaf(tree: Any) -> str | None:
     return None
 
 
-def resolved_config(cfg: ppo.PPOConfig, env: Any, run: Mapping[str, Any]) -> dict[str, Any]:
-    """The JSON view of every config of a run: ``ppo``, ``env``, ``networks``, ``run``."""
-    net = ppo.network_config(cfg, env.observation_size, env.action_size)
+def _env_config(env: Any) -> Any:
+    """What ``config.json`` records of an env: its ``config`` dataclass if it has one
+    (e.g. ``TrackingEnv.config``), else the env itself (a dataclass of constants)."""
+    config = getattr(env, "config", None)
+    return config if dataclasses.is_dataclass(config) else env
+
+
+def resolved_config(
+    cfg: ppo.PPOConfig | distill.DistillConfig, env: Any, run: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The JSON view of every config of a run: ``ppo`` (a ``PPOConfig``) or ``distill``
+    (a ``DistillConfig``), then ``env``, ``networks``, ``run``."""
+    if isinstance(cfg, distill.DistillConfig):
+        part, net = "distill", distill.network_config(cfg, env)
+    else:
+        part, net = "ppo", ppo.network_config(cfg, env.observation_size, env.action_size)
     return {
-        "ppo": ckpt.config_to_json(cfg),
-        "env": ckpt.config_to_json(env),
+        part: ckpt.config_to_json(cfg),
+        "env": ckpt.config_to_json(_env_config(env)),
         "networks": ckpt.config_to_json(net),
         "run": ckpt.config_to_json(dict(run)),
     }
@@ -273,11 +289,19 @@ def _iteration_fn(cfg: ppo.PPOConfig, env: Any) -> Callable[[ppo.TrainState], An
 # ----------------------------------------------------------------------------- the loop
 
 
+def _distill_iteration_fn(
+    cfg: distill.DistillConfig, env: Any, teacher: distill.Teacher | None
+) -> Callable[[distill.DistillState], Any]:
+    """``distill.make_distill_iteration`` (not cached: the teacher holds arrays)."""
+    return distill.make_distill_iteration(cfg, env, teacher)
+
+
 def run_training(
-    cfg: ppo.PPOConfig,
+    cfg: ppo.PPOConfig | distill.DistillConfig,
     env: Any,
     run_dir: str | os.PathLike[str],
     *,
+    teacher: distill.Teacher | None = None,
     resume: bool = False,
     num_iterations: int | None = None,
     seed: int = 0,
@@ -293,13 +317,16 @@ def run_training(
     """Train ``cfg`` on ``env`` in a host loop, with checkpoints and logs in ``run_dir``.
 
     Args:
-      cfg: the PPO config.
+      cfg: a ``PPOConfig`` (PPO, e.g. the teacher) or a ``DistillConfig`` (the student:
+        distillation from ``teacher``, or student-scratch with ``teacher=None``).
       env: an env following ``mjx_async.train.env_protocol.Env``.
+      teacher: the frozen teacher of a ``DistillConfig`` run (``None`` only when its
+        ``lambda_act`` stays 0); must be ``None`` for a ``PPOConfig``.
       run_dir: the run folder (created).
       resume: continue from the latest checkpoint in ``run_dir`` (a fresh start if there
         is none). Without it, a ``run_dir`` that already holds checkpoints is refused.
       num_iterations: total iterations of the run, counted from 0 (a resumed run runs
-        the rest); default ``cfg.num_iterations``.
+        the rest); default ``cfg.num_iterations`` (``cfg.ppo.num_iterations``).
       seed: PRNG seed of a fresh start (a resumed run continues its stored key).
       progress: show a tqdm bar (iteration, env steps/s, episode return).
       checkpoint_every: checkpoint every this many iterations (and at the end).
@@ -324,7 +351,15 @@ def run_training(
         iteration); the last good checkpoint is left as it was.
       CheckpointError: the checkpoint to resume from is unreadable or does not match.
     """
-    total = cfg.num_iterations if num_iterations is None else num_iterations
+    is_distill = isinstance(cfg, distill.DistillConfig)
+    if not is_distill and not isinstance(cfg, ppo.PPOConfig):
+        raise ConfigError(
+            f"run_training cfg must be a PPOConfig or a DistillConfig, got {type(cfg).__name__}"
+        )
+    if not is_distill and teacher is not None:
+        raise ConfigError("run_training teacher= is for a DistillConfig; cfg is a PPOConfig")
+    ppo_cfg: ppo.PPOConfig = cfg.ppo if is_distill else cfg
+    total = ppo_cfg.num_iterations if num_iterations is None else num_iterations
     for name, value, lo in (
         ("num_iterations", total, 0),
         ("checkpoint_every", checkpoint_every, 1),
@@ -333,7 +368,12 @@ def run_training(
     ):
         if not isinstance(value, int) or isinstance(value, bool) or value < lo:
             raise ConfigError(f"run_training {name} must be an integer >= {lo}, got {value!r}")
-    ppo.check_env(env)
+    if is_distill:
+        distill.check_env(env, teacher, cfg)
+        init_fn: Callable[[jax.Array], Any] = functools.partial(distill.init, cfg, env, teacher)
+    else:
+        ppo.check_env(env)
+        init_fn = functools.partial(ppo.init, cfg, env)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     run_opts = {
@@ -343,10 +383,13 @@ def run_training(
         "keep_last": keep_last,
         "best_metric": best_metric,
     }
+    if is_distill:
+        run_opts["teacher"] = None if teacher is None else teacher.config
     config = resolved_config(cfg, env, run_opts)
-    steps_per_iteration = cfg.num_envs * cfg.num_steps
+    parts = ("distill" if is_distill else "ppo", "env", "networks")
+    steps_per_iteration = ppo_cfg.num_envs * ppo_cfg.num_steps
 
-    template = jax.eval_shape(functools.partial(ppo.init, cfg, env), jax.random.PRNGKey(seed))
+    template = jax.eval_shape(init_fn, jax.random.PRNGKey(seed))
     latest = ckpt.latest_checkpoint(run_dir)
     wall_offset = 0.0
     history: list[dict[str, float]] = []
@@ -358,9 +401,7 @@ def run_training(
     if resume and latest is not None:
         state, info = ckpt.load_checkpoint(latest, like=template)
         diff = [
-            d
-            for part in ("ppo", "env", "networks")
-            for d in ckpt.config_diff(info.config.get(part), config[part], part)
+            d for part in parts for d in ckpt.config_diff(info.config.get(part), config[part], part)
         ]
         if diff and allow_config_change:
             print(
@@ -383,10 +424,13 @@ def run_training(
     else:
         if resume and progress:
             print(f"run_training: nothing to resume in {run_dir}; starting fresh", file=sys.stderr)
-        state = ppo.init(cfg, env, jax.random.PRNGKey(seed))
+        state = jax.jit(init_fn)(jax.random.PRNGKey(seed))
     _write_json(run_dir / CONFIG_NAME, config)
 
-    iteration_fn = _iteration_fn(cfg, env)
+    if is_distill:
+        iteration_fn = _distill_iteration_fn(cfg, env, teacher)
+    else:
+        iteration_fn = _iteration_fn(cfg, env)
     start = int(state.iteration)
     last_ckpt = latest if resume else None
     csv_log = _CsvLog(run_dir / CSV_NAME, history)
@@ -398,7 +442,7 @@ def run_training(
         initial=min(start, total),
         disable=not progress,
         unit="it",
-        desc="ppo",
+        desc=parts[0],
         dynamic_ncols=True,
     )
     t_start = time.perf_counter()

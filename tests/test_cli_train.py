@@ -1,0 +1,261 @@
+"""``mjx-async train`` / ``export``, the presets and ``--set`` overrides, and the runner's
+distillation path.
+
+The end-to-end test trains the real MJX teacher env on CPU for 2 + 1 iterations (one MJX
+compile per process; the persistent cache of conftest.py makes later runs fast), then
+exports the policy and loads it with ``NumpyPolicy``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_async.cli import TRAIN_RECORD, main
+from mjx_async.errors import ConfigError
+from mjx_async.train import checkpoint as ckpt
+from mjx_async.train import distill, ppo, presets, runner
+
+#: Tiny sizes on top of the quick preset for the end-to-end CPU test.
+TINY = ("num_envs=4", "num_steps=4", "num_minibatches=1", "num_epochs=1", "policy_hidden=16")
+
+
+# ----------------------------------------------------------------------------- presets
+
+
+@pytest.mark.parametrize("task", list(presets.TASKS))
+def test_presets_are_fresh_and_sized_as_documented(task: str) -> None:
+    quick, paper = presets.preset(task, "quick"), presets.preset(task, "paper")
+    assert presets.preset(task, "quick") == quick
+    assert presets.preset(task, "quick") is not quick
+    expected = ppo.PPOConfig if task == "teacher" else distill.DistillConfig
+    assert isinstance(quick, expected) and isinstance(paper, expected)
+    q = quick if task == "teacher" else quick.ppo
+    p = paper if task == "teacher" else paper.ppo
+    assert 4 <= q.num_envs <= 8 and q.num_steps <= 32 and q.num_iterations <= 20
+    assert 4096 <= p.num_envs <= 8192 and 24 <= p.num_steps <= 32
+    assert 100e6 <= p.num_envs * p.num_steps * p.num_iterations <= 300e6
+    assert p.value_hidden == (512, 256, 128)
+    if task == "teacher":
+        assert p.policy_hidden == (512, 256, 128)
+    else:
+        assert paper.student.policy_hidden == (512, 256, 128)
+        scratch = task == "student-scratch"
+        assert (paper.lambda_act == 0.0) is scratch and (quick.lambda_se == 0.0) is scratch
+
+
+def test_unknown_task_and_preset_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="unknown preset 'huge'"):
+        presets.preset("teacher", "huge")
+    with pytest.raises(ConfigError, match="unknown task 'robot'"):
+        presets.preset("robot", "quick")
+
+
+def test_overrides_walk_the_dataclasses() -> None:
+    cfg, env_cfg = presets.apply_overrides(
+        presets.preset("student", "quick"),
+        presets.env_config("student"),
+        [
+            "ppo.num_envs=6",
+            "ppo.value_hidden=32,16",
+            "ppo.learning_rate=1",
+            "ppo.value_clip_eps=none",
+            "ppo.normalize_obs=false",
+            "ppo.adam.b2=0.99",
+            "student.encoder=conv",
+            "lambda_act_end=0.25",
+            "env.planner.update_rate_hz=2",
+            "env.action_scale=0.5",
+        ],
+    )
+    assert cfg.ppo.num_envs == 6 and cfg.ppo.value_hidden == (32, 16)
+    assert cfg.ppo.learning_rate == 1.0 and isinstance(cfg.ppo.learning_rate, float)
+    assert cfg.ppo.value_clip_eps is None and cfg.ppo.normalize_obs is False
+    assert cfg.ppo.adam.b2 == 0.99 and cfg.student.encoder == "conv"
+    assert cfg.lambda_act_end == 0.25
+    assert env_cfg.planner.update_rate_hz == 2.0 and env_cfg.action_scale == 0.5
+    base = presets.preset("student", "quick")
+    assert base.ppo.num_envs != 6  # the preset object is untouched
+
+
+@pytest.mark.parametrize(
+    ("assignment", "match"),
+    [
+        ("nope=1", r"unknown field 'nope' of PPOConfig"),
+        ("adam.nope=1", r"unknown field 'nope' of AdamConfig"),
+        ("env.planner.nope=1", r"unknown field 'nope' of PlannerConfig"),
+        ("num_envs=abc", r"num_envs=abc: expected an integer"),
+        ("num_envs=0", r"PPOConfig\.num_envs must be an integer >= 1"),
+        ("num_minibatches=7", r"num_minibatches=7 must divide"),
+        ("adam=3", r"'adam' is a group"),
+        ("normalize_obs=maybe", r"expected true or false"),
+        ("num_envs", r"expected field=value"),
+    ],
+)
+def test_bad_overrides_name_the_field(assignment: str, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        presets.apply_overrides(
+            presets.preset("teacher", "quick"), presets.env_config("teacher"), [assignment]
+        )
+
+
+def test_config_from_json_round_trips() -> None:
+    for task in presets.TASKS:
+        for obj in (presets.preset(task, "paper"), presets.env_config(task)):
+            assert presets.config_from_json(ckpt.config_to_json(obj)) == obj
+    with pytest.raises(ConfigError, match="refusing"):
+        presets.config_from_json({"__class__": "os.system"})
+
+
+# ----------------------------------------------------------------------------- CLI errors
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["train", "teacher", "--preset", "huge"], "unknown preset 'huge'"),
+        (["train", "teacher", "--preset", "quick", "--set", "nope=1"], "'nope'"),
+        (["train", "teacher", "--preset", "quick", "--set", "env.nope=1"], "'nope'"),
+        (["train", "teacher", "--preset", "quick", "--set", "num_envs=-1"], "num_envs"),
+        (["train", "student", "--preset", "quick"], "needs --teacher"),
+        (["train", "teacher", "--preset", "quick", "--teacher", "x"], "takes no --teacher"),
+    ],
+)
+def test_train_bad_arguments_exit_2(argv: list[str], needle: str, tmp_path: Path, capsys) -> None:
+    assert main([*argv, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and needle in err
+    assert not (tmp_path / "run").exists()  # rejected before anything was written
+
+
+def test_export_of_a_student_run_says_what_is_unsupported(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "student"
+    ckpt.save_checkpoint(
+        run, {"w": np.zeros(2)}, iteration=1, env_steps=0, config={"distill": {}, "env": {}}
+    )
+    out = tmp_path / "p.npz"
+    assert main(["export", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "student" in err and "not supported" in err and "Nothing was written" in err
+    assert not out.exists()
+    assert main(["export", str(tmp_path / "empty"), "--out", str(out)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- runner: distill
+
+
+def test_run_training_drives_distillation_with_exact_resume(tmp_path: Path) -> None:
+    from test_train_distill import SynthEnv, _synth_cfg, _synth_teacher
+
+    cfg = _synth_cfg()
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_iterations=4))
+    env, teacher = SynthEnv(), _synth_teacher()
+    kw = dict(teacher=teacher, progress=False, checkpoint_every=2, tensorboard=False, plots=False)
+    straight = runner.run_training(cfg, env, tmp_path / "a", **kw)
+    assert isinstance(straight.state, distill.DistillState)
+    assert int(straight.state.iteration) == 4
+    assert "action_mse" in straight.history[0] and "lambda_act" in straight.history[0]
+    config = json.loads((tmp_path / "a" / runner.CONFIG_NAME).read_text())
+    assert set(config) == {"distill", "env", "networks", "run"}
+    assert config["run"]["teacher"]["obs_size"] == 18
+    runner.run_training(cfg, env, tmp_path / "b", num_iterations=2, **kw)
+    resumed = runner.run_training(cfg, env, tmp_path / "b", resume=True, **kw)
+    for x, y in zip(
+        jax.tree_util.tree_leaves(jax.device_get(resumed.state.params)),
+        jax.tree_util.tree_leaves(jax.device_get(straight.state.params)),
+        strict=True,
+    ):
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
+    with pytest.raises(ConfigError, match=r"distill\.lambda_act"):
+        runner.run_training(
+            dataclasses.replace(cfg, lambda_act=0.5), env, tmp_path / "b", resume=True, **kw
+        )
+    with pytest.raises(ConfigError, match="teacher= is for a DistillConfig"):
+        runner.run_training(cfg.ppo, env, tmp_path / "c", **kw)
+
+
+# ----------------------------------------------------------------------------- end to end
+
+
+@pytest.fixture(scope="module")
+def tiny_motions(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from mjx_async.motion.clip import save_clip
+    from mjx_async.motion.procedural import generate_clip
+
+    folder = tmp_path_factory.mktemp("motions")
+    save_clip(generate_clip("reach", 0, 1.5), folder / "reach_000.npz")
+    save_clip(generate_clip("wave", 1, 1.5), folder / "wave_001.npz")
+    return folder
+
+
+def _train(run: Path, motions: Path, *extra: str) -> int:
+    sets = [a for s in TINY for a in ("--set", s)]
+    argv = ["train", "teacher", "--preset", "quick", "--out", str(run), "--motions", str(motions)]
+    return main([*argv, "--checkpoint-every", "1", *sets, *extra])
+
+
+def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, capsys) -> None:
+    from mjx_async.numpy_policy import NumpyPolicy
+    from mjx_async.robot import load_g1
+
+    run = tmp_path / "teacher"
+    assert _train(run, tiny_motions, "--iterations", "2") == 0
+    assert [ckpt.read_info(p).iteration for p in ckpt.list_checkpoints(run)] == [1, 2]
+    rows = runner.read_metrics_csv(run / runner.CSV_NAME)
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    assert [r["env_steps"] for r in rows] == [16.0, 32.0]
+    config = json.loads((run / runner.CONFIG_NAME).read_text())
+    assert config["ppo"]["num_envs"] == 4 and config["ppo"]["policy_hidden"] == [16]
+    assert config["env"]["__class__"].endswith("EnvConfig")
+    record = json.loads((run / TRAIN_RECORD).read_text())
+    assert record["task"] == "teacher" and record["preset"] == "quick"
+    assert record["sets"] == list(TINY) and Path(record["motions"]) == tiny_motions.resolve()
+    first_two = [dict(r) for r in rows]
+
+    # Without --resume the run is refused; a changed config is refused on resume.
+    assert _train(run, tiny_motions, "--iterations", "3") == 2
+    assert "resume" in capsys.readouterr().err
+    assert _train(run, tiny_motions, "--resume", "--set", "learning_rate=1e-3") == 2
+    assert "ppo.learning_rate" in capsys.readouterr().err
+    assert json.loads((run / TRAIN_RECORD).read_text()) == record  # refused: kept
+
+    assert _train(run, tiny_motions, "--resume", "--iterations", "3") == 0
+    rows = runner.read_metrics_csv(run / runner.CSV_NAME)
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert rows[:2] == first_two
+    assert ckpt.read_info(ckpt.latest_checkpoint(run)).iteration == 3
+
+    out = tmp_path / "policy.npz"
+    assert main(["export", str(run), "--out", str(out)]) == 0
+    policy = NumpyPolicy.load(out)
+    g1 = load_g1()
+    assert policy.joint_names == tuple(g1.joint_names)
+    np.testing.assert_allclose(policy.kp, g1.kp, rtol=1e-6)
+    np.testing.assert_allclose(policy.default_pose, g1.default_joint_pos_rad, rtol=1e-6)
+    assert policy.control_dt_s == pytest.approx(0.02)
+    assert policy.planner_horizon == 20 and policy.waypoint_dt_s == pytest.approx(0.05)
+    names = [n for n, _ in policy.obs_segments]
+    assert names == ["proprio", "future_bodies", "privileged", "last_action"]
+    assert policy.metadata["iteration"] == 3 and policy.metadata["task"] == "teacher"
+    action = policy.action(np.zeros(policy.obs_size, np.float32))
+    assert action.shape == (29,) and np.all(np.isfinite(action))
+    stored, _ = ckpt.read_checkpoint(ckpt.latest_checkpoint(run))
+    np.testing.assert_array_equal(policy.weights[0], stored["params.policy.mean[0].w"])
+
+    # The teacher run loads as the frozen distillation teacher of the student env.
+    from mjx_async.cli import _build_env, _load_teacher
+
+    student_env = _build_env("async3pt", presets.env_config("student"), tiny_motions)
+    teacher, path = _load_teacher(run, student_env)
+    assert path == ckpt.latest_checkpoint(run)
+    distill.check_env(student_env, teacher, presets.preset("student", "quick"))
+    np.testing.assert_array_equal(
+        np.asarray(teacher.params.mean[0].w), stored["params.policy.mean[0].w"]
+    )
+    np.testing.assert_array_equal(np.asarray(teacher.normalizer.mean), stored["normalizer.mean"])

@@ -1,0 +1,297 @@
+"""Named training presets per task, and ``--set field=value`` overrides.
+
+A task names what is trained and on which env (``TASKS``):
+
+* ``teacher``: PPO (``ppo.PPOConfig``) on the privileged ``teacher`` env;
+* ``student``: distillation (``distill.DistillConfig``) on ``async3pt`` from a teacher run;
+* ``student-scratch``: the same student by PPO alone (``distill.student_scratch_config``)
+  on ``async3pt``, no teacher.
+
+A preset (``PRESETS``) sizes the run: ``quick`` (a CPU smoke run of about a minute) or
+``paper`` (one H100). ``preset(task, name)`` returns a fresh algorithm config;
+``env_config(task)`` a fresh env config. Overrides are ``path=value`` strings whose dotted
+path walks the frozen dataclasses (``num_envs=8`` for the teacher, ``ppo.num_envs=8`` or
+``student.encoder=conv`` for a student, ``env.planner.update_rate_hz=2`` for the env);
+each is applied with ``dataclasses.replace`` so the dataclasses' own ``__post_init__``
+validates it. Unknown fields and bad values raise ``ConfigError`` naming the field.
+
+``config_from_json`` rebuilds a config from its ``checkpoint.config_to_json`` view (the
+``config.json`` of a run), for export and for loading a teacher run.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import importlib
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+from mjx_async.errors import ConfigError
+from mjx_async.train import distill, ppo
+
+
+class Task(NamedTuple):
+    """What a task trains: its env name (``envs.registry``) and whether it needs a teacher."""
+
+    env_name: str
+    needs_teacher: bool
+    algorithm: str  # "ppo" | "distill"
+
+
+TASKS: dict[str, Task] = {
+    "teacher": Task("teacher", False, "ppo"),
+    "student": Task("async3pt", True, "distill"),
+    "student-scratch": Task("async3pt", False, "distill"),
+}
+PRESETS: tuple[str, ...] = ("quick", "paper")
+#: The prefix of overrides that go to the env config rather than the algorithm config.
+ENV_PREFIX = "env."
+
+TrainConfig = ppo.PPOConfig | distill.DistillConfig
+
+
+def _check_task(task: str) -> Task:
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; choose from {tuple(TASKS)}")
+    return TASKS[task]
+
+
+# ----------------------------------------------------------------------------- PPO parts
+
+
+def _quick_ppo() -> ppo.PPOConfig:
+    """8 envs x 16 steps, 10 iterations (1,280 env steps), 2 epochs of 2 minibatches,
+    64-64 networks, constant learning rate 3e-4."""
+    return ppo.PPOConfig(
+        num_envs=8,
+        num_steps=16,
+        num_iterations=10,
+        num_epochs=2,
+        num_minibatches=2,
+        learning_rate=3e-4,
+        policy_hidden=(64, 64),
+        value_hidden=(64, 64),
+    )
+
+
+def _paper_ppo() -> ppo.PPOConfig:
+    """4,096 envs x 24 steps (98,304 samples per iteration), 2,000 iterations (~197 M env
+    steps), 5 epochs of 4 minibatches (24,576 samples each), 512-256-128 networks,
+    adaptive-KL learning rate from 1e-3 (target KL 0.01), entropy 0.005, gamma 0.99,
+    lambda 0.95."""
+    return ppo.PPOConfig(
+        num_envs=4096,
+        num_steps=24,
+        num_iterations=2000,
+        num_epochs=5,
+        num_minibatches=4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        ent_coef=0.005,
+        learning_rate=1e-3,
+        lr_schedule="adaptive_kl",
+        target_kl=0.01,
+        policy_hidden=(512, 256, 128),
+        value_hidden=(512, 256, 128),
+    )
+
+
+def _quick_student() -> distill.StudentArch:
+    """History MLP encoder 64 -> latent 16, estimator 32, policy 64-64."""
+    return distill.StudentArch(
+        encoder_hidden=(64,), latent_size=16, estimator_hidden=(32,), policy_hidden=(64, 64)
+    )
+
+
+def _paper_student() -> distill.StudentArch:
+    """History MLP encoder 512-256 -> latent 64, estimator 128-64, policy 512-256-128."""
+    return distill.StudentArch(
+        encoder_hidden=(512, 256),
+        latent_size=64,
+        estimator_hidden=(128, 64),
+        policy_hidden=(512, 256, 128),
+    )
+
+
+def preset(task: str, name: str) -> TrainConfig:
+    """A fresh algorithm config of ``task`` sized by preset ``name``.
+
+    ``teacher`` (a ``PPOConfig``):
+
+    * ``quick``: 8 envs x 16 steps, 10 iterations (1,280 env steps), 2 epochs x 2
+      minibatches, policy / value 64-64, lr 3e-4 constant. About a minute on a CPU, most
+      of it the MJX compile.
+    * ``paper``: 4,096 envs x 24 steps, 2,000 iterations (~197 M env steps), 5 epochs x 4
+      minibatches, policy / value 512-256-128, adaptive-KL lr from 1e-3 (target 0.01),
+      entropy 0.005, gamma 0.99, GAE lambda 0.95. Sized for one H100.
+
+    ``student`` and ``student-scratch`` (a ``DistillConfig``): ``ppo`` as above (its
+    ``value_hidden`` sizes the critic; ``policy_hidden`` is unused), and the student network
+
+    * ``quick``: history MLP encoder 64 -> latent 16, estimator 32, policy 64-64;
+    * ``paper``: history MLP encoder 512-256 -> latent 64, estimator 128-64, policy
+      512-256-128.
+
+    ``student`` keeps ``distill_config``'s imitation weights (``lambda_act = lambda_se = 1``);
+    ``student-scratch`` is ``student_scratch_config`` (``lambda_act = lambda_se = 0``).
+
+    Raises:
+      ConfigError: unknown task or preset name.
+    """
+    spec = _check_task(task)
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r} for task {task!r}; choose from {PRESETS}")
+    ppo_cfg = _quick_ppo() if name == "quick" else _paper_ppo()
+    if spec.algorithm == "ppo":
+        return ppo_cfg
+    student = _quick_student() if name == "quick" else _paper_student()
+    factory = (
+        distill.student_scratch_config if task == "student-scratch" else distill.distill_config
+    )
+    return factory(ppo=ppo_cfg, student=student)
+
+
+def env_config(task: str) -> Any:
+    """A fresh ``EnvConfig`` of ``task``'s env (the registry default; same for every
+    preset)."""
+    from mjx_async.envs.registry import get_config
+
+    return get_config(_check_task(task).env_name)
+
+
+# ----------------------------------------------------------------------------- overrides
+
+
+def _parse_value(raw: str, current: Any, where: str) -> Any:
+    """``raw`` as the type of ``current`` (the field's present value)."""
+    text = raw.strip()
+    if text.lower() in ("none", "null"):
+        return None
+    if isinstance(current, bool):
+        if text.lower() in ("true", "1", "yes", "on"):
+            return True
+        if text.lower() in ("false", "0", "no", "off"):
+            return False
+        raise ConfigError(f"{where}: expected true or false, got {raw!r}")
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        value = text  # a bare word: a string (e.g. lr_schedule=linear)
+    if isinstance(current, tuple):
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            value = (value,)
+        elif isinstance(value, list):
+            value = tuple(value)
+        if not isinstance(value, tuple):
+            raise ConfigError(f"{where}: expected a tuple like 256,128, got {raw!r}")
+    elif isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    elif isinstance(current, int) and not isinstance(current, bool):
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(f"{where}: expected an integer, got {raw!r}")
+    elif isinstance(current, str) and not isinstance(value, str):
+        value = text
+    return value
+
+
+def _replace_path(obj: Any, path: Sequence[str], raw: str, full: str) -> Any:
+    """``obj`` with the field at ``path`` set from ``raw`` (validated by each dataclass)."""
+    if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+        raise ConfigError(f"--set {full}: {'.'.join(path)} is not inside a config dataclass")
+    names = [f.name for f in dataclasses.fields(obj)]
+    head = path[0]
+    if head not in names:
+        raise ConfigError(
+            f"--set {full}: unknown field {head!r} of {type(obj).__name__}; fields: "
+            f"{', '.join(names)}"
+        )
+    current = getattr(obj, head)
+    if len(path) > 1:
+        value = _replace_path(current, path[1:], raw, full)
+    elif dataclasses.is_dataclass(current):
+        raise ConfigError(
+            f"--set {full}: {head!r} is a group ({type(current).__name__}); set one of its "
+            f"fields, e.g. {head}.{dataclasses.fields(current)[0].name}=..."
+        )
+    else:
+        value = _parse_value(raw, current, f"--set {full}")
+    try:
+        return dataclasses.replace(obj, **{head: value})
+    except ConfigError as e:
+        raise ConfigError(f"--set {full}: {e}") from e
+    except TypeError as e:
+        raise ConfigError(f"--set {full}: {e}") from e
+
+
+def parse_assignment(text: str) -> tuple[list[str], str]:
+    """``"a.b=v"`` -> ``(["a", "b"], "v")``."""
+    name, sep, raw = text.partition("=")
+    parts = name.strip().split(".")
+    if not sep or not all(parts):
+        raise ConfigError(f"--set {text!r}: expected field=value (e.g. num_envs=8)")
+    return parts, raw
+
+
+def apply_overrides(cfg: TrainConfig, env_cfg: Any, assignments: Sequence[str]) -> tuple[Any, Any]:
+    """Apply ``path=value`` overrides in order; paths starting ``env.`` go to ``env_cfg``.
+
+    Returns:
+      ``(cfg, env_cfg)``: new frozen objects (the inputs are not changed).
+
+    Raises:
+      ConfigError: a malformed assignment, an unknown field (named), or a value the
+        dataclass rejects.
+    """
+    for text in assignments:
+        path, raw = parse_assignment(text)
+        if path[0] == ENV_PREFIX[:-1] and len(path) > 1:
+            env_cfg = _replace_path(env_cfg, path[1:], raw, text)
+        else:
+            cfg = _replace_path(cfg, path, raw, text)
+    return cfg, env_cfg
+
+
+# ----------------------------------------------------------------------------- from JSON
+
+
+def _from_json(data: Any, where: str) -> Any:
+    if isinstance(data, dict) and "__class__" in data:
+        module_name, _, qualname = str(data["__class__"]).rpartition(".")
+        if not module_name.startswith("mjx_async."):
+            raise ConfigError(f"{where}: refusing to build class {data['__class__']!r}")
+        try:
+            cls = getattr(importlib.import_module(module_name), qualname)
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"{where}: unknown config class {data['__class__']!r}") from e
+        if not (dataclasses.is_dataclass(cls) and isinstance(cls, type)):
+            raise ConfigError(f"{where}: {data['__class__']!r} is not a config dataclass")
+        names = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {k: _from_json(v, f"{where}.{k}") for k, v in data.items() if k != "__class__"}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ConfigError(f"{where}: {cls.__name__} has no field(s) {unknown}")
+        return cls(**kwargs)
+    if isinstance(data, dict):
+        return {k: _from_json(v, f"{where}.{k}") for k, v in data.items()}
+    if isinstance(data, list):
+        return tuple(_from_json(v, f"{where}[{i}]") for i, v in enumerate(data))
+    return data
+
+
+def config_from_json(data: Any, where: str = "config") -> Any:
+    """Rebuild a config dataclass from its ``checkpoint.config_to_json`` view.
+
+    Classes are looked up from the ``__class__`` entries (only inside ``mjx_async``);
+    lists become tuples. The result is checked to give back the same JSON view.
+
+    Raises:
+      ConfigError: an unknown class or field, or a view that does not round-trip.
+    """
+    from mjx_async.train.checkpoint import config_diff, config_to_json
+
+    obj = _from_json(data, where)
+    diff = config_diff(data, config_to_json(obj), where)
+    if diff:
+        raise ConfigError(f"{where}: could not rebuild the config exactly ({', '.join(diff)})")
+    return obj
