@@ -820,18 +820,6 @@ def distill_loss(
     return total, parts
 
 
-def _initial_lr(cfg: ppo.PPOConfig, state: DistillState) -> jax.Array:
-    """The update's starting learning rate (as in ``ppo.update``)."""
-    if cfg.lr_schedule in ("linear", "cosine"):
-        sched = optim.ScheduleConfig(
-            cfg.lr_schedule, cfg.learning_rate, cfg.lr_end, cfg.num_iterations
-        )
-        return optim.schedule_value(sched, state.iteration)
-    if cfg.lr_schedule == "constant":
-        return jnp.asarray(cfg.learning_rate, jnp.float32)
-    return state.lr
-
-
 def update(
     cfg: DistillConfig, env: Env, state: DistillState, batch: DistillTransition
 ) -> tuple[DistillState, DistillUpdateMetrics]:
@@ -868,17 +856,10 @@ def update(
         lambda prm, mb: distill_loss(cfg, net, prm, mb, lam_act, lam_se), has_aux=True
     )
 
-    Carry = tuple[StudentActorCriticParams, optim.AdamState, jax.Array]
-
-    def minibatch_step(carry: Carry, mb: DistillMinibatch) -> tuple[Carry, DistillUpdateMetrics]:
-        params, opt_state, lr = carry
-        (total, parts), grads = grad_fn(params, mb)
-        if p.max_grad_norm is not None:
-            grads, grad_norm = optim.clip_by_global_norm(grads, p.max_grad_norm)
-        else:
-            grad_norm = optim.global_norm(grads)
-        params, opt_state = optim.adam_step(params, grads, opt_state, lr, p.adam)
-        metrics = DistillUpdateMetrics(
+    def metrics_of(
+        total: jax.Array, parts: DistillLossParts, grad_norm: jax.Array, lr: jax.Array
+    ) -> DistillUpdateMetrics:
+        return DistillUpdateMetrics(
             total_loss=total,
             policy_loss=parts.policy_loss,
             value_loss=parts.value_loss,
@@ -895,25 +876,18 @@ def update(
             grad_norm=grad_norm,
             lr=lr,
         )
-        if p.lr_schedule == "adaptive_kl":
-            lr = optim.kl_adaptive_lr(lr, parts.approx_kl, p.target_kl, p.lr_min, p.lr_max)
-        return (params, opt_state, lr), metrics
-
-    def epoch(carry: Carry, key: jax.Array) -> tuple[Carry, DistillUpdateMetrics]:
-        perm = jax.random.permutation(key, p.batch_size)
-        shuffled = jax.tree_util.tree_map(
-            lambda x: x[perm].reshape((p.num_minibatches, p.minibatch_size, *x.shape[1:])),
-            flat,
-        )
-        return jax.lax.scan(minibatch_step, carry, shuffled)
 
     key, k_epochs = jax.random.split(state.key)
-    (params, opt_state, lr), metrics = jax.lax.scan(
-        epoch,
-        (state.params, state.opt_state, _initial_lr(p, state)),
-        jax.random.split(k_epochs, p.num_epochs),
+    params, opt_state, lr, metrics = ppo.sgd_epochs(
+        p,
+        grad_fn,
+        metrics_of,
+        state.params,
+        state.opt_state,
+        ppo.initial_lr(p, state.iteration, state.lr),
+        flat,
+        k_epochs,
     )
-    metrics = jax.tree_util.tree_map(jnp.mean, metrics)
     return state.replace(params=params, opt_state=opt_state, lr=lr, key=key), metrics
 
 

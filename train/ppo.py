@@ -646,6 +646,70 @@ def ppo_loss(
     return total, out
 
 
+def initial_lr(cfg: PPOConfig, iteration: jax.Array, lr_state: jax.Array) -> jax.Array:
+    """The learning rate an update starts from: scheduled from ``iteration`` for
+    ``linear`` / ``cosine``, ``cfg.learning_rate`` for ``constant``, else the adapted
+    ``lr_state`` carried in the train state (``adaptive_kl``)."""
+    if cfg.lr_schedule in ("linear", "cosine"):
+        sched = optim.ScheduleConfig(
+            cfg.lr_schedule, cfg.learning_rate, cfg.lr_end, cfg.num_iterations
+        )
+        return optim.schedule_value(sched, iteration)
+    if cfg.lr_schedule == "constant":
+        return jnp.asarray(cfg.learning_rate, jnp.float32)
+    return lr_state
+
+
+def sgd_epochs(
+    cfg: PPOConfig,
+    grad_fn: Callable[[Any, Any], tuple[tuple[jax.Array, Any], Any]],
+    metrics_of: Callable[[jax.Array, Any, jax.Array, jax.Array], Any],
+    params: Any,
+    opt_state: optim.AdamState,
+    lr: jax.Array,
+    flat: Any,
+    key: jax.Array,
+) -> tuple[Any, optim.AdamState, jax.Array, Any]:
+    """``cfg.num_epochs`` epochs of ``cfg.num_minibatches`` clipped Adam steps.
+
+    Shared by PPO and distillation. Each epoch draws a fresh permutation of the
+    ``cfg.batch_size`` samples of ``flat`` (a pytree of ``[batch_size, ...]`` arrays).
+
+    Args:
+      grad_fn: ``(params, minibatch) -> ((total_loss, parts), grads)``; ``parts`` has an
+        ``approx_kl`` field (used by the ``adaptive_kl`` schedule after every minibatch).
+      metrics_of: ``(total_loss, parts, grad_norm, lr) -> metrics pytree`` of one step.
+    Returns:
+      ``(params, opt_state, lr, metrics)`` with the metrics averaged over all steps.
+    """
+
+    def minibatch_step(carry, mb):
+        params, opt_state, lr = carry
+        (total, parts), grads = grad_fn(params, mb)
+        if cfg.max_grad_norm is not None:
+            grads, grad_norm = optim.clip_by_global_norm(grads, cfg.max_grad_norm)
+        else:
+            grad_norm = optim.global_norm(grads)
+        params, opt_state = optim.adam_step(params, grads, opt_state, lr, cfg.adam)
+        metrics = metrics_of(total, parts, grad_norm, lr)
+        if cfg.lr_schedule == "adaptive_kl":
+            lr = optim.kl_adaptive_lr(lr, parts.approx_kl, cfg.target_kl, cfg.lr_min, cfg.lr_max)
+        return (params, opt_state, lr), metrics
+
+    def epoch(carry, key):
+        perm = jax.random.permutation(key, cfg.batch_size)
+        shuffled = jax.tree_util.tree_map(
+            lambda x: x[perm].reshape((cfg.num_minibatches, cfg.minibatch_size, *x.shape[1:])),
+            flat,
+        )
+        return jax.lax.scan(minibatch_step, carry, shuffled)
+
+    (params, opt_state, lr), metrics = jax.lax.scan(
+        epoch, (params, opt_state, lr), jax.random.split(key, cfg.num_epochs)
+    )
+    return params, opt_state, lr, jax.tree_util.tree_map(jnp.mean, metrics)
+
+
 def update(
     cfg: PPOConfig, env: Env, state: TrainState, batch: Transition
 ) -> tuple[TrainState, UpdateMetrics]:
@@ -676,28 +740,10 @@ def update(
     )
     flat = jax.tree_util.tree_map(lambda x: x.reshape((cfg.batch_size, *x.shape[2:])), flat)
 
-    if cfg.lr_schedule in ("linear", "cosine"):
-        sched = optim.ScheduleConfig(
-            cfg.lr_schedule, cfg.learning_rate, cfg.lr_end, cfg.num_iterations
-        )
-        lr0 = optim.schedule_value(sched, state.iteration)
-    elif cfg.lr_schedule == "constant":
-        lr0 = jnp.asarray(cfg.learning_rate, jnp.float32)
-    else:
-        lr0 = state.lr
     grad_fn = jax.value_and_grad(functools.partial(ppo_loss, cfg, net), has_aux=True)
 
-    def minibatch_step(
-        carry: tuple[ActorCriticParams, optim.AdamState, jax.Array], mb: Minibatch
-    ) -> tuple[tuple[ActorCriticParams, optim.AdamState, jax.Array], UpdateMetrics]:
-        params, opt_state, lr = carry
-        (total, parts), grads = grad_fn(params, mb)
-        if cfg.max_grad_norm is not None:
-            grads, grad_norm = optim.clip_by_global_norm(grads, cfg.max_grad_norm)
-        else:
-            grad_norm = optim.global_norm(grads)
-        params, opt_state = optim.adam_step(params, grads, opt_state, lr, cfg.adam)
-        metrics = UpdateMetrics(
+    def metrics_of(total: jax.Array, parts: LossParts, grad_norm: jax.Array, lr: jax.Array):
+        return UpdateMetrics(
             total_loss=total,
             policy_loss=parts.policy_loss,
             value_loss=parts.value_loss,
@@ -707,27 +753,18 @@ def update(
             grad_norm=grad_norm,
             lr=lr,
         )
-        if cfg.lr_schedule == "adaptive_kl":
-            lr = optim.kl_adaptive_lr(lr, parts.approx_kl, cfg.target_kl, cfg.lr_min, cfg.lr_max)
-        return (params, opt_state, lr), metrics
-
-    def epoch(
-        carry: tuple[ActorCriticParams, optim.AdamState, jax.Array], key: jax.Array
-    ) -> tuple[tuple[ActorCriticParams, optim.AdamState, jax.Array], UpdateMetrics]:
-        perm = jax.random.permutation(key, cfg.batch_size)
-        shuffled = jax.tree_util.tree_map(
-            lambda x: x[perm].reshape((cfg.num_minibatches, cfg.minibatch_size, *x.shape[1:])),
-            flat,
-        )
-        return jax.lax.scan(minibatch_step, carry, shuffled)
 
     key, k_epochs = jax.random.split(state.key)
-    (params, opt_state, lr), metrics = jax.lax.scan(
-        epoch,
-        (state.params, state.opt_state, lr0),
-        jax.random.split(k_epochs, cfg.num_epochs),
+    params, opt_state, lr, metrics = sgd_epochs(
+        cfg,
+        grad_fn,
+        metrics_of,
+        state.params,
+        state.opt_state,
+        initial_lr(cfg, state.iteration, state.lr),
+        flat,
+        k_epochs,
     )
-    metrics = jax.tree_util.tree_map(jnp.mean, metrics)
     new_state = state.replace(params=params, opt_state=opt_state, lr=lr, key=key)
     return new_state, metrics
 
