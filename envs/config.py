@@ -164,6 +164,96 @@ class TerminationConfig:
         _check_range(name, "fall_height_m", self.fall_height_m, 0.0, 2.0)
 
 
+def _check_interval(owner: str, field: str, value: tuple, lo: float, hi: float) -> None:
+    if not (isinstance(value, tuple) and len(value) == 2):
+        raise ConfigError(f"{owner}.{field} must be a (low, high) tuple, got {value!r}")
+    for v in value:
+        _check_range(owner, field, v, lo, hi)
+    if value[0] > value[1]:
+        raise ConfigError(f"{owner}.{field} must have low <= high, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DomainRandConfig:
+    """Per-env physics randomization, sampled at every reset (off by default).
+
+    Scales are drawn uniformly from ``(low, high)``; ``(1.0, 1.0)`` disables one. Bodies and
+    geoms are named, looked up in the model once (``mjx_async.envs.randomization``).
+
+    Attributes:
+      enabled: master switch; off, the env is exactly the unrandomized one.
+      friction_scale: one scale per env of the sliding friction of ``friction_geoms``.
+      friction_geoms: geom names whose friction is scaled (floor and foot contacts).
+      mass_scale: per-body scale of mass and inertia of ``mass_bodies``.
+      mass_bodies: body names (torso and wrists by default).
+      com_body: body whose centre of mass is offset.
+      com_offset_m: per-axis offset ``U(-x, x)`` (m) of ``com_body``'s centre of mass.
+      kp_scale: per-actuator scale of the position gain (``gainprm[0]``, ``-biasprm[1]``).
+      kd_scale: per-actuator scale of the damping (``-biasprm[2]``).
+      action_delay_steps: ``(min, max)`` control steps an action waits before it is applied.
+      push_interval_steps: ``(min, max)`` control steps between pushes.
+      push_linvel_mps: each push adds ``U(-x, x)`` to the pelvis x and y velocity (0: off).
+      obs_noise: ``(term, std)`` pairs: Gaussian noise on those segments of ``obs``
+        (names of ``mjx_async.envs.observations.OBS_TERMS``; the teacher obs stays clean).
+    """
+
+    enabled: bool = False
+    friction_scale: tuple[float, float] = (0.5, 1.25)
+    friction_geoms: tuple[str, ...] = (
+        "floor",
+        "left_foot1_collision",
+        "left_foot2_collision",
+        "left_foot3_collision",
+        "left_foot_box_collision",
+        "right_foot1_collision",
+        "right_foot2_collision",
+        "right_foot3_collision",
+        "right_foot_box_collision",
+    )
+    mass_scale: tuple[float, float] = (0.9, 1.1)
+    mass_bodies: tuple[str, ...] = ("torso_link", "left_wrist_yaw_link", "right_wrist_yaw_link")
+    com_body: str = "torso_link"
+    com_offset_m: float = 0.03
+    kp_scale: tuple[float, float] = (0.9, 1.1)
+    kd_scale: tuple[float, float] = (0.9, 1.1)
+    action_delay_steps: tuple[int, int] = (0, 3)
+    push_interval_steps: tuple[int, int] = (100, 250)
+    push_linvel_mps: float = 0.5
+    obs_noise: tuple[tuple[str, float], ...] = (("proprio", 0.01),)
+
+    def __post_init__(self) -> None:
+        from mjx_async.envs.observations import OBS_TERMS
+
+        name = "DomainRandConfig"
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"{name}.enabled must be a bool, got {self.enabled!r}")
+        _check_interval(name, "friction_scale", self.friction_scale, 0.0, 10.0)
+        _check_interval(name, "mass_scale", self.mass_scale, 0.01, 10.0)
+        _check_interval(name, "kp_scale", self.kp_scale, 0.0, 10.0)
+        _check_interval(name, "kd_scale", self.kd_scale, 0.0, 10.0)
+        _check_range(name, "com_offset_m", self.com_offset_m, 0.0, 1.0)
+        _check_range(name, "push_linvel_mps", self.push_linvel_mps, 0.0, 10.0)
+        for field in ("action_delay_steps", "push_interval_steps"):
+            lo_hi = getattr(self, field)
+            if not (isinstance(lo_hi, tuple) and len(lo_hi) == 2):
+                raise ConfigError(f"{name}.{field} must be a (min, max) tuple, got {lo_hi!r}")
+            for v in lo_hi:
+                _check_int(name, field, v, 0 if field == "action_delay_steps" else 1)
+            if lo_hi[0] > lo_hi[1]:
+                raise ConfigError(f"{name}.{field} must have min <= max, got {lo_hi!r}")
+        for field in ("friction_geoms", "mass_bodies"):
+            names = getattr(self, field)
+            if not isinstance(names, tuple) or not all(isinstance(n, str) for n in names):
+                raise ConfigError(f"{name}.{field} must be a tuple of names, got {names!r}")
+        for item in self.obs_noise:
+            if not (isinstance(item, tuple) and len(item) == 2 and item[0] in OBS_TERMS):
+                raise ConfigError(
+                    f"{name}.obs_noise entries must be (term, std) with term in "
+                    f"{sorted(OBS_TERMS)}, got {item!r}"
+                )
+            _check_range(name, f"obs_noise[{item[0]}]", item[1], 0.0, 10.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """One tracking env.
@@ -178,7 +268,7 @@ class EnvConfig:
       teacher_future_frames: future reference frames (in control steps) in the teacher obs.
       use_time_index: put ``i_hat`` in the student observation (off: the ablation).
       min_steps_left: reset times leave at least this many steps before the clip end.
-      planner, reward, termination: component configs.
+      planner, reward, termination, domain_rand: component configs.
     """
 
     observation_set: ObservationSet = "student"
@@ -193,6 +283,7 @@ class EnvConfig:
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     termination: TerminationConfig = dataclasses.field(default_factory=TerminationConfig)
+    domain_rand: DomainRandConfig = dataclasses.field(default_factory=DomainRandConfig)
 
     def __post_init__(self) -> None:
         name = "EnvConfig"
@@ -218,6 +309,7 @@ class EnvConfig:
             ("planner", PlannerConfig),
             ("reward", RewardConfig),
             ("termination", TerminationConfig),
+            ("domain_rand", DomainRandConfig),
         ):
             if not isinstance(getattr(self, field), cls):
                 raise ConfigError(f"EnvConfig.{field} must be a {cls.__name__}")

@@ -129,6 +129,8 @@ class EnvState:
       reward_terms: name -> [] weighted term (logged as ``reward/<name>``).
       terminated: [] bool failure. truncated: [] bool clip end / time limit.
       metrics: ``Metrics``.
+      domain: ``randomization.DomainParams`` of this episode, ``None`` when domain
+        randomization is off.
     """
 
     data: Any
@@ -151,6 +153,7 @@ class EnvState:
     terminated: Array
     truncated: Array
     metrics: Metrics
+    domain: Any = None
 
     @property
     def done(self) -> Array:

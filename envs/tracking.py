@@ -25,6 +25,11 @@ One control step (``control_dt_s``, 5 physics steps of 4 ms by default):
 ``step`` then replaces finished envs (terminated or truncated) with a fresh ``reset``,
 keeping the finished step's ``reward``, ``reward_terms``, ``terminated``, ``truncated``,
 ``metrics`` and its observation in ``final_obs``. ``step_no_reset`` skips the auto-reset.
+
+With ``EnvConfig.domain_rand.enabled`` each reset samples ``DomainParams`` into
+``state.domain`` (``mjx_async.envs.randomization``); the step builds that env's MJX model
+from them, delays the action, kicks the pelvis and adds observation noise. Off (the
+default), ``state.domain`` is ``None`` and the step is the unrandomized one.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from mjx_async.envs.plan_cache import (
     reference_keypoints_at,
     update_cache,
 )
+from mjx_async.envs.randomization import DomainRandomizer
 from mjx_async.envs.rewards import (
     REWARD_TERMS,
     joint_limit_margin,
@@ -136,6 +142,12 @@ class TrackingEnv:
         )
         self.obs_terms = obs_lib.observation_terms(config.observation_set, config.use_time_index)
         self.teacher_obs_terms = obs_lib.observation_terms("teacher")
+        self.domain: DomainRandomizer | None = None
+        if config.domain_rand.enabled:
+            segments = tuple((n, obs_lib.OBS_TERMS[n].size(self)) for n in self.obs_terms)
+            self.domain = DomainRandomizer(
+                model, self.mjx_model, config.domain_rand, self.action_size, segments
+            )
 
     # ------------------------------------------------------------------ sizes
 
@@ -260,6 +272,13 @@ class TrackingEnv:
         )
         return state.replace(obs=obs, teacher_obs=teacher, final_obs=obs)
 
+    def _with_noise(self, state: EnvState, key: Array | None) -> EnvState:
+        """Observation noise of the domain randomization (identity when it is off)."""
+        if self.domain is None or key is None:
+            return state
+        obs = self.domain.noisy(key, state.obs)
+        return state.replace(obs=obs, final_obs=obs)
+
     # ------------------------------------------------------------------ reset
 
     def reset(self, key: Array) -> EnvState:
@@ -276,7 +295,13 @@ class TrackingEnv:
 
     def reset_at(self, key: Array, clip_idx: Array, frame_idx: Array) -> EnvState:
         """Start on the reference of clip ``clip_idx`` at frame ``frame_idx`` (scalars)."""
-        k_plan, k_next = jax.random.split(key)
+        model, domain, k_noise = self.mjx_model, None, None
+        if self.domain is None:
+            k_plan, k_next = jax.random.split(key)
+        else:
+            k_plan, k_next, k_dr, k_noise = jax.random.split(key, 4)
+            domain = self.domain.sample(k_dr)
+            model = self.domain.model(domain)
         clip_idx = jnp.asarray(clip_idx, jnp.int32)
         frame_idx = jnp.asarray(frame_idx, jnp.int32)
         ref = bank_frame(self.bank, clip_idx, frame_idx)
@@ -300,7 +325,7 @@ class TrackingEnv:
             .set(ref.joint_vel)
         )
         ctrl = data.ctrl.at[self._actuators].set(self._default_joint)
-        data = mjx.forward(self.mjx_model, data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        data = mjx.forward(model, data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
         robot = self.robot_state(data)
         cache = self.new_cache(k_plan, clip_idx, frame_idx, robot)
         prop = obs_lib.proprioception(robot)
@@ -327,20 +352,35 @@ class TrackingEnv:
             terminated=jnp.zeros((), bool),
             truncated=jnp.zeros((), bool),
             metrics=None,  # type: ignore[arg-type]
+            domain=domain,
         )
         state = state.replace(metrics=self.metrics(state))
-        return _strong(self._with_observations(state))
+        return _strong(self._with_noise(self._with_observations(state), k_noise))
 
     # ------------------------------------------------------------------ step
 
     def _advance(
-        self, state: EnvState, action: Array, key: Array, k_plan: Array, k_drop: Array
+        self,
+        state: EnvState,
+        action: Array,
+        key: Array,
+        k_plan: Array,
+        k_drop: Array,
+        k_dr: Array | None = None,
     ) -> EnvState:
         cfg = self.config
         action = jnp.clip(jnp.asarray(action, jnp.float32), -cfg.action_clip, cfg.action_clip)
-        target = self._default_joint + cfg.action_scale * action
+        model, domain, applied, k_noise = self.mjx_model, state.domain, action, None
+        if self.domain is not None:
+            k_push, k_noise = jax.random.split(k_dr)
+            model = self.domain.model(domain)
+            applied, domain = self.domain.delay(domain, action)
+        target = self._default_joint + cfg.action_scale * applied
         data = state.data.replace(ctrl=state.data.ctrl.at[self._actuators].set(target))
-        data = jax.lax.fori_loop(0, self.substeps, lambda _, d: mjx.step(self.mjx_model, d), data)
+        if self.domain is not None:
+            qvel, domain = self.domain.push(k_push, domain, data.qvel, self._root_dof)
+            data = data.replace(qvel=qvel)
+        data = jax.lax.fori_loop(0, self.substeps, lambda _, d: mjx.step(model, d), data)
         robot = self.robot_state(data)
         frame = state.frame_idx + 1
         step_count = state.step_count + 1
@@ -357,6 +397,7 @@ class TrackingEnv:
             action_history=jnp.concatenate([state.action_history[1:], action[None]]),
             last_action=action,
             key=key,
+            domain=domain,
         )
         terminated = term_lib.terminated(after, cfg.termination)
         terms = {}
@@ -380,7 +421,15 @@ class TrackingEnv:
             truncated=truncated,
             metrics=metrics,
         )
-        return self._with_observations(after)
+        return self._with_noise(self._with_observations(after), k_noise)
+
+    def _split_step_key(self, key: Array) -> tuple[Array, Array, Array, Array, Array | None]:
+        """(next, plan, drop, reset, domain) keys; 4-way split (no domain key) when DR is off."""
+        if self.domain is None:
+            key, k_plan, k_drop, k_reset = jax.random.split(key, 4)
+            return key, k_plan, k_drop, k_reset, None
+        key, k_plan, k_drop, k_reset, k_dr = jax.random.split(key, 5)
+        return key, k_plan, k_drop, k_reset, k_dr
 
     def step_no_reset(self, state: EnvState, action: Array) -> EnvState:
         """One control step without auto-reset.
@@ -389,8 +438,8 @@ class TrackingEnv:
           state: the current ``EnvState``.
           action: ``[29]`` normalized joint targets.
         """
-        key, k_plan, k_drop, _ = jax.random.split(state.key, 4)
-        return self._advance(state, action, key, k_plan, k_drop)
+        key, k_plan, k_drop, _, k_dr = self._split_step_key(state.key)
+        return self._advance(state, action, key, k_plan, k_drop, k_dr)
 
     def step(self, state: EnvState, action: Array) -> EnvState:
         """One control step; a finished env (terminated or truncated) is reset.
@@ -403,8 +452,8 @@ class TrackingEnv:
           state: the current ``EnvState``.
           action: ``[29]`` normalized joint targets.
         """
-        key, k_plan, k_drop, k_reset = jax.random.split(state.key, 4)
-        nxt = self._advance(state, action, key, k_plan, k_drop)
+        key, k_plan, k_drop, k_reset, k_dr = self._split_step_key(state.key)
+        nxt = self._advance(state, action, key, k_plan, k_drop, k_dr)
         fresh = self.reset(k_reset)
         done = nxt.terminated | nxt.truncated
         out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, nxt)

@@ -1,0 +1,141 @@
+"""Failure-weighted adaptive sampling of reset (clip, time bin) pairs, as a pure pytree.
+
+Each clip's valid start frames ``[0, last_start]`` are cut into bins of ``bin_steps``
+frames. ``SamplerState`` carries a decayed failure count per ``(clip, bin)``; ``update``
+adds the episodes that *terminated* (failures; truncations are not failures) at the bin of
+their last frame; ``probabilities`` mixes a uniform distribution over valid bins with the
+failure-weighted one::
+
+    p = uniform_ratio * valid / n_valid + (1 - uniform_ratio) * failures / sum(failures)
+
+(uniform alone while no failure has been seen). ``sample`` draws a bin, then a frame
+uniformly inside it; hand the result to ``TrackingEnv.reset_at``::
+
+    sampler = sampling.init(bank.lengths, bin_steps=25, min_steps_left=1)
+    clip, frame = sampling.sample(sampler, key, num_envs)
+    state = jax.vmap(env.reset_at)(keys, clip, frame)
+    ...
+    sampler = sampling.update(sampler, state.clip_idx, state.frame_idx, state.terminated)
+
+Everything is jittable; the state can ride along in a training carry.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from mjx_async.errors import ConfigError
+from mjx_async.pytree import pytree_dataclass, static_field
+
+
+@pytree_dataclass
+class SamplerState:
+    """Adaptive sampler state.
+
+    Attributes:
+      failures: [C, B] float32 decayed failure counts per (clip, bin).
+      valid: [C, B] bool, the bin holds at least one valid start frame of the clip.
+      last_start: [C] int32 last valid start frame of each clip.
+      bin_steps: frames per bin (static).
+      uniform_ratio: weight of the uniform part in [0, 1] (static).
+      decay: multiplier of the old counts at each ``update`` in [0, 1] (static).
+    """
+
+    failures: Array
+    valid: Array
+    last_start: Array
+    bin_steps: int = static_field(default=25)
+    uniform_ratio: float = static_field(default=0.1)
+    decay: float = static_field(default=0.99)
+
+
+def init(
+    lengths: Array | np.ndarray,
+    bin_steps: int = 25,
+    min_steps_left: int = 1,
+    uniform_ratio: float = 0.1,
+    decay: float = 0.99,
+) -> SamplerState:
+    """A sampler with no failures for clips of ``lengths`` [C] frames.
+
+    Args:
+      lengths: [C] frames per clip (``MotionBank.lengths``); must be concrete.
+      bin_steps: frames per time bin (>= 1).
+      min_steps_left: a start leaves at least this many frames (as ``EnvConfig``).
+      uniform_ratio: weight of the uniform part, in [0, 1].
+      decay: old-count multiplier per update, in [0, 1].
+
+    Raises:
+      ConfigError: a bad argument (named in the message).
+    """
+    lengths = np.asarray(lengths)
+    if lengths.ndim != 1 or lengths.size == 0:
+        raise ConfigError(f"sampling.init: lengths must be [C] with C >= 1, got {lengths.shape}")
+    if not isinstance(bin_steps, int) or bin_steps < 1:
+        raise ConfigError(f"sampling.init: bin_steps must be an int >= 1, got {bin_steps!r}")
+    if not 0.0 <= uniform_ratio <= 1.0:
+        raise ConfigError(f"sampling.init: uniform_ratio must be in [0, 1], got {uniform_ratio}")
+    if not 0.0 <= decay <= 1.0:
+        raise ConfigError(f"sampling.init: decay must be in [0, 1], got {decay}")
+    last_start = np.maximum(lengths.astype(np.int64) - 1 - min_steps_left, 0)
+    num_bins = int(last_start.max()) // bin_steps + 1
+    valid = np.arange(num_bins)[None, :] * bin_steps <= last_start[:, None]
+    return SamplerState(
+        failures=jnp.zeros(valid.shape, jnp.float32),
+        valid=jnp.asarray(valid),
+        last_start=jnp.asarray(last_start, jnp.int32),
+        bin_steps=bin_steps,
+        uniform_ratio=float(uniform_ratio),
+        decay=float(decay),
+    )
+
+
+def bin_of(state: SamplerState, frame_idx: Array) -> Array:
+    """Bin index of ``frame_idx`` (any shape), clipped to the last bin."""
+    b = jnp.asarray(frame_idx, jnp.int32) // state.bin_steps
+    return jnp.clip(b, 0, state.failures.shape[1] - 1)
+
+
+def probabilities(state: SamplerState) -> Array:
+    """[C, B] sampling probabilities (zero on invalid bins, sum 1)."""
+    valid = state.valid.astype(jnp.float32)
+    uniform = valid / valid.sum()
+    f = state.failures * valid
+    total = f.sum()
+    weighted = jnp.where(total > 0, f / jnp.where(total > 0, total, 1.0), uniform)
+    return state.uniform_ratio * uniform + (1.0 - state.uniform_ratio) * weighted
+
+
+def update(
+    state: SamplerState, clip_idx: Array, frame_idx: Array, terminated: Array
+) -> SamplerState:
+    """Decay the counts and add one per terminated env at its (clip, bin).
+
+    Args:
+      state: the sampler.
+      clip_idx, frame_idx: [N] int, the clip and frame where each env's step ended.
+      terminated: [N] bool, failures (truncations must not be passed as failures).
+    """
+    b = bin_of(state, frame_idx)
+    c = jnp.asarray(clip_idx, jnp.int32)
+    add = jnp.zeros_like(state.failures).at[c, b].add(jnp.asarray(terminated, jnp.float32))
+    return state.replace(failures=state.decay * state.failures + add)
+
+
+def sample(state: SamplerState, key: Array, num: int) -> tuple[Array, Array]:
+    """Draw ``num`` (clip, frame) start pairs: ``([num] int32, [num] int32)``."""
+    k_bin, k_frame = jax.random.split(key)
+    p = probabilities(state).reshape(-1)
+    logits = jnp.where(p > 0, jnp.log(jnp.where(p > 0, p, 1.0)), -jnp.inf)
+    flat = jax.random.categorical(k_bin, logits, shape=(num,))
+    nb = state.failures.shape[1]
+    clip = (flat // nb).astype(jnp.int32)
+    b = (flat % nb).astype(jnp.int32)
+    lo = b * state.bin_steps
+    hi = jnp.minimum(lo + state.bin_steps - 1, state.last_start[clip])
+    u = jax.random.uniform(k_frame, (num,))
+    frame = lo + jnp.floor(u * (hi - lo + 1).astype(jnp.float32)).astype(jnp.int32)
+    return clip, jnp.minimum(frame, hi)
