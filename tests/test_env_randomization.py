@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from env_fns import CompiledEnv
 
 from mjx_async.envs import TrackingEnv, student_config
 from mjx_async.envs.config import DomainRandConfig
@@ -43,28 +44,14 @@ def plain_env(bank) -> TrackingEnv:
     return TrackingEnv(bank, student_config())
 
 
-class Fns:
-    def __init__(self, env: TrackingEnv) -> None:
-        self.step_traces = 0
-
-        def step(state, action):
-            self.step_traces += 1
-            return jax.vmap(env.step)(state, action)
-
-        self.reset = jax.jit(jax.vmap(env.reset))
-        self.reset_at = jax.jit(jax.vmap(env.reset_at))
-        self.step = jax.jit(step)
-        self.step_no_reset = jax.jit(jax.vmap(env.step_no_reset))
+@pytest.fixture(scope="module")
+def dr(dr_env) -> CompiledEnv:
+    return CompiledEnv(dr_env)
 
 
 @pytest.fixture(scope="module")
-def dr(dr_env) -> Fns:
-    return Fns(dr_env)
-
-
-@pytest.fixture(scope="module")
-def plain(plain_env) -> Fns:
-    return Fns(plain_env)
+def plain(plain_env) -> CompiledEnv:
+    return CompiledEnv(plain_env)
 
 
 def _neutral(env: TrackingEnv, n: int = NUM_ENVS) -> DomainParams:

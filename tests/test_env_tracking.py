@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from env_fns import CompiledEnv
 
 from mjx_async.envs import TrackingEnv, student_config, teacher_config
 from mjx_async.envs.observations import observation_terms
@@ -34,24 +35,9 @@ def env(bank) -> TrackingEnv:
     return TrackingEnv(bank, student_config())
 
 
-class Compiled:
-    """jit(vmap(...)) of the env functions, with a trace counter on step."""
-
-    def __init__(self, env: TrackingEnv) -> None:
-        self.step_traces = 0
-
-        def step(state, action):
-            self.step_traces += 1
-            return jax.vmap(env.step)(state, action)
-
-        self.reset = jax.jit(jax.vmap(env.reset))
-        self.reset_at = jax.jit(jax.vmap(env.reset_at))
-        self.step = jax.jit(step)
-
-
 @pytest.fixture(scope="module")
-def fns(env) -> Compiled:
-    return Compiled(env)
+def fns(env) -> CompiledEnv:
+    return CompiledEnv(env)
 
 
 @pytest.fixture(scope="module")
