@@ -18,14 +18,25 @@ DEFAULT_QUICKSTART_DIR = Path("runs") / "quickstart"
 # --------------------------------------------------------------------------- motions
 
 
-def _cmd_motions_generate(args: argparse.Namespace) -> int:
+def _generate_motions(out: Path, args: argparse.Namespace) -> None:
+    """Write the built-in procedural set into ``out`` (resumable) and print its summary."""
     from mjx_async.motion.procedural import generate_default_set
     from mjx_async.motion.summary import summarize_motion_dir
 
     generate_default_set(
-        args.out, num_clips=args.num, seed=args.seed, workers=args.workers, progress=True
+        out, num_clips=args.num, seed=args.seed, workers=args.workers, progress=True
     )
-    print(summarize_motion_dir(args.out))
+    print(summarize_motion_dir(out))
+
+
+def _add_generate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--num", type=int, default=120, help="number of procedural clips")
+    p.add_argument("--seed", type=int, default=0, help="generator seed")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+
+
+def _cmd_motions_generate(args: argparse.Namespace) -> int:
+    _generate_motions(args.out, args)
     return 0
 
 
@@ -375,15 +386,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_quickstart(args: argparse.Namespace) -> int:
-    from mjx_async.motion.procedural import generate_default_set
-    from mjx_async.motion.summary import summarize_motion_dir
-
     motions = Path(args.out) / "motions"
     print(f"[1/1] built-in procedural motion set -> {motions}")
-    generate_default_set(
-        motions, num_clips=args.num, seed=args.seed, workers=args.workers, progress=True
-    )
-    print(summarize_motion_dir(motions))
+    _generate_motions(motions, args)
     return 0
 
 
@@ -417,9 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Generate the built-in procedural motion set and print its summary.",
     )
     quick.add_argument("--out", type=Path, default=DEFAULT_QUICKSTART_DIR, help="run folder")
-    quick.add_argument("--num", type=int, default=120, help="number of procedural clips")
-    quick.add_argument("--seed", type=int, default=0, help="generator seed")
-    quick.add_argument("--workers", type=int, default=None, help="processes (default: all)")
+    _add_generate_args(quick)
     quick.set_defaults(func=_cmd_quickstart)
 
     motions = sub.add_parser(
@@ -433,9 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Generate whole-body G1 reference motions with mink IK (resumable).",
     )
     gen.add_argument("--out", type=Path, required=True, help="output folder")
-    gen.add_argument("--num", type=int, default=120, help="number of clips")
-    gen.add_argument("--seed", type=int, default=0, help="generator seed")
-    gen.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    _add_generate_args(gen)
     gen.set_defaults(func=_cmd_motions_generate)
 
     imp = msub.add_parser(
