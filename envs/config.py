@@ -15,6 +15,7 @@ import dataclasses
 import math
 from typing import Literal
 
+from mjx_async.envs.physics import PhysicsConfig, physics_preset
 from mjx_async.errors import ConfigError
 
 ObservationSet = Literal["teacher", "student"]
@@ -269,6 +270,8 @@ class EnvConfig:
       use_time_index: put ``i_hat`` in the student observation (off: the ablation).
       min_steps_left: reset times leave at least this many steps before the clip end.
       planner, reward, termination, domain_rand: component configs.
+      physics: the physics configuration (``envs.physics``; default the ``fast`` training
+        preset; ``physics_preset("faithful")`` is the scene as shipped).
     """
 
     observation_set: ObservationSet = "student"
@@ -284,6 +287,7 @@ class EnvConfig:
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     termination: TerminationConfig = dataclasses.field(default_factory=TerminationConfig)
     domain_rand: DomainRandConfig = dataclasses.field(default_factory=DomainRandConfig)
+    physics: PhysicsConfig = dataclasses.field(default_factory=lambda: physics_preset("fast"))
 
     def __post_init__(self) -> None:
         name = "EnvConfig"
@@ -310,6 +314,7 @@ class EnvConfig:
             ("reward", RewardConfig),
             ("termination", TerminationConfig),
             ("domain_rand", DomainRandConfig),
+            ("physics", PhysicsConfig),
         ):
             if not isinstance(getattr(self, field), cls):
                 raise ConfigError(f"EnvConfig.{field} must be a {cls.__name__}")

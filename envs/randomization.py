@@ -5,7 +5,8 @@ values); ``sample(key)`` draws a ``DomainParams`` per env at reset, and ``model(
 builds that env's MJX model inside the (vmapped) step with ``mjx.Model.tree_replace``, so
 no Python-side model copies exist: under ``jax.vmap`` the replaced fields are batched.
 
-Randomized: sliding friction of the named floor / foot geoms, mass + inertia of the named
+Randomized: sliding friction of the named floor / foot geoms (and of the explicit contact
+pairs that involve them), mass + inertia of the named
 bodies, the centre of mass of one body, per-actuator PD gains, an action delay of
 ``k`` control steps (a ring of the last actions, newest first), pelvis velocity kicks at
 random intervals, and Gaussian noise on named segments of the observation.
@@ -87,6 +88,17 @@ class DomainRandomizer:
         self.config = config
         self.action_size = action_size
         self._geoms = _ids(model, mujoco.mjtObj.mjOBJ_GEOM, config.friction_geoms, "friction_geoms")
+        # Explicit <pair> contacts carry their own friction (the G1 scene's foot-floor pairs
+        # do): scale the sliding friction of every pair that involves a randomized geom.
+        geoms = set(int(g) for g in np.asarray(self._geoms).ravel())
+        self._pairs = np.array(
+            [
+                i
+                for i in range(model.npair)
+                if int(model.pair_geom1[i]) in geoms or int(model.pair_geom2[i]) in geoms
+            ],
+            dtype=np.int64,
+        )
         self._mass_bodies = _ids(model, mujoco.mjtObj.mjOBJ_BODY, config.mass_bodies, "mass_bodies")
         self._com_body = int(
             _ids(model, mujoco.mjtObj.mjOBJ_BODY, (config.com_body,), "com_body")[0]
@@ -135,6 +147,7 @@ class DomainRandomizer:
         """The MJX model of one env with ``params`` applied (call inside the traced step)."""
         m = self._nominal
         friction = m.geom_friction.at[self._geoms, 0].multiply(params.friction_scale)
+        pair_friction = m.pair_friction.at[self._pairs, :2].multiply(params.friction_scale)
         mass = m.body_mass.at[self._mass_bodies].multiply(params.mass_scale)
         inertia = m.body_inertia.at[self._mass_bodies].multiply(params.mass_scale[:, None])
         ipos = m.body_ipos.at[self._com_body].add(params.com_offset_m)
@@ -145,6 +158,7 @@ class DomainRandomizer:
         return m.tree_replace(
             {
                 "geom_friction": friction,
+                "pair_friction": pair_friction,
                 "body_mass": mass,
                 "body_inertia": inertia,
                 "body_ipos": ipos,

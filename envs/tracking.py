@@ -45,8 +45,10 @@ from mujoco import mjx
 
 from mjx_async import geometry as geo
 from mjx_async.envs import observations as obs_lib
+from mjx_async.envs import physics as physics_lib
 from mjx_async.envs import terminations as term_lib
 from mjx_async.envs.config import EnvConfig
+from mjx_async.envs.physics import load_robot
 from mjx_async.envs.plan_cache import (
     PlanCache,
     advance_cache,
@@ -66,7 +68,7 @@ from mjx_async.envs.rewards import (
 from mjx_async.envs.state import EnvConstants, EnvState, EstimatorTarget, Metrics, RobotState
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank, bank_frame
-from mjx_async.robot import G1, load_g1
+from mjx_async.robot import G1
 from mjx_async.versions import check_versions
 
 T = TypeVar("T")
@@ -83,7 +85,8 @@ class TrackingEnv:
     Args:
       bank: reference clips at the control rate (``bank.fps == 1 / control_dt_s``).
       config: the ``EnvConfig`` (``teacher_config()`` / ``student_config()``).
-      robot: the G1 constants (default ``load_g1()``).
+      robot: the G1 constants (default ``envs.physics.load_robot(config.physics)``: the
+        model of the configured physics preset).
 
     Raises:
       ConfigError: the bank's frame rate or body count does not match the env / model.
@@ -91,7 +94,7 @@ class TrackingEnv:
 
     def __init__(self, bank: MotionBank, config: EnvConfig, robot: G1 | None = None) -> None:
         check_versions()
-        robot = load_g1() if robot is None else robot
+        robot = load_robot(config.physics) if robot is None else robot
         model = robot.model
         if abs(bank.fps * config.control_dt_s - 1.0) > 1e-6:
             raise ConfigError(
@@ -106,7 +109,7 @@ class TrackingEnv:
         self.config = config
         self.bank = bank
         self.robot = robot
-        self.mjx_model = mjx.put_model(model)
+        self.mjx_model = physics_lib.put_model(model, config.physics)
         self.substeps = config.substeps(robot.physics_dt_s)
 
         root_jnt = int(model.body_jntadr[robot.root_body_id])
@@ -325,7 +328,7 @@ class TrackingEnv:
             .set(ref.joint_vel)
         )
         ctrl = data.ctrl.at[self._actuators].set(self._default_joint)
-        data = mjx.forward(model, data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        data = self._reset_forward(model, data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
         robot = self.robot_state(data)
         cache = self.new_cache(k_plan, clip_idx, frame_idx, robot)
         prop = obs_lib.proprioception(robot)
@@ -356,6 +359,32 @@ class TrackingEnv:
         )
         state = state.replace(metrics=self.metrics(state))
         return _strong(self._with_noise(self._with_observations(state), k_noise))
+
+    def _reset_forward(self, model: mjx.Model, data: mjx.Data) -> mjx.Data:
+        """What a reset state needs of ``mjx.forward``: poses, com velocities, PD torques.
+
+        Collision detection and the constraint solve are skipped (they are most of the
+        cost of ``forward``, and a reset is computed for every env on every step): the
+        next ``mjx.step`` runs the full ``forward`` before integrating, so the simulated
+        trajectory is unchanged; only the reset state's contact and constraint fields stay
+        empty. ``actuator_force`` is the position actuators' PD law
+        ``kp (ctrl - q) - kd qdot``, clipped to the force range, from the (possibly
+        randomized) model's gains.
+        """
+        data = mjx.kinematics(model, data)
+        data = mjx.com_pos(model, data)
+        data = mjx.com_vel(model, data)
+        a = self._actuators
+        kp = model.actuator_gainprm[a, 0]
+        kd = -model.actuator_biasprm[a, 2]
+        q = data.qpos[self._joint_qpos]
+        qd = data.qvel[self._joint_dof]
+        force = kp * (data.ctrl[a] - q) - kd * qd
+        lim = model.actuator_forcerange[a]
+        force = jnp.where(
+            model.actuator_forcelimited[a], jnp.clip(force, lim[:, 0], lim[:, 1]), force
+        )
+        return data.replace(actuator_force=data.actuator_force.at[a].set(force))
 
     # ------------------------------------------------------------------ step
 

@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import time
 from collections.abc import Sequence
+from typing import Any
 
 from mjx_async.eval.bench_physics import bench_c_mujoco, bench_mjx
 
@@ -41,14 +42,20 @@ def bench_bank(num_clips: int = 8, duration_s: float = 12.0, seed: int = 0):
     return MotionBank.from_clips(clips)
 
 
-def bench_env(name: str, bank, num_envs: int, *, steps: int = 20, calls: int = 5) -> EnvBenchResult:
-    """Env steps per second of the registered env ``name`` at ``num_envs``."""
+def bench_env(
+    name: str, bank, num_envs: int, *, steps: int = 20, calls: int = 5, physics: Any = None
+) -> EnvBenchResult:
+    """Env steps per second of the registered env ``name`` at ``num_envs``, with its
+    default physics or ``physics`` (an ``envs.physics.PhysicsConfig``)."""
     import jax
     import jax.numpy as jnp
 
-    from mjx_async.envs.registry import make_env
+    from mjx_async.envs.registry import get_config, make_env
 
-    env = make_env(name, bank)
+    cfg = get_config(name)
+    if physics is not None:
+        cfg = dataclasses.replace(cfg, physics=physics)
+    env = make_env(name, bank, cfg)
     step = jax.vmap(env.step)
 
     def rollout(state, key):
@@ -85,9 +92,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--calls", type=int, default=5)
     parser.add_argument("--cpu-batch", type=int, default=2048)
+    parser.add_argument(
+        "--physics", default="fast", help="physics preset of the envs and the raw physics"
+    )
     args = parser.parse_args(argv)
+    from mjx_async.envs.physics import physics_preset
+
+    physics = physics_preset(args.physics)
     bank = bench_bank()
-    cpu = bench_c_mujoco(args.cpu_batch, control_steps=args.steps)
+    cpu = bench_c_mujoco(args.cpu_batch, control_steps=args.steps, physics=physics)
     rows = [
         "| what | envs | env steps/s | x raw MJX (same envs) | x C MuJoCo | compile s |",
         "|---|---|---|---|---|---|",
@@ -95,13 +108,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"| - | 1.00 | - |",
     ]
     for n in args.envs:
-        raw = bench_mjx(n, control_steps_per_call=args.steps, calls=args.calls)
+        raw = bench_mjx(n, control_steps_per_call=args.steps, calls=args.calls, physics=physics)
         rows.append(
             f"| raw MJX physics | {n} | {raw.env_steps_per_s:,.0f} | 1.00 | "
             f"{raw.env_steps_per_s / cpu.env_steps_per_s:.2f} | - |"
         )
         for name in args.names:
-            r = bench_env(name, bank, n, steps=args.steps, calls=args.calls)
+            r = bench_env(name, bank, n, steps=args.steps, calls=args.calls, physics=physics)
             rows.append(
                 f"| env {name}{'' if r.finite else ' (NON-FINITE)'} | {n} | "
                 f"{r.env_steps_per_s:,.0f} | {r.env_steps_per_s / raw.env_steps_per_s:.2f} | "

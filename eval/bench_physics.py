@@ -15,6 +15,7 @@ import dataclasses
 import os
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -43,19 +44,25 @@ def bench_mjx(
     calls: int = 5,
     target_noise_rad: float = 0.1,
     seed: int = 0,
+    physics: Any = None,
 ) -> PhysicsBenchResult:
-    """MJX physics: ``num_envs`` G1s, ``control_steps_per_call`` 50 Hz steps per jit call."""
+    """MJX physics: ``num_envs`` G1s, ``control_steps_per_call`` 50 Hz steps per jit call.
+
+    ``physics``: an ``envs.physics.PhysicsConfig`` (default: the ``faithful`` preset, the
+    scene as shipped).
+    """
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
-    from mjx_async.robot import load_g1
+    from mjx_async.envs import physics as physics_lib
     from mjx_async.versions import check_versions
 
     check_versions()
-    g1 = load_g1()
-    substeps = round(g1.control_dt_s / g1.physics_dt_s)
-    mx = mjx.put_model(g1.model)
+    physics = physics_lib.physics_preset("faithful") if physics is None else physics
+    g1 = physics_lib.load_robot(physics)
+    substeps = physics_lib.substeps(physics, g1.control_dt_s)
+    mx = physics_lib.put_model(g1.model, physics)
     home_q = jnp.asarray(g1.default_qpos, jnp.float32)
     home_ctrl = jnp.asarray(g1.default_joint_pos_rad, jnp.float32)
 
@@ -105,14 +112,17 @@ def bench_c_mujoco(
     threads: int | None = None,
     target_noise_rad: float = 0.1,
     seed: int = 0,
+    physics: Any = None,
 ) -> PhysicsBenchResult:
-    """C MuJoCo through ``mujoco.rollout`` on ``threads`` cores (default: all)."""
+    """C MuJoCo through ``mujoco.rollout`` on ``threads`` cores (default: all), on the
+    model of ``physics`` (default: the ``faithful`` preset)."""
     import mujoco
     from mujoco import rollout
 
-    from mjx_async.robot import load_g1
+    from mjx_async.envs import physics as physics_lib
 
-    g1 = load_g1()
+    physics = physics_lib.physics_preset("faithful") if physics is None else physics
+    g1 = physics_lib.load_robot(physics)
     model = g1.model
     substeps = round(g1.control_dt_s / g1.physics_dt_s)
     threads = threads or os.cpu_count() or 1

@@ -1,0 +1,148 @@
+"""The physics-configuration study: env and raw physics throughput of each variant.
+
+One process (one GPU call) measures, in priority order, until ``--deadline`` seconds have
+passed (the rest is skipped and says so, so a lent machine's time limit still leaves a
+table):
+
+1. C MuJoCo (``mujoco.rollout`` on all cores) on the ``faithful`` model: the CPU baseline.
+2. For each ``--env-presets`` preset and each ``--envs`` batch size: the raw MJX physics
+   of that preset (same substeps, random PD targets) and each ``--names`` env on it
+   (``bench_env``: vmapped ``env.step`` with random actions, auto-reset included), with
+   the env / raw ratio of the same call.
+3. For each variant of ``VARIANTS`` (contact set, solver / line-search iterations,
+   timestep x substeps, Jacobian layout) at ``--variant-envs``: the raw MJX physics.
+
+Each result row is printed (markdown) as soon as it is measured, and the whole table is
+written to ``--out`` if given. Fidelity figures come from ``eval.physics_fidelity``.
+
+    python3 -P -m mjx_async.eval.physics_study --out study.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from mjx_async.envs.physics import PhysicsConfig, physics_preset
+
+
+def _variant(contacts: str, it: int, ls: int, dt: float, **kw) -> tuple[str, PhysicsConfig]:
+    cfg = PhysicsConfig(
+        contacts=contacts, solver_iterations=it, ls_iterations=ls, timestep_s=dt, **kw
+    )
+    n = round(0.02 / dt)
+    extra = "".join(f", {k}={v}" for k, v in kw.items())
+    return f"{contacts}, {it}/{ls} it, {dt * 1000:g} ms x {n}{extra}", cfg
+
+
+#: Raw-physics variants of the study (label, config), the shipped scene first.
+VARIANTS: tuple[tuple[str, PhysicsConfig], ...] = (
+    _variant("full", 5, 8, 0.004),
+    _variant("full", 2, 4, 0.005),
+    _variant("floor", 2, 4, 0.005),
+    _variant("feet", 5, 8, 0.004),
+    _variant("feet", 2, 4, 0.005),
+    _variant("feet_hands_legs", 5, 8, 0.004),
+    _variant("feet_hands_legs", 3, 6, 0.005),
+    _variant("feet_hands_legs", 2, 4, 0.005),
+    _variant("feet_hands_legs", 1, 4, 0.005),
+    _variant("feet_hands_legs", 2, 4, 0.01),
+    _variant("feet_hands_legs", 2, 4, 0.005, jacobian="dense"),
+    _variant("feet_hands_legs", 2, 4, 0.005, cone="elliptic"),
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env-presets", nargs="+", default=["fast", "faithful"])
+    parser.add_argument("--envs", type=int, nargs="+", default=[8192, 32768])
+    parser.add_argument("--names", nargs="+", default=["async3pt"])
+    parser.add_argument("--variant-envs", type=int, default=8192)
+    parser.add_argument("--steps", type=int, default=20, help="control steps per jit call")
+    parser.add_argument("--calls", type=int, default=3, help="timed calls")
+    parser.add_argument("--cpu-batch", type=int, default=2048)
+    parser.add_argument("--deadline", type=float, default=480.0, help="seconds")
+    parser.add_argument("--skip-variants", action="store_true")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+
+    import jax
+
+    from mjx_async.eval.bench_env import bench_bank, bench_env
+    from mjx_async.eval.bench_physics import bench_c_mujoco, bench_mjx
+
+    t0 = time.perf_counter()
+    rows = [
+        "| what | physics | envs | env steps/s | physics steps/s | x raw MJX (same preset, "
+        "envs) | x C MuJoCo | compile s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    skipped: list[str] = []
+
+    def emit(row: str) -> None:
+        rows.append(row)
+        print(row, flush=True)
+        if args.out is not None:
+            args.out.write_text("\n".join([*rows, "", *skipped]) + "\n")
+
+    def late(what: str) -> bool:
+        if time.perf_counter() - t0 > args.deadline:
+            skipped.append(f"- skipped (deadline {args.deadline:.0f} s): {what}")
+            print(skipped[-1], flush=True)
+            return True
+        return False
+
+    print(f"device: {jax.devices()[0].device_kind}, backend {jax.default_backend()}", flush=True)
+    cpu = bench_c_mujoco(args.cpu_batch, control_steps=args.steps)
+    emit(
+        f"| C MuJoCo rollout, {cpu.backend} | faithful | {cpu.num_envs} | "
+        f"{cpu.env_steps_per_s:,.0f} | {cpu.physics_steps_per_s:,.0f} | - | 1.00 | - |"
+    )
+    bank = bench_bank()
+    for preset in args.env_presets:
+        physics = physics_preset(preset)
+        for n in args.envs:
+            if late(f"{preset} at {n} envs"):
+                continue
+            t = time.perf_counter()
+            raw = bench_mjx(n, control_steps_per_call=args.steps, calls=args.calls, physics=physics)
+            emit(
+                f"| raw MJX physics | {preset} | {n} | {raw.env_steps_per_s:,.0f} | "
+                f"{raw.physics_steps_per_s:,.0f} | 1.00 | "
+                f"{raw.env_steps_per_s / cpu.env_steps_per_s:.2f} | "
+                f"{time.perf_counter() - t - raw.seconds:.0f} |"
+            )
+            for name in args.names:
+                if late(f"env {name} {preset} at {n} envs"):
+                    continue
+                r = bench_env(name, bank, n, steps=args.steps, calls=args.calls, physics=physics)
+                sub = round(0.02 / physics.timestep_s)
+                emit(
+                    f"| env {name}{'' if r.finite else ' (NON-FINITE)'} | {preset} | {n} | "
+                    f"{r.env_steps_per_s:,.0f} | {r.env_steps_per_s * sub:,.0f} | "
+                    f"{r.env_steps_per_s / raw.env_steps_per_s:.2f} | "
+                    f"{r.env_steps_per_s / cpu.env_steps_per_s:.2f} | {r.compile_s:.0f} |"
+                )
+    if not args.skip_variants:
+        for label, physics in VARIANTS:
+            if late(f"variant {label}"):
+                continue
+            t = time.perf_counter()
+            raw = bench_mjx(
+                args.variant_envs, control_steps_per_call=args.steps, calls=args.calls,
+                physics=physics,
+            )  # fmt: skip
+            emit(
+                f"| raw MJX physics | {label} | {args.variant_envs} | "
+                f"{raw.env_steps_per_s:,.0f} | {raw.physics_steps_per_s:,.0f} | - | "
+                f"{raw.env_steps_per_s / cpu.env_steps_per_s:.2f} | "
+                f"{time.perf_counter() - t - raw.seconds:.0f} |"
+            )
+    print("\n".join([*rows, "", *skipped]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
