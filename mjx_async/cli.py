@@ -382,6 +382,15 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- eval
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from mjx_async.eval.command import run
+
+    return run(args)
+
+
 # --------------------------------------------------------------------------- quickstart
 
 
@@ -578,6 +587,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint", type=Path, default=None, help="checkpoint file (default: the latest)"
     )
     export.set_defaults(func=_cmd_export)
+
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate policies on a paper experiment (table1, table2, replan, speed, ood)",
+        description="Deterministic batched evaluation of policies (training runs, exported "
+        "npz, or the scripted 'hold' / 'replay') on motion sets; writes REPORT/index.md with "
+        "per-clip and aggregate CSV, markdown tables in the paper's units, plots, and "
+        "optionally MCAP logs and videos. See docs/evaluation.md.",
+    )
+    from mjx_async.eval.command import add_arguments as _add_eval_arguments
+
+    _add_eval_arguments(ev)
+    ev.set_defaults(func=_cmd_eval)
 
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)

@@ -1,0 +1,117 @@
+"""``mjx-async eval``: evaluate policies on a suite and write the report folder.
+
+The argparse parser lives in ``mjx_async.cli`` (which imports this module only when the
+command runs); this module turns the parsed arguments into a ``suites.run_suite`` call and
+a ``report.write_report``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from mjx_async.errors import ConfigError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``eval`` sub-command's arguments (no heavy imports)."""
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        required=True,
+        metavar="[SLOT=]P",
+        help="a training run folder, a checkpoint file, an exported .npz, 'hold' (default "
+        "pose) or 'replay' (kinematic reference replay); SLOT=P fills one row slot of the "
+        "suite (teacher, sync, async3pt_scratch, async3pt, async3pt_no_time_index, "
+        "decoupled, async_ca_no_estimator, async_ca); repeatable",
+    )
+    p.add_argument(
+        "--motions",
+        action="append",
+        default=[],
+        metavar="[NAME=]DIR",
+        help="folder of internal npz clips, repeatable (NAME=DIR names the set, e.g. for the "
+        "ood suite); default: the built-in procedural set written into REPORT/motions",
+    )
+    p.add_argument(
+        "--suite",
+        required=True,
+        choices=("table1", "table2", "replan", "speed", "ood"),
+        help="which experiment of the paper",
+    )
+    p.add_argument("--out", type=Path, required=True, help="report folder REPORT")
+    p.add_argument("--seed", type=int, default=0, help="evaluation PRNG seed")
+    p.add_argument("--max-clips", type=int, default=None, help="evaluate only the first N clips")
+    p.add_argument(
+        "--max-seconds", type=float, default=None, help="evaluate at most this long per clip"
+    )
+    p.add_argument("--num-envs", type=int, default=16, help="rollouts per batch")
+    p.add_argument("--mcap", action="store_true", help="write an MCAP log per episode")
+    p.add_argument(
+        "--video", action="store_true", help="render mp4s (needs offscreen OpenGL: EGL/OSMesa)"
+    )
+    p.add_argument("--video-clips", type=int, default=1, help="episodes rendered per row")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="env.FIELD=VALUE",
+        help="override an env config field of every row (repeatable)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handle ``mjx-async eval``."""
+    from mjx_async.eval.policies import parse_policy_args
+    from mjx_async.eval.report import write_report
+    from mjx_async.eval.rollout import EvalSettings
+    from mjx_async.eval.suites import (
+        DEFAULT_EVAL_CLIPS,
+        check_env_sets,
+        default_motions,
+        get_suite,
+        parse_motion_args,
+        run_suite,
+    )
+
+    suite = get_suite(args.suite)
+    named, default = parse_policy_args(args.policy)
+    check_env_sets(args.set)
+    max_steps = None
+    if args.max_seconds is not None:
+        if not args.max_seconds > 0:
+            raise ConfigError(f"--max-seconds must be > 0, got {args.max_seconds}")
+        max_steps = max(1, round(args.max_seconds / 0.02))
+    settings = EvalSettings(
+        seed=args.seed,
+        num_envs=args.num_envs,
+        max_clips=args.max_clips,
+        max_steps=max_steps,
+        record_plans=bool(args.mcap),
+    )
+    if args.video_clips < 1:
+        raise ConfigError(f"--video-clips must be >= 1, got {args.video_clips}")
+    if args.motions:
+        motion_sets = parse_motion_args(args.motions)
+    else:
+        n = args.max_clips or DEFAULT_EVAL_CLIPS
+        folder = Path(args.out) / "motions"
+        print(f"eval: {n} built-in procedural clips -> {folder}")
+        motion_sets = {"procedural": str(default_motions(folder, n))}
+    result = run_suite(
+        suite, named, default, motion_sets, settings, env_sets=args.set, progress=print
+    )
+    command = "mjx-async " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    index = write_report(
+        result,
+        args.out,
+        mcap=args.mcap,
+        video=args.video,
+        video_clips=args.video_clips,
+        command=command,
+    )
+    print(index)
+    return 0

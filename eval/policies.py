@@ -1,0 +1,348 @@
+"""Policy adapters for evaluation: anything that maps a batch of observations to actions.
+
+An ``EvalPolicy`` is bound to an env (``policy.bind(env)``) to give a JAX-traceable
+``act(obs [N, O]) -> action [N, A]`` that runs inside the jitted evaluation rollout
+(``mjx_async.eval.rollout``). Sources (``load_policy_spec``):
+
+* a JAX training run folder of ``mjx-async train`` (or one of its ``checkpoints/*.npz``):
+  the latest checkpoint's deterministic action (the Gaussian mean). A PPO run (the
+  teacher) acts on its normalised observation with ``train.networks.policy_apply``; a
+  distillation run (the ASYNC-3PT student, or student-from-scratch) with
+  ``train.distill.student_forward`` (history encoder + estimator + policy). The run's
+  ``train.json`` / ``config.json`` give its env name, env config and task;
+* an exported ``.npz`` policy, loaded with ``mjx_async.numpy_policy.load_policy`` and run
+  on the host through ``jax.pure_callback`` (exactly the NumPy deployment code; slower);
+* ``hold``: a scripted policy that outputs zero actions, i.e. PD targets at the default
+  pose (a standing robot that ignores the reference);
+* ``replay``: not a policy but an evaluator mode: the robot is put on the reference every
+  step (kinematic replay, no physics), so tracking errors are those of the reference
+  itself (zero up to the metric's own time quantisation).
+
+``kind`` says which experiment slot a policy fills (``teacher``, ``async3pt``,
+``async3pt_scratch``, ...; ``None`` for scripted policies, which fill any slot).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from mjx_async.errors import ConfigError
+
+ActFn = Callable[[Any], Any]
+
+#: Names of the scripted policies / modes.
+SCRIPTED: tuple[str, ...] = ("hold", "replay")
+#: ``train.json`` task -> policy kind.
+TASK_KINDS: dict[str, str] = {
+    "teacher": "teacher",
+    "student": "async3pt",
+    "student-scratch": "async3pt_scratch",
+}
+TRAIN_RECORD = "train.json"
+CONFIG_NAME = "config.json"
+
+
+class PolicyLoadError(ConfigError):
+    """A policy that cannot be loaded or does not fit the env (names the file and why)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalPolicy:
+    """A policy to evaluate.
+
+    Attributes:
+      name: a short name (shown in reports).
+      source: where it came from (path or scripted name).
+      kind: the experiment slot it fills (``TASK_KINDS`` values), ``None`` for any.
+      env_name: the registry env it was trained on (``None`` if unknown / scripted).
+      env_config: that env's saved ``EnvConfig`` (``None`` if unknown).
+      mode: ``"act"`` (actions through physics) or ``"replay"`` (kinematic replay).
+      make_act: ``env -> act``; ``act(obs [N, O]) -> [N, A]`` is JAX-traceable.
+    """
+
+    name: str
+    source: str
+    kind: str | None = None
+    env_name: str | None = None
+    env_config: Any = None
+    mode: str = "act"
+    make_act: Callable[[Any], ActFn] | None = None
+
+    def bind(self, env: Any) -> ActFn | None:
+        """The ``act`` function for ``env`` (``None`` in replay mode).
+
+        Raises:
+          PolicyLoadError: the policy's observation or action size does not match ``env``.
+        """
+        if self.mode == "replay":
+            return None
+        assert self.make_act is not None
+        return self.make_act(env)
+
+
+# ----------------------------------------------------------------------------- scripted
+
+
+def hold_policy() -> EvalPolicy:
+    """Zero actions: the PD targets stay at the default pose."""
+
+    def make_act(env: Any) -> ActFn:
+        import jax.numpy as jnp
+
+        size = int(env.action_size)
+        return lambda obs: jnp.zeros((*obs.shape[:-1], size), jnp.float32)
+
+    return EvalPolicy(name="hold", source="hold", make_act=make_act)
+
+
+def replay_policy() -> EvalPolicy:
+    """The kinematic reference replay mode (see ``mjx_async.eval.rollout``)."""
+    return EvalPolicy(name="replay", source="replay", mode="replay")
+
+
+# ----------------------------------------------------------------------------- npz
+
+
+def npz_policy(path: str | os.PathLike[str]) -> EvalPolicy:
+    """An exported npz policy run by ``mjx_async.numpy_policy`` on the host."""
+    from mjx_async.numpy_policy import load_policy
+
+    path = Path(path)
+    try:
+        pol = load_policy(path)
+    except Exception as e:  # PolicyFormatError and friends: name the file
+        raise PolicyLoadError(f"--policy {path}: {e}") from e
+    meta = dict(getattr(pol, "metadata", {}) or {})
+    task = meta.get("task")
+    kind = TASK_KINDS.get(str(task)) if task is not None else None
+    env_name = meta.get("env")
+
+    def make_act(env: Any) -> ActFn:
+        import jax
+        import jax.numpy as jnp
+        import numpy as np
+
+        if int(pol.obs_size) != int(env.observation_size):
+            raise PolicyLoadError(
+                f"policy {path} takes {pol.obs_size} observation features, env "
+                f"{type(env).__name__} gives {env.observation_size}"
+            )
+        if int(pol.action_size) != int(env.action_size):
+            raise PolicyLoadError(
+                f"policy {path} gives {pol.action_size} actions, the env takes {env.action_size}"
+            )
+        size = int(pol.action_size)
+
+        def host(obs: Any) -> Any:
+            return np.asarray(pol.action(np.asarray(obs, np.float32)), np.float32)
+
+        def act(obs: Any) -> Any:
+            out = jax.ShapeDtypeStruct((*obs.shape[:-1], size), jnp.float32)
+            return jax.pure_callback(host, out, obs)
+
+        return act
+
+    return EvalPolicy(
+        name=path.stem,
+        source=str(path),
+        kind=kind,
+        env_name=str(env_name) if env_name is not None else None,
+        make_act=make_act,
+    )
+
+
+# ----------------------------------------------------------------------------- runs
+
+
+def _fill(arrays: Mapping[str, Any], prefix: str, like: Any, where: Path) -> Any:
+    """``like``'s tree with every leaf read from ``arrays[prefix + "." + path]``."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_async.train import checkpoint as ckpt
+
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(like)
+    values = []
+    for sub, leaf in leaves:
+        key = f"{prefix}.{ckpt.leaf_key(sub)}"
+        if key not in arrays:
+            raise PolicyLoadError(f"checkpoint {where}: leaf {key!r} is missing")
+        if tuple(arrays[key].shape) != tuple(leaf.shape):
+            raise PolicyLoadError(
+                f"checkpoint {where}: leaf {key!r} has shape {tuple(arrays[key].shape)}, "
+                f"the evaluation env needs {tuple(leaf.shape)} (observation size mismatch?)"
+            )
+        values.append(jnp.asarray(arrays[key], leaf.dtype))
+    return jax.tree_util.tree_unflatten(treedef, values)
+
+
+def _checkpoint_of(path: Path) -> tuple[Path, Path]:
+    """``(run_dir, checkpoint file)`` of a run folder or a checkpoint file."""
+    from mjx_async.train import checkpoint as ckpt
+
+    if path.is_file():
+        run = path.parent.parent if path.parent.name == ckpt.CHECKPOINT_DIR else path.parent
+        return run, path
+    latest = ckpt.latest_checkpoint(path)
+    if latest is None:
+        raise PolicyLoadError(f"--policy {path}: no checkpoint in {ckpt.checkpoint_dir(path)}")
+    return path, latest
+
+
+def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
+    """The latest checkpoint of a training run folder (or a given checkpoint file)."""
+    from mjx_async.train import checkpoint as ckpt
+    from mjx_async.train.presets import config_from_json
+
+    run, file = _checkpoint_of(Path(path))
+    try:
+        arrays, info = ckpt.read_checkpoint(file)
+    except ckpt.CheckpointError as e:
+        raise PolicyLoadError(f"--policy {path}: {e}") from e
+    record: dict[str, Any] = {}
+    if (run / TRAIN_RECORD).is_file():
+        try:
+            record = json.loads((run / TRAIN_RECORD).read_text())
+        except (OSError, ValueError) as e:
+            raise PolicyLoadError(
+                f"--policy {path}: {run / TRAIN_RECORD} is unreadable ({e})"
+            ) from e
+    env_cfg = None
+    if "env" in info.config:
+        try:
+            env_cfg = config_from_json(info.config["env"], f"{file}: env")
+        except ConfigError:
+            env_cfg = None  # an env config this code cannot rebuild: use the registry's
+    is_distill = "distill" in info.config
+    if not is_distill and "ppo" not in info.config:
+        raise PolicyLoadError(
+            f"--policy {path}: {file.name} has neither a 'ppo' nor a 'distill' config "
+            f"(parts {sorted(info.config)})"
+        )
+    task = record.get("task")
+    if task in TASK_KINDS:
+        kind = TASK_KINDS[task]
+    elif is_distill:
+        d = info.config["distill"]
+        scratch = float(d.get("lambda_act", 1.0) or 0.0) == 0.0 if isinstance(d, dict) else False
+        kind = "async3pt_scratch" if scratch else "async3pt"
+    else:
+        kind = "teacher"
+    env_name = record.get("env_name") or ("async3pt" if is_distill else "teacher")
+
+    if is_distill:
+        cfg = config_from_json(info.config["distill"], f"{file}: distill")
+
+        def make_act(env: Any) -> ActFn:
+            import jax
+
+            from mjx_async.train import distill
+            from mjx_async.train import networks as nets
+            from mjx_async.train.normalizer import normalize, normalizer_init
+
+            try:
+                net = distill.network_config(cfg, env)
+            except ConfigError as e:
+                raise PolicyLoadError(f"--policy {path}: {e}") from e
+            params = _fill(
+                arrays,
+                "params.student",
+                nets.student_init(jax.random.PRNGKey(0), net.student),
+                file,
+            )
+            norm = _fill(arrays, "normalizer", normalizer_init(env.observation_size), file)
+            p = cfg.ppo
+
+            def act(obs: Any) -> Any:
+                x = normalize(norm, obs, clip=p.obs_clip) if p.normalize_obs else obs
+                return distill.student_forward(net, params, x).mean
+
+            return act
+
+    else:
+        cfg = config_from_json(info.config["ppo"], f"{file}: ppo")
+
+        def make_act(env: Any) -> ActFn:
+            import jax
+
+            from mjx_async.train import networks as nets
+            from mjx_async.train import ppo
+            from mjx_async.train.normalizer import normalize, normalizer_init
+
+            net = ppo.network_config(cfg, int(env.observation_size), int(env.action_size))
+            params = _fill(
+                arrays, "params.policy", nets.policy_init(jax.random.PRNGKey(0), net.policy), file
+            )
+            norm = _fill(arrays, "normalizer", normalizer_init(env.observation_size), file)
+
+            def act(obs: Any) -> Any:
+                x = normalize(norm, obs, clip=cfg.obs_clip) if cfg.normalize_obs else obs
+                return nets.policy_apply(net.policy, params, x)[0]
+
+            return act
+
+    return EvalPolicy(
+        name=run.name,
+        source=str(file),
+        kind=kind,
+        env_name=str(env_name),
+        env_config=env_cfg,
+        make_act=make_act,
+    )
+
+
+# ----------------------------------------------------------------------------- specs
+
+
+def load_policy_spec(spec: str) -> EvalPolicy:
+    """``hold`` / ``replay`` / an ``.npz`` export / a run folder or checkpoint file."""
+    if spec in SCRIPTED:
+        return hold_policy() if spec == "hold" else replay_policy()
+    path = Path(spec)
+    if not path.exists():
+        raise PolicyLoadError(
+            f"--policy {spec}: no such file or folder (and not one of {SCRIPTED})"
+        )
+    if path.is_file() and path.suffix == ".npz":
+        from mjx_async.train.checkpoint import CHECKPOINT_DIR
+
+        # A checkpoint file lives in checkpoints/; anything else is an exported policy.
+        if path.parent.name != CHECKPOINT_DIR:
+            return npz_policy(path)
+    return run_policy(path)
+
+
+def parse_policy_args(specs: Sequence[str]) -> tuple[dict[str, str], str | None]:
+    """``--policy`` values -> ``({slot: spec}, default spec)``.
+
+    ``NAME=PATH`` names the slot (``teacher=runs/t``); a bare ``PATH`` is the default
+    policy (at most one). A ``NAME`` is a plain identifier (letters, digits, ``_``, ``-``).
+
+    Raises:
+      ConfigError: two bare policies, a slot given twice, or an empty name / path.
+    """
+    named: dict[str, str] = {}
+    default: str | None = None
+    for spec in specs:
+        name, sep, rest = spec.partition("=")
+        if sep and name and name.replace("_", "").replace("-", "").isalnum():
+            if not rest:
+                raise ConfigError(f"--policy {spec!r}: empty path after '='")
+            if name in named:
+                raise ConfigError(f"--policy: slot {name!r} is given twice")
+            named[name] = rest
+        else:
+            if not spec:
+                raise ConfigError("--policy: empty value")
+            if default is not None:
+                raise ConfigError(
+                    f"--policy: two policies without a slot name ({default!r}, {spec!r}); "
+                    "name them as NAME=PATH"
+                )
+            default = spec
+    return named, default

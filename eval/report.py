@@ -1,0 +1,428 @@
+"""The evaluation report folder: CSV, markdown tables in the paper's units, plots, logs.
+
+``write_report(result, out_dir, mcap=..., video=...)`` writes::
+
+    index.md                  the table, the plots and links to everything below
+    table.md                  the markdown table alone
+    aggregate.csv             one line per row and motion set (every metric, SI + paper units)
+    results.json              the same, machine-readable, plus the settings
+    per_clip/<set>__<row>.csv per-clip metrics of each evaluated row
+    plots/*.png               interval error vs time since the update, per-clip success,
+                              the sweep (replan / speed) or the per-set bars (ood)
+    mcap/<set>__<row>/<clip>.mcap   one Foxglove-ready log per episode (with --mcap)
+    videos/<set>__<row>/<clip>.mp4  rendered episodes (with --video, where EGL/OSMesa work)
+
+Units in the tables follow the paper: success in percent, positions in centimetres,
+rotations in degrees, linear velocities in m/s, angular velocities in rad/s, the joint-limit
+margin as a fraction of the joint range. Rows that could not run show "not available"
+and the reason; the interval (``*_1s``) columns of reference-only rows (TEACHER, Sync W.SC)
+show "/" as in the paper.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjx_async.eval import plots
+from mjx_async.eval.rollout import METRIC_KEYS
+
+#: column key -> (header, scale, decimals).
+COLUMNS: dict[str, tuple[str, float, int]] = {
+    "success_rate": ("Succ. (%)", 100.0, 2),
+    "pos_1s_cm": ("Pos_1s (cm)", 1.0, 2),
+    "rot_1s_deg": ("Rot_1s (deg)", 1.0, 2),
+    "pos_loc_cm": ("Pos_loc (cm)", 1.0, 2),
+    "rot_loc_deg": ("Rot_loc (deg)", 1.0, 2),
+    "linvel_1s": ("LinVel_1s (m/s)", 1.0, 3),
+    "angvel_1s": ("AngVel_1s (rad/s)", 1.0, 3),
+    "linvel_loc": ("LinVel_loc (m/s)", 1.0, 3),
+    "angvel_loc": ("AngVel_loc (rad/s)", 1.0, 3),
+    "joint_limit_margin": ("Joint margin", 1.0, 3),
+    "speed_mps": ("Speed (m/s)", 1.0, 3),
+    "ref_speed_mps": ("Ref. speed (m/s)", 1.0, 3),
+    "stride_m": ("Stride (m)", 1.0, 3),
+    "ref_stride_m": ("Ref. stride (m)", 1.0, 3),
+    "pos_1s_ratio": ("Pos_1s ratio", 1.0, 2),
+    "rot_1s_ratio": ("Rot_1s ratio", 1.0, 2),
+}
+INTERVAL_KEYS = (
+    "pos_1s_cm",
+    "rot_1s_deg",
+    "linvel_1s",
+    "angvel_1s",
+    "pos_1s_ratio",
+    "rot_1s_ratio",
+)
+CSV_KEYS = (
+    "num_rollouts",
+    "num_success",
+    "success_rate",
+    "pos_1s_cm",
+    "rot_1s_deg",
+    "pos_loc_cm",
+    "rot_loc_deg",
+    "linvel_1s",
+    "angvel_1s",
+    "linvel_loc",
+    "angvel_loc",
+    "joint_limit_margin",
+    "speed_mps",
+    "ref_speed_mps",
+    "stride_m",
+    "ref_stride_m",
+    "pos_1s_ratio",
+    "rot_1s_ratio",
+)
+
+
+def slug(text: str) -> str:
+    """A file-name-safe version of ``text`` (``"Sync W.SC"`` -> ``"sync_w_sc"``)."""
+    s = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+    return s or "row"
+
+
+def row_slug(r: Any) -> str:
+    return f"{slug(r.motion_set)}__{slug(r.label)}"
+
+
+def format_value(key: str, value: Any) -> str:
+    """A metric in the paper's unit and precision (``"nan"`` for NaN)."""
+    _, scale, dec = COLUMNS[key]
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if not math.isfinite(v):
+        return "nan"
+    return f"{scale * v:.{dec}f}"
+
+
+def markdown_table(result: Any) -> str:
+    """The suite's table (one line per row and motion set)."""
+    cols = result.suite.columns
+    multi = len(result.motion_sets) > 1
+    head = (["Motion set"] if multi else []) + ["Method"] + [COLUMNS[c][0] for c in cols]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    notes: list[str] = []
+    for r in result.rows:
+        cells = ([r.motion_set] if multi else []) + [r.label]
+        if not r.available:
+            notes.append(f"{r.label}" + (f" ({r.motion_set})" if multi else "") + f": {r.reason}")
+            cells += ["not available"] + [""] * (len(cols) - 1)
+        else:
+            for c in cols:
+                if r.row.reference_only and c in INTERVAL_KEYS:
+                    cells.append("/")
+                else:
+                    cells.append(format_value(c, r.aggregate.get(c, float("nan"))))
+        lines.append("| " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    if notes:
+        text += "\nNot available:\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
+    return text
+
+
+def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys: list[str] = []
+    for r in rows:
+        keys.extend(k for k in r if k not in keys)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in keys})
+    os.replace(tmp, path)
+    return path
+
+
+def aggregate_rows(result: Any) -> list[dict[str, Any]]:
+    """One dict per row and motion set (what ``aggregate.csv`` holds)."""
+    out = []
+    for r in result.rows:
+        d: dict[str, Any] = {
+            "suite": result.suite.name,
+            "motion_set": r.motion_set,
+            "method": r.label,
+            "slot": r.row.slot,
+            "env": r.env_name,
+            "x": "" if r.row.x is None else r.row.x,
+            "policy": r.policy,
+            "status": "ok" if r.available else "not available",
+            "reason": r.reason,
+        }
+        for k in CSV_KEYS:
+            d[k] = r.aggregate.get(k, "") if r.available else ""
+        out.append(d)
+    return out
+
+
+# --------------------------------------------------------------------------- logs
+
+
+def episode_of(record: Any, i: int, name: str) -> Any:
+    """The ``McapEpisode`` of rollout ``i`` (needs ``record_plans``); steps up to the last
+    finite robot state."""
+    from mjx_async.mcap_io import McapEpisode
+
+    f = record.episode_fields(i)
+    if "cache.plan_bk" not in f:
+        raise ValueError("the record has no plans: evaluate with EvalSettings(record_plans=True)")
+    finite = np.ones(f["robot.joint_pos"].shape[0], bool)
+    for key in ("robot.joint_pos", "robot.root_pose_w", "robot.keypoint_pose_w", "cache.plan_bk"):
+        a = f[key]
+        finite &= np.all(np.isfinite(a.reshape(a.shape[0], -1)), axis=1)
+    n = int(np.argmin(finite)) if not finite.all() else finite.size
+    metrics = {key.split(".")[-1]: f[key][:n].astype(np.float64) for key in METRIC_KEYS}
+    return McapEpisode(
+        time_s=record.control_dt_s * (1.0 + np.arange(n)),
+        joint_pos_rad=f["robot.joint_pos"][:n],
+        root_pose_w=f["robot.root_pose_w"][:n],
+        keypoint_pose_w=f["robot.keypoint_pose_w"][:n],
+        plan_bk=f["cache.plan_bk"][:n],
+        plan_base_pose_w=f["cache.base_pose_w"][:n],
+        metrics=metrics,
+        joint_names=record.joint_names,
+        keypoint_names=record.keypoint_names,
+        name=name,
+    )
+
+
+def write_episode_logs(
+    record: Any, out_dir: str | os.PathLike[str], prefix: str = ""
+) -> list[Path]:
+    """One MCAP per rollout of ``record`` in ``out_dir`` (``<clip>.mcap``)."""
+    from mjx_async.mcap_io import write_episode_mcap
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, clip in enumerate(record.clip_names):
+        ep = episode_of(record, i, f"{prefix}{clip}")
+        if ep.num_steps == 0:
+            continue
+        paths.append(write_episode_mcap(out / f"{slug(clip)}.mcap", ep))
+    return paths
+
+
+def render_episode(record: Any, i: int, path: str | os.PathLike[str], fps: float = 25.0) -> Path:
+    """An mp4 of rollout ``i`` (the reference keypoints as red markers)."""
+    from mjx_async.render import render_qpos_frames, select_gl_backend, write_video
+    from mjx_async.robot import load_g1
+
+    select_gl_backend()
+    g1 = load_g1()
+    f = record.episode_fields(i)
+    stride = max(1, round(1.0 / (fps * record.control_dt_s)))
+    root = f["robot.root_pose_w"][::stride]
+    ok = np.all(np.isfinite(root), axis=1) & np.all(
+        np.isfinite(f["robot.joint_pos"][::stride]), axis=1
+    )
+    n = int(np.argmin(ok)) if not ok.all() else ok.size
+    qpos = np.tile(np.asarray(g1.default_qpos, np.float64), (n, 1))
+    qpos[:, :7] = root[:n]
+    qpos[:, np.asarray(g1.joint_qpos_adr)] = f["robot.joint_pos"][::stride][:n]
+    markers = f["ref.keypoint_pose_w"][::stride][:n, :, :3]
+    frames = render_qpos_frames(qpos, markers_w=markers)
+    return write_video(frames, path, fps=1.0 / (stride * record.control_dt_s))
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
+    done = [r for r in result.rows if r.available]
+    if not done:
+        return []
+    multi = len(result.motion_sets) > 1
+    name = (lambda r: f"{r.label} [{r.motion_set}]") if multi else (lambda r: r.label)
+    made: list[tuple[str, Path]] = []
+    curves = [(name(r), *plots.interval_error_curve(r.record, r.per_rollout.success)) for r in done]
+    made.append(
+        (
+            "Planning-frame error vs time since the plan update",
+            plots.plot_interval_errors(curves, out / "plots" / "interval_error.png"),
+        )
+    )
+    made.append(
+        (
+            "Per-clip success",
+            plots.plot_per_clip_success(
+                [(name(r), r.record.clip_names, r.per_rollout.success) for r in done],
+                out / "plots" / "per_clip_success.png",
+            ),
+        )
+    )
+    suite = result.suite
+    if suite.x_label is not None:
+        for set_name in result.motion_sets:
+            rows = [r for r in done if r.motion_set == set_name and r.row.x is not None]
+            if not rows:
+                continue
+            keys = [c for c in suite.columns if c in COLUMNS]
+            series = {
+                COLUMNS[k][0]: [COLUMNS[k][1] * float(r.aggregate.get(k, np.nan)) for r in rows]
+                for k in keys
+            }
+            p = plots.plot_sweep(
+                [r.row.x for r in rows],
+                series,
+                out / "plots" / f"sweep_{slug(set_name)}.png",
+                suite.x_label,
+                suite.title,
+            )
+            made.append((f"Sweep ({set_name})", p))
+    if suite.name == "ood":
+        groups = list(result.motion_sets)
+        panels: dict[str, dict[str, list[float]]] = {}
+        for key in ("success_rate", "pos_1s_ratio", "rot_1s_ratio", "joint_limit_margin"):
+            header, scale, _ = COLUMNS[key]
+            by_label: dict[str, list[float]] = {}
+            for label in dict.fromkeys(r.label for r in done):
+                vals = []
+                for g in groups:
+                    hit = [r for r in done if r.label == label and r.motion_set == g]
+                    vals.append(scale * float(hit[0].aggregate.get(key, np.nan)) if hit else np.nan)
+                by_label[label] = vals
+            panels[header] = by_label
+        made.append(
+            (
+                "Per motion set",
+                plots.plot_bars(groups, panels, out / "plots" / "ood.png", suite.title),
+            )
+        )
+    return made
+
+
+def write_report(
+    result: Any,
+    out_dir: str | os.PathLike[str],
+    *,
+    mcap: bool = False,
+    video: bool = False,
+    video_clips: int = 1,
+    command: str = "",
+) -> Path:
+    """Write the report folder (see the module docstring); returns ``index.md``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown_table(result)
+    (out / "table.md").write_text(f"# {result.suite.title}\n\n{table}")
+    _write_csv(out / "aggregate.csv", aggregate_rows(result))
+    per_clip_links: list[tuple[str, Path]] = []
+    mcap_links: list[tuple[str, list[Path]]] = []
+    video_links: list[tuple[str, list[Path]]] = []
+    video_notes: list[str] = []
+    for r in result.rows:
+        if not r.available:
+            continue
+        s = row_slug(r)
+        per_clip_links.append(
+            (f"{r.label} [{r.motion_set}]", _write_csv(out / "per_clip" / f"{s}.csv", r.per_clip))
+        )
+        if mcap:
+            mcap_links.append(
+                (
+                    f"{r.label} [{r.motion_set}]",
+                    write_episode_logs(r.record, out / "mcap" / s, prefix=f"{r.label} / "),
+                )
+            )
+        if video:
+            from mjx_async.render import RenderUnavailableError
+
+            vids = []
+            for i in range(min(video_clips, r.record.num_rollouts)):
+                try:
+                    vids.append(
+                        render_episode(
+                            r.record, i, out / "videos" / s / f"{slug(r.record.clip_names[i])}.mp4"
+                        )
+                    )
+                except RenderUnavailableError as e:
+                    video_notes.append(f"{r.label}: {e}")
+                    break
+            video_links.append((f"{r.label} [{r.motion_set}]", vids))
+    made = _plots(result, out)
+    json_rows = aggregate_rows(result)
+    for d, r in zip(json_rows, result.rows, strict=True):
+        d["per_clip"] = r.per_clip
+        d["seconds"] = r.seconds
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "suite": result.suite.name,
+                "title": result.suite.title,
+                "motion_sets": result.motion_sets,
+                "settings": {k: getattr(result.settings, k) for k in vars(result.settings)}
+                if hasattr(result.settings, "__dict__")
+                else str(result.settings),
+                "command": command,
+                "rows": json_rows,
+            },
+            indent=1,
+            default=lambda o: o.item() if hasattr(o, "item") else str(o),
+        )
+    )
+    rel = lambda p: Path(p).relative_to(out).as_posix()  # noqa: E731
+    lines = [f"# Evaluation: {result.suite.title}", ""]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    lines += ["Motion sets: " + ", ".join(f"`{k}` ({v})" for k, v in result.motion_sets.items())]
+    s = result.settings
+    lines += [
+        "",
+        f"Settings: seed {s.seed}, {s.num_envs} envs per batch, max clips "
+        f"{s.max_clips or 'all'}, max steps per clip {s.max_steps or 'whole clip'}.",
+        "",
+        "Units: success in %, positions in cm, rotations in degrees, linear velocities in m/s,"
+        " angular velocities in rad/s, joint margin as a fraction of the joint range; errors and"
+        " margins are means over successful rollouts (see docs/evaluation.md).",
+        "",
+        "## Results",
+        "",
+        table,
+        "Files: [aggregate.csv](aggregate.csv), [results.json](results.json), [table.md](table.md)",
+        "",
+    ]
+    if made:
+        lines += ["## Plots", ""]
+        for title, p in made:
+            lines += [f"### {title}", "", f"![{title}]({rel(p)})", ""]
+    if per_clip_links:
+        lines += ["## Per-clip results", ""]
+        lines += [f"- {label}: [{rel(p)}]({rel(p)})" for label, p in per_clip_links]
+        lines += [""]
+    if mcap_links:
+        lines += [
+            "## Episode logs (MCAP)",
+            "",
+            "Open in Foxglove Studio: robot state on `/tf`, `/robot/root_pose`, "
+            "`/robot/joint_state`, `/robot/keypoints`; the cached plan on `/plan`; "
+            "per-step metrics on `/metrics`.",
+            "",
+        ]
+        for label, paths in mcap_links:
+            links = ", ".join(f"[{p.stem}]({rel(p)})" for p in paths)
+            lines += [f"- {label}: {links}"]
+        lines += [""]
+    if video:
+        lines += ["## Videos", ""]
+        for label, paths in video_links:
+            if paths:
+                lines += [f"- {label}: " + ", ".join(f"[{p.stem}]({rel(p)})" for p in paths)]
+        for note in video_notes:
+            lines += [f"- not rendered: {note}"]
+        lines += [""]
+    index = out / "index.md"
+    index.write_text("\n".join(lines))
+    return index

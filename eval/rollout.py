@@ -1,0 +1,503 @@
+"""Deterministic batched evaluation rollouts: every clip of a ``MotionBank`` from its start.
+
+``Evaluator(env, policy, settings).run()`` evaluates clip ``c`` (``c < max_clips``) once,
+from frame 0, with the PRNG key ``fold_in(PRNGKey(seed), c)`` (so a clip's rollout does not
+depend on the batch it ran in), for ``min(length_c - 1, max_steps)`` control steps with
+``env.step_no_reset`` (no auto-reset, no early termination: the clip runs to its end, or
+until the robot falls). Clips run ``num_envs`` at a time (the last batch padded with
+copies that are thrown away) in jitted ``lax.scan`` chunks of ``chunk_steps`` steps; the
+host stops a batch early once every rollout in it has ended. One compile per
+(env, policy, settings); the host only moves the recorded arrays.
+
+Conventions (also in ``docs/evaluation.md``):
+
+* **Steps.** Record ``t`` describes the state after control step ``t + 1``; the metrics
+  are ``state.metrics`` of that step (evaluated against the plan the action was chosen
+  against, ``advance_cache(before.cache)``), and ``steps_since_update`` is that tracked
+  plan's counter (``1, 2, ..., 0 + period`` within an interval), so a plan update shows
+  as a counter that does not grow, as ``mjx_async.eval.metrics`` expects.
+* **Failure.** A rollout fails at its first step with ``metrics.fallen`` (pelvis below
+  ``TerminationConfig.fall_height_m``) or a non-finite robot state / error (the physics
+  blew up). Its steps after the failure are not valid (the episode ends there). The env's
+  other termination terms (height / orientation / hand error thresholds) do not end an
+  evaluation rollout; ``terminated`` is recorded for reference.
+* **Velocity errors.** Not in the env's ``Metrics``; computed here per step from the
+  previous and current state by finite differences over one control step, mean over the
+  three keypoints of ``|v_robot - v_ref|``:
+
+  - planning frame (``LinVel_1s`` / ``AngVel_1s``): robot keypoints expressed in the
+    tracked plan's base frame ``b_{t_k}``, against the cached plan interpolated at the
+    continuous index ``u = n dt / tau`` (Appendix B) at ``n - 1`` and ``n``;
+  - local (``LinVel_loc`` / ``AngVel_loc``): keypoints relative to the robot's own root
+    against the reference keypoints relative to the reference root.
+
+  Linear velocity is the position difference over ``dt`` (m/s); angular velocity is
+  ``so3_log(q_t q_{t-1}^-1) / dt`` in the same frame's axes (rad/s).
+* **Time-index progression rate** (the ``speed`` suite). The env has no such config
+  field, so evaluation overrides the observation: the ``time_index`` entry ``i_hat / H``
+  of the student observation is replaced by ``min(floor(rate n dt / tau), H - 1) / H``
+  before the policy sees it. Rewards, metrics and the planner keep the true clock.
+* **Replay mode** (``policies.replay_policy``): instead of physics, each step puts the
+  robot on the reference at the next frame (``env.reset_at``'s state initialisation) and
+  keeps the env's plan cache logic (``advance_cache`` / ``new_cache`` / ``planner_tick``).
+  Local errors are then zero; planning-frame errors are zero when the waypoint spacing
+  equals the control period (otherwise eq. (11)'s ``i_hat = floor(n dt / tau)`` lags the
+  robot by up to ``tau - dt``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import numpy as np
+
+from mjx_async.errors import ConfigError
+from mjx_async.eval.metrics import RolloutBatch
+from mjx_async.eval.policies import EvalPolicy
+
+#: Per-step scalar fields of a record (besides the arrays of the robot / reference).
+METRIC_KEYS: tuple[str, ...] = (
+    "metrics.planning_pos_err_m",
+    "metrics.planning_rot_err_rad",
+    "metrics.local_pos_err_m",
+    "metrics.local_rot_err_rad",
+    "metrics.joint_limit_margin",
+    "metrics.fallen",
+    "vel.planning_lin_err",
+    "vel.planning_ang_err",
+    "vel.local_lin_err",
+    "vel.local_ang_err",
+    "steps_since_update",
+    "terminated",
+    "reward",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    """How to evaluate.
+
+    Attributes:
+      seed: base PRNG seed (clip ``c`` uses ``fold_in(PRNGKey(seed), c)``).
+      num_envs: rollouts per batch.
+      max_clips: evaluate only the first clips of the bank (``None``: all).
+      max_steps: cap on the control steps per clip (``None``: the whole clip).
+      chunk_steps: steps per jitted ``lax.scan`` call.
+      time_index_rate: progression rate of the observed time index (1: unchanged).
+      record_plans: also record the tracked plan ``[H, 3, 7]`` every step (MCAP logs).
+    """
+
+    seed: int = 0
+    num_envs: int = 16
+    max_clips: int | None = None
+    max_steps: int | None = None
+    chunk_steps: int = 50
+    time_index_rate: float = 1.0
+    record_plans: bool = False
+
+    def __post_init__(self) -> None:
+        for name, lo in (("num_envs", 1), ("chunk_steps", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise ConfigError(f"EvalSettings.{name} must be an integer >= {lo}, got {v!r}")
+        for name in ("max_clips", "max_steps"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+                raise ConfigError(f"EvalSettings.{name} must be None or an integer >= 1, got {v!r}")
+        r = self.time_index_rate
+        if not (isinstance(r, int | float) and math.isfinite(r) and 0.0 < r <= 10.0):
+            raise ConfigError(f"EvalSettings.time_index_rate must be in (0, 10], got {r!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalRecord:
+    """Host arrays of one evaluation: ``N`` rollouts (one per clip) of up to ``T`` steps.
+
+    Attributes:
+      clip_idx: [N] bank clip of each rollout.
+      clip_names: [N] its name.
+      steps: [N] control steps each rollout was meant to run (clip length - 1, capped).
+      fields: dotted name -> ``[N, T, ...]`` (``METRIC_KEYS`` plus ``robot.joint_pos``
+        [J], ``robot.root_pose_w`` [7], ``robot.keypoint_pose_w`` [3, 7],
+        ``robot.foot_pos_w`` [2, 3], ``ref.root_pos_w`` [3], ``ref.keypoint_pose_w``
+        [3, 7], ``ref.foot_pos_w`` [2, 3], ``cache.base_pose_w`` [7], ``frame_idx`` and,
+        with ``record_plans``, ``cache.plan_bk`` [H, 3, 7]).
+      control_dt_s: control period (s).
+      joint_range_rad: [J, 2] joint limits. joint_names / keypoint_names: for logs.
+      policy: the policy's name. settings: the ``EvalSettings``.
+    """
+
+    clip_idx: np.ndarray
+    clip_names: tuple[str, ...]
+    steps: np.ndarray
+    fields: dict[str, np.ndarray]
+    control_dt_s: float
+    joint_range_rad: np.ndarray
+    joint_names: tuple[str, ...]
+    keypoint_names: tuple[str, ...]
+    policy: str = ""
+    settings: EvalSettings = dataclasses.field(default_factory=EvalSettings)
+
+    @property
+    def num_rollouts(self) -> int:
+        return int(self.clip_idx.shape[0])
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.fields["metrics.fallen"].shape[1])
+
+    def _in_clip(self) -> np.ndarray:
+        return np.arange(self.num_steps)[None, :] < self.steps[:, None]
+
+    def _bad(self) -> np.ndarray:
+        """[N, T] fallen or non-finite state on steps inside the clip."""
+        bad = self.fields["metrics.fallen"].astype(bool).copy()
+        for key in ("robot.root_pose_w", "robot.keypoint_pose_w", "robot.joint_pos"):
+            a = self.fields[key]
+            bad |= ~np.all(np.isfinite(a.reshape(a.shape[0], a.shape[1], -1)), axis=-1)
+        for key in METRIC_KEYS:
+            bad |= ~np.isfinite(self.fields[key].astype(np.float64))
+        return bad & self._in_clip()
+
+    @property
+    def fail_step(self) -> np.ndarray:
+        """[N] first failing step (-1: never failed)."""
+        bad = self._bad()
+        return np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """[N] bool, the robot fell (or the physics blew up)."""
+        return self.fail_step >= 0
+
+    @property
+    def valid(self) -> np.ndarray:
+        """[N, T] steps that belong to each episode (inside the clip, up to the failure)."""
+        fail = self.fail_step
+        last = np.where(fail >= 0, fail, self.steps - 1)
+        return np.arange(self.num_steps)[None, :] <= last[:, None]
+
+    def rollout_batch(self) -> RolloutBatch:
+        """The metrics' ``RolloutBatch`` (joint-limit margin from the joint positions).
+
+        Non-finite values of failed rollouts (which only count towards the success rate)
+        are replaced by 0.
+        """
+        failed = self.failed[:, None]
+
+        def f(key: str) -> np.ndarray:
+            a = self.fields[key].astype(np.float64)
+            fill = failed if a.ndim == 2 else failed[..., None]
+            return np.where(fill & ~np.isfinite(a), 0.0, a)
+
+        return RolloutBatch(
+            fallen=self._bad(),
+            steps_since_update=self.fields["steps_since_update"],
+            planning_pos_err_m=f("metrics.planning_pos_err_m"),
+            planning_rot_err_rad=f("metrics.planning_rot_err_rad"),
+            local_pos_err_m=f("metrics.local_pos_err_m"),
+            local_rot_err_rad=f("metrics.local_rot_err_rad"),
+            joint_pos_rad=f("robot.joint_pos"),
+            joint_range_rad=self.joint_range_rad,
+            planning_linvel_err=f("vel.planning_lin_err"),
+            planning_angvel_err=f("vel.planning_ang_err"),
+            local_linvel_err=f("vel.local_lin_err"),
+            local_angvel_err=f("vel.local_ang_err"),
+            valid=self.valid,
+            clip_idx=self.clip_idx,
+        )
+
+    def episode_fields(self, i: int) -> dict[str, np.ndarray]:
+        """Rollout ``i``'s valid steps: dotted name -> ``[T_i, ...]``."""
+        n = int(self.valid[i].sum())
+        return {k: v[i, :n] for k, v in self.fields.items()}
+
+
+# --------------------------------------------------------------------------- JAX parts
+
+
+def time_index_offset(env: Any) -> int | None:
+    """Index of the ``time_index`` entry in ``env``'s observation (``None`` if absent)."""
+    from mjx_async.envs.observations import OBS_TERMS
+
+    terms = tuple(getattr(env, "obs_terms", ()))
+    if "time_index" not in terms:
+        return None
+    i = terms.index("time_index")
+    return int(sum(OBS_TERMS[n].size(env) for n in terms[:i]))
+
+
+def _velocity_errors(a0: Any, a1: Any, b0: Any, b1: Any, dt: float) -> tuple[Any, Any]:
+    """Mean over keypoints of ``|v_a - v_b|`` and ``|w_a - w_b|`` of poses ``[..., K, 7]``
+    at two times ``dt`` apart (a: robot, b: reference)."""
+    import jax.numpy as jnp
+
+    from mjx_async import geometry as geo
+
+    def vel(p0: Any, p1: Any) -> tuple[Any, Any]:
+        v = (geo.se3_pos(p1) - geo.se3_pos(p0)) / dt
+        dq = geo.quat_mul(geo.se3_quat(p1), geo.quat_conj(geo.se3_quat(p0)))
+        return v, geo.so3_log(dq) / dt
+
+    va, wa = vel(a0, a1)
+    vb, wb = vel(b0, b1)
+    lin = jnp.mean(jnp.linalg.norm(va - vb, axis=-1), axis=-1)
+    ang = jnp.mean(jnp.linalg.norm(wa - wb, axis=-1), axis=-1)
+    return lin, ang
+
+
+def record_step(env: Any, before: Any, after: Any, record_plans: bool) -> dict[str, Any]:
+    """What one (batched) step records: ``{dotted name: [N, ...]}`` (see ``EvalRecord``)."""
+    import jax.numpy as jnp
+
+    from mjx_async import geometry as geo
+    from mjx_async import planner
+
+    cfg = env.config
+    dt, p = float(cfg.control_dt_s), cfg.planner
+    cache = before.cache  # the plan `after` was evaluated against, before its advance
+    n = cache.steps_since_update + 1
+    base = cache.base_pose_w[..., None, :]
+    u0 = planner.continuous_index(n - 1, dt, p.waypoint_rate_hz, p.horizon)
+    u1 = planner.continuous_index(n, dt, p.waypoint_rate_hz, p.horizon)
+    plan_lin, plan_ang = _velocity_errors(
+        geo.se3_relative(base, before.robot.keypoint_pose_w),
+        geo.se3_relative(base, after.robot.keypoint_pose_w),
+        planner.interpolate_plan(cache.plan_bk, u0),
+        planner.interpolate_plan(cache.plan_bk, u1),
+        dt,
+    )
+
+    def rel_robot(s: Any) -> Any:
+        return geo.se3_relative(s.robot.root_pose_w[..., None, :], s.robot.keypoint_pose_w)
+
+    def rel_ref(s: Any) -> Any:
+        root = geo.se3(s.ref.root_pos_w, s.ref.root_quat_w)[..., None, :]
+        return geo.se3_relative(root, s.ref.keypoint_pose_w)
+
+    loc_lin, loc_ang = _velocity_errors(
+        rel_robot(before), rel_robot(after), rel_ref(before), rel_ref(after), dt
+    )
+    m = after.metrics
+    out = {
+        "metrics.planning_pos_err_m": m.planning_pos_err_m,
+        "metrics.planning_rot_err_rad": m.planning_rot_err_rad,
+        "metrics.local_pos_err_m": m.local_pos_err_m,
+        "metrics.local_rot_err_rad": m.local_rot_err_rad,
+        "metrics.joint_limit_margin": m.joint_limit_margin,
+        "metrics.fallen": m.fallen,
+        "vel.planning_lin_err": plan_lin,
+        "vel.planning_ang_err": plan_ang,
+        "vel.local_lin_err": loc_lin,
+        "vel.local_ang_err": loc_ang,
+        "steps_since_update": n,
+        "terminated": after.terminated,
+        "reward": after.reward,
+        "frame_idx": after.frame_idx,
+        "robot.joint_pos": after.robot.joint_pos,
+        "robot.root_pose_w": after.robot.root_pose_w,
+        "robot.keypoint_pose_w": after.robot.keypoint_pose_w,
+        "robot.foot_pos_w": after.robot.foot_pos_w,
+        "ref.root_pos_w": after.ref.root_pos_w,
+        "ref.keypoint_pose_w": after.ref.keypoint_pose_w,
+        "ref.foot_pos_w": after.ref.foot_pos_w,
+        "cache.base_pose_w": cache.base_pose_w,
+    }
+    if record_plans:
+        out["cache.plan_bk"] = cache.plan_bk
+    return {k: jnp.asarray(v) for k, v in out.items()}
+
+
+def replay_step(env: Any, state: Any) -> Any:
+    """One kinematic replay step of one env: the robot is put on the reference at the next
+    frame; the plan cache advances and refreshes as in ``env.step``."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_async.envs.plan_cache import advance_cache, planner_tick
+
+    key, k_plan, k_drop, k_reset = jax.random.split(state.key, 4)
+    frame = state.frame_idx + 1
+    on_ref = env.reset_at(k_reset, state.clip_idx, frame)
+    tracked = advance_cache(state.cache)
+    after = state.replace(
+        data=on_ref.data,
+        robot=on_ref.robot,
+        ref=on_ref.ref,
+        frame_idx=frame,
+        step_count=state.step_count + 1,
+        cache=tracked,
+        key=key,
+    )
+    metrics = env.metrics(after)
+    dropped = jax.random.uniform(k_drop, ()) < env.config.planner.drop_prob
+    fresh = env.new_cache(k_plan, state.clip_idx, frame, on_ref.robot)
+    return after.replace(
+        cache=planner_tick(tracked, fresh, dropped),
+        metrics=metrics,
+        terminated=jnp.zeros((), bool),
+        reward=jnp.zeros((), jnp.float32),
+    )
+
+
+def scaled_time_index(env: Any, steps_since_update: Any, rate: float) -> Any:
+    """``min(floor(rate n dt / tau), H - 1) / H``: ``[N]`` (the observation's encoding)."""
+    import jax.numpy as jnp
+
+    from mjx_async import planner
+
+    p = env.config.planner
+    i_hat = planner.time_index(
+        jnp.asarray(steps_since_update, jnp.float32) * rate,
+        env.config.control_dt_s,
+        p.tau_s,
+        p.horizon,
+    )
+    return i_hat.astype(jnp.float32) / p.horizon
+
+
+# --------------------------------------------------------------------------- evaluator
+
+
+class Evaluator:
+    """Jitted evaluation of one policy in one env (compiled once, reusable).
+
+    Args:
+      env: a ``TrackingEnv`` (its bank holds the clips to evaluate).
+      policy: an ``EvalPolicy`` (bound to ``env`` here).
+      settings: ``EvalSettings``.
+
+    Raises:
+      ConfigError: a time-index rate != 1 for an env without the time index.
+      PolicyLoadError: the policy does not fit the env.
+    """
+
+    def __init__(self, env: Any, policy: EvalPolicy, settings: EvalSettings) -> None:
+        import jax
+
+        self.env, self.policy, self.settings = env, policy, settings
+        bank = env.bank
+        n = (
+            bank.num_clips
+            if settings.max_clips is None
+            else min(settings.max_clips, bank.num_clips)
+        )
+        self.clip_ids = np.arange(n)
+        lengths = np.asarray(jax.device_get(bank.lengths))[:n]
+        steps = np.maximum(lengths - 1, 1)
+        if settings.max_steps is not None:
+            steps = np.minimum(steps, settings.max_steps)
+        self.steps = steps.astype(np.int64)
+        self.batch = min(settings.num_envs, n)
+        rate = float(settings.time_index_rate)
+        offset = time_index_offset(env) if rate != 1.0 else None
+        if rate != 1.0 and offset is None:
+            raise ConfigError(
+                f"time_index_rate={rate}: env {type(env).__name__} has no time index in its "
+                f"observation (obs_terms={tuple(getattr(env, 'obs_terms', ()))})"
+            )
+        act = policy.bind(env)
+        replay = policy.mode == "replay"
+        vstep = jax.vmap(env.step_no_reset)
+        vreplay = jax.vmap(functools.partial(replay_step, env))
+        record_plans = settings.record_plans
+
+        def body(state: Any, _: Any) -> tuple[Any, dict[str, Any]]:
+            if replay:
+                nxt = vreplay(state)
+            else:
+                obs = state.obs
+                if offset is not None:
+                    ti = scaled_time_index(env, state.cache.steps_since_update, rate)
+                    obs = obs.at[:, offset].set(ti)
+                nxt = vstep(state, act(obs))
+            return nxt, record_step(env, state, nxt, record_plans)
+
+        def chunk(state: Any) -> tuple[Any, dict[str, Any]]:
+            return jax.lax.scan(body, state, None, length=settings.chunk_steps)
+
+        self._chunk = jax.jit(chunk)
+        self._reset = jax.jit(jax.vmap(env.reset_at))
+
+    def _keys(self, ids: np.ndarray) -> Any:
+        import jax
+
+        base = jax.random.PRNGKey(self.settings.seed)
+        return jax.numpy.stack([jax.random.fold_in(base, int(c)) for c in ids])
+
+    def run(self) -> EvalRecord:
+        """Evaluate every clip; returns the host ``EvalRecord``."""
+        import jax
+        import jax.numpy as jnp
+
+        B = self.batch
+        total = int(self.steps.max())
+        parts: list[dict[str, np.ndarray]] = []
+        for start in range(0, len(self.clip_ids), B):
+            ids = self.clip_ids[start : start + B]
+            real = len(ids)
+            padded = np.concatenate([ids, np.repeat(ids[-1:], B - real)])
+            state = self._reset(
+                self._keys(padded), jnp.asarray(padded, jnp.int32), jnp.zeros(B, jnp.int32)
+            )
+            chunks: list[dict[str, np.ndarray]] = []
+            steps = self.steps[padded]
+            fell = np.zeros(B, bool)
+            t = 0
+            while t < int(steps[:real].max()):
+                state, rec = self._chunk(state)
+                rec = jax.device_get(rec)
+                chunks.append(rec)
+                k = min(self.settings.chunk_steps, total - t)
+                inside = (t + np.arange(k))[:, None] < steps[None, :]
+                bad = np.asarray(rec["metrics.fallen"][:k], bool) | ~np.isfinite(
+                    np.asarray(rec["metrics.planning_pos_err_m"][:k], np.float64)
+                )
+                fell |= np.any(bad & inside, axis=0)
+                t += self.settings.chunk_steps
+                if np.all((fell | (steps <= t))[:real]):
+                    break
+            batch = {
+                key: np.swapaxes(np.concatenate([c[key] for c in chunks], axis=0), 0, 1)[:real]
+                for key in chunks[0]
+            }
+            parts.append(batch)
+        fields: dict[str, np.ndarray] = {}
+        for key in parts[0]:
+            arrs = []
+            for part in parts:
+                a = part[key][:, :total]
+                if a.shape[1] < total:  # batch ended early: repeat its last step (invalid)
+                    pad = np.repeat(a[:, -1:], total - a.shape[1], axis=1)
+                    a = np.concatenate([a, pad], axis=1)
+                arrs.append(a)
+            fields[key] = np.concatenate(arrs, axis=0)
+        robot = self.env.robot
+        return EvalRecord(
+            clip_idx=self.clip_ids.copy(),
+            clip_names=tuple(self.env.bank.names[int(c)] for c in self.clip_ids)
+            if self.env.bank.names
+            else tuple(f"clip_{int(c)}" for c in self.clip_ids),
+            steps=self.steps.copy(),
+            fields=fields,
+            control_dt_s=float(self.env.config.control_dt_s),
+            joint_range_rad=np.asarray(robot.joint_range_rad, np.float64),
+            joint_names=tuple(robot.joint_names),
+            keypoint_names=_keypoint_names(),
+            policy=self.policy.name,
+            settings=self.settings,
+        )
+
+
+def _keypoint_names() -> tuple[str, ...]:
+    from mjx_async.robot import KEYPOINT_NAMES
+
+    return tuple(KEYPOINT_NAMES)
+
+
+def evaluate(env: Any, policy: EvalPolicy, settings: EvalSettings | None = None) -> EvalRecord:
+    """``Evaluator(env, policy, settings).run()``."""
+    return Evaluator(env, policy, settings or EvalSettings()).run()

@@ -1,0 +1,461 @@
+"""The paper's experiments as data (``SUITES``), and running one on policies and motions.
+
+A suite is a tuple of ``SuiteRow`` s. A row names a *policy slot* (which policy: the
+``--policy NAME=PATH`` name), a registry *env* (looked up in
+``mjx_async.envs.registry.ENVS`` when the suite runs, so envs added later, such as
+``sync_wsc`` / ``sync_wasc`` / ``async_ca``, are picked up without changing this file) and
+evaluation overrides: the planner update rate, the time-index progression rate
+(``rollout.EvalSettings.time_index_rate``). A row whose env is not registered or whose
+slot has no policy is reported as *not available* with the reason; nothing else stops.
+
+Suites (``SUITES``):
+
+* ``table1``: TEACHER, Sync W.SC, Sync W.ASC, ASYNC-3PT from scratch, ASYNC-3PT, and the
+  Decoupled / ASYNC-CA rows (Table I). TEACHER and Sync W.SC use information the others
+  do not have; as in the paper their interval (``*_1s``) columns are shown as "/".
+* ``table2``: ASYNC-3PT with and without the time index (Table II).
+* ``replan``: ASYNC-3PT at plan update rates 0.5, 1, 2, 5, 10 Hz (error vs rate).
+* ``speed``: ASYNC-3PT with the time index progressing at 0.5x ... 1.5x (speed and stride
+  vs rate).
+* ``ood``: ASYNC-CA, ASYNC-3PT and the synchronous baseline on each motion set: success,
+  drift ratio (``Pos_1s`` / ``Rot_1s`` over ASYNC-CA's, or the first available row's) and
+  joint-limit margin.
+
+Every row runs on every motion set given (``--motions NAME=DIR``, repeatable); the
+``ood`` suite is the one meant for several sets.
+
+Policy slots: ``teacher``, ``sync`` (one synchronous tracker for W.SC and W.ASC),
+``async3pt_scratch``, ``async3pt``, ``async3pt_no_time_index``, ``decoupled``,
+``async_ca_no_estimator``, ``async_ca``. A bare ``--policy PATH`` fills the rows of its
+own kind (a student run fills ``async3pt``, a teacher run ``teacher``, ...); a scripted
+policy (``hold``, ``replay``) or one of unknown kind fills every row.
+
+The env config of a row is the policy run's saved env config when the run was trained
+on the row's env, else the registry default; then ``--set env.FIELD=VALUE`` overrides,
+then the row's overrides. Domain randomization is always off in evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjx_async.errors import ConfigError, MotionError
+from mjx_async.eval import gait
+from mjx_async.eval import metrics as mt
+from mjx_async.eval.policies import EvalPolicy, PolicyLoadError, load_policy_spec
+
+
+@dataclasses.dataclass(frozen=True)
+class SuiteRow:
+    """One row of a suite.
+
+    Attributes:
+      label: the paper's name of the row.
+      slot: policy slot (``--policy SLOT=PATH``).
+      env: registry env name.
+      update_rate_hz: planner update rate override (``None``: the config's).
+      time_index_rate: progression rate of the observed time index.
+      reference_only: interval metrics are not meaningful (shown as "/").
+      x: the sweep value of this row (rate), ``None`` outside sweeps.
+    """
+
+    label: str
+    slot: str
+    env: str
+    update_rate_hz: float | None = None
+    time_index_rate: float = 1.0
+    reference_only: bool = False
+    x: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Suite:
+    """A named experiment: rows and the table columns shown (``report.COLUMNS`` keys)."""
+
+    name: str
+    title: str
+    rows: tuple[SuiteRow, ...]
+    columns: tuple[str, ...]
+    x_label: str | None = None
+
+
+TABLE1_COLUMNS = (
+    "success_rate",
+    "pos_1s_cm",
+    "rot_1s_deg",
+    "pos_loc_cm",
+    "rot_loc_deg",
+    "linvel_1s",
+    "angvel_1s",
+    "linvel_loc",
+    "angvel_loc",
+    "joint_limit_margin",
+)
+REPLAN_RATES_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
+SPEED_RATES = (0.5, 0.75, 1.0, 1.25, 1.5)
+
+
+def _suites() -> dict[str, Suite]:
+    table1 = Suite(
+        "table1",
+        "Table I: controller designs under synchronous and asynchronous execution",
+        (
+            SuiteRow("TEACHER", "teacher", "teacher", reference_only=True),
+            SuiteRow("Sync W.SC", "sync", "sync_wsc", reference_only=True),
+            SuiteRow("Sync W.ASC", "sync", "sync_wasc"),
+            SuiteRow("ASYNC-3PT from scratch", "async3pt_scratch", "async3pt"),
+            SuiteRow("ASYNC-3PT", "async3pt", "async3pt"),
+            SuiteRow("Decoupled", "decoupled", "decoupled"),
+            SuiteRow("ASYNC-CA w.o. estimator", "async_ca_no_estimator", "async_ca"),
+            SuiteRow("ASYNC-CA", "async_ca", "async_ca"),
+        ),
+        TABLE1_COLUMNS,
+    )
+    table2 = Suite(
+        "table2",
+        "Table II: ablation of time-indexed conditioning",
+        (
+            SuiteRow("w/o time index", "async3pt_no_time_index", "async3pt_no_time_index"),
+            SuiteRow("w/ time index", "async3pt", "async3pt"),
+        ),
+        ("success_rate", "pos_1s_cm", "rot_1s_deg", "linvel_1s", "angvel_1s"),
+    )
+    replan = Suite(
+        "replan",
+        "Asynchronous tracking error vs re-planning frequency",
+        tuple(
+            SuiteRow(f"{r:g} Hz", "async3pt", "async3pt", update_rate_hz=r, x=r)
+            for r in REPLAN_RATES_HZ
+        ),
+        ("success_rate", "pos_1s_cm", "rot_1s_deg", "linvel_1s", "angvel_1s"),
+        x_label="plan update rate (Hz)",
+    )
+    speed = Suite(
+        "speed",
+        "Inference-time speed modulation by the time-index progression rate",
+        tuple(
+            SuiteRow(f"{r:g}x", "async3pt", "async3pt", time_index_rate=r, x=r) for r in SPEED_RATES
+        ),
+        ("success_rate", "speed_mps", "ref_speed_mps", "stride_m", "ref_stride_m", "pos_1s_cm"),
+        x_label="time-index progression rate",
+    )
+    ood = Suite(
+        "ood",
+        "OOD motion sets: success, drift ratio and joint-limit margin",
+        (
+            SuiteRow("ASYNC-CA", "async_ca", "async_ca"),
+            SuiteRow("ASYNC-3PT", "async3pt", "async3pt"),
+            SuiteRow("Baseline (Sync W.ASC)", "sync", "sync_wasc"),
+        ),
+        (
+            "success_rate",
+            "pos_1s_ratio",
+            "rot_1s_ratio",
+            "pos_1s_cm",
+            "rot_1s_deg",
+            "joint_limit_margin",
+        ),
+    )
+    return {s.name: s for s in (table1, table2, replan, speed, ood)}
+
+
+SUITES: dict[str, Suite] = _suites()
+
+
+def get_suite(name: str) -> Suite:
+    if name not in SUITES:
+        raise ConfigError(f"unknown suite {name!r}; choose from {sorted(SUITES)}")
+    return SUITES[name]
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclasses.dataclass
+class RowResult:
+    """One evaluated (or unavailable) row on one motion set.
+
+    Attributes:
+      row: the ``SuiteRow``. motion_set: its name.
+      available: whether it ran; reason: why not.
+      policy: the policy's source. env_name: the env.
+      record: the ``rollout.EvalRecord`` (``None`` if not available).
+      per_rollout: ``metrics.RolloutMetrics``. aggregate: ``metrics.aggregate`` plus
+        ``speed_mps`` / ``stride_m`` / ``ref_*`` / ``*_ratio`` extras.
+      per_clip: ``metrics.per_clip_table`` rows (plus ``fail_step``).
+      seconds: wall time of the evaluation.
+    """
+
+    row: SuiteRow
+    motion_set: str
+    available: bool
+    reason: str = ""
+    policy: str = ""
+    env_name: str = ""
+    record: Any = None
+    per_rollout: Any = None
+    aggregate: dict[str, float] = dataclasses.field(default_factory=dict)
+    per_clip: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def label(self) -> str:
+        return self.row.label
+
+
+@dataclasses.dataclass
+class SuiteResult:
+    suite: Suite
+    rows: list[RowResult]
+    motion_sets: dict[str, str]
+    settings: Any
+
+
+def summarize_record(record: Any) -> tuple[Any, dict[str, float], list[dict[str, Any]]]:
+    """``(per_rollout, aggregate, per_clip)`` of an ``EvalRecord``, with speed and stride.
+
+    ``speed_mps`` / ``stride_m`` (robot) and ``ref_speed_mps`` / ``ref_stride_m`` (the
+    reference over the same steps) are means over successful rollouts, like the errors.
+    """
+    per = mt.evaluate_rollouts(record.rollout_batch())
+    agg = mt.aggregate(per)
+    valid, dt, ok = record.valid, record.control_dt_s, np.asarray(per.success, bool)
+    f = record.fields
+    extra = {
+        "speed_mps": gait.horizontal_speed(f["robot.root_pose_w"][..., :3], valid, dt),
+        "ref_speed_mps": gait.horizontal_speed(f["ref.root_pos_w"], valid, dt),
+        "stride_m": gait.stride_length(f["robot.foot_pos_w"], valid),
+        "ref_stride_m": gait.stride_length(f["ref.foot_pos_w"], valid),
+    }
+
+    def mean_ok(x: np.ndarray, mask: np.ndarray) -> float:
+        x = x[mask]
+        x = x[np.isfinite(x)]
+        return float(x.mean()) if x.size else float("nan")
+
+    for k, v in extra.items():
+        agg[k] = mean_ok(v, ok)
+    fail = record.fail_step
+    rows = mt.per_clip_table(
+        per, dict(zip(record.clip_idx.tolist(), record.clip_names, strict=True))
+    )
+    for r in rows:
+        sel = record.clip_idx == r["clip_idx"]
+        r["fail_step"] = int(fail[sel][0])
+        r["steps"] = int(record.steps[sel][0])
+        for k, v in extra.items():
+            r[k] = mean_ok(v, sel & ok)
+    return per, agg, rows
+
+
+def _env_entries() -> Mapping[str, Any]:
+    from mjx_async.envs.registry import ENVS
+
+    return ENVS
+
+
+def row_env_config(row: SuiteRow, policy: EvalPolicy, env_sets: Sequence[str] = ()) -> Any:
+    """The ``EnvConfig`` a row evaluates in (see the module docstring)."""
+    from mjx_async.envs.registry import get_config
+    from mjx_async.train.presets import apply_overrides
+
+    if policy.env_config is not None and policy.env_name == row.env:
+        cfg = policy.env_config
+    else:
+        cfg = get_config(row.env)
+    if env_sets:
+        _, cfg = apply_overrides(None, cfg, list(env_sets))  # type: ignore[arg-type]
+    if row.update_rate_hz is not None:
+        cfg = dataclasses.replace(
+            cfg, planner=dataclasses.replace(cfg.planner, update_rate_hz=row.update_rate_hz)
+        )
+    if getattr(cfg, "domain_rand", None) is not None and cfg.domain_rand.enabled:
+        cfg = dataclasses.replace(
+            cfg, domain_rand=dataclasses.replace(cfg.domain_rand, enabled=False)
+        )
+    return cfg
+
+
+def check_env_sets(env_sets: Sequence[str]) -> None:
+    """``--set`` values must be ``env.FIELD=VALUE`` (evaluation changes only the env)."""
+    for s in env_sets:
+        if not s.startswith("env.") or "=" not in s:
+            raise ConfigError(
+                f"--set {s!r}: evaluation overrides env fields only, as env.FIELD=VALUE "
+                "(e.g. env.planner.drop_prob=0.1)"
+            )
+
+
+def select_policy(
+    row: SuiteRow, named: Mapping[str, EvalPolicy], default: EvalPolicy | None
+) -> tuple[EvalPolicy | None, str]:
+    """The policy of a row's slot, or ``(None, reason)``."""
+    if row.slot in named:
+        return named[row.slot], ""
+    if default is not None and (default.kind is None or default.kind == row.slot):
+        return default, ""
+    if default is not None:
+        return None, (
+            f"no policy for slot '{row.slot}' (the given policy is a '{default.kind}'; "
+            f"pass --policy {row.slot}=PATH)"
+        )
+    return None, f"no policy for slot '{row.slot}' (pass --policy {row.slot}=PATH)"
+
+
+def run_suite(
+    suite: Suite,
+    named: Mapping[str, str],
+    default: str | None,
+    motion_sets: Mapping[str, str | os.PathLike[str]],
+    settings: Any,
+    *,
+    env_sets: Sequence[str] = (),
+    progress: Callable[[str], None] | None = print,
+) -> SuiteResult:
+    """Evaluate every row of ``suite`` on every motion set.
+
+    Args:
+      suite: the ``Suite``.
+      named: slot -> policy spec (``policies.load_policy_spec``).
+      default: the bare policy spec, or ``None``.
+      motion_sets: name -> folder of internal npz clips.
+      settings: ``rollout.EvalSettings`` (a row's ``time_index_rate`` replaces its own).
+      env_sets: ``env.FIELD=VALUE`` overrides of every row's env config.
+      progress: called with one line per row (``None``: silent).
+
+    Returns:
+      a ``SuiteResult`` (unavailable rows included, with their reason).
+
+    Raises:
+      PolicyLoadError: a policy spec that cannot be loaded at all.
+    """
+    from mjx_async.envs.registry import make_env
+    from mjx_async.eval.rollout import Evaluator
+    from mjx_async.motion.bank import MotionBank
+    from mjx_async.motion.io import load_motion_dir
+
+    check_env_sets(env_sets)
+    say = progress or (lambda _: None)
+    loaded = {slot: load_policy_spec(spec) for slot, spec in named.items()}
+    unknown = sorted(set(loaded) - {r.slot for s in SUITES.values() for r in s.rows})
+    if unknown:
+        raise ConfigError(
+            f"--policy: unknown slot(s) {unknown}; slots of suite {suite.name}: "
+            f"{sorted({r.slot for r in suite.rows})}"
+        )
+    default_policy = load_policy_spec(default) if default is not None else None
+    banks: dict[str, Any] = {}
+    envs: dict[tuple[str, str, str], Any] = {}
+    evaluators: dict[tuple[Any, ...], Any] = {}
+    results: list[RowResult] = []
+    registry = _env_entries()
+    for set_name, folder in motion_sets.items():
+        for row in suite.rows:
+            res = RowResult(row=row, motion_set=set_name, available=False, env_name=row.env)
+            results.append(res)
+            if row.env not in registry:
+                res.reason = f"env '{row.env}' is not in the registry (known: {sorted(registry)})"
+                say(f"[{suite.name}] {row.label} ({set_name}): not available: {res.reason}")
+                continue
+            policy, why = select_policy(row, loaded, default_policy)
+            if policy is None:
+                res.reason = why
+                say(f"[{suite.name}] {row.label} ({set_name}): not available: {why}")
+                continue
+            res.policy = policy.source
+            t0 = time.perf_counter()
+            try:
+                if set_name not in banks:
+                    banks[set_name] = MotionBank.from_clips(load_motion_dir(folder))
+                cfg = row_env_config(row, policy, env_sets)
+                env_key = (set_name, row.env, repr(cfg))
+                if env_key not in envs:
+                    envs[env_key] = make_env(row.env, banks[set_name], cfg)
+                env = envs[env_key]
+                s = dataclasses.replace(settings, time_index_rate=row.time_index_rate)
+                ev_key = (env_key, policy.source, s)
+                if ev_key not in evaluators:
+                    evaluators[ev_key] = Evaluator(env, policy, s)
+                say(f"[{suite.name}] {row.label} ({set_name}): evaluating {policy.source} ...")
+                record = evaluators[ev_key].run()
+            except (PolicyLoadError, ConfigError) as e:
+                res.reason = str(e)
+                say(f"[{suite.name}] {row.label} ({set_name}): not available: {e}")
+                continue
+            res.record = record
+            res.per_rollout, res.aggregate, res.per_clip = summarize_record(record)
+            res.available = True
+            res.seconds = time.perf_counter() - t0
+            a = res.aggregate
+            say(
+                f"[{suite.name}] {row.label} ({set_name}): success {100 * a['success_rate']:.1f}%"
+                f", Pos_1s {a['pos_1s_cm']:.2f} cm, Rot_1s {a['rot_1s_deg']:.2f} deg "
+                f"({res.seconds:.1f} s)"
+            )
+    _add_drift_ratios(results)
+    return SuiteResult(
+        suite=suite,
+        rows=results,
+        motion_sets={k: str(v) for k, v in motion_sets.items()},
+        settings=settings,
+    )
+
+
+def _add_drift_ratios(results: list[RowResult]) -> None:
+    """``pos_1s_ratio`` / ``rot_1s_ratio`` of each available row against the reference row
+    of its motion set: ASYNC-CA if it ran, else the first available row."""
+    by_set: dict[str, list[RowResult]] = {}
+    for r in results:
+        by_set.setdefault(r.motion_set, []).append(r)
+    for rows in by_set.values():
+        ok = [r for r in rows if r.available]
+        if not ok:
+            continue
+        ref = next((r for r in ok if r.row.slot == "async_ca"), ok[0])
+        for r in ok:
+            for m in ("pos_1s", "rot_1s"):
+                unit = "cm" if m == "pos_1s" else "deg"
+                r.aggregate[f"{m}_ratio"] = gait.drift_ratio(
+                    r.aggregate[f"{m}_{unit}"], ref.aggregate[f"{m}_{unit}"]
+                )
+            r.aggregate["ratio_reference"] = ref.row.label  # type: ignore[assignment]
+
+
+# --------------------------------------------------------------------------- motions
+
+
+DEFAULT_EVAL_CLIPS = 8
+
+
+def default_motions(out_dir: str | os.PathLike[str], num_clips: int = DEFAULT_EVAL_CLIPS) -> Path:
+    """The built-in procedural set (``generate_default_set``) in ``out_dir`` (resumable)."""
+    from mjx_async.motion.procedural import generate_default_set
+
+    out = Path(out_dir)
+    generate_default_set(out, num_clips=num_clips, seed=0, progress=True)
+    return out
+
+
+def parse_motion_args(specs: Sequence[str]) -> dict[str, str]:
+    """``--motions`` values -> ``{set name: folder}`` (``NAME=DIR`` or a bare ``DIR``,
+    named after the folder)."""
+    out: dict[str, str] = {}
+    for spec in specs:
+        name, sep, rest = spec.partition("=")
+        if sep and name and os.sep not in name:
+            key, folder = name, rest
+        else:
+            key, folder = Path(spec).name or spec, spec
+        if key in out:
+            raise ConfigError(f"--motions: set name {key!r} is given twice")
+        if not Path(folder).is_dir():
+            raise MotionError(f"--motions {spec}: {folder} is not a folder")
+        out[key] = folder
+    return out
