@@ -325,11 +325,36 @@ def _cmd_train(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- export
 
 
+#: How the env builds each observation term (written to the exported npz's
+#: ``obs_layout_json`` so a robot-side program can assemble the flat observation).
+_OBS_DESCRIPTIONS: dict[str, str] = {
+    "proprio": "o_prop = [q (J, rad), qdot (J, rad/s), base angular velocity in the base "
+    "frame (3, rad/s), gravity direction in the base frame (3)], joints in joint_names order",
+    "history": "the last history_len control steps, oldest first: proprioception "
+    "[history_len, 2J + 6] (o_prop before each of those steps; at reset the initial o_prop "
+    "repeated), then actions [history_len, J] (the clipped policy outputs before "
+    "action_scale, the newest is the last action applied; zeros at reset), each block "
+    "flattened row-major",
+    "time_index": "i_hat / H, i_hat = floor((t - t_k) / waypoint_dt_s) saturated at H - 1 "
+    "(t_k: time of the cached plan)",
+    "task_plan": "cached plan T_k in the base frame at planning time b_{t_k}: [H, 3, 9] "
+    "(waypoint, keypoint head / left_hand / right_hand, position 3 (m) + rot6d 6 = first "
+    "two rotation-matrix columns), row-major",
+    "task_error": "Delta T_k at t_k: [3, 6] se(3) log (v 3, w 3) of inv(T_ref) T_robot per "
+    "keypoint (head / left_hand / right_hand)",
+    "future_bodies": "reference body poses relative to the pelvis at the teacher's future "
+    "frames: [F, B, 9] (position 3 + rot6d 6), row-major",
+    "privileged": "[root linear velocity in the pelvis frame (3), root height (1), frame "
+    "drift position 3 + rot6d 6]",
+    "last_action": "the last clipped policy output (J, before action_scale)",
+}
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     import json
 
     from mjx_async.errors import ConfigError
-    from mjx_async.export import ExportError, ExportMetadata, export_policy
+    from mjx_async.export import ExportError, ExportMetadata, export_policy, export_student_policy
     from mjx_async.train import checkpoint as ckpt
     from mjx_async.train.presets import config_from_json
 
@@ -338,32 +363,32 @@ def _cmd_export(args: argparse.Namespace) -> int:
     if path is None:
         raise ExportError(f"export: no checkpoint in {ckpt.checkpoint_dir(run)}")
     info = ckpt.read_info(path)
-    if "distill" in info.config:
+    part = next((p for p in ("distill", "ppo") if p in info.config), None)
+    if part is None:
         raise ExportError(
-            f"export: {path} is a student (distillation) run; the npz policy format holds a "
-            "Gaussian MLP over the flat observation only, and the student's history encoder "
-            "+ estimator + policy network is not supported by it yet. Nothing was written."
+            f"export: {path} has no 'ppo' or 'distill' config (parts {sorted(info.config)})"
         )
-    if "ppo" not in info.config:
-        raise ExportError(f"export: {path} has no 'ppo' config (parts {sorted(info.config)})")
     record_path = run / TRAIN_RECORD
     if not record_path.is_file():
         raise ConfigError(f"export: {record_path} is missing (a run of `mjx-async train`?)")
     record = json.loads(record_path.read_text())
-    cfg = config_from_json(info.config["ppo"], f"{path}: ppo")
+    cfg = config_from_json(info.config[part], f"{path}: {part}")
     env_cfg = config_from_json(info.config["env"], f"{path}: env")
-    env = _build_env(record["env_name"], env_cfg, Path(record["motions"]))
+    motions = record["motions"]  # one folder, or a list of folders
+    motions = [Path(m) for m in motions] if isinstance(motions, list) else Path(motions)
+    env = _build_env(record["env_name"], env_cfg, motions)
     from mjx_async.envs.observations import OBS_TERMS
 
     robot = env.robot  # type: ignore[attr-defined]
     c = env.config  # type: ignore[attr-defined]
+    terms = tuple(env.obs_terms)  # type: ignore[attr-defined]
     metadata = ExportMetadata(
         joint_names=tuple(robot.joint_names),
         default_pose=robot.default_joint_pos_rad,
         action_scale=c.action_scale,
         kp=robot.kp,
         kd=robot.kd,
-        obs_segments=tuple((t, OBS_TERMS[t].size(env)) for t in env.obs_terms),  # type: ignore[attr-defined]
+        obs_segments=tuple((t, OBS_TERMS[t].size(env)) for t in terms),
         control_dt_s=c.control_dt_s,
         planner_horizon=c.planner.horizon,
         waypoint_dt_s=c.planner.tau_s,
@@ -377,8 +402,22 @@ def _cmd_export(args: argparse.Namespace) -> int:
             "env_steps": info.env_steps,
             "action_clip": c.action_clip,
         },
+        obs_descriptions={t: _OBS_DESCRIPTIONS[t] for t in terms if t in _OBS_DESCRIPTIONS},
+        history_block_names=("proprio_history", "action_history"),
+        estimate_segments=(("drift_pos", 3), ("drift_rot6d", 6), ("base_height_m", 1)),
     )
-    print(export_policy(path, cfg, args.out, metadata=metadata))
+    if part == "ppo":
+        print(export_policy(path, cfg, args.out, metadata=metadata))
+        return 0
+    from mjx_async.train import distill
+
+    net = distill.network_config(cfg, env)
+    if net.layout.history_blocks != (2 * robot.num_joints + 6, robot.num_joints):
+        raise ExportError(
+            f"export: {path}: the history blocks {net.layout.history_blocks} are not "
+            "[proprioception, action]; cannot name them"
+        )
+    print(export_student_policy(path, cfg, net, args.out, metadata=metadata))
     return 0
 
 
@@ -574,12 +613,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser(
         "export",
-        help="export a teacher run's policy to a NumPy npz (mjx_async.numpy_policy)",
-        description="Write the latest (or --checkpoint) Gaussian MLP policy of RUN with its "
-        "observation normaliser and the env / robot metadata (joint names, default pose, "
-        "action scale, kp/kd, observation segments, control dt, planner horizon, waypoint "
-        "spacing). Student runs are not supported yet (their history-encoder network has "
-        "no npz format): the command says so and writes nothing.",
+        help="export a teacher or student run's policy to a NumPy npz (mjx_async.numpy_policy)",
+        description="Write the latest (or --checkpoint) policy of RUN with its observation "
+        "normaliser and the env / robot metadata (joint names, default pose, action scale, "
+        "kp/kd, observation segments and a JSON description of how to build them, control "
+        "dt, planner horizon, waypoint spacing). A teacher (PPO) run exports its Gaussian "
+        "MLP; a student (distillation) run exports its history encoder (mlp or conv), "
+        "estimator head (its estimate feeds the policy MLP; its value is diagnostics only) "
+        "and policy MLP with the history / current split of the observation. "
+        "mjx_async.numpy_policy.NumpyPolicy runs either on the flat observation, NumPy "
+        "only.",
     )
     export.add_argument("run", type=Path, help="run folder of `mjx-async train`")
     export.add_argument("--out", type=Path, required=True, help="policy npz to write")

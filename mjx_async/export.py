@@ -1,12 +1,20 @@
-"""Export a trained Gaussian policy to a plain npz for ``mjx_async.numpy_policy``.
+"""Export a trained policy to a plain npz for ``mjx_async.numpy_policy``.
 
-``export_policy(checkpoint_or_state, cfg, out_path, metadata=...)`` takes the policy mean
-MLP and the observation normaliser from a training checkpoint file (``ckpt_*.npz`` /
-``best.npz`` of ``mjx_async.train.checkpoint``, read with NumPy by leaf path) or from a
-state object with ``.params.policy`` and ``.normalizer`` (e.g. ``ppo.TrainState``), and
-writes them with everything a deployment needs that the network does not know: joint
-order, default pose, action scale, PD gains, observation layout and timing. Those come
-from ``ExportMetadata`` (the env / robot supply them), so this module stays generic.
+* ``export_policy(checkpoint_or_state, cfg, out_path, metadata=...)``: a teacher / PPO run.
+  Takes the policy mean MLP and the observation normaliser from a training checkpoint file
+  (``ckpt_*.npz`` / ``best.npz`` of ``mjx_async.train.checkpoint``, read with NumPy by leaf
+  path) or from a state object with ``.params.policy`` and ``.normalizer`` (e.g.
+  ``ppo.TrainState``).
+* ``export_student_policy(checkpoint_or_state, cfg, net, out_path, metadata=...)``: a
+  distilled student run (``distill.DistillState``: ``.params.student`` and
+  ``.normalizer``): the history encoder (MLP or conv), the estimator head and the policy
+  MLP, with the observation split (``net.layout``, a ``distill.ObsLayout``).
+
+Both write everything a deployment needs that the network does not know: joint order,
+default pose, action scale, PD gains, observation layout (and a JSON description of it)
+and timing. Those come from ``ExportMetadata`` (the env / robot supply them), so this
+module stays generic (it imports nothing of ``mjx_async.train``: the configs are read
+through the small protocols below).
 
 The file layout is documented in ``mjx_async.numpy_policy`` (the reader owns the format);
 the arrays are validated by that reader before anything is written, and the file is
@@ -32,6 +40,8 @@ from mjx_async.numpy_policy import ACTIVATIONS, FORMAT_VERSION, NumpyPolicy, Pol
 #: ``eps`` of ``mjx_async.train.normalizer.normalize`` as the PPO trainer calls it.
 NORMALIZER_EPS = 1e-8
 
+Layers = list[tuple[np.ndarray, np.ndarray]]
+
 
 class ExportError(PolicyFormatError):
     """Bad input to ``export_policy`` (names the argument, field or leaf)."""
@@ -44,6 +54,52 @@ class PolicyConfigLike(Protocol):
     normalize_obs: bool
     obs_clip: float
     policy_hidden: tuple[int, ...]
+
+
+class DistillConfigLike(Protocol):
+    """The field of ``distill.DistillConfig`` that export reads (``ppo.normalize_obs``,
+    ``ppo.obs_clip``)."""
+
+    @property
+    def ppo(self) -> Any: ...
+
+
+class ObsLayoutLike(Protocol):
+    """``distill.ObsLayout``."""
+
+    head_size: int
+    history_len: int
+    history_blocks: tuple[int, ...]
+    tail_size: int
+
+
+class StudentConfigLike(Protocol):
+    """The fields of ``networks.StudentConfig`` that export reads."""
+
+    current_size: int
+    history_len: int
+    frame_size: int
+    action_size: int
+    estimate_size: int
+    encoder: str
+    encoder_hidden: tuple[int, ...]
+    conv_channels: tuple[int, ...]
+    conv_kernel: int
+    conv_stride: int
+    latent_size: int
+    estimator_hidden: tuple[int, ...]
+    policy_hidden: tuple[int, ...]
+    activation: str
+
+
+class StudentNetworksLike(Protocol):
+    """``distill.StudentNetworks`` (``distill.network_config(cfg, env)``)."""
+
+    @property
+    def layout(self) -> ObsLayoutLike: ...
+
+    @property
+    def student(self) -> StudentConfigLike: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +117,12 @@ class ExportMetadata:
       planner_horizon: waypoints per plan ``H`` (0 if not applicable).
       waypoint_dt_s: waypoint spacing ``tau`` (0 if not applicable).
       extra: any further JSON-compatible metadata (robot name, git hash, ...).
+      obs_descriptions: ``{segment name: text}``: how to build each segment (content,
+        frame, order); written to ``obs_layout_json`` (optional).
+      history_block_names: a student's history block names in ``ObsLayout.history_blocks``
+        order (default ``history_block_<i>``).
+      estimate_segments: ``((name, size), ...)`` of a student's estimate (default one
+        segment ``estimate``).
     """
 
     joint_names: tuple[str, ...]
@@ -73,6 +135,9 @@ class ExportMetadata:
     planner_horizon: int = 0
     waypoint_dt_s: float = 0.0
     extra: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    obs_descriptions: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    history_block_names: tuple[str, ...] = ()
+    estimate_segments: tuple[tuple[str, int], ...] = ()
 
 
 def _per_joint(name: str, value: Any, size: int) -> np.ndarray:
@@ -86,49 +151,249 @@ def _per_joint(name: str, value: Any, size: int) -> np.ndarray:
     return arr
 
 
-def _policy_from_checkpoint(path: Path) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict]:
-    """Layers ``[(w, b)]``, ``log_std`` and normaliser arrays of a checkpoint file."""
+# ----------------------------------------------------------------------------- reading
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
+            return {k: data[k] for k in data.files}
     except FileNotFoundError as e:
         raise ExportError(f"checkpoint {path} does not exist") from e
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
         raise ExportError(f"checkpoint {path} is corrupt or not an npz ({e})") from e
-    layers = []
-    while f"params.policy.mean[{len(layers)}].w" in arrays:
+
+
+def _leaf_layers(arrays: Mapping[str, np.ndarray], prefix: str, path: Path) -> Layers:
+    """``[(w, b)]`` of the leaves ``<prefix>[i].w`` / ``<prefix>[i].b``."""
+    layers: Layers = []
+    while f"{prefix}[{len(layers)}].w" in arrays:
         i = len(layers)
-        if f"params.policy.mean[{i}].b" not in arrays:
-            raise ExportError(f"checkpoint {path}: leaf 'params.policy.mean[{i}].b' is missing")
-        layers.append((arrays[f"params.policy.mean[{i}].w"], arrays[f"params.policy.mean[{i}].b"]))
+        if f"{prefix}[{i}].b" not in arrays:
+            raise ExportError(f"checkpoint {path}: leaf '{prefix}[{i}].b' is missing")
+        layers.append((arrays[f"{prefix}[{i}].w"], arrays[f"{prefix}[{i}].b"]))
+    return layers
+
+
+def _leaf_rest(
+    arrays: Mapping[str, np.ndarray], log_std_leaf: str, path: Path, what: str
+) -> dict[str, np.ndarray]:
     rest = {}
-    for leaf in ("params.policy.log_std", "normalizer.count", "normalizer.mean", "normalizer.m2"):
+    for leaf in (log_std_leaf, "normalizer.count", "normalizer.mean", "normalizer.m2"):
         if leaf not in arrays:
-            raise ExportError(
-                f"checkpoint {path}: leaf {leaf!r} is missing (not a PPO TrainState checkpoint?)"
-            )
+            raise ExportError(f"checkpoint {path}: leaf {leaf!r} is missing (not a {what}?)")
         rest[leaf.split(".")[-1]] = arrays[leaf]
+    return rest
+
+
+def _policy_from_checkpoint(path: Path) -> tuple[Layers, dict]:
+    """Layers ``[(w, b)]``, ``log_std`` and normaliser arrays of a checkpoint file."""
+    arrays = _read_npz(path)
+    layers = _leaf_layers(arrays, "params.policy.mean", path)
+    rest = _leaf_rest(arrays, "params.policy.log_std", path, "PPO TrainState checkpoint")
     if not layers:
         raise ExportError(f"checkpoint {path}: no 'params.policy.mean[i].w' leaves")
     return layers, rest
 
 
-def _policy_from_state(state: Any) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict]:
+def _normalizer_rest(state: Any, log_std: Any) -> dict[str, np.ndarray]:
+    norm = state.normalizer
+    return {
+        "log_std": np.asarray(log_std),
+        "count": np.asarray(norm.count),
+        "mean": np.asarray(norm.mean),
+        "m2": np.asarray(norm.m2),
+    }
+
+
+def _dense(layers: Any) -> Layers:
+    return [(np.asarray(d.w), np.asarray(d.b)) for d in layers]
+
+
+def _policy_from_state(state: Any) -> tuple[Layers, dict]:
     try:
-        policy, norm = state.params.policy, state.normalizer
-        layers = [(np.asarray(d.w), np.asarray(d.b)) for d in policy.mean]
-        rest = {
-            "log_std": np.asarray(policy.log_std),
-            "count": np.asarray(norm.count),
-            "mean": np.asarray(norm.mean),
-            "m2": np.asarray(norm.m2),
-        }
+        policy = state.params.policy
+        layers = _dense(policy.mean)
+        rest = _normalizer_rest(state, policy.log_std)
     except AttributeError as e:
         raise ExportError(
             f"export_policy needs a checkpoint path or a state with .params.policy.mean, "
             f".params.policy.log_std and .normalizer; {type(state).__name__}: {e}"
         ) from e
     return layers, rest
+
+
+#: The four networks of a student, by their leaf prefix below ``params.student``.
+_STUDENT_PARTS: tuple[str, ...] = ("conv", "encoder", "estimator", "policy.mean")
+
+
+def _student_from_checkpoint(path: Path) -> tuple[dict[str, Layers], dict]:
+    arrays = _read_npz(path)
+    parts = {p: _leaf_layers(arrays, f"params.student.{p}", path) for p in _STUDENT_PARTS}
+    rest = _leaf_rest(
+        arrays, "params.student.policy.log_std", path, "distillation (DistillState) checkpoint"
+    )
+    for p in _STUDENT_PARTS[1:]:
+        if not parts[p]:
+            raise ExportError(f"checkpoint {path}: no 'params.student.{p}[i].w' leaves")
+    return parts, rest
+
+
+def _student_from_state(state: Any) -> tuple[dict[str, Layers], dict]:
+    try:
+        s = state.params.student
+        parts = {
+            "conv": _dense(s.conv),
+            "encoder": _dense(s.encoder),
+            "estimator": _dense(s.estimator),
+            "policy.mean": _dense(s.policy.mean),
+        }
+        rest = _normalizer_rest(state, s.policy.log_std)
+    except AttributeError as e:
+        raise ExportError(
+            f"export_student_policy needs a checkpoint path or a state with .params.student "
+            f"(conv, encoder, estimator, policy) and .normalizer; {type(state).__name__}: {e}"
+        ) from e
+    return parts, rest
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _check_obs_segments(metadata: ExportMetadata, obs_size: int, what: str) -> None:
+    sizes = [int(s) for _, s in metadata.obs_segments]
+    if sum(sizes) != obs_size or any(s < 1 for s in sizes):
+        raise ExportError(
+            f"ExportMetadata.obs_segments sizes {sizes} must be >= 1 and sum to {what} {obs_size}"
+        )
+
+
+def _obs_layout_json(metadata: ExportMetadata, layout: ObsLayoutLike | None) -> str:
+    """The ``obs_layout_json`` document: where every feature of the flat observation goes."""
+    t = h0 = h1 = 0
+    if layout is not None:
+        t = int(layout.history_len)
+        h0 = int(layout.head_size)
+        h1 = h0 + t * sum(int(w) for w in layout.history_blocks)
+    segments, start = [], 0
+    for name, size in metadata.obs_segments:
+        stop = start + int(size)
+        if layout is None:
+            part = "policy_input"
+        elif stop <= h0:
+            part = "current_head"
+        elif start >= h1:
+            part = "current_tail"
+        else:
+            part = "history"
+        seg = {"name": str(name), "start": start, "stop": stop, "size": int(size), "part": part}
+        if name in metadata.obs_descriptions:
+            seg["description"] = str(metadata.obs_descriptions[name])
+        segments.append(seg)
+        start = stop
+    doc: dict[str, Any] = {
+        "observation": "one flat float32 vector: the segments concatenated in this order",
+        "normalization": "done inside the policy (obs_mean / obs_std / obs_clip): pass the "
+        "raw observation",
+        "segments": segments,
+    }
+    if layout is not None:
+        blocks, start = [], h0
+        names = metadata.history_block_names or tuple(
+            f"history_block_{i}" for i in range(len(layout.history_blocks))
+        )
+        for name, w in zip(names, layout.history_blocks, strict=True):
+            stop = start + t * int(w)
+            blocks.append({"name": str(name), "start": start, "stop": stop, "shape": [t, int(w)]})
+            start = stop
+        doc["history"] = {
+            "length": t,
+            "start": h0,
+            "stop": h1,
+            "order": "each block is [length, width] flattened row-major (step-major), the "
+            "oldest step first; the blocks follow one another",
+            "blocks": blocks,
+        }
+        doc["student"] = (
+            "current = obs[:start] ++ obs[stop:] (head then tail); history [length, "
+            "sum(width)] = the blocks side by side per step; the policy MLP sees "
+            "[current, latent, estimate]"
+        )
+    return json.dumps(doc, sort_keys=True)
+
+
+def _common_arrays(
+    metadata: ExportMetadata,
+    *,
+    obs_size: int,
+    action_size: int,
+    kind: str,
+    activation: str,
+    normalize_obs: bool,
+    obs_clip: float,
+    policy: Layers,
+    rest: Mapping[str, np.ndarray],
+    layout: ObsLayoutLike | None,
+) -> dict[str, np.ndarray]:
+    if activation not in ACTIVATIONS:
+        raise ExportError(f"cfg.activation {activation!r} is not one of {ACTIVATIONS}")
+    if len(metadata.joint_names) != action_size:
+        raise ExportError(
+            f"ExportMetadata.joint_names has {len(metadata.joint_names)} names, the policy "
+            f"has {action_size} actions"
+        )
+    for name in ("control_dt_s", "waypoint_dt_s"):
+        v = getattr(metadata, name)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            raise ExportError(f"ExportMetadata.{name} must be a finite number >= 0, got {v!r}")
+    if np.shape(rest["mean"]) != (obs_size,):
+        raise ExportError(
+            f"the normalizer mean has shape {np.shape(rest['mean'])}, the policy takes "
+            f"({obs_size},) observations"
+        )
+    count = float(rest["count"])
+    var = np.where(count > 0, rest["m2"] / max(count, 1.0), 1.0).astype(np.float32)
+    arrays: dict[str, np.ndarray] = {
+        "format_version": np.asarray(FORMAT_VERSION, np.int64),
+        "policy_kind": np.asarray(kind),
+        "activation": np.asarray(activation),
+        "num_layers": np.asarray(len(policy), np.int64),
+        "log_std": np.asarray(rest["log_std"], np.float32),
+        "obs_normalize": np.asarray(bool(normalize_obs)),
+        "obs_mean": np.asarray(rest["mean"], np.float32),
+        "obs_var": var,
+        "obs_std": np.sqrt(var + np.float32(NORMALIZER_EPS)).astype(np.float32),
+        "obs_clip": np.asarray(obs_clip, np.float32),
+        "obs_eps": np.asarray(NORMALIZER_EPS, np.float32),
+        "action_scale": _per_joint("action_scale", metadata.action_scale, action_size),
+        "default_pose": _per_joint("default_pose", metadata.default_pose, action_size),
+        "joint_names": np.asarray([str(n) for n in metadata.joint_names]),
+        "kp": _per_joint("kp", metadata.kp, action_size),
+        "kd": _per_joint("kd", metadata.kd, action_size),
+        "obs_segment_names": np.asarray([str(n) for n, _ in metadata.obs_segments]),
+        "obs_segment_sizes": np.asarray([int(s) for _, s in metadata.obs_segments], np.int64),
+        "obs_layout_json": np.asarray(_obs_layout_json(metadata, layout)),
+        "control_dt_s": np.asarray(metadata.control_dt_s, np.float64),
+        "planner_horizon": np.asarray(int(metadata.planner_horizon), np.int64),
+        "waypoint_dt_s": np.asarray(metadata.waypoint_dt_s, np.float64),
+        "metadata_json": np.asarray(json.dumps(dict(metadata.extra), sort_keys=True)),
+    }
+    _put_layers(arrays, "layer", policy)
+    return arrays
+
+
+def _put_layers(arrays: dict[str, np.ndarray], prefix: str, layers: Layers) -> None:
+    for i, (w, b) in enumerate(layers):
+        arrays[f"{prefix}_{i}_w"] = np.asarray(w, np.float32)
+        arrays[f"{prefix}_{i}_b"] = np.asarray(b, np.float32)
+
+
+def _finish(arrays: dict[str, np.ndarray], source: str) -> dict[str, np.ndarray]:
+    for key, arr in arrays.items():
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            raise ExportError(f"exported array {key!r} has non-finite values")
+    NumpyPolicy.from_arrays(arrays, source=source)  # the reader's checks
+    return arrays
 
 
 def policy_arrays(
@@ -141,63 +406,26 @@ def policy_arrays(
         layers, rest = _policy_from_checkpoint(Path(checkpoint_or_state))
     else:
         layers, rest = _policy_from_state(checkpoint_or_state)
-    if cfg.activation not in ACTIVATIONS:
-        raise ExportError(f"cfg.activation {cfg.activation!r} is not one of {ACTIVATIONS}")
     if len(layers) != len(cfg.policy_hidden) + 1:
         raise ExportError(
             f"the policy has {len(layers)} layers, cfg.policy_hidden={cfg.policy_hidden} "
             f"implies {len(cfg.policy_hidden) + 1}"
         )
     obs_size, action_size = int(layers[0][0].shape[0]), int(layers[-1][0].shape[-1])
-    if len(metadata.joint_names) != action_size:
-        raise ExportError(
-            f"ExportMetadata.joint_names has {len(metadata.joint_names)} names, the policy "
-            f"has {action_size} actions"
-        )
-    seg_names = [str(n) for n, _ in metadata.obs_segments]
-    seg_sizes = [int(s) for _, s in metadata.obs_segments]
-    if sum(seg_sizes) != obs_size or any(s < 1 for s in seg_sizes):
-        raise ExportError(
-            f"ExportMetadata.obs_segments sizes {seg_sizes} must be >= 1 and sum to the "
-            f"policy's observation size {obs_size}"
-        )
-    for name in ("control_dt_s", "waypoint_dt_s"):
-        v = getattr(metadata, name)
-        if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-            raise ExportError(f"ExportMetadata.{name} must be a finite number >= 0, got {v!r}")
-    count = float(rest["count"])
-    var = np.where(count > 0, rest["m2"] / max(count, 1.0), 1.0).astype(np.float32)
-    arrays: dict[str, np.ndarray] = {
-        "format_version": np.asarray(FORMAT_VERSION, np.int64),
-        "activation": np.asarray(cfg.activation),
-        "num_layers": np.asarray(len(layers), np.int64),
-        "log_std": np.asarray(rest["log_std"], np.float32),
-        "obs_normalize": np.asarray(bool(cfg.normalize_obs)),
-        "obs_mean": np.asarray(rest["mean"], np.float32),
-        "obs_var": var,
-        "obs_std": np.sqrt(var + np.float32(NORMALIZER_EPS)).astype(np.float32),
-        "obs_clip": np.asarray(cfg.obs_clip, np.float32),
-        "obs_eps": np.asarray(NORMALIZER_EPS, np.float32),
-        "action_scale": _per_joint("action_scale", metadata.action_scale, action_size),
-        "default_pose": _per_joint("default_pose", metadata.default_pose, action_size),
-        "joint_names": np.asarray([str(n) for n in metadata.joint_names]),
-        "kp": _per_joint("kp", metadata.kp, action_size),
-        "kd": _per_joint("kd", metadata.kd, action_size),
-        "obs_segment_names": np.asarray(seg_names),
-        "obs_segment_sizes": np.asarray(seg_sizes, np.int64),
-        "control_dt_s": np.asarray(metadata.control_dt_s, np.float64),
-        "planner_horizon": np.asarray(int(metadata.planner_horizon), np.int64),
-        "waypoint_dt_s": np.asarray(metadata.waypoint_dt_s, np.float64),
-        "metadata_json": np.asarray(json.dumps(dict(metadata.extra), sort_keys=True)),
-    }
-    for i, (w, b) in enumerate(layers):
-        arrays[f"layer_{i}_w"] = np.asarray(w, np.float32)
-        arrays[f"layer_{i}_b"] = np.asarray(b, np.float32)
-    for key, arr in arrays.items():
-        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-            raise ExportError(f"exported array {key!r} has non-finite values")
-    NumpyPolicy.from_arrays(arrays, source="export_policy")  # the reader's checks
-    return arrays
+    _check_obs_segments(metadata, obs_size, "the policy's observation size")
+    arrays = _common_arrays(
+        metadata,
+        obs_size=obs_size,
+        action_size=action_size,
+        kind="mlp",
+        activation=cfg.activation,
+        normalize_obs=cfg.normalize_obs,
+        obs_clip=cfg.obs_clip,
+        policy=layers,
+        rest=rest,
+        layout=None,
+    )
+    return _finish(arrays, "export_policy")
 
 
 def export_policy(
@@ -207,7 +435,7 @@ def export_policy(
     *,
     metadata: ExportMetadata,
 ) -> Path:
-    """Write the deployable policy npz (no pickles) to ``out_path`` atomically.
+    """Write the deployable policy npz (no pickles) of a PPO run to ``out_path`` atomically.
 
     Args:
       checkpoint_or_state: a checkpoint file of ``mjx_async.train.checkpoint`` holding a
@@ -225,3 +453,133 @@ def export_policy(
         the network's sizes (the message names which).
     """
     return atomic_savez(out_path, policy_arrays(checkpoint_or_state, cfg, metadata))
+
+
+def _expect_layers(name: str, layers: Layers, hidden: Sequence[int], out: int, field: str) -> None:
+    if len(layers) != len(hidden) + 1:
+        raise ExportError(
+            f"the student's {name} has {len(layers)} layers, {field}={tuple(hidden)} implies "
+            f"{len(hidden) + 1}"
+        )
+    got = int(np.shape(layers[-1][0])[-1])
+    if got != out:
+        raise ExportError(f"the student's {name} outputs {got} features, the config says {out}")
+
+
+def student_policy_arrays(
+    checkpoint_or_state: str | os.PathLike[str] | Any,
+    cfg: DistillConfigLike,
+    net: StudentNetworksLike,
+    metadata: ExportMetadata,
+) -> dict[str, np.ndarray]:
+    """The npz arrays ``export_student_policy`` writes (validated by the reader)."""
+    if isinstance(checkpoint_or_state, str | os.PathLike):
+        parts, rest = _student_from_checkpoint(Path(checkpoint_or_state))
+    else:
+        parts, rest = _student_from_state(checkpoint_or_state)
+    s, layout = net.student, net.layout
+    if s.encoder not in ("mlp", "conv"):
+        raise ExportError(f"net.student.encoder {s.encoder!r} is not 'mlp' or 'conv'")
+    conv = parts["conv"]
+    want_conv = len(s.conv_channels) if s.encoder == "conv" else 0
+    if len(conv) != want_conv:
+        raise ExportError(
+            f"the student has {len(conv)} conv layers, encoder={s.encoder!r} with "
+            f"conv_channels={tuple(s.conv_channels)} implies {want_conv}"
+        )
+    in_ch = int(s.frame_size)
+    for j, ((w, _), out_ch) in enumerate(zip(conv, s.conv_channels, strict=False)):
+        want = (int(s.conv_kernel), in_ch, int(out_ch))
+        if tuple(np.shape(w)) != want:
+            raise ExportError(f"conv layer {j}: w has shape {np.shape(w)}, the config says {want}")
+        in_ch = int(out_ch)
+    _expect_layers("encoder", parts["encoder"], s.encoder_hidden, s.latent_size, "encoder_hidden")
+    _expect_layers(
+        "estimator", parts["estimator"], s.estimator_hidden, s.estimate_size, "estimator_hidden"
+    )
+    _expect_layers("policy", parts["policy.mean"], s.policy_hidden, s.action_size, "policy_hidden")
+    obs_size = int(layout.head_size) + int(layout.tail_size)
+    obs_size += int(layout.history_len) * sum(int(w) for w in layout.history_blocks)
+    _check_obs_segments(metadata, obs_size, "the student's observation layout size")
+    block_names = metadata.history_block_names or tuple(
+        f"history_block_{i}" for i in range(len(layout.history_blocks))
+    )
+    if len(block_names) != len(layout.history_blocks):
+        raise ExportError(
+            f"ExportMetadata.history_block_names {block_names} has {len(block_names)} names, "
+            f"the layout has {len(layout.history_blocks)} history blocks"
+        )
+    est_segments = metadata.estimate_segments or (("estimate", int(s.estimate_size)),)
+    if sum(int(n) for _, n in est_segments) != s.estimate_size:
+        raise ExportError(
+            f"ExportMetadata.estimate_segments {est_segments} must sum to the estimate size "
+            f"{s.estimate_size}"
+        )
+    arrays = _common_arrays(
+        metadata,
+        obs_size=obs_size,
+        action_size=int(s.action_size),
+        kind="student",
+        activation=s.activation,
+        normalize_obs=cfg.ppo.normalize_obs,
+        obs_clip=cfg.ppo.obs_clip,
+        policy=parts["policy.mean"],
+        rest=rest,
+        layout=layout,
+    )
+    arrays.update(
+        {
+            "obs_head_size": np.asarray(int(layout.head_size), np.int64),
+            "obs_history_len": np.asarray(int(layout.history_len), np.int64),
+            "obs_history_block_sizes": np.asarray(
+                [int(w) for w in layout.history_blocks], np.int64
+            ),
+            "obs_history_block_names": np.asarray([str(n) for n in block_names]),
+            "obs_tail_size": np.asarray(int(layout.tail_size), np.int64),
+            "encoder_kind": np.asarray(s.encoder),
+            "conv_num_layers": np.asarray(len(conv), np.int64),
+            "encoder_num_layers": np.asarray(len(parts["encoder"]), np.int64),
+            "estimator_num_layers": np.asarray(len(parts["estimator"]), np.int64),
+            "estimate_segment_names": np.asarray([str(n) for n, _ in est_segments]),
+            "estimate_segment_sizes": np.asarray([int(n) for _, n in est_segments], np.int64),
+            "estimate_diagnostics_only": np.asarray(True),
+        }
+    )
+    if s.encoder == "conv":
+        arrays["conv_stride"] = np.asarray(int(s.conv_stride), np.int64)
+        _put_layers(arrays, "conv", conv)
+    _put_layers(arrays, "encoder", parts["encoder"])
+    _put_layers(arrays, "estimator", parts["estimator"])
+    return _finish(arrays, "export_student_policy")
+
+
+def export_student_policy(
+    checkpoint_or_state: str | os.PathLike[str] | Any,
+    cfg: DistillConfigLike,
+    net: StudentNetworksLike,
+    out_path: str | os.PathLike[str],
+    *,
+    metadata: ExportMetadata,
+) -> Path:
+    """Write the deployable npz (no pickles) of a distilled student to ``out_path``
+    atomically (``policy_kind = "student"``; see ``mjx_async.numpy_policy``).
+
+    Args:
+      checkpoint_or_state: a checkpoint file holding a ``distill.DistillState``, or a state
+        with ``.params.student`` (``conv``, ``encoder``, ``estimator``, ``policy``) and
+        ``.normalizer``.
+      cfg: the run's ``DistillConfig`` (``ppo.normalize_obs``, ``ppo.obs_clip``).
+      net: its ``distill.StudentNetworks`` (``distill.network_config(cfg, env)``): the
+        observation split and the student's architecture.
+      out_path: the npz to write.
+      metadata: as for ``export_policy``; ``history_block_names`` and
+        ``estimate_segments`` name the history blocks and the estimate's parts.
+
+    Returns:
+      ``out_path`` as a ``Path``.
+
+    Raises:
+      ExportError: unreadable checkpoint, missing leaves, networks that do not match
+        ``net``, or metadata that does not match the sizes (the message names which).
+    """
+    return atomic_savez(out_path, student_policy_arrays(checkpoint_or_state, cfg, net, metadata))

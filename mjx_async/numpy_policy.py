@@ -1,27 +1,69 @@
 """A NumPy-only runner for exported policies (no JAX: safe on a robot or CPU sim2sim host).
 
-Reads the npz that ``mjx_async.export.export_policy`` writes (format ``FORMAT_VERSION``)
-and computes the deterministic action (the Gaussian policy's mean)::
+Reads the npz that ``mjx_async.export`` writes (``export_policy`` for a teacher / PPO run,
+``export_student_policy`` for a distilled student) and computes the deterministic action
+(the Gaussian policy's mean) from the flat observation exactly as the env builds it::
 
     policy = NumpyPolicy.load("policy.npz")
     action = policy.action(obs)            # obs [..., obs_size] -> [..., action_size]
+    out = policy.forward(obs)              # + latent / estimate of a student (diagnostics)
     q_target_rad = policy.joint_targets(action)   # default_pose + action_scale * action
     tau = policy.pd_torque(q_target_rad, q_rad, qd_radps)  # kp (target - q) - kd qd
+    obs = policy.assemble_obs({"proprio": ..., "history": ..., ...})  # segment order
 
-The file is a plain npz (loaded with ``allow_pickle=False``). Keys (``L`` layers, ``A``
-actions, ``O`` observation features, ``S`` observation segments):
+Versions: ``FORMAT_VERSION`` (2) is written; files of every version in
+``READABLE_VERSIONS`` load (version 1 files are the teacher MLP format without the
+``policy_kind`` and ``obs_layout_json`` keys).
 
-* ``format_version`` int ``[]``; ``activation`` str ``[]`` (``elu`` / ``tanh`` / ``relu``,
-  hidden layers only; the output layer is linear); ``num_layers`` int ``[]``;
-* ``layer_<i>_w [in, out]`` float32, ``layer_<i>_b [out]`` float32 for ``i < L``;
+The file is a plain npz (loaded with ``allow_pickle=False``). Keys of every file (``L``
+policy layers, ``A`` actions, ``O`` observation features, ``S`` observation segments):
+
+* ``format_version`` int ``[]``; ``policy_kind`` str ``[]`` (version >= 2): ``mlp`` (a
+  Gaussian MLP over the normalised flat observation) or ``student`` (below);
+* ``activation`` str ``[]`` (``elu`` / ``tanh`` / ``relu``, hidden layers of every network;
+  output layers are linear); ``num_layers`` int ``[]``;
+* ``layer_<i>_w [in, out]`` float32, ``layer_<i>_b [out]`` float32 for ``i < L``: the
+  policy mean MLP (``in = O`` for ``mlp``; see ``student``);
 * ``log_std [A]`` (not used for the deterministic action);
 * ``obs_normalize`` bool ``[]``, ``obs_mean [O]``, ``obs_var [O]``, ``obs_std [O]``
-  (``sqrt(var + eps)``), ``obs_clip []``, ``obs_eps []``;
+  (``sqrt(var + eps)``), ``obs_clip []``, ``obs_eps []``: the flat observation is
+  normalised as ``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` before anything else;
 * ``action_scale [A]``, ``default_pose [A]`` (rad), ``joint_names [A]`` str,
   ``kp [A]``, ``kd [A]`` (PD gains, per joint);
-* ``obs_segment_names [S]`` str, ``obs_segment_sizes [S]`` int (sum = ``O``);
+* ``obs_segment_names [S]`` str, ``obs_segment_sizes [S]`` int (sum = ``O``): the flat
+  observation is these segments concatenated in this order (float32);
+* ``obs_layout_json`` str ``[]`` (version >= 2): a JSON object documenting the flat
+  observation for a robot-side program (``segments`` with ``start`` / ``stop`` / ``size``
+  / ``part`` / ``description``, and for a student the ``history`` blocks and their order);
 * ``control_dt_s []``, ``planner_horizon []`` int, ``waypoint_dt_s []``;
 * ``metadata_json`` str ``[]``: free-form extra metadata (JSON object).
+
+Further keys of a ``student`` file (``policy_kind == "student"``); the network is
+``nets.student_apply`` of ``mjx_async.train.networks`` on ``split_obs`` of the normalised
+flat observation (``mjx_async.train.distill.student_forward``):
+
+* observation split (``distill.ObsLayout``): ``obs_head_size []``, ``obs_history_len []``
+  (``T``), ``obs_history_block_sizes [n]`` / ``obs_history_block_names [n]`` str,
+  ``obs_tail_size []`` (all int but the names). The flat observation is
+  ``[head, block_0 [T, w_0] row-major, ..., block_{n-1}, tail]``; ``current = [head, tail]``
+  (``head_size + tail_size`` features) and ``history [T, F]`` (``F = sum(w)``, oldest step
+  first) is the blocks concatenated along the feature axis;
+* ``encoder_kind`` str ``[]``: ``mlp`` (over the flattened ``[T * F]`` history) or
+  ``conv`` (1-D 'valid' convolutions over time, then an MLP over ``[T' * C]``);
+* ``conv_num_layers []`` int (0 for ``mlp``), ``conv_stride []`` int (``conv`` only),
+  ``conv_<j>_w [K, C_in, C_out]`` / ``conv_<j>_b [C_out]``: cross-correlation
+  ``y[t, o] = b[o] + sum_{k, c} x[t * stride + k, c] w[k, c, o]``, each followed by the
+  activation;
+* ``encoder_num_layers []``, ``encoder_<i>_w`` / ``encoder_<i>_b``: the encoder MLP to the
+  latent ``[Z]``;
+* ``estimator_num_layers []``, ``estimator_<i>_w`` / ``estimator_<i>_b``: the estimator
+  head latent ``[Z]`` -> estimate ``[E]`` (frame drift + base height);
+  ``estimate_segment_names [k]`` str, ``estimate_segment_sizes [k]`` int (sum = ``E``);
+  ``estimate_diagnostics_only`` bool ``[]``: the estimate is an INPUT of the policy MLP
+  (the head is needed to compute actions), but its value is a training signal only: it
+  must not be used to transform the plan or anything else (log it, at most);
+* the policy MLP (``layer_<i>``) takes ``[current, latent, estimate]``
+  (``head + tail + Z + E`` features).
 
 This module imports only NumPy and ``mjx_async.errors``.
 """
@@ -32,6 +74,7 @@ import dataclasses
 import json
 import os
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +82,11 @@ import numpy as np
 
 from mjx_async.errors import MjxAsyncError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 ACTIVATIONS: tuple[str, ...] = ("elu", "tanh", "relu")
+POLICY_KINDS: tuple[str, ...] = ("mlp", "student")
+ENCODER_KINDS: tuple[str, ...] = ("mlp", "conv")
 SCALAR_KEYS: tuple[str, ...] = (
     "format_version",
     "activation",
@@ -53,6 +99,8 @@ SCALAR_KEYS: tuple[str, ...] = (
     "waypoint_dt_s",
     "metadata_json",
 )
+#: Scalar keys added in version 2 (every kind).
+SCALAR_KEYS_V2: tuple[str, ...] = ("policy_kind", "obs_layout_json")
 VECTOR_KEYS: tuple[str, ...] = (
     "log_std",
     "obs_mean",
@@ -65,6 +113,23 @@ VECTOR_KEYS: tuple[str, ...] = (
     "kd",
     "obs_segment_names",
     "obs_segment_sizes",
+)
+#: Keys of a ``student`` file (besides the numbered layers).
+STUDENT_SCALAR_KEYS: tuple[str, ...] = (
+    "obs_head_size",
+    "obs_history_len",
+    "obs_tail_size",
+    "encoder_kind",
+    "conv_num_layers",
+    "encoder_num_layers",
+    "estimator_num_layers",
+    "estimate_diagnostics_only",
+)
+STUDENT_VECTOR_KEYS: tuple[str, ...] = (
+    "obs_history_block_sizes",
+    "obs_history_block_names",
+    "estimate_segment_names",
+    "estimate_segment_sizes",
 )
 
 
@@ -80,16 +145,292 @@ def _activation(name: str, x: np.ndarray) -> np.ndarray:
     return np.maximum(x, 0.0)
 
 
+def _mlp(
+    weights: tuple[np.ndarray, ...], biases: tuple[np.ndarray, ...], act: str, x: np.ndarray
+) -> np.ndarray:
+    last = len(weights) - 1
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        x = x @ w + b
+        if i < last:
+            x = _activation(act, x)
+    return x
+
+
+def conv1d_valid(x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int) -> np.ndarray:
+    """'Valid' 1-D cross-correlation over time (``lax.conv_general_dilated`` with
+    ``NWC`` / ``WIO``): ``x [..., T, C_in]``, ``w [K, C_in, C_out]``, ``b [C_out]`` ->
+    ``[..., (T - K) // stride + 1, C_out]``."""
+    k = w.shape[0]
+    steps = (x.shape[-2] - k) // stride + 1
+    idx = stride * np.arange(steps)[:, None] + np.arange(k)[None, :]  # [T', K]
+    windows = x[..., idx, :]  # [..., T', K, C_in]
+    return (np.einsum("...tkc,kco->...to", windows, w) + b).astype(np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class StudentObsLayout:
+    """Where the history sits in the flat student observation (``distill.ObsLayout``).
+
+    Attributes:
+      head_size: features before the history.
+      history_len: history steps ``T``.
+      block_names: name of each history block.
+      block_sizes: per-step width of each block (flattened ``[T, w]`` row-major).
+      tail_size: features after the history.
+    """
+
+    head_size: int
+    history_len: int
+    block_names: tuple[str, ...]
+    block_sizes: tuple[int, ...]
+    tail_size: int
+
+    @property
+    def frame_size(self) -> int:
+        """Features per history step ``F``."""
+        return sum(self.block_sizes)
+
+    @property
+    def current_size(self) -> int:
+        """Features of the current (non-history) part, ``head + tail``."""
+        return self.head_size + self.tail_size
+
+    @property
+    def history_size(self) -> int:
+        """Features of the history part ``T * F``."""
+        return self.history_len * self.frame_size
+
+    @property
+    def size(self) -> int:
+        """Flat observation size ``O``."""
+        return self.current_size + self.history_size
+
+    def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``obs [..., O] -> (current [..., head + tail], history [..., T, F])``."""
+        lead, t = obs.shape[:-1], self.history_len
+        start = self.head_size
+        blocks = []
+        for w in self.block_sizes:
+            blocks.append(obs[..., start : start + t * w].reshape((*lead, t, w)))
+            start += t * w
+        current = np.concatenate([obs[..., : self.head_size], obs[..., start:]], axis=-1)
+        return current, np.concatenate(blocks, axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class StudentNetwork:
+    """The student's history encoder and estimator head (the policy MLP is
+    ``NumpyPolicy.weights`` / ``biases``).
+
+    Attributes:
+      layout: the observation split.
+      encoder_kind: ``mlp`` or ``conv``.
+      conv_weights: ``w [K, C_in, C_out]`` of each conv layer (empty for ``mlp``).
+      conv_biases: ``b [C_out]`` of each conv layer.
+      conv_stride: stride of every conv layer.
+      encoder_weights / encoder_biases: the encoder MLP (to the latent ``[Z]``).
+      estimator_weights / estimator_biases: the estimator head (latent -> ``[E]``).
+      estimate_segments: ``((name, size), ...)`` of the estimate.
+      estimate_diagnostics_only: the estimate's value is a training signal (it feeds the
+        policy MLP, but must not be used outside the network).
+    """
+
+    layout: StudentObsLayout
+    encoder_kind: str
+    conv_weights: tuple[np.ndarray, ...]
+    conv_biases: tuple[np.ndarray, ...]
+    conv_stride: int
+    encoder_weights: tuple[np.ndarray, ...]
+    encoder_biases: tuple[np.ndarray, ...]
+    estimator_weights: tuple[np.ndarray, ...]
+    estimator_biases: tuple[np.ndarray, ...]
+    estimate_segments: tuple[tuple[str, int], ...]
+    estimate_diagnostics_only: bool
+
+    @property
+    def latent_size(self) -> int:
+        """Latent features ``Z``."""
+        return int(self.encoder_weights[-1].shape[1])
+
+    @property
+    def estimate_size(self) -> int:
+        """Estimate features ``E``."""
+        return int(self.estimator_weights[-1].shape[1])
+
+    def encode(self, history: np.ndarray, activation: str) -> np.ndarray:
+        """``history [..., T, F] -> latent [..., Z]``."""
+        h = history
+        for w, b in zip(self.conv_weights, self.conv_biases, strict=True):
+            h = _activation(activation, conv1d_valid(h, w, b, self.conv_stride))
+        flat = h.reshape((*h.shape[:-2], h.shape[-2] * h.shape[-1]))
+        return _mlp(self.encoder_weights, self.encoder_biases, activation, flat)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyOutput:
+    """``NumpyPolicy.forward``: ``action [..., A]`` (the mean); for a student also
+    ``latent [..., Z]`` and ``estimate [..., E]`` (diagnostics only), else ``None``."""
+
+    action: np.ndarray
+    latent: np.ndarray | None = None
+    estimate: np.ndarray | None = None
+
+
+def _scalar_int(arrays: Mapping[str, np.ndarray], key: str, lo: int, fail: Any) -> int:
+    arr = arrays[key]
+    if arr.shape != () or arr.dtype.kind not in "iu":
+        raise fail(f"{key!r} must be an integer scalar, got {arr.dtype} {arr.shape}")
+    value = int(arr)
+    if value < lo:
+        raise fail(f"{key!r} must be >= {lo}, got {value}")
+    return value
+
+
+def _read_mlp(
+    arrays: Mapping[str, np.ndarray],
+    prefix: str,
+    count_key: str,
+    label: str,
+    in_size: int | None,
+    fail: Any,
+) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """Layers ``<prefix>_<i>_w [in, out]`` / ``_b [out]``, checked to chain (and to take
+    ``in_size`` inputs when given)."""
+    count = _scalar_int(arrays, count_key, 1, fail)
+    weights, biases = [], []
+    prev_out = in_size
+    for i in range(count):
+        for part in ("w", "b"):
+            if f"{prefix}_{i}_{part}" not in arrays:
+                raise fail(f"missing key '{prefix}_{i}_{part}' ({count_key}={count})")
+        w = np.asarray(arrays[f"{prefix}_{i}_w"], np.float32)
+        b = np.asarray(arrays[f"{prefix}_{i}_b"], np.float32)
+        if w.ndim != 2 or b.shape != (w.shape[-1],):
+            raise fail(f"{label} {i}: w {w.shape} and b {b.shape} are not [in, out] and [out]")
+        if prev_out is not None and w.shape[0] != prev_out:
+            what = f"{label} {i - 1} has {prev_out} outputs" if i > 0 else f"expected {prev_out}"
+            raise fail(f"{label} {i}: w has {w.shape[0]} inputs, {what}")
+        prev_out = w.shape[1]
+        weights.append(w)
+        biases.append(b)
+    return tuple(weights), tuple(biases)
+
+
+def _names_sizes(
+    arrays: Mapping[str, np.ndarray], names_key: str, sizes_key: str, fail: Any
+) -> tuple[tuple[str, int], ...]:
+    names, sizes = arrays[names_key], arrays[sizes_key]
+    if names.ndim != 1 or sizes.shape != names.shape:
+        raise fail(f"{names_key} {names.shape} and {sizes_key} {sizes.shape} must be [n] each")
+    if sizes.dtype.kind not in "iu" or np.any(sizes < 1):
+        raise fail(f"{sizes_key} must be integers >= 1, got {sizes.tolist()}")
+    return tuple((str(n), int(s)) for n, s in zip(names, sizes, strict=True))
+
+
+def _read_student(
+    arrays: Mapping[str, np.ndarray], fail: Any
+) -> tuple[StudentNetwork, tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]]:
+    """The student parts and the policy MLP (checked against each other)."""
+    for key in STUDENT_SCALAR_KEYS + STUDENT_VECTOR_KEYS:
+        if key not in arrays:
+            raise fail(f"missing key {key!r} (policy_kind 'student')")
+    for key in STUDENT_SCALAR_KEYS:
+        if arrays[key].shape != ():
+            raise fail(f"{key!r} must be a scalar, got shape {arrays[key].shape}")
+    blocks = _names_sizes(arrays, "obs_history_block_names", "obs_history_block_sizes", fail)
+    if not blocks:
+        raise fail("obs_history_block_sizes is empty (a student needs a history)")
+    layout = StudentObsLayout(
+        head_size=_scalar_int(arrays, "obs_head_size", 0, fail),
+        history_len=_scalar_int(arrays, "obs_history_len", 1, fail),
+        block_names=tuple(n for n, _ in blocks),
+        block_sizes=tuple(s for _, s in blocks),
+        tail_size=_scalar_int(arrays, "obs_tail_size", 0, fail),
+    )
+    if layout.current_size < 1:
+        raise fail("obs_head_size + obs_tail_size must be >= 1")
+    kind = str(arrays["encoder_kind"])
+    if kind not in ENCODER_KINDS:
+        raise fail(f"encoder_kind {kind!r} is not one of {ENCODER_KINDS}")
+    num_conv = _scalar_int(arrays, "conv_num_layers", 0, fail)
+    if (kind == "conv") != (num_conv > 0):
+        raise fail(f"encoder_kind {kind!r} with conv_num_layers={num_conv}")
+    conv_w, conv_b, stride = [], [], 1
+    steps, channels = layout.history_len, layout.frame_size
+    if kind == "conv":
+        if "conv_stride" not in arrays:
+            raise fail("missing key 'conv_stride' (encoder_kind 'conv')")
+        stride = _scalar_int(arrays, "conv_stride", 1, fail)
+        for j in range(num_conv):
+            for part in ("w", "b"):
+                if f"conv_{j}_{part}" not in arrays:
+                    raise fail(f"missing key 'conv_{j}_{part}' (conv_num_layers={num_conv})")
+            w = np.asarray(arrays[f"conv_{j}_w"], np.float32)
+            b = np.asarray(arrays[f"conv_{j}_b"], np.float32)
+            if w.ndim != 3 or b.shape != (w.shape[-1],):
+                raise fail(
+                    f"conv {j}: w {w.shape} and b {b.shape} are not [kernel, in, out] and [out]"
+                )
+            if w.shape[1] != channels:
+                raise fail(f"conv {j}: w has {w.shape[1]} input channels, expected {channels}")
+            steps = (steps - w.shape[0]) // stride + 1
+            if steps < 1:
+                raise fail(f"conv {j}: kernel {w.shape[0]} leaves no time steps")
+            channels = int(w.shape[2])
+            conv_w.append(w)
+            conv_b.append(b)
+    enc_w, enc_b = _read_mlp(
+        arrays, "encoder", "encoder_num_layers", "encoder layer", steps * channels, fail
+    )
+    latent = int(enc_w[-1].shape[1])
+    est_w, est_b = _read_mlp(
+        arrays, "estimator", "estimator_num_layers", "estimator layer", latent, fail
+    )
+    estimate = int(est_w[-1].shape[1])
+    est_segments = _names_sizes(arrays, "estimate_segment_names", "estimate_segment_sizes", fail)
+    if sum(s for _, s in est_segments) != estimate:
+        raise fail(
+            f"estimate segment sizes sum to {sum(s for _, s in est_segments)}, the estimator "
+            f"head outputs {estimate}"
+        )
+    policy_in = layout.current_size + latent + estimate
+    policy = _read_mlp(arrays, "layer", "num_layers", "layer", policy_in, fail)
+    student = StudentNetwork(
+        layout=layout,
+        encoder_kind=kind,
+        conv_weights=tuple(conv_w),
+        conv_biases=tuple(conv_b),
+        conv_stride=stride,
+        encoder_weights=enc_w,
+        encoder_biases=enc_b,
+        estimator_weights=est_w,
+        estimator_biases=est_b,
+        estimate_segments=est_segments,
+        estimate_diagnostics_only=bool(arrays["estimate_diagnostics_only"]),
+    )
+    return student, policy
+
+
+def _json_object(arrays: Mapping[str, np.ndarray], key: str, fail: Any) -> dict[str, Any]:
+    try:
+        value = json.loads(str(arrays[key]))
+    except json.JSONDecodeError as e:
+        raise fail(f"{key} is not JSON ({e})") from e
+    if not isinstance(value, dict):
+        raise fail(f"{key} must be a JSON object, got {type(value).__name__}")
+    return value
+
+
 @dataclasses.dataclass(frozen=True)
 class NumpyPolicy:
     """An exported policy (see the module docstring for the fields' meaning and shapes).
 
     Attributes:
-      weights: ``w [in, out]`` of each layer, float32.
-      biases: ``b [out]`` of each layer, float32.
+      weights: ``w [in, out]`` of each policy-mean layer, float32.
+      biases: ``b [out]`` of each policy-mean layer, float32.
       activation: hidden activation name.
       log_std: ``[A]``.
-      obs_normalize: whether observations are normalised before the MLP.
+      obs_normalize: whether observations are normalised before the network.
       obs_mean: ``[O]``.
       obs_var: ``[O]``.
       obs_clip: clip of normalised observations.
@@ -104,6 +445,10 @@ class NumpyPolicy:
       planner_horizon: waypoints per plan ``H``.
       waypoint_dt_s: waypoint spacing ``tau``.
       metadata: free-form extra metadata.
+      kind: ``mlp`` or ``student``.
+      student: the history encoder and estimator of a ``student`` (else ``None``).
+      obs_layout: the parsed ``obs_layout_json`` (empty for a version 1 file).
+      format_version: the file's format version.
     """
 
     weights: tuple[np.ndarray, ...]
@@ -125,10 +470,16 @@ class NumpyPolicy:
     planner_horizon: int
     waypoint_dt_s: float
     metadata: dict[str, Any]
+    kind: str = "mlp"
+    student: StudentNetwork | None = None
+    obs_layout: dict[str, Any] = dataclasses.field(default_factory=dict)
+    format_version: int = FORMAT_VERSION
 
     @property
     def obs_size(self) -> int:
-        """Observation features ``O``."""
+        """Flat observation features ``O``."""
+        if self.student is not None:
+            return self.student.layout.size
         return int(self.weights[0].shape[0])
 
     @property
@@ -156,39 +507,46 @@ class NumpyPolicy:
         def fail(msg: str) -> PolicyFormatError:
             return PolicyFormatError(f"policy {source}: {msg}")
 
-        for key in SCALAR_KEYS + VECTOR_KEYS:
+        if "format_version" not in arrays:
+            raise fail("missing key 'format_version'")
+        version_arr = np.asarray(arrays["format_version"])
+        if (
+            version_arr.shape != ()
+            or version_arr.dtype.kind not in "iu"
+            or int(version_arr) not in READABLE_VERSIONS
+        ):
+            raise fail(
+                f"format_version {version_arr.tolist()!r}, this runner reads "
+                f"{', '.join(map(str, READABLE_VERSIONS))}"
+            )
+        version = int(version_arr)
+        required = SCALAR_KEYS + VECTOR_KEYS + (SCALAR_KEYS_V2 if version >= 2 else ())
+        for key in required:
             if key not in arrays:
-                raise fail(f"missing key {key!r}")
-        version = arrays["format_version"]
-        if version.shape != () or int(version) != FORMAT_VERSION:
-            raise fail(f"format_version {version.tolist()!r}, this runner reads {FORMAT_VERSION}")
-        for key in SCALAR_KEYS:
+                raise fail(f"missing key {key!r} (format_version {version})")
+        scalars = SCALAR_KEYS + (SCALAR_KEYS_V2 if version >= 2 else ())
+        for key in scalars:
             if arrays[key].shape != ():
                 raise fail(f"{key!r} must be a scalar, got shape {arrays[key].shape}")
+        if version < 2 and "encoder_kind" in arrays:
+            raise fail(
+                "format_version 1 holds MLP policies only, but this file has student keys "
+                "('encoder_kind'); a student file is format_version 2"
+            )
+        kind = str(arrays["policy_kind"]) if version >= 2 else "mlp"
+        if kind not in POLICY_KINDS:
+            raise fail(f"policy_kind {kind!r} is not one of {POLICY_KINDS}")
         activation = str(arrays["activation"])
         if activation not in ACTIVATIONS:
             raise fail(f"activation {activation!r} is not one of {ACTIVATIONS}")
-        num_layers = int(arrays["num_layers"])
-        if num_layers < 1:
-            raise fail(f"num_layers must be >= 1, got {num_layers}")
-        weights, biases = [], []
-        prev_out: int | None = None
-        for i in range(num_layers):
-            for part in ("w", "b"):
-                if f"layer_{i}_{part}" not in arrays:
-                    raise fail(f"missing key 'layer_{i}_{part}' (num_layers={num_layers})")
-            w = np.asarray(arrays[f"layer_{i}_w"], np.float32)
-            b = np.asarray(arrays[f"layer_{i}_b"], np.float32)
-            if w.ndim != 2 or b.shape != (w.shape[-1],):
-                raise fail(f"layer {i}: w {w.shape} and b {b.shape} are not [in, out] and [out]")
-            if prev_out is not None and w.shape[0] != prev_out:
-                raise fail(
-                    f"layer {i}: w has {w.shape[0]} inputs, layer {i - 1} has {prev_out} outputs"
-                )
-            prev_out = w.shape[1]
-            weights.append(w)
-            biases.append(b)
-        obs_size, action_size = weights[0].shape[0], weights[-1].shape[1]
+        student: StudentNetwork | None = None
+        if kind == "student":
+            student, (weights, biases) = _read_student(arrays, fail)
+            obs_size = student.layout.size
+        else:
+            weights, biases = _read_mlp(arrays, "layer", "num_layers", "layer", None, fail)
+            obs_size = int(weights[0].shape[0])
+        action_size = int(weights[-1].shape[1])
         for key, size in (
             ("log_std", action_size),
             ("obs_mean", obs_size),
@@ -202,18 +560,25 @@ class NumpyPolicy:
         ):
             if arrays[key].shape != (size,):
                 raise fail(f"{key!r} has shape {arrays[key].shape}, expected ({size},)")
-        names, sizes = arrays["obs_segment_names"], arrays["obs_segment_sizes"]
-        if names.ndim != 1 or sizes.shape != names.shape:
-            raise fail(f"obs_segment_names {names.shape} and obs_segment_sizes {sizes.shape}")
-        if int(np.sum(sizes)) != obs_size:
-            raise fail(f"obs segment sizes sum to {int(np.sum(sizes))}, the MLP takes {obs_size}")
-        try:
-            metadata = json.loads(str(arrays["metadata_json"]))
-        except json.JSONDecodeError as e:
-            raise fail(f"metadata_json is not JSON ({e})") from e
+        segments = _names_sizes(arrays, "obs_segment_names", "obs_segment_sizes", fail)
+        total = sum(s for _, s in segments)
+        if total != obs_size:
+            what = "the student's observation layout has" if student else "the MLP takes"
+            raise fail(f"obs segment sizes sum to {total}, {what} {obs_size}")
+        if student is not None:
+            bounds = set(np.cumsum([0] + [s for _, s in segments]).tolist())
+            lay = student.layout
+            for edge in (lay.head_size, lay.head_size + lay.history_size):
+                if edge not in bounds:
+                    raise fail(
+                        f"the history [{lay.head_size}, {lay.head_size + lay.history_size}) "
+                        f"does not start and end on obs segment boundaries {sorted(bounds)}"
+                    )
+        metadata = _json_object(arrays, "metadata_json", fail)
+        obs_layout = _json_object(arrays, "obs_layout_json", fail) if version >= 2 else {}
         return cls(
-            weights=tuple(weights),
-            biases=tuple(biases),
+            weights=weights,
+            biases=biases,
             activation=activation,
             log_std=np.asarray(arrays["log_std"], np.float32),
             obs_normalize=bool(arrays["obs_normalize"]),
@@ -226,15 +591,19 @@ class NumpyPolicy:
             joint_names=tuple(str(n) for n in arrays["joint_names"]),
             kp=np.asarray(arrays["kp"], np.float32),
             kd=np.asarray(arrays["kd"], np.float32),
-            obs_segments=tuple((str(n), int(s)) for n, s in zip(names, sizes, strict=True)),
+            obs_segments=segments,
             control_dt_s=float(arrays["control_dt_s"]),
             planner_horizon=int(arrays["planner_horizon"]),
             waypoint_dt_s=float(arrays["waypoint_dt_s"]),
             metadata=metadata,
+            kind=kind,
+            student=student,
+            obs_layout=obs_layout,
+            format_version=version,
         )
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        """``obs [..., O]`` -> the MLP input: ``clip((obs - mean) / sqrt(var + eps))``
+        """``obs [..., O]`` -> the network input: ``clip((obs - mean) / sqrt(var + eps))``
         (float32), or ``obs`` unchanged when the policy does not normalise."""
         x = np.asarray(obs, np.float32)
         if x.shape[-1:] != (self.obs_size,):
@@ -246,17 +615,46 @@ class NumpyPolicy:
         z = (x - self.obs_mean) / np.sqrt(self.obs_var + np.float32(self.obs_eps))
         return np.clip(z, -self.obs_clip, self.obs_clip).astype(np.float32)
 
+    def forward(self, obs: np.ndarray) -> PolicyOutput:
+        """The network on the raw flat ``obs [..., O]`` (as the env builds it): the mean
+        action ``[..., A]``, and for a student its latent and estimate (diagnostics)."""
+        x = self.normalize(obs)
+        if self.student is None:
+            return PolicyOutput(action=_mlp(self.weights, self.biases, self.activation, x))
+        current, history = self.student.layout.split(x)
+        latent = self.student.encode(history, self.activation)
+        est = self.student
+        estimate = _mlp(est.estimator_weights, est.estimator_biases, self.activation, latent)
+        policy_in = np.concatenate([current, latent, estimate], axis=-1)
+        action = _mlp(self.weights, self.biases, self.activation, policy_in)
+        return PolicyOutput(action=action, latent=latent, estimate=estimate)
+
     def action(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action (the policy mean) ``[..., A]`` of raw ``obs [..., O]``."""
-        x = self.normalize(obs)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = x @ w + b
-            if i < last:
-                x = _activation(self.activation, x)
-        return x
+        return self.forward(obs).action
 
     __call__ = action
+
+    def assemble_obs(self, parts: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The flat observation ``[..., O]`` (float32) from ``{segment name: [..., size]}``,
+        concatenated in ``obs_segments`` order (every segment is required; a history
+        segment is its blocks ``[T, w]`` flattened row-major, one after the other)."""
+        missing = [n for n, _ in self.obs_segments if n not in parts]
+        extra = sorted(set(parts) - {n for n, _ in self.obs_segments})
+        if missing or extra:
+            raise PolicyFormatError(
+                f"assemble_obs: missing segments {missing}, unknown segments {extra} "
+                f"(expected {[n for n, _ in self.obs_segments]})"
+            )
+        out = []
+        for name, size in self.obs_segments:
+            x = np.asarray(parts[name], np.float32)
+            if x.shape[-1:] != (size,):
+                raise PolicyFormatError(
+                    f"assemble_obs: segment {name!r} has shape {x.shape}, expected [..., {size}]"
+                )
+            out.append(x)
+        return np.concatenate(out, axis=-1)
 
     def joint_targets(self, action: np.ndarray) -> np.ndarray:
         """PD joint targets ``default_pose + action_scale * action``, ``[..., A]`` (rad)."""

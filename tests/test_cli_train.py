@@ -133,15 +133,20 @@ def test_train_bad_arguments_exit_2(argv: list[str], needle: str, tmp_path: Path
     assert not (tmp_path / "run").exists()  # rejected before anything was written
 
 
-def test_export_of_a_student_run_says_what_is_unsupported(tmp_path: Path, capsys) -> None:
+def test_export_of_a_run_without_its_record_or_config_says_why(tmp_path: Path, capsys) -> None:
+    # Student runs export too (tests/test_export_student.py); a bare folder is refused.
     run = tmp_path / "student"
     ckpt.save_checkpoint(
         run, {"w": np.zeros(2)}, iteration=1, env_steps=0, config={"distill": {}, "env": {}}
     )
     out = tmp_path / "p.npz"
     assert main(["export", str(run), "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "student" in err and "not supported" in err and "Nothing was written" in err
+    assert "train.json is missing" in capsys.readouterr().err
+    assert not out.exists()
+    other = tmp_path / "other"
+    ckpt.save_checkpoint(other, {"w": np.zeros(2)}, iteration=1, env_steps=0, config={"env": {}})
+    assert main(["export", str(other), "--out", str(out)]) == 2
+    assert "no 'ppo' or 'distill' config" in capsys.readouterr().err
     assert not out.exists()
     assert main(["export", str(tmp_path / "empty"), "--out", str(out)]) == 2
     assert "no checkpoint" in capsys.readouterr().err

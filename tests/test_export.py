@@ -189,7 +189,10 @@ def test_bad_policy_files_give_clear_errors(
     cases = [
         ({"drop": "kp"}, r"missing key 'kp'"),
         ({"drop": "layer_1_b"}, r"missing key 'layer_1_b'"),
-        ({"format_version": np.asarray(FORMAT_VERSION + 1)}, r"format_version 2"),
+        (
+            {"format_version": np.asarray(FORMAT_VERSION + 1)},
+            rf"format_version {FORMAT_VERSION + 1}",
+        ),
         ({"default_pose": np.zeros(3, np.float32)}, r"'default_pose' has shape \(3,\)"),
         ({"layer_1_w": np.zeros((31, 32), np.float32)}, r"layer 1: w has 31 inputs"),
         ({"obs_segment_sizes": np.asarray([2, 2, 3])}, r"sum to 7"),
@@ -210,6 +213,31 @@ def test_bad_policy_files_give_clear_errors(
         NumpyPolicy.load(pickled)
     with pytest.raises(PolicyFormatError, match="does not exist"):
         NumpyPolicy.load(tmp_path / "missing.npz")
+
+
+def test_version_1_teacher_files_still_load(
+    exported: tuple[Path, np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    path, raw, want = exported
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files if k not in ("policy_kind", "obs_layout_json")}
+    arrays["format_version"] = np.asarray(1, np.int64)
+    np.savez(tmp_path / "v1.npz", **arrays)
+    old = NumpyPolicy.load(tmp_path / "v1.npz")
+    assert (old.format_version, old.kind, old.obs_layout, old.student) == (1, "mlp", {}, None)
+    np.testing.assert_allclose(old.action(raw), want, atol=1e-5, rtol=0)
+    new = NumpyPolicy.load(path)
+    assert (new.format_version, new.kind) == (FORMAT_VERSION, "mlp")
+    assert [s["name"] for s in new.obs_layout["segments"]] == [
+        "pos_m",
+        "vel_mps",
+        "target_offset_m",
+    ]
+    assert new.obs_layout["segments"][2]["start"] == 4
+    parts = {"pos_m": raw[:, :2], "vel_mps": raw[:, 2:4], "target_offset_m": raw[:, 4:]}
+    np.testing.assert_array_equal(new.assemble_obs(parts), raw)
+    with pytest.raises(PolicyFormatError, match=r"missing segments \['vel_mps'\]"):
+        new.assemble_obs({"pos_m": raw[:, :2], "target_offset_m": raw[:, 4:]})
 
 
 def test_export_rejects_mismatching_metadata(tmp_path: Path) -> None:
