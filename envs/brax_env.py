@@ -30,10 +30,13 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import VmapWrapper
 from jax import Array
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_async.envs.state import EnvState
 from mjx_async.envs.tracking import TrackingEnv
@@ -157,4 +160,25 @@ def wrap_for_brax_training(
     return EpisodeStatsWrapper(VmapWrapper(env))
 
 
-__all__ = ["BraxTrackingEnv", "EpisodeStatsWrapper", "wrap_for_brax_training"]
+def device_put_replicated(x: Any, devices: Any, axis_name: str = "i") -> Any:
+    """Stand-in for ``jax.device_put_replicated`` (removed from JAX 0.10, still called by
+    brax 0.14.2's ``ppo.train``): every leaf of ``x`` stacked ``len(devices)`` times along a
+    new leading axis, sharded over ``devices`` the way ``jax.pmap`` lays out its outputs
+    (mesh axis ``axis_name``; ``"i"`` is the axis name of brax's PPO / SAC / APG). The
+    matching layout matters: with any other sharding brax's first two epochs both compile.
+
+    Install it only where JAX lacks the function, e.g.
+    ``monkeypatch.setattr(jax, "device_put_replicated", device_put_replicated, raising=False)``.
+    """
+    sharding = NamedSharding(Mesh(np.asarray(devices), (axis_name,)), PartitionSpec(axis_name))
+    return jax.tree.map(
+        lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices)), sharding), x
+    )
+
+
+__all__ = [
+    "BraxTrackingEnv",
+    "EpisodeStatsWrapper",
+    "device_put_replicated",
+    "wrap_for_brax_training",
+]

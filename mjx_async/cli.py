@@ -176,6 +176,43 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_ppo(args: argparse.Namespace) -> int:
+    from mjx_async.train.bench import DEFAULT_SIZES, QUICK_SIZES, format_table, run_bench_ppo
+
+    sizes = dict(QUICK_SIZES if args.quick else DEFAULT_SIZES)
+    given = {
+        "num_envs": args.envs,
+        "num_steps": args.steps,
+        "iterations": args.iterations,
+        "num_epochs": args.epochs,
+        "num_minibatches": args.minibatches,
+        "hidden": args.hidden,
+        "brax_epochs": args.brax_epochs,
+    }
+    sizes.update({k: v for k, v in given.items() if v is not None})
+    hidden = sizes.pop("hidden")
+    result = run_bench_ppo(
+        args.env,
+        policy_hidden=hidden,
+        value_hidden=hidden,
+        run_brax=not args.no_brax,
+        seed=args.seed,
+        **sizes,
+    )
+    print(format_table(result), flush=True)
+    return 0 if result.finite else 1
+
+
+def _hidden_sizes(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(w) for w in text.split(","))
+    except ValueError:
+        widths = ()
+    if not widths or min(widths) < 1:
+        raise argparse.ArgumentTypeError(f"expected widths like 512,256,128, got {text!r}")
+    return widths
+
+
 # --------------------------------------------------------------------------- train
 
 #: Procedural clips generated into ``RUN/motions`` when ``train`` gets no ``--motions``.
@@ -654,6 +691,48 @@ def build_parser() -> argparse.ArgumentParser:
     bmpc.add_argument("--clip-seconds", type=float, default=20.0, help="length of each clip")
     bmpc.add_argument("--workers", type=int, default=None, help="processes (default: all)")
     bmpc.set_defaults(func=_cmd_bench_mpc)
+    bppo = bsub.add_parser(
+        "ppo",
+        help="one PPO iteration split into rollout and update, beside brax's PPO",
+        description="Time our PPO (rollout and update compiled and timed separately, then "
+        "the fused iteration's env steps/s) and brax's PPO on the same env, batch and "
+        "networks, in one process, and print a markdown table (see "
+        "mjx_async/train/bench.py for how each number is measured). Without size options: "
+        "the paper preset's batch, SGD and networks (`mjx-async train teacher --preset "
+        "paper`), 10 timed iterations, 2 timed brax epochs. Also runnable as "
+        "`python3 -P -m mjx_async.train.bench [options]`.",
+    )
+    bppo.add_argument(
+        "--env",
+        choices=("async3pt", "teacher", "toy"),
+        default="async3pt",
+        help="env (toy: the point mass, no MJX; for checking the plumbing)",
+    )
+    bppo.add_argument("--envs", type=int, default=None, help="parallel envs (paper preset)")
+    bppo.add_argument("--steps", type=int, default=None, help="rollout steps per iteration (paper)")
+    bppo.add_argument(
+        "--iterations", type=int, default=None, help="timed iterations; brax steps per epoch (10)"
+    )
+    bppo.add_argument("--epochs", type=int, default=None, help="SGD epochs per iteration (paper)")
+    bppo.add_argument("--minibatches", type=int, default=None, help="minibatches per epoch (paper)")
+    bppo.add_argument(
+        "--hidden",
+        type=_hidden_sizes,
+        default=None,
+        help="policy and value MLP widths, comma-separated (paper: 512,256,128)",
+    )
+    bppo.add_argument(
+        "--brax-epochs", type=int, default=None, help="timed brax epochs after the compile one (2)"
+    )
+    bppo.add_argument("--no-brax", action="store_true", help="time ours only")
+    bppo.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    bppo.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny sizes (8 envs x 8 steps, 2 iterations, 2 x 2 SGD, 32-32, 1 brax epoch); "
+        "explicit options still win",
+    )
+    bppo.set_defaults(func=_cmd_bench_ppo)
     return parser
 
 

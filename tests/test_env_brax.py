@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from mjx_async.envs import TrackingEnv, student_config
-from mjx_async.envs.brax_env import BraxTrackingEnv, wrap_for_brax_training
+from mjx_async.envs.brax_env import (
+    BraxTrackingEnv,
+    device_put_replicated,
+    wrap_for_brax_training,
+)
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank
 from mjx_async.motion.procedural import generate_clip
@@ -68,18 +72,13 @@ def test_bad_wrapper_arguments() -> None:
         wrap_for_brax_training(None, action_repeat=2)  # type: ignore[arg-type]
 
 
-def _device_put_replicated(x, devices):
-    """Stand-in for ``jax.device_put_replicated`` (removed from this JAX, used by brax)."""
-    return jax.tree.map(lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices))), x)
-
-
 @pytest.mark.slow
 def test_brax_ppo_runs_a_few_iterations(brax_env, monkeypatch) -> None:
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
     # brax 0.14.2 still calls jax.device_put_replicated, which the installed JAX removed
-    monkeypatch.setattr(jax, "device_put_replicated", _device_put_replicated, raising=False)
+    monkeypatch.setattr(jax, "device_put_replicated", device_put_replicated, raising=False)
 
     network = functools.partial(
         ppo_networks.make_ppo_networks,
