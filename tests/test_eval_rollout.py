@@ -1,0 +1,206 @@
+"""Evaluation rollouts on one small env: hold-the-default-pose falls, kinematic replay has
+zero error, runs are deterministic, and every episode's MCAP log reads back whole.
+
+One student env (2 clips of 3 s, 2 envs) and two compiled evaluators (hold, replay) are
+shared by the module. ``eval_common.ENV_SETS`` puts the waypoints at the control rate so
+that eq. (11)'s time index ``floor(n dt / tau)`` has no quantisation lag: a robot exactly on
+the reference then has zero planning-frame error (up to the env's float32 plan sampling).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from eval_common import ENV_SETS, NUM_ENVS, write_clips
+from mcap.reader import make_reader
+
+from mjx_async import mcap_io
+from mjx_async.errors import ConfigError, McapError
+from mjx_async.eval import metrics as mt
+from mjx_async.eval.policies import hold_policy, replay_policy
+from mjx_async.eval.report import episode_of, write_episode_logs
+from mjx_async.eval.rollout import (
+    METRIC_KEYS,
+    EvalSettings,
+    Evaluator,
+    scaled_time_index,
+    time_index_offset,
+)
+from mjx_async.eval.suites import SuiteRow, row_env_config, summarize_record
+
+SETTINGS = EvalSettings(num_envs=NUM_ENVS, record_plans=True)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    from mjx_async.envs.registry import make_env
+    from mjx_async.motion.bank import MotionBank
+    from mjx_async.motion.io import load_motion_dir
+
+    folder = write_clips(tmp_path_factory.mktemp("eval_motions"))
+    bank = MotionBank.from_clips(load_motion_dir(folder))
+    cfg = row_env_config(SuiteRow("w/ time index", "async3pt", "async3pt"), hold_policy(), ENV_SETS)
+    assert cfg.planner.tau_s == cfg.control_dt_s
+    return make_env("async3pt", bank, cfg)
+
+
+@pytest.fixture(scope="module")
+def hold(env):
+    ev = Evaluator(env, hold_policy(), SETTINGS)
+    return ev, ev.run()
+
+
+@pytest.fixture(scope="module")
+def replay(env):
+    return Evaluator(env, replay_policy(), SETTINGS).run()
+
+
+def test_holding_the_default_pose_falls(env, hold) -> None:
+    _, rec = hold
+    assert rec.num_rollouts == 2 and list(rec.steps) == [150, 150]
+    # Zero actions = PD targets at the default pose, no balance: both robots fall.
+    assert rec.failed.all()
+    z = rec.fields["robot.root_pose_w"][..., 2]
+    fall_h = env.config.termination.fall_height_m
+    for i, s in enumerate(rec.fail_step):
+        assert 20 < s < 140
+        assert z[i, s] < fall_h and np.all(z[i, :s] >= fall_h)
+        assert rec.valid[i].sum() == s + 1  # the episode ends at the fall
+    # Before falling, the joints are driven to the default pose.
+    q = rec.fields["robot.joint_pos"]
+    q0 = np.asarray(env.robot.default_joint_pos_rad)
+    assert np.abs(q[:, 15] - q0).max() < np.abs(q[:, 0] - q0).max() + 0.2
+    per, agg, rows = summarize_record(rec)
+    assert agg["success_rate"] == 0.0 and agg["num_success"] == 0
+    assert np.isnan(agg["pos_1s_cm"]) and np.isnan(agg["joint_limit_margin"])
+    assert [r["success_rate"] for r in rows] == [0.0, 0.0]
+    assert [r["fail_step"] for r in rows] == rec.fail_step.tolist()
+    # Per-rollout errors exist and are large once the reference moves on.
+    assert np.all(per.pos_loc_cm > 1.0)
+
+
+def test_evaluation_is_deterministic(hold) -> None:
+    ev, rec = hold
+    again = ev.run()
+    for key, a in rec.fields.items():
+        np.testing.assert_array_equal(a, again.fields[key], err_msg=key)
+
+
+def test_kinematic_replay_has_zero_tracking_error(env, replay) -> None:
+    rec = replay
+    assert not rec.failed.any() and rec.valid.sum() == 2 * 150
+    per, agg, _ = summarize_record(rec)
+    assert agg["success_rate"] == 1.0
+    # Root-relative errors: the robot is the reference.
+    assert agg["pos_loc_cm"] < 1e-3 and agg["rot_loc_deg"] < 1e-2
+    assert agg["linvel_loc"] < 1e-2 and agg["angvel_loc"] < 1e-2
+    # Planning frame: zero on almost every step. The env's plan sampling
+    # (``reference_keypoints_at``) evaluates floor(t fps) at exact frame times in float32,
+    # so now and then a waypoint comes out one frame early; such a step's error is that
+    # of one frame of reference motion, never more.
+    err = rec.fields["metrics.planning_pos_err_m"]
+    frames = rec.fields["frame_idx"]
+    kp = np.asarray(env.bank.keypoint_pose_w)[..., :3]
+    one_frame = np.stack(
+        [
+            np.linalg.norm(kp[c, frames[c]] - kp[c, frames[c] - 1], axis=-1).mean(-1)
+            for c in range(2)
+        ]
+    )
+    assert np.all(err <= one_frame + 2e-5)
+    assert np.mean(err < 2e-5) > 0.9
+    assert agg["pos_1s_cm"] < 0.1 and agg["rot_1s_deg"] < 0.5
+    assert agg["linvel_1s"] < 0.05 and agg["angvel_1s"] < 0.2
+    # Plans refresh every second: the counter runs 1..50 then starts again.
+    np.testing.assert_array_equal(rec.fields["steps_since_update"][0, :51], [*range(1, 51), 1])
+    # The joint-limit margin is the reference's own, computed from the bank by hand.
+    bank_q = np.asarray(env.bank.joint_pos)
+    expected = [
+        mt.joint_limit_margin_frames(bank_q[c, 1:151], rec.joint_range_rad).mean() for c in range(2)
+    ]
+    np.testing.assert_allclose(per.joint_limit_margin, expected, atol=1e-5)
+
+
+def test_time_index_override() -> None:
+    from mjx_async.envs.config import student_config
+
+    fake = SimpleNamespace(config=student_config())  # tau 0.05 s, dt 0.02 s, H 20
+    n = np.array([0, 5, 10, 99])
+    np.testing.assert_allclose(scaled_time_index(fake, n, 1.0), [0, 2 / 20, 4 / 20, 19 / 20])
+    # rate 0.5: floor(0.5 n dt / tau) = 0, 1, 2, 19 (saturated)
+    np.testing.assert_allclose(scaled_time_index(fake, n, 0.5), [0, 1 / 20, 2 / 20, 19 / 20])
+    np.testing.assert_allclose(scaled_time_index(fake, n, 1.5), [0, 3 / 20, 6 / 20, 19 / 20])
+
+
+def test_time_index_offset_and_rate_without_index(env) -> None:
+    assert time_index_offset(env) == 64 + 25 * (64 + 29)
+    no_index = SimpleNamespace(obs_terms=("proprio", "history", "task_plan"))
+    assert time_index_offset(no_index) is None
+    with pytest.raises(ConfigError, match="time_index_rate"):
+        EvalSettings(time_index_rate=0.0)
+
+
+def test_mcap_logs_read_back_with_every_channel(hold, tmp_path: Path) -> None:
+    _, rec = hold
+    paths = write_episode_logs(rec, tmp_path)
+    assert [p.name for p in paths] == ["reach_000.mcap", "walk_straight_001.mcap"]
+    topics = {
+        mcap_io.TOPIC_TF,
+        mcap_io.TOPIC_ROOT_POSE,
+        mcap_io.TOPIC_JOINT_STATE,
+        mcap_io.TOPIC_KEYPOINTS,
+        mcap_io.TOPIC_PLAN,
+        mcap_io.TOPIC_METRICS,
+    }
+    for i, path in enumerate(paths):
+        log = mcap_io.read_mcap(path)
+        assert set(log.messages) == topics
+        n = int(rec.valid[i].sum())
+        for topic in topics - {mcap_io.TOPIC_PLAN}:
+            assert len(log.messages[topic]) == n, topic
+        ep = episode_of(rec, i, "x")
+        assert len(log.messages[mcap_io.TOPIC_PLAN]) == len(ep.plan_update_steps()) >= 2
+        last = log.messages[mcap_io.TOPIC_METRICS][-1][1]
+        for key in METRIC_KEYS:
+            assert key.split(".")[-1] in last
+        assert last["fallen"] == 1.0  # the log ends with the fall
+        np.testing.assert_allclose(
+            log.messages[mcap_io.TOPIC_JOINT_STATE][3][1]["position"],
+            rec.fields["robot.joint_pos"][i, 3],
+            rtol=1e-6,
+        )
+        # The official mcap reader agrees.
+        with path.open("rb") as f:
+            counts: dict[str, int] = {}
+            for _, channel, _ in make_reader(f, validate_crcs=True).iter_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        assert counts == {t: len(m) for t, m in log.messages.items()}
+
+
+def test_truncated_or_corrupt_episode_logs_raise(hold, tmp_path: Path) -> None:
+    _, rec = hold
+    path = write_episode_logs(rec, tmp_path)[0]
+    data = path.read_bytes()
+    for cut in (len(data) // 3, len(data) - 9):
+        bad = tmp_path / f"cut_{cut}.mcap"
+        bad.write_bytes(data[:cut])
+        with pytest.raises(McapError, match=str(bad.name)):
+            mcap_io.read_mcap(bad)
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(flipped))
+    with pytest.raises(McapError):
+        mcap_io.read_mcap(bad)
+
+
+def test_logs_need_recorded_plans(hold) -> None:
+    _, rec = hold
+    fields = {k: v for k, v in rec.fields.items() if k != "cache.plan_bk"}
+    import dataclasses
+
+    with pytest.raises(ValueError, match="record_plans"):
+        episode_of(dataclasses.replace(rec, fields=fields), 0, "x")
