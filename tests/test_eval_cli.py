@@ -1,0 +1,98 @@
+"""``mjx-async eval`` end to end on CPU: the default (procedural) data path, two envs, the
+table2 suite with one slot filled by the scripted hold policy, MCAP logs; --help without
+JAX or MuJoCo; bad arguments exit 2 with one clear line.
+
+The env and settings are those of ``test_eval_rollout`` (``eval_common``), so the jitted
+evaluation is a persistent compilation-cache hit when that module ran first.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from eval_common import ENV_SETS, NUM_ENVS, write_clips
+
+from mjx_async import mcap_io
+from mjx_async.cli import main
+
+
+def test_eval_help_imports_neither_jax_nor_mujoco() -> None:
+    code = (
+        "import sys\nfrom mjx_async.cli import main\n"
+        "try:\n    main(['eval', '--help'])\nexcept SystemExit:\n    pass\n"
+        "assert 'jax' not in sys.modules and 'mujoco' not in sys.modules, 'heavy import'\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "--suite" in out.stdout and "--policy" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--policy", "no/such/run"], "no such file or folder"),
+        (["--policy", "hold", "--set", "num_envs=2"], "env.FIELD=VALUE"),
+        (["--policy", "a", "--policy", "b"], "two policies"),
+        (["--policy", "bogus_slot=hold"], "unknown slot"),
+    ],
+)
+def test_bad_arguments_exit_2(extra, needle, tmp_path: Path, capsys) -> None:
+    motions = tmp_path / "m"
+    motions.mkdir()
+    argv = ["eval", "--suite", "table2", "--motions", str(motions), "--out", str(tmp_path / "r")]
+    assert main(argv + extra) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1
+
+
+def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys) -> None:
+    clips = write_clips(tmp_path / "clips")
+    asked: list[int] = []
+
+    def fake_default_motions(folder, num_clips):  # the built-in set, made small and fast
+        asked.append(num_clips)
+        shutil.copytree(clips, folder)
+        return Path(folder)
+
+    monkeypatch.setattr("mjx_async.eval.suites.default_motions", fake_default_motions)
+    out = tmp_path / "report"
+    argv = ["eval", "--policy", "async3pt=hold", "--suite", "table2", "--out", str(out)]
+    argv += ["--num-envs", str(NUM_ENVS), "--max-clips", "2", "--mcap"]
+    for s in ENV_SETS:
+        argv += ["--set", s]
+    assert main(argv) == 0
+    assert asked == [2]
+    stdout = capsys.readouterr().out
+    assert "not available" in stdout and str(out / "index.md") in stdout
+    with (out / "aggregate.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["method"], r["status"]) for r in rows] == [
+        ("w/o time index", "not available"),
+        ("w/ time index", "ok"),
+    ]
+    assert float(rows[1]["success_rate"]) == 0.0 and rows[1]["num_rollouts"] == "2.0"
+    index = (out / "index.md").read_text()
+    for rel in (
+        "aggregate.csv",
+        "results.json",
+        "table.md",
+        "plots/interval_error.png",
+        "plots/per_clip_success.png",
+        "per_clip/procedural__w_time_index.csv",
+        "mcap/procedural__w_time_index/reach_000.mcap",
+        "mcap/procedural__w_time_index/walk_straight_001.mcap",
+    ):
+        assert rel in index, rel
+        assert (out / rel).is_file(), rel
+    with (out / "per_clip" / "procedural__w_time_index.csv").open() as f:
+        clips_rows = list(csv.DictReader(f))
+    assert [r["clip"] for r in clips_rows] == ["reach_000", "walk_straight_001"]
+    assert all(int(r["fail_step"]) > 0 for r in clips_rows)
+    log = mcap_io.read_mcap(out / "mcap" / "procedural__w_time_index" / "reach_000.mcap")
+    assert mcap_io.TOPIC_PLAN in log.messages and mcap_io.TOPIC_METRICS in log.messages
+    assert "| w/ time index | 0.00 | nan |" in (out / "table.md").read_text()

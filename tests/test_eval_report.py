@@ -1,0 +1,222 @@
+"""Evaluation pieces without an env: gait statistics, the record -> metrics plumbing, the
+suites as data, policy / motion argument parsing and the markdown / CSV report, all
+against hand-computed values."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_async.errors import ConfigError, MotionError
+from mjx_async.eval import gait, report
+from mjx_async.eval import metrics as mt
+from mjx_async.eval.policies import EvalPolicy, hold_policy, parse_policy_args
+from mjx_async.eval.rollout import METRIC_KEYS, EvalRecord, EvalSettings
+from mjx_async.eval.suites import (
+    SUITES,
+    RowResult,
+    SuiteResult,
+    check_env_sets,
+    get_suite,
+    parse_motion_args,
+    select_policy,
+    summarize_record,
+)
+
+# --------------------------------------------------------------------------- gait
+
+
+def test_speed_by_hand() -> None:
+    pos = np.zeros((2, 4, 3))
+    pos[0, :, 0] = [0.0, 0.1, 0.2, 5.0]  # the last step is padding
+    pos[1, :, 1] = [0.0, 0.3, 0.0, 0.0]  # 0.6 m of path over 0.2 s
+    valid = np.array([[1, 1, 1, 0], [1, 1, 1, 1]], bool)
+    valid[1] = [1, 1, 1, 0]
+    np.testing.assert_allclose(gait.horizontal_speed(pos, valid, 0.1), [1.0, 3.0])
+    assert np.isnan(gait.horizontal_speed(pos, np.eye(2, 4, dtype=bool), 0.1)).all()
+
+
+def test_touchdowns_and_strides_by_hand() -> None:
+    h = np.array([0.0, 0.0, 0.05, 0.08, 0.01, 0.0, 0.06, 0.0])
+    np.testing.assert_array_equal(gait.touchdowns(h), [4, 7])
+    # A dip that never rises above the swing height is not a step.
+    np.testing.assert_array_equal(gait.touchdowns([0.0, 0.03, 0.0, 0.03, 0.0]), [])
+    feet = np.zeros((1, 8, 2, 3))
+    feet[0, :, 0, 2] = h  # left foot steps at t = 4 (x = 0.3) and t = 7 (x = 0.8)
+    feet[0, :, 0, 0] = [0, 0, 0.1, 0.2, 0.3, 0.3, 0.6, 0.8]
+    feet[0, :, 1, 2] = 0.01  # right foot planted: no strides
+    np.testing.assert_allclose(gait.stride_length(feet, np.ones((1, 8), bool)), [0.5])
+    feet[0, :, 0, 2] = 0.0
+    assert np.isnan(gait.stride_length(feet, np.ones((1, 8), bool))).all()
+
+
+def test_drift_ratio() -> None:
+    assert gait.drift_ratio(3.0, 2.0) == 1.5
+    assert np.isnan(gait.drift_ratio(3.0, 0.0)) and np.isnan(gait.drift_ratio(np.nan, 1.0))
+
+
+# --------------------------------------------------------------------------- records
+
+
+def _record(n_steps: int = 4) -> EvalRecord:
+    """Two rollouts; rollout 1 falls at step 2 (NaN afterwards), rollout 0's clip has 3 steps."""
+    N, T, J = 2, n_steps, 3
+    f: dict[str, np.ndarray] = {k: np.zeros((N, T), np.float32) for k in METRIC_KEYS}
+    f["metrics.planning_pos_err_m"][0] = [0.01, 0.03, 0.10, 99.0]
+    f["metrics.local_pos_err_m"][0] = [0.02, 0.02, 0.05, 99.0]
+    f["vel.planning_lin_err"][0] = [1.0, 3.0, 4.0, 99.0]
+    f["steps_since_update"][:] = [[1, 2, 1, 2], [1, 2, 3, 4]]
+    f["metrics.fallen"][1] = [0, 0, 1, 1]
+    f["metrics.planning_pos_err_m"][1] = [0.5, 0.5, np.nan, np.nan]
+    q = np.zeros((N, T, J))
+    q[0, :, 2] = [0.5, 0.5, 1.2, 0.0]
+    f["robot.joint_pos"] = q
+    f["robot.root_pose_w"] = np.tile([0, 0, 0.7, 1, 0, 0, 0], (N, T, 1)).astype(float)
+    f["robot.keypoint_pose_w"] = np.tile([0, 0, 1, 1, 0, 0, 0], (N, T, 3, 1)).astype(float)
+    f["robot.root_pose_w"][1, 3, 0] = np.nan
+    f["ref.root_pos_w"] = np.zeros((N, T, 3))
+    f["ref.keypoint_pose_w"] = f["robot.keypoint_pose_w"].copy()
+    f["robot.foot_pos_w"] = np.zeros((N, T, 2, 3))
+    f["ref.foot_pos_w"] = np.zeros((N, T, 2, 3))
+    return EvalRecord(
+        clip_idx=np.array([0, 1]),
+        clip_names=("a", "b"),
+        steps=np.array([3, 4]),
+        fields=f,
+        control_dt_s=0.02,
+        joint_range_rad=np.array([[-1.0, 1.0]] * J),
+        joint_names=("j0", "j1", "j2"),
+        keypoint_names=("head", "left", "right"),
+    )
+
+
+def test_record_valid_steps_failures_and_metrics_by_hand() -> None:
+    rec = _record()
+    np.testing.assert_array_equal(rec.fail_step, [-1, 2])
+    np.testing.assert_array_equal(rec.valid, [[1, 1, 1, 0], [1, 1, 1, 0]])
+    per = mt.evaluate_rollouts(rec.rollout_batch())
+    np.testing.assert_array_equal(per.success, [True, False])
+    # intervals {0.01, 0.03}, {0.10} -> (2 + 10) / 2 = 6 cm; local (2 + 2 + 5) / 3 = 3 cm
+    np.testing.assert_allclose(per.pos_1s_cm[0], 6.0, rtol=1e-6)
+    np.testing.assert_allclose(per.pos_loc_cm[0], 3.0, rtol=1e-6)
+    np.testing.assert_allclose(per.linvel_1s[0], (2.0 + 4.0) / 2)
+    # margins per frame (5th percentile of [0.5, 0.5, 0.25], [.., -0.1]):
+    # q = 0, 0, 0.5: m = [0.5, 0.5, 0.25] -> 0.25 + 0.1 * 0.25 = 0.275
+    # q = 0, 0, 1.2: m = [0.5, 0.5, -0.1] -> -0.1 + 0.1 * 0.6 = -0.04
+    np.testing.assert_allclose(per.joint_limit_margin[0], (0.275 + 0.275 - 0.04) / 3)
+    _, agg, rows = summarize_record(rec)
+    assert agg["success_rate"] == 0.5
+    np.testing.assert_allclose(agg["pos_1s_cm"], 6.0, rtol=1e-6)  # the fall is left out
+    assert [r["fail_step"] for r in rows] == [-1, 2]
+    assert rows[1]["success_rate"] == 0.0
+
+
+def test_report_table_and_csv(tmp_path: Path) -> None:
+    rec = _record()
+    per, agg, rows = summarize_record(rec)
+    suite = get_suite("table1")
+    ok = RowResult(
+        suite.rows[4],
+        "m",
+        True,
+        policy="p",
+        record=rec,
+        per_rollout=per,
+        aggregate=agg,
+        per_clip=rows,
+    )
+    ref = RowResult(
+        suite.rows[0],
+        "m",
+        True,
+        policy="t",
+        record=rec,
+        per_rollout=per,
+        aggregate=agg,
+        per_clip=rows,
+    )
+    missing = RowResult(suite.rows[1], "m", False, reason="env 'sync_wsc' is not in the registry")
+    result = SuiteResult(suite, [ref, missing, ok], {"m": "/x"}, EvalSettings())
+    table = report.markdown_table(result)
+    lines = table.splitlines()
+    assert lines[0].startswith("| Method | Succ. (%) | Pos_1s (cm) |")
+    assert lines[2].startswith("| TEACHER | 50.00 | / | / | 3.00 |")
+    assert lines[3].startswith("| Sync W.SC | not available |")
+    assert lines[4].startswith("| ASYNC-3PT | 50.00 | 6.00 | ")
+    assert "Sync W.SC: env 'sync_wsc' is not in the registry" in table
+    index = report.write_report(result, tmp_path / "rep")
+    text = index.read_text()
+    for link in ("aggregate.csv", "plots/interval_error.png", "plots/per_clip_success.png"):
+        assert link in text and (tmp_path / "rep" / link).is_file()
+    with (tmp_path / "rep" / "aggregate.csv").open() as f:
+        agg_rows = list(csv.DictReader(f))
+    assert [r["status"] for r in agg_rows] == ["ok", "not available", "ok"]
+    np.testing.assert_allclose(float(agg_rows[2]["pos_1s_cm"]), 6.0, rtol=1e-6)
+    assert (tmp_path / "rep" / "per_clip" / "m__async_3pt.csv").is_file()
+
+
+def test_format_value_units() -> None:
+    assert report.format_value("success_rate", 0.995) == "99.50"
+    assert report.format_value("linvel_1s", 0.4512) == "0.451"
+    assert report.format_value("pos_1s_cm", float("nan")) == "nan"
+    assert report.slug("Sync W.SC") == "sync_w_sc"
+
+
+# --------------------------------------------------------------------------- suites
+
+
+def test_suites_follow_the_paper() -> None:
+    assert set(SUITES) == {"table1", "table2", "replan", "speed", "ood"}
+    labels = [r.label for r in SUITES["table1"].rows]
+    assert labels[:5] == [
+        "TEACHER",
+        "Sync W.SC",
+        "Sync W.ASC",
+        "ASYNC-3PT from scratch",
+        "ASYNC-3PT",
+    ]
+    assert "ASYNC-CA" in labels
+    assert [r.update_rate_hz for r in SUITES["replan"].rows] == [0.5, 1.0, 2.0, 5.0, 10.0]
+    assert [r.time_index_rate for r in SUITES["speed"].rows] == [0.5, 0.75, 1.0, 1.25, 1.5]
+    assert [r.env for r in SUITES["table2"].rows] == ["async3pt_no_time_index", "async3pt"]
+    with pytest.raises(ConfigError, match="unknown suite"):
+        get_suite("table3")
+
+
+def test_policy_slots() -> None:
+    row = SUITES["table1"].rows[0]  # teacher
+    student = EvalPolicy("s", "runs/s", kind="async3pt")
+    assert select_policy(row, {}, hold_policy())[0].name == "hold"  # scripted: any slot
+    pol, why = select_policy(row, {}, student)
+    assert pol is None and "pass --policy teacher=PATH" in why
+    assert select_policy(SUITES["table1"].rows[4], {}, student)[0] is student
+    assert select_policy(row, {"teacher": student}, None)[0] is student
+
+
+def test_parse_policy_and_motion_args(tmp_path: Path) -> None:
+    assert parse_policy_args(["teacher=runs/t", "runs/s"]) == ({"teacher": "runs/t"}, "runs/s")
+    assert parse_policy_args(["hold"]) == ({}, "hold")
+    with pytest.raises(ConfigError, match="two policies"):
+        parse_policy_args(["a", "b"])
+    with pytest.raises(ConfigError, match="twice"):
+        parse_policy_args(["x=a", "x=b"])
+    (tmp_path / "ood1").mkdir()
+    assert parse_motion_args([f"a={tmp_path / 'ood1'}", str(tmp_path / "ood1")]) == {
+        "a": str(tmp_path / "ood1"),
+        "ood1": str(tmp_path / "ood1"),
+    }
+    with pytest.raises(MotionError, match="not a folder"):
+        parse_motion_args([str(tmp_path / "nope")])
+    check_env_sets(["env.planner.drop_prob=0.1"])
+    with pytest.raises(ConfigError, match=r"env\.FIELD=VALUE"):
+        check_env_sets(["num_envs=8"])
+
+
+def test_settings_are_validated() -> None:
+    with pytest.raises(ConfigError, match="num_envs"):
+        EvalSettings(num_envs=0)
+    with pytest.raises(ConfigError, match="max_steps"):
+        EvalSettings(max_steps=0)
