@@ -36,13 +36,15 @@ Conventions (also in ``docs/evaluation.md``):
 * **Time-index progression rate** (the ``speed`` suite). The env has no such config
   field, so evaluation overrides the observation: the ``time_index`` entry ``i_hat / H``
   of the student observation is replaced by ``min(floor(rate n dt / tau), H - 1) / H``
-  before the policy sees it. Rewards, metrics and the planner keep the true clock.
+  before the policy sees it (at rate 1 this is the env's own value; the rate is a traced
+  argument, so all rates share one compile). Rewards, metrics and the planner keep the true clock.
 * **Replay mode** (``policies.replay_policy``): instead of physics, each step puts the
   robot on the reference at the next frame (``env.reset_at``'s state initialisation) and
   keeps the env's plan cache logic (``advance_cache`` / ``new_cache`` / ``planner_tick``).
   Local errors are then zero; planning-frame errors are zero when the waypoint spacing
   equals the control period (otherwise eq. (11)'s ``i_hat = floor(n dt / tau)`` lags the
-  robot by up to ``tau - dt``).
+  robot by up to ``tau - dt``), up to the env's float32 plan sampling, which now and then
+  puts a waypoint one frame early (docs/evaluation.md, "Known limitation").
 """
 
 from __future__ import annotations
@@ -393,7 +395,7 @@ class Evaluator:
         self.steps = steps.astype(np.int64)
         self.batch = min(settings.num_envs, n)
         rate = float(settings.time_index_rate)
-        offset = time_index_offset(env) if rate != 1.0 else None
+        offset = time_index_offset(env)
         if rate != 1.0 and offset is None:
             raise ConfigError(
                 f"time_index_rate={rate}: env {type(env).__name__} has no time index in its "
@@ -405,7 +407,9 @@ class Evaluator:
         vreplay = jax.vmap(functools.partial(replay_step, env))
         record_plans = settings.record_plans
 
-        def body(state: Any, _: Any) -> tuple[Any, dict[str, Any]]:
+        # The rate is a traced argument: every rate shares one compiled function.
+        def body(carry: tuple[Any, Any], _: Any) -> tuple[tuple[Any, Any], dict[str, Any]]:
+            state, rate = carry
             if replay:
                 nxt = vreplay(state)
             else:
@@ -414,12 +418,14 @@ class Evaluator:
                     ti = scaled_time_index(env, state.cache.steps_since_update, rate)
                     obs = obs.at[:, offset].set(ti)
                 nxt = vstep(state, act(obs))
-            return nxt, record_step(env, state, nxt, record_plans)
+            return (nxt, rate), record_step(env, state, nxt, record_plans)
 
-        def chunk(state: Any) -> tuple[Any, dict[str, Any]]:
-            return jax.lax.scan(body, state, None, length=settings.chunk_steps)
+        def chunk(state: Any, rate: Any) -> tuple[Any, dict[str, Any]]:
+            (state, _), rec = jax.lax.scan(body, (state, rate), None, length=settings.chunk_steps)
+            return state, rec
 
-        self._chunk = jax.jit(chunk)
+        jitted = jax.jit(chunk)
+        self._chunk = lambda state: jitted(state, jax.numpy.float32(rate))
         self._reset = jax.jit(jax.vmap(env.reset_at))
 
     def _keys(self, ids: np.ndarray) -> Any:
