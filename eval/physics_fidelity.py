@@ -223,17 +223,27 @@ def fidelity(
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--presets", nargs="+", default=["faithful", "fast"])
+    parser.add_argument("--presets", nargs="*", default=["faithful", "fast"])
+    parser.add_argument(
+        "--variants",
+        type=int,
+        nargs="*",
+        default=[],
+        help="also these rows of eval.physics_study.VARIANTS (0-based)",
+    )
     parser.add_argument("--windows", type=int, default=64)
     parser.add_argument("--steps", type=int, default=50, help="control steps per window")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     from mjx_async.envs.physics import physics_preset
     from mjx_async.eval.bench_env import bench_bank
+    from mjx_async.eval.physics_study import VARIANTS
 
     bank = bench_bank(num_clips=13, duration_s=8.0)
+    chosen = [(n, physics_preset(n)) for n in args.presets]
+    chosen += [VARIANTS[i] for i in args.variants]
     rows = fidelity(
-        [(n, physics_preset(n)) for n in args.presets],
+        chosen,
         bank,
         num_windows=args.windows,
         steps=args.steps,

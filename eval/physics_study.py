@@ -5,7 +5,7 @@ passed (the rest is skipped and says so, so a lent machine's time limit still le
 table):
 
 1. C MuJoCo (``mujoco.rollout`` on all cores) on the ``faithful`` model: the CPU baseline.
-2. For each ``--env-presets`` preset and each ``--envs`` batch size: the raw MJX physics
+2. For each ``--env-presets`` preset and each of its batch sizes: the raw MJX physics
    of that preset (same substeps, random PD targets) and each ``--names`` env on it
    (``bench_env``: vmapped ``env.step`` with random actions, auto-reset included), with
    the env / raw ratio of the same call.
@@ -51,13 +51,20 @@ VARIANTS: tuple[tuple[str, PhysicsConfig], ...] = (
     _variant("feet_hands_legs", 2, 4, 0.01),
     _variant("feet_hands_legs", 2, 4, 0.005, jacobian="dense"),
     _variant("feet_hands_legs", 2, 4, 0.005, cone="elliptic"),
+    _variant("feet_hands_legs", 2, 4, 0.004),
+    _variant("feet_hands_legs", 5, 8, 0.005),
+    _variant("full", 5, 8, 0.005),
 )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env-presets", nargs="+", default=["fast", "faithful"])
-    parser.add_argument("--envs", type=int, nargs="+", default=[8192, 32768])
+    parser.add_argument(
+        "--env-presets",
+        nargs="+",
+        default=["fast=8192,32768", "faithful=8192"],
+        help="PRESET=N,N,...: the presets whose envs are measured, and at which batch sizes",
+    )
     parser.add_argument("--names", nargs="+", default=["async3pt"])
     parser.add_argument("--variant-envs", type=int, default=8192)
     parser.add_argument("--steps", type=int, default=20, help="control steps per jit call")
@@ -101,9 +108,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{cpu.env_steps_per_s:,.0f} | {cpu.physics_steps_per_s:,.0f} | - | 1.00 | - |"
     )
     bank = bench_bank()
-    for preset in args.env_presets:
+    for item in args.env_presets:
+        preset, _, sizes = item.partition("=")
         physics = physics_preset(preset)
-        for n in args.envs:
+        for n in [int(x) for x in sizes.split(",") if x] or [8192]:
             if late(f"{preset} at {n} envs"):
                 continue
             t = time.perf_counter()

@@ -221,13 +221,25 @@ DEFAULT_TRAIN_CLIPS = 8
 TRAIN_RECORD = "train.json"
 
 
-def _build_env(env_name: str, env_cfg: object, motions: Path) -> object:
-    """The named env on the clips of ``motions`` (a folder of internal npz clips)."""
+def _build_env(env_name: str, env_cfg: object, motions: object) -> object:
+    """The named env on the clips of ``motions``: a folder of internal npz clips, or a
+    list of such folders (clip names must be unique across them)."""
     from mjx_async.envs.registry import make_env
+    from mjx_async.errors import ConfigError
     from mjx_async.motion.bank import MotionBank
     from mjx_async.motion.io import load_motion_dir
 
-    bank = MotionBank.from_clips(load_motion_dir(motions))
+    folders = [motions] if isinstance(motions, str | Path) else list(motions)  # type: ignore[call-overload]
+    clips, seen = [], {}
+    for folder in folders:
+        for clip in load_motion_dir(folder):
+            if clip.name in seen:
+                raise ConfigError(
+                    f"motion clip name {clip.name!r} is in both {seen[clip.name]} and {folder}"
+                )
+            seen[clip.name] = folder
+            clips.append(clip)
+    bank = MotionBank.from_clips(clips)
     return make_env(env_name, bank, env_cfg)  # type: ignore[arg-type]
 
 
@@ -307,14 +319,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"{record_path}: run {run} trains task {old.get('task')!r}, not {args.task!r}"
             )
-    if args.motions is not None:
-        motions = Path(args.motions)
+    if args.motions:
+        motions = [Path(m) for m in args.motions]
     else:
         from mjx_async.motion.procedural import generate_default_set
 
-        motions = run / "motions"
-        print(f"train: {DEFAULT_TRAIN_CLIPS} built-in procedural clips -> {motions}")
-        generate_default_set(motions, num_clips=DEFAULT_TRAIN_CLIPS, seed=0, progress=True)
+        motions = [run / "motions"]
+        print(f"train: {DEFAULT_TRAIN_CLIPS} built-in procedural clips -> {motions[0]}")
+        generate_default_set(motions[0], num_clips=DEFAULT_TRAIN_CLIPS, seed=0, progress=True)
     env = _build_env(task.env_name, env_cfg, motions)
     teacher, teacher_ckpt = None, None
     if args.teacher is not None:
@@ -325,7 +337,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "preset": args.preset,
         "sets": list(args.set),
         "env_name": task.env_name,
-        "motions": str(motions.resolve()),
+        # As given (relative paths stay relative: a run folder moved between machines
+        # with its motions keeps working from the same working directory).
+        "motions": [str(m) for m in motions],
         "teacher_run": None if args.teacher is None else str(Path(args.teacher).resolve()),
         "teacher_checkpoint": None if teacher_ckpt is None else str(teacher_ckpt.resolve()),
     }
@@ -348,7 +362,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         num_iterations=args.iterations,
         seed=args.seed,
         checkpoint_every=args.checkpoint_every,
+        keep_last=args.keep_last,
         on_iteration=write_record,
+        time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
     )
     last = result.history[-1] if result.history else {}
     print(
@@ -622,7 +638,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the latest checkpoint of RUN"
     )
     train.add_argument(
-        "--motions", type=Path, default=None, help="folder of internal npz clips to train on"
+        "--motions",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="folder(s) of internal npz clips to train on (default: built-in procedural clips)",
+    )
+    train.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="MIN",
+        help="stop cleanly after MIN minutes of wall-clock (checkpoint written; --resume "
+        "continues), e.g. to fit a lent machine's time limit",
     )
     train.add_argument(
         "--teacher", type=Path, default=None, help="teacher run folder (task 'student')"
@@ -638,6 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(
         "--checkpoint-every", type=int, default=10, help="checkpoint every N iterations"
+    )
+    train.add_argument(
+        "--keep-last", type=int, default=3, help="ckpt_*.npz files to keep (plus best.npz)"
     )
     train.add_argument(
         "--set",

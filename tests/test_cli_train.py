@@ -220,7 +220,7 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
     assert config["env"]["__class__"].endswith("EnvConfig")
     record = json.loads((run / TRAIN_RECORD).read_text())
     assert record["task"] == "teacher" and record["preset"] == "quick"
-    assert record["sets"] == list(TINY) and Path(record["motions"]) == tiny_motions.resolve()
+    assert record["sets"] == list(TINY) and record["motions"] == [str(tiny_motions)]
     first_two = [dict(r) for r in rows]
 
     # Without --resume the run is refused; a changed config is refused on resume.

@@ -111,6 +111,23 @@ def test_split_run_three_plus_three_is_bitwise_identical(
     _assert_bitwise_equal(second.state, straight.state)
 
 
+def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    """A run that hits its wall-clock limit checkpoints where it stopped; resuming it gives
+    the uninterrupted run's parameters bit for bit."""
+    first = runner.run_training(
+        _cfg(), PointMass(), tmp_path, checkpoint_every=100, progress=True, time_limit_s=1e-9
+    )
+    assert first.stopped_early and int(first.state.iteration) == 1
+    assert first.last_checkpoint == ckpt.checkpoint_path(tmp_path, 1)
+    second = runner.run_training(_cfg(), PointMass(), tmp_path, resume=True, progress=False)
+    assert not second.stopped_early
+    _assert_bitwise_equal(second.state, straight.state)
+    with pytest.raises(ConfigError, match="time_limit_s"):
+        runner.run_training(_cfg(), PointMass(), tmp_path / "x", time_limit_s=0.0)
+
+
 def test_resume_with_a_different_config_is_refused(
     straight: runner.RunResult, tmp_path: Path
 ) -> None:

@@ -76,14 +76,14 @@ def _quick_ppo() -> ppo.PPOConfig:
 
 
 def _paper_ppo() -> ppo.PPOConfig:
-    """4,096 envs x 24 steps (98,304 samples per iteration), 2,000 iterations (~197 M env
-    steps), 5 epochs of 4 minibatches (24,576 samples each), 512-256-128 networks,
+    """8,192 envs x 24 steps (196,608 samples per iteration), 1,000 iterations (~197 M env
+    steps), 5 epochs of 4 minibatches (49,152 samples each), 512-256-128 networks,
     adaptive-KL learning rate from 1e-3 (target KL 0.01), entropy 0.005, gamma 0.99,
     lambda 0.95."""
     return ppo.PPOConfig(
-        num_envs=4096,
+        num_envs=8192,
         num_steps=24,
-        num_iterations=2000,
+        num_iterations=1000,
         num_epochs=5,
         num_minibatches=4,
         gamma=0.99,
@@ -122,7 +122,7 @@ def preset(task: str, name: str) -> TrainConfig:
     * ``quick``: 8 envs x 16 steps, 10 iterations (1,280 env steps), 2 epochs x 2
       minibatches, policy / value 64-64, lr 3e-4 constant. About a minute on a CPU, most
       of it the MJX compile.
-    * ``paper``: 4,096 envs x 24 steps, 2,000 iterations (~197 M env steps), 5 epochs x 4
+    * ``paper``: 8,192 envs x 24 steps, 1,000 iterations (~197 M env steps), 5 epochs x 4
       minibatches, policy / value 512-256-128, adaptive-KL lr from 1e-3 (target 0.01),
       entropy 0.005, gamma 0.99, GAE lambda 0.95. Sized for one H100.
 
