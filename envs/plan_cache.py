@@ -27,7 +27,7 @@ from jax.typing import ArrayLike
 
 from mjx_async import geometry as geo
 from mjx_async import planner
-from mjx_async.motion.bank import MotionBank
+from mjx_async.motion.bank import MotionBank, frame_interval
 from mjx_async.pytree import pytree_dataclass
 
 
@@ -137,16 +137,14 @@ def planner_tick(cache: PlanCache, fresh: PlanCache, dropped: ArrayLike) -> Plan
 def reference_keypoints_at(bank: MotionBank, clip_idx: ArrayLike, t_s: ArrayLike) -> Array:
     """Reference keypoint poses of clip ``clip_idx`` at times ``t_s [...]``: ``[..., 3, 7]``.
 
-    Interpolated between frames (lerp + slerp), clamped to the clip's time span.
+    Interpolated between frames (lerp + slerp), clamped to the clip's time span; times at
+    a whole frame give that frame exactly (``motion.bank.frame_interval``).
     """
     clip_idx = jnp.asarray(clip_idx, jnp.int32)
-    last = bank.lengths[clip_idx] - 1
-    u = jnp.clip(jnp.asarray(t_s, jnp.float32) * bank.fps, 0.0, last.astype(jnp.float32))
-    i0 = jnp.minimum(jnp.floor(u).astype(jnp.int32), last)
-    i1 = jnp.minimum(i0 + 1, last)
+    i0, i1, alpha = frame_interval(bank, clip_idx, t_s)
     kp = bank.keypoint_pose_w[clip_idx]
     a, b = kp[i0], kp[i1]
-    alpha = jnp.broadcast_to((u - i0.astype(jnp.float32))[..., None], a.shape[:-1])
+    alpha = jnp.broadcast_to(alpha[..., None], a.shape[:-1])
     return geo.se3_interpolate(a, b, alpha)
 
 

@@ -97,21 +97,10 @@ def test_kinematic_replay_has_zero_tracking_error(env, replay) -> None:
     # Root-relative errors: the robot is the reference.
     assert agg["pos_loc_cm"] < 1e-3 and agg["rot_loc_deg"] < 1e-2
     assert agg["linvel_loc"] < 1e-2 and agg["angvel_loc"] < 1e-2
-    # Planning frame: zero on almost every step. The env's plan sampling
-    # (``reference_keypoints_at``) evaluates floor(t fps) at exact frame times in float32,
-    # so now and then a waypoint comes out one frame early; such a step's error is that
-    # of one frame of reference motion, never more.
+    # Planning frame: zero on every step (plans sample the reference at whole frames
+    # exactly: ``motion.bank.frame_interval``).
     err = rec.fields["metrics.planning_pos_err_m"]
-    frames = rec.fields["frame_idx"]
-    kp = np.asarray(env.bank.keypoint_pose_w)[..., :3]
-    one_frame = np.stack(
-        [
-            np.linalg.norm(kp[c, frames[c]] - kp[c, frames[c] - 1], axis=-1).mean(-1)
-            for c in range(2)
-        ]
-    )
-    assert np.all(err <= one_frame + 2e-5)
-    assert np.mean(err < 2e-5) > 0.9
+    assert np.all(err < 2e-5), float(err.max())
     assert agg["pos_1s_cm"] < 0.1 and agg["rot_1s_deg"] < 0.5
     assert agg["linvel_1s"] < 0.05 and agg["angvel_1s"] < 0.2
     # Plans refresh every second: the counter runs 1..50 then starts again.

@@ -150,3 +150,22 @@ def test_from_clips_rejects_bad_sets(clips):
         MotionBank.from_clips([])
     with pytest.raises(MotionError, match="clip name 'a' appears twice"):
         MotionBank.from_clips([clips[0], clips[0]])
+
+
+def test_frame_interval_snaps_exact_frame_times() -> None:
+    """float32 ``t * fps`` at a whole frame time must give that frame, not the previous."""
+    import jax.numpy as jnp
+
+    from mjx_async.motion.bank import frame_interval
+    from mjx_async.motion.procedural import generate_clip
+
+    bank = MotionBank.from_clips([generate_clip("reach", 0, 3.0)])
+    t = jnp.arange(0, 140, dtype=jnp.float32) * jnp.float32(0.02)  # frames 0..139
+    i0, i1, alpha = frame_interval(bank, 0, t)
+    np.testing.assert_array_equal(np.asarray(i0), np.arange(140))
+    np.testing.assert_array_equal(np.asarray(alpha), 0.0)
+    i0, _, alpha = frame_interval(bank, 0, jnp.float32(0.031))
+    assert int(i0) == 1 and abs(float(alpha) - 0.55) < 1e-4
+    last = int(bank.lengths[0]) - 1
+    i0, i1, alpha = frame_interval(bank, 0, jnp.float32(1e3))
+    assert int(i0) == int(i1) == last and float(alpha) == 0.0

@@ -204,6 +204,30 @@ def bank_frame(bank: MotionBank, clip_idx: ArrayLike, frame_idx: ArrayLike) -> M
 _QUAT_FIELDS = ("root_quat_w", "body_quat_w")
 
 
+#: Times within this many frames of a whole frame are that frame (float32 ``t * fps``
+#: of an exact frame time can land just below it, which would pick the previous frame).
+FRAME_SNAP = 1e-4
+
+
+def frame_interval(
+    bank: MotionBank, clip_idx: ArrayLike, t_s: ArrayLike
+) -> tuple[Array, Array, Array]:
+    """The frames around time ``t_s`` of clip ``clip_idx`` and the weight of the second.
+
+    Returns ``(i0, i1, alpha)`` (shapes of ``t_s``) with the time clamped into the clip,
+    ``i1 = min(i0 + 1, last)`` and ``alpha`` in ``[0, 1)``; a time within ``FRAME_SNAP``
+    frames of a whole frame gives exactly that frame (``alpha = 0``).
+    """
+    clip_idx = jnp.asarray(clip_idx, jnp.int32)
+    last = bank.lengths[clip_idx] - 1
+    u = jnp.clip(jnp.asarray(t_s, jnp.float32) * bank.fps, 0.0, last.astype(jnp.float32))
+    nearest = jnp.round(u)
+    u = jnp.where(jnp.abs(u - nearest) < FRAME_SNAP, nearest, u)
+    i0 = jnp.minimum(jnp.floor(u).astype(jnp.int32), last)
+    i1 = jnp.minimum(i0 + 1, last)
+    return i0, i1, u - i0.astype(jnp.float32)
+
+
 def bank_frame_at_time(bank: MotionBank, clip_idx: ArrayLike, t_s: ArrayLike) -> MotionFrame:
     """The reference of clip ``clip_idx`` at time ``t_s`` (s from its first frame).
 
@@ -217,11 +241,7 @@ def bank_frame_at_time(bank: MotionBank, clip_idx: ArrayLike, t_s: ArrayLike) ->
       t_s: ``[]`` time (s).
     """
     clip_idx = jnp.asarray(clip_idx, jnp.int32)
-    last = bank.lengths[clip_idx] - 1
-    u = jnp.clip(jnp.asarray(t_s, jnp.float32) * bank.fps, 0.0, last.astype(jnp.float32))
-    i0 = jnp.minimum(jnp.floor(u).astype(jnp.int32), last)
-    i1 = jnp.minimum(i0 + 1, last)
-    alpha = u - i0.astype(jnp.float32)
+    i0, i1, alpha = frame_interval(bank, clip_idx, t_s)
     out = {}
     for f in FRAME_FIELDS:
         a = getattr(bank, f)[clip_idx, i0]
