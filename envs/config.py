@@ -18,8 +18,8 @@ from typing import Literal
 from mjx_async.envs.physics import PhysicsConfig, physics_preset
 from mjx_async.errors import ConfigError
 
-ObservationSet = Literal["teacher", "student"]
-OBSERVATION_SETS: tuple[str, ...] = ("teacher", "student")
+ObservationSet = Literal["teacher", "student", "async_ca"]
+OBSERVATION_SETS: tuple[str, ...] = ("teacher", "student", "async_ca")
 
 
 def _check_range(owner: str, field: str, value: float, lo: float, hi: float) -> None:
@@ -260,7 +260,8 @@ class EnvConfig:
     """One tracking env.
 
     Attributes:
-      observation_set: ``"teacher"`` (privileged whole-body) or ``"student"`` (eq. 4).
+      observation_set: ``"teacher"`` (privileged whole-body), ``"student"`` (eq. 4) or
+        ``"async_ca"`` (eq. 4 + the base and upper-body joint guidance, Sec. V-A).
       control_dt_s: policy period (s); must be a whole multiple of the physics timestep.
       action_scale: ``ctrl = default_pose + action_scale * action`` (rad).
       action_clip: actions are clipped to ``[-action_clip, action_clip]`` first.
@@ -389,3 +390,68 @@ def student_config() -> EnvConfig:
 def student_no_time_index_config() -> EnvConfig:
     """The ablation without ``i_hat`` in the observation."""
     return dataclasses.replace(student_config(), use_time_index=False)
+
+
+# --------------------------------------------------------------------------- baselines
+
+
+def sync_reward(current_frame: bool = False) -> RewardConfig:
+    """Synchronous tracker reward: 3-keypoint tracking toward the instantaneous target.
+
+    ``current_frame``: the Sync W.ASC reading of the cached plan (``track_3pt_current_frame``,
+    ``envs.baselines``) instead of the planner's own cache (``track_3pt``, equal to it under
+    a synchronous planner).
+    """
+    term = track_3pt_term()
+    if current_frame:
+        term = dataclasses.replace(term, name="track_3pt_current_frame")
+    return RewardConfig(terms=(term, *regularization_terms()))
+
+
+def sync_wsc_config() -> EnvConfig:
+    """Sync W.SC: plans refreshed every control step in the current base frame (same H = 20
+    at 20 Hz), no time index (it would always be 0); Table I reference row."""
+    return EnvConfig(
+        observation_set="student",
+        use_time_index=False,
+        planner=PlannerConfig(synchronous=True),
+        reward=sync_reward(),
+    )
+
+
+def sync_wasc_config() -> EnvConfig:
+    """Sync W.ASC: the Sync W.SC observation (a W.SC policy runs on it) under the default
+    1 Hz asynchronous planner; the cached plan is re-fed unchanged at every step, i.e. read as
+    fresh in the current base (``envs.baselines``). Metrics stay in ``b_{t_k}``."""
+    return EnvConfig(
+        observation_set="student",
+        use_time_index=False,
+        planner=PlannerConfig(),
+        reward=sync_reward(current_frame=True),
+    )
+
+
+# --------------------------------------------------------------------------- ASYNC-CA
+
+
+def async_ca_reward() -> RewardConfig:
+    """ASYNC-CA: the ASYNC-3PT reward plus the upper-body joint guidance term (exp kernel)
+    and the sliding-window base tracking term (Appendix B's form for the pelvis)."""
+    return RewardConfig(
+        terms=(
+            track_3pt_term(),
+            RewardTerm(
+                "track_base",
+                1.0,
+                (("w_p", 20.0), ("w_R", 20.0), ("sigma_p", 0.05), ("sigma_R", 0.3)),
+            ),
+            RewardTerm("guidance_joints", 0.5, (("sigma", 0.3),)),
+            *regularization_terms(),
+        )
+    )
+
+
+def async_ca_config() -> EnvConfig:
+    """The ASYNC-CA env: ASYNC-3PT plus base / upper-body guidance in observation and reward
+    (MPC guidance given to the env, else the motion's own; ``envs.guidance``)."""
+    return EnvConfig(observation_set="async_ca", reward=async_ca_reward())

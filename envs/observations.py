@@ -1,4 +1,4 @@
-"""Observation terms as small pure functions, and the two observation sets.
+"""Observation terms as small pure functions, and the observation sets.
 
 A term is ``ObsTerm(fn, size)``: ``fn(env, state) -> [n]`` reads the env's constants (the
 bank, the config) and the state; ``size(env) -> n``. An observation set is a tuple of term
@@ -9,6 +9,9 @@ names concatenated in order:
   ``L_h`` proprioceptions and actions (``L_h * (64 + 29)``), ``i_hat / H`` (1, dropped when
   ``use_time_index`` is off), ``T_k`` as position + 6-D rotation per waypoint and keypoint
   (``H * 3 * 9``) and ``Delta T_k`` (``3 * 6``);
+* ``async_ca`` (paper Sec. V-A): the student set followed by the guidance of the cached
+  plan, the base trajectory in ``b_{t_k}`` as position + 6-D rotation per waypoint
+  (``H * 9``) and the upper-body joint reference (``H * 17``, rad);
 * ``teacher``: ``o_prop``, the future whole-body reference (every body's pose relative to
   the robot pelvis, position + 6-D rotation, at ``teacher_future_frames``), privileged
   ``[root linear velocity (pelvis frame), root height, true frame drift pos + 6-D]`` and the
@@ -73,6 +76,14 @@ def _task_error(env: Any, state: Any) -> Array:
     return state.cache.plan_error.reshape(-1)
 
 
+def _guidance_base(env: Any, state: Any) -> Array:
+    return pose_features(state.guide.base_pose_bk).reshape(-1)
+
+
+def _guidance_joints(env: Any, state: Any) -> Array:
+    return state.guide.q_up.reshape(-1)
+
+
 def _future_bodies(env: Any, state: Any) -> Array:
     bank = env.bank
     frames = state.frame_idx + jnp.asarray(env.config.teacher_future_frames, jnp.int32)
@@ -106,6 +117,13 @@ OBS_TERMS: dict[str, ObsTerm] = {
         _task_plan, lambda env: env.config.planner.horizon * env.num_keypoints * POSE_FEATURES
     ),
     "task_error": ObsTerm(_task_error, lambda env: env.num_keypoints * 6),
+    "guidance_base": ObsTerm(
+        _guidance_base, lambda env: env.config.planner.horizon * POSE_FEATURES
+    ),
+    "guidance_joints": ObsTerm(
+        _guidance_joints,
+        lambda env: env.config.planner.horizon * len(env.robot.upper_body_joint_idx),
+    ),
     "future_bodies": ObsTerm(
         _future_bodies,
         lambda env: len(env.config.teacher_future_frames) * env.num_bodies * POSE_FEATURES,
@@ -115,11 +133,18 @@ OBS_TERMS: dict[str, ObsTerm] = {
 }
 
 
+#: Terms that read ``state.guide`` (the env must build ASYNC-CA guidance).
+GUIDANCE_TERMS: frozenset[str] = frozenset({"guidance_base", "guidance_joints"})
+
+
 def observation_terms(observation_set: str, use_time_index: bool = True) -> tuple[str, ...]:
-    """Term names of ``"student"`` or ``"teacher"``."""
-    if observation_set == "student":
+    """Term names of ``"student"``, ``"async_ca"`` or ``"teacher"``."""
+    if observation_set in ("student", "async_ca"):
         time = ("time_index",) if use_time_index else ()
-        return ("proprio", "history", *time, "task_plan", "task_error")
+        student = ("proprio", "history", *time, "task_plan", "task_error")
+        if observation_set == "async_ca":
+            return (*student, "guidance_base", "guidance_joints")
+        return student
     if observation_set == "teacher":
         return ("proprio", "future_bodies", "privileged", "last_action")
     raise KeyError(f"unknown observation set {observation_set!r}")

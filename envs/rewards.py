@@ -5,7 +5,9 @@ Every term has the signature ``fn(consts, before, after, params) -> []``:
 * ``consts``: ``EnvConstants``;
 * ``before`` / ``after``: the env state before and after the step; a term reads only their
   ``robot`` (``RobotState``), ``ref`` (``MotionFrame`` at the state's frame), ``cache``
-  (``PlanCache``) and ``last_action`` fields, so any object with those fields works;
+  (``PlanCache``), ``last_action`` and, for the ASYNC-CA terms (``GUIDANCE_TERMS``),
+  ``guide`` (``envs.guidance.GuidanceRef`` of the cached plan) fields, so any object with
+  those fields works;
 * ``params``: the term's ``RewardTerm.params`` as a dict.
 
 The env multiplies each term by its weight (``RewardConfig``), logs it as
@@ -24,12 +26,16 @@ from jax.typing import ArrayLike
 
 from mjx_async import geometry as geo
 from mjx_async import planner
-from mjx_async.envs.plan_cache import PlanCache, cached_reference
+from mjx_async.envs.baselines import current_frame_cache
+from mjx_async.envs.plan_cache import PlanCache, advance_cache, cached_reference
 
 RewardFn = Callable[[Any, Any, Any, Mapping[str, float]], Array]
 
 #: Appendix B defaults.
 TRACK_3PT_DEFAULTS: dict[str, float] = {"w_p": 40.0, "w_R": 40.0, "sigma_p": 0.05, "sigma_R": 0.3}
+#: Base sliding-window reward defaults (the paper gives no constants; half the keypoint
+#: weights, the same temperatures).
+TRACK_BASE_DEFAULTS: dict[str, float] = {"w_p": 20.0, "w_R": 20.0, "sigma_p": 0.05, "sigma_R": 0.3}
 
 
 # --------------------------------------------------------------------------- 3-keypoint
@@ -92,6 +98,110 @@ def track_3pt(consts: Any, before: Any, after: Any, params: Mapping[str, float])
         consts.control_dt_s,
         consts.waypoint_rate_hz,
         params,
+    )
+
+
+def track_3pt_current_frame(
+    consts: Any, before: Any, after: Any, params: Mapping[str, float]
+) -> Array:
+    """Sync W.ASC: ``track_3pt`` toward the plan as a synchronous policy reads it.
+
+    The plan the action was chosen against is taken as fresh in the base of the state it
+    was observed in (``before.robot.root_pose_w``; ``baselines.current_frame_cache``) and
+    advanced one step, i.e. the instantaneous target ``T_w_b(t-1) interp(T_k, dt nu)``. With
+    a synchronous planner (no latency) this is ``track_3pt`` itself (Sync W.SC).
+    """
+    view = advance_cache(current_frame_cache(after.cache, before.robot.root_pose_w))
+    return track_3pt_value(
+        view, after.robot.keypoint_pose_w, consts.control_dt_s, consts.waypoint_rate_hz, params
+    )
+
+
+def track_base_value(
+    cache: PlanCache,
+    guide_base_pose_bk: ArrayLike,
+    robot_root_pose_w: ArrayLike,
+    control_dt_s: float,
+    waypoint_rate_hz: float,
+    params: Mapping[str, float] = TRACK_BASE_DEFAULTS,
+) -> Array:
+    """ASYNC-CA sliding-window base tracking reward (Appendix B's form, for the pelvis).
+
+    The guidance base trajectory ``[H, 7]`` (in ``b_{t_k}``) is interpolated at ``u_t =
+    clip(n_t dt nu, 0, H - 1)`` and compared with the robot's base in ``b_{t_k}`` (the true
+    frame drift): ``e_p = |p_ref - p|^2``, ``e_R = angle(q_ref q^-1)``, ``r = dt (w_p
+    exp(-e_p / sigma_p) + w_R exp(-e_R / sigma_R))``; zero without a valid cache.
+
+    Args:
+      cache: the tracked plan cache (``n_t``, ``base_pose_w`` = ``b_{t_k}``).
+      guide_base_pose_bk: [H, 7] the plan's guidance base poses.
+      robot_root_pose_w: [7] the robot's pelvis now (world).
+      control_dt_s, waypoint_rate_hz: ``dt``, ``nu``.
+      params: ``w_p``, ``w_R``, ``sigma_p``, ``sigma_R`` (missing keys: ``TRACK_BASE_DEFAULTS``).
+    """
+    p = {**TRACK_BASE_DEFAULTS, **dict(params)}
+    guide = jnp.asarray(guide_base_pose_bk)
+    u = planner.continuous_index(
+        cache.steps_since_update, control_dt_s, waypoint_rate_hz, guide.shape[-2]
+    )
+    ref_bk = planner.interpolate_plan(guide[..., :, None, :], u)  # [..., 1, 7]
+    robot_bk = geo.se3_relative(cache.base_pose_w, robot_root_pose_w)[..., None, :]
+    e_p, e_R = three_point_errors(ref_bk, robot_bk)
+    r = control_dt_s * (
+        p["w_p"] * jnp.exp(-e_p / p["sigma_p"]) + p["w_R"] * jnp.exp(-e_R / p["sigma_R"])
+    )
+    return jnp.where(cache.valid, r, 0.0)
+
+
+def track_base(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+    """Registry wrapper of ``track_base_value`` on ``after.cache`` / ``after.guide``."""
+    del before
+    return track_base_value(
+        after.cache,
+        after.guide.base_pose_bk,
+        after.robot.root_pose_w,
+        consts.control_dt_s,
+        consts.waypoint_rate_hz,
+        params,
+    )
+
+
+def guidance_joints_value(
+    cache: PlanCache,
+    guide_q_up: ArrayLike,
+    robot_q_up: ArrayLike,
+    control_dt_s: float,
+    waypoint_rate_hz: float,
+    sigma: float = 0.3,
+) -> Array:
+    """ASYNC-CA upper-body joint tracking: ``exp(-mean_j (q_ref,j(u_t) - q_j)^2 / sigma^2)``.
+
+    The guidance joints ``[H, 17]`` are interpolated linearly at ``u_t`` (as the plan);
+    zero without a valid cache.
+    """
+    q = jnp.asarray(guide_q_up)
+    h = q.shape[-2]
+    u = planner.continuous_index(cache.steps_since_update, control_dt_s, waypoint_rate_hz, h)
+    lo = jnp.floor(u).astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, h - 1)
+    a = jnp.take_along_axis(q, lo[..., None, None], axis=-2)[..., 0, :]
+    b = jnp.take_along_axis(q, hi[..., None, None], axis=-2)[..., 0, :]
+    ref = a + (u - lo)[..., None] * (b - a)
+    d = ref - jnp.asarray(robot_q_up)
+    return jnp.where(cache.valid, _kernel(jnp.mean(d * d, axis=-1), sigma), 0.0)
+
+
+def guidance_joints(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+    """Registry wrapper of ``guidance_joints_value`` (``params``: ``sigma``, rad)."""
+    del before
+    idx = jnp.asarray(consts.upper_body_joints, jnp.int32)
+    return guidance_joints_value(
+        after.cache,
+        after.guide.q_up,
+        jnp.take(after.robot.joint_pos, idx, axis=-1),
+        consts.control_dt_s,
+        consts.waypoint_rate_hz,
+        params.get("sigma", 0.3),
     )
 
 
@@ -227,6 +337,9 @@ def torque(consts: Any, before: Any, after: Any, params: Mapping[str, float]) ->
 #: name -> reward term function.
 REWARD_TERMS: dict[str, RewardFn] = {
     "track_3pt": track_3pt,
+    "track_3pt_current_frame": track_3pt_current_frame,
+    "track_base": track_base,
+    "guidance_joints": guidance_joints,
     "anchor_pos": anchor_pos,
     "anchor_ori": anchor_ori,
     "body_pos": body_pos,
@@ -237,6 +350,10 @@ REWARD_TERMS: dict[str, RewardFn] = {
     "joint_limit": joint_limit,
     "torque": torque,
 }
+
+
+#: Terms that read ``after.guide`` (the env must build ASYNC-CA guidance).
+GUIDANCE_TERMS: frozenset[str] = frozenset({"track_base", "guidance_joints"})
 
 
 def joint_limit_margin(joint_pos: ArrayLike, joint_range_rad: ArrayLike) -> Array:
@@ -260,3 +377,93 @@ def local_keypoint_error(
     pos = jnp.mean(jnp.linalg.norm(d, axis=-1), axis=-1)
     rot = jnp.mean(geo.quat_angle_between(geo.se3_quat(ref), geo.se3_quat(rob)), axis=-1)
     return pos, rot
+
+
+# --------------------------------------------------------------------------- velocities
+
+
+def _fd_velocity(pose0: Array, pose1: Array, dt: float) -> tuple[Array, Array]:
+    """Finite-difference linear (m/s) and angular (rad/s) velocity of poses ``[..., 7]``.
+
+    ``(p1 - p0) / dt`` and ``so3_log(q1 q0^-1) / dt`` (the frame's axes).
+    """
+    v = (geo.se3_pos(pose1) - geo.se3_pos(pose0)) / dt
+    dq = geo.quat_mul(geo.se3_quat(pose1), geo.quat_conj(geo.se3_quat(pose0)))
+    return v, geo.so3_log(dq) / dt
+
+
+def keypoint_velocity_errors(
+    robot0: ArrayLike, robot1: ArrayLike, ref0: ArrayLike, ref1: ArrayLike, dt: float
+) -> tuple[Array, Array]:
+    """Mean over keypoints of ``|v_robot - v_ref|`` (m/s) and ``|w_robot - w_ref|`` (rad/s).
+
+    Velocities are finite differences over one control step ``dt`` of keypoint poses
+    ``[..., K, 7]`` in one common frame, at the previous (``*0``) and current (``*1``) step.
+    """
+    va, wa = _fd_velocity(jnp.asarray(robot0), jnp.asarray(robot1), dt)
+    vb, wb = _fd_velocity(jnp.asarray(ref0), jnp.asarray(ref1), dt)
+    lin = jnp.mean(jnp.linalg.norm(va - vb, axis=-1), axis=-1)
+    ang = jnp.mean(jnp.linalg.norm(wa - wb, axis=-1), axis=-1)
+    return lin, ang
+
+
+def planning_frame_velocity_error(
+    cache: PlanCache,
+    robot_kp_pose_w_prev: ArrayLike,
+    robot_kp_pose_w: ArrayLike,
+    control_dt_s: float,
+    waypoint_rate_hz: float,
+) -> tuple[Array, Array]:
+    """``LinVel_1s`` / ``AngVel_1s`` ingredients of one step (eval/metrics.py).
+
+    The robot keypoints at the previous and current step, both in the tracked plan's
+    ``b_{t_k}``, against the cached plan interpolated at ``u(n - 1)`` and ``u(n)``
+    (Appendix B's continuous index, ``n`` = ``cache.steps_since_update``).
+
+    Args:
+      cache: the tracked cache (advanced to the current step, not yet refreshed).
+      robot_kp_pose_w_prev: [3, 7] keypoints at the previous step (world).
+      robot_kp_pose_w: [3, 7] keypoints now (world).
+    """
+    horizon = cache.plan_bk.shape[-3]
+    n = cache.steps_since_update
+    u0 = planner.continuous_index(n - 1, control_dt_s, waypoint_rate_hz, horizon)
+    u1 = planner.continuous_index(n, control_dt_s, waypoint_rate_hz, horizon)
+    base = cache.base_pose_w[..., None, :]
+    return keypoint_velocity_errors(
+        geo.se3_relative(base, robot_kp_pose_w_prev),
+        geo.se3_relative(base, robot_kp_pose_w),
+        planner.interpolate_plan(cache.plan_bk, u0),
+        planner.interpolate_plan(cache.plan_bk, u1),
+        control_dt_s,
+    )
+
+
+def local_velocity_error(
+    ref_root_prev: ArrayLike,
+    ref_kp_prev: ArrayLike,
+    ref_root: ArrayLike,
+    ref_kp: ArrayLike,
+    robot_root_prev: ArrayLike,
+    robot_kp_prev: ArrayLike,
+    robot_root: ArrayLike,
+    robot_kp: ArrayLike,
+    control_dt_s: float,
+) -> tuple[Array, Array]:
+    """``LinVel_loc`` / ``AngVel_loc`` ingredients: keypoints relative to their own root.
+
+    Robot keypoints relative to the robot pelvis vs reference keypoints relative to the
+    reference pelvis, each at the previous and current step (roots ``[7]``, keypoints
+    ``[3, 7]``, world).
+    """
+
+    def rel(root: ArrayLike, kp: ArrayLike) -> Array:
+        return geo.se3_relative(jnp.asarray(root)[..., None, :], kp)
+
+    return keypoint_velocity_errors(
+        rel(robot_root_prev, robot_kp_prev),
+        rel(robot_root, robot_kp),
+        rel(ref_root_prev, ref_kp_prev),
+        rel(ref_root, ref_kp),
+        control_dt_s,
+    )

@@ -27,6 +27,8 @@ class EnvConstants:
       control_dt_s: control period (s), static.
       waypoint_rate_hz: plan waypoint rate ``nu`` (Hz), static.
       horizon: plan length ``H``, static.
+      upper_body_joints: indices into the 29 joints of the 17 upper-body joints
+        (``robot.UPPER_BODY_JOINT_NAMES``), static; read by the ASYNC-CA joint reward.
     """
 
     joint_range_rad: Array
@@ -35,6 +37,7 @@ class EnvConstants:
     control_dt_s: float = static_field(default=0.02)
     waypoint_rate_hz: float = static_field(default=20.0)
     horizon: int = static_field(default=20)
+    upper_body_joints: tuple[int, ...] = static_field(default=())
 
 
 @pytree_dataclass
@@ -80,6 +83,16 @@ class Metrics:
       local_rot_err_rad: [] mean keypoint rotation error, root-relative.
       joint_limit_margin: [] 5th percentile over joints of the normalized limit margin.
       fallen: [] bool, pelvis below the fall height.
+      planning_linvel_err: [] mean keypoint linear velocity error in ``b_{t_k}`` (m/s),
+        ``LinVel_1s``'s ingredient; planning_angvel_err: [] angular (rad/s).
+      local_linvel_err: [] mean root-relative keypoint linear velocity error (m/s),
+        ``LinVel_loc``'s ingredient; local_angvel_err: [] angular (rad/s).
+
+    The velocity errors are finite differences over the step that produced the state,
+    defined as in ``mjx_async.eval.rollout`` (``envs.rewards.planning_frame_velocity_error``,
+    ``local_velocity_error``): the robot's keypoints at the previous and current step in
+    the tracked plan's ``b_{t_k}`` against the cached plan at ``u(n - 1)``, ``u(n)``; and
+    root-relative robot vs reference keypoints. They are 0 in a reset state (no step yet).
     """
 
     planning_pos_err_m: Array
@@ -88,6 +101,10 @@ class Metrics:
     local_rot_err_rad: Array
     joint_limit_margin: Array
     fallen: Array
+    planning_linvel_err: Array
+    planning_angvel_err: Array
+    local_linvel_err: Array
+    local_angvel_err: Array
 
 
 @pytree_dataclass
@@ -131,6 +148,8 @@ class EnvState:
       metrics: ``Metrics``.
       domain: ``randomization.DomainParams`` of this episode, ``None`` when domain
         randomization is off.
+      guide: ``guidance.GuidanceRef`` of ``cache``'s plan (ASYNC-CA), ``None`` in envs
+        without guidance.
     """
 
     data: Any
@@ -154,6 +173,7 @@ class EnvState:
     truncated: Array
     metrics: Metrics
     domain: Any = None
+    guide: Any = None
 
     @property
     def done(self) -> Array:

@@ -26,6 +26,13 @@ One control step (``control_dt_s``, 5 physics steps of 4 ms by default):
 keeping the finished step's ``reward``, ``reward_terms``, ``terminated``, ``truncated``,
 ``metrics`` and its observation in ``final_obs``. ``step_no_reset`` skips the auto-reset.
 
+An env whose observation or reward reads the ASYNC-CA guidance (``observation_set =
+"async_ca"``, or a ``track_base`` / ``guidance_joints`` reward term) keeps the guidance of
+its cached plan in ``state.guide`` (``envs.guidance.GuidanceRef``), looked up from the
+plan's clip and planning frame at every step: from the ``GuidanceBank`` given to the env
+(MPC completions), or else from the motion itself; ``env.guidance_source`` says which
+(``"mpc"`` / ``"reference (no MPC guidance given)"``; ``None`` without guidance).
+
 With ``EnvConfig.domain_rand.enabled`` each reset samples ``DomainParams`` into
 ``state.domain`` (``mjx_async.envs.randomization``); the step builds that env's MJX model
 from them, delays the action, kicks the pelvis and adds observation noise. Off (the
@@ -34,7 +41,7 @@ default), ``state.domain`` is ``None`` and the step is the unrandomized one.
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -44,10 +51,12 @@ from jax import Array
 from mujoco import mjx
 
 from mjx_async import geometry as geo
+from mjx_async.envs import guidance as guide_lib
 from mjx_async.envs import observations as obs_lib
 from mjx_async.envs import physics as physics_lib
 from mjx_async.envs import terminations as term_lib
 from mjx_async.envs.config import EnvConfig
+from mjx_async.envs.guidance import GuidanceBank
 from mjx_async.envs.physics import load_robot
 from mjx_async.envs.plan_cache import (
     PlanCache,
@@ -60,10 +69,13 @@ from mjx_async.envs.plan_cache import (
 )
 from mjx_async.envs.randomization import DomainRandomizer
 from mjx_async.envs.rewards import (
+    GUIDANCE_TERMS,
     REWARD_TERMS,
     joint_limit_margin,
     local_keypoint_error,
+    local_velocity_error,
     planning_frame_pos_rot_error,
+    planning_frame_velocity_error,
 )
 from mjx_async.envs.state import EnvConstants, EnvState, EstimatorTarget, Metrics, RobotState
 from mjx_async.errors import ConfigError
@@ -87,12 +99,21 @@ class TrackingEnv:
       config: the ``EnvConfig`` (``teacher_config()`` / ``student_config()``).
       robot: the G1 constants (default ``envs.physics.load_robot(config.physics)``: the
         model of the configured physics preset).
+      guidance: MPC guidance of the bank's clips (``guidance.load_guidance_bank``), for an
+        env that uses guidance; ``None``: the motion's own base and joints stand in.
 
     Raises:
-      ConfigError: the bank's frame rate or body count does not match the env / model.
+      ConfigError: the bank's frame rate or body count does not match the env / model, or
+        guidance given to an env without guidance terms or built for another bank / planner.
     """
 
-    def __init__(self, bank: MotionBank, config: EnvConfig, robot: G1 | None = None) -> None:
+    def __init__(
+        self,
+        bank: MotionBank,
+        config: EnvConfig,
+        robot: G1 | None = None,
+        guidance: GuidanceBank | None = None,
+    ) -> None:
         check_versions()
         robot = load_robot(config.physics) if robot is None else robot
         model = robot.model
@@ -137,6 +158,7 @@ class TrackingEnv:
             control_dt_s=config.control_dt_s,
             waypoint_rate_hz=p.waypoint_rate_hz,
             horizon=p.horizon,
+            upper_body_joints=tuple(int(i) for i in robot.upper_body_joint_idx),
         )
         self._period_steps = p.update_period_steps(config.control_dt_s)
         self._jitter_steps = p.update_jitter_s / config.control_dt_s
@@ -145,12 +167,53 @@ class TrackingEnv:
         )
         self.obs_terms = obs_lib.observation_terms(config.observation_set, config.use_time_index)
         self.teacher_obs_terms = obs_lib.observation_terms("teacher")
+        self.uses_guidance = bool(
+            set(self.obs_terms) & obs_lib.GUIDANCE_TERMS or set(self.reward_names) & GUIDANCE_TERMS
+        )
+        self.guidance = self._check_guidance(guidance)
+        #: Where the guidance comes from: ``"mpc"``, ``guidance.SOURCE_REFERENCE`` or
+        #: ``None`` (this env uses none), for eval and training logs to print.
+        self.guidance_source: str | None = None
+        if self.uses_guidance:
+            self.guidance_source = (
+                guide_lib.SOURCE_REFERENCE if guidance is None else guide_lib.SOURCE_MPC
+            )
+            if guidance is None:
+                guide_lib.warn_reference_guidance(type(self).__name__)
         self.domain: DomainRandomizer | None = None
         if config.domain_rand.enabled:
             segments = tuple((n, obs_lib.OBS_TERMS[n].size(self)) for n in self.obs_terms)
             self.domain = DomainRandomizer(
                 model, self.mjx_model, config.domain_rand, self.action_size, segments
             )
+
+    def _check_guidance(self, guidance: GuidanceBank | None) -> GuidanceBank | None:
+        if guidance is None:
+            return None
+        p = self.config.planner
+        if not self.uses_guidance:
+            raise ConfigError(
+                "guidance was given to an env without guidance terms (observation_set="
+                f"{self.config.observation_set!r}, rewards {self.reward_names})"
+            )
+        if tuple(guidance.names) != tuple(self.bank.names):
+            raise ConfigError(
+                f"guidance clips {list(guidance.names)[:5]} do not match the MotionBank's "
+                f"{list(self.bank.names)[:5]} (same clips, same order)"
+            )
+        if p.synchronous:
+            raise ConfigError("guidance needs an asynchronous planner (synchronous=True)")
+        for field, got, want in (
+            ("update_rate_hz", guidance.plan_rate_hz, p.update_rate_hz),
+            ("tau_s", guidance.tau_s, p.tau_s),
+            ("horizon", guidance.horizon, p.horizon),
+        ):
+            if abs(float(got) - float(want)) > 1e-6 * max(1.0, abs(float(want))):
+                raise ConfigError(
+                    f"guidance was computed with {field}={got:g}, the env's planner has "
+                    f"PlannerConfig.{field}={want:g}"
+                )
+        return guidance
 
     # ------------------------------------------------------------------ sizes
 
@@ -236,11 +299,35 @@ class TrackingEnv:
             steps_since_update=jnp.asarray(p.latency_steps, jnp.int32),
         )
 
-    def metrics(self, state: EnvState) -> Metrics:
-        """Per-step metrics of ``state`` (its ``cache`` is the plan being tracked)."""
+    def guidance_ref(self, clip_idx: Array, frame_idx: Array, cache: PlanCache) -> Any:
+        """``GuidanceRef`` of ``cache``'s plan (``None`` in an env without guidance)."""
+        if not self.uses_guidance:
+            return None
+        frame_k = guide_lib.planning_frame_index(frame_idx, cache.steps_since_update)
+        dt = self.config.control_dt_s
+        if self.guidance is not None:
+            return guide_lib.mpc_guidance_at(self.guidance, clip_idx, frame_k, dt)
+        p = self.config.planner
+        return guide_lib.reference_guidance_at(
+            self.bank,
+            clip_idx,
+            frame_k,
+            control_dt_s=dt,
+            tau_s=p.tau_s,
+            horizon=p.horizon,
+            upper_body_joint_idx=self.robot.upper_body_joint_idx,
+        )
+
+    def metrics(self, state: EnvState, prev: EnvState | None = None) -> Metrics:
+        """Per-step metrics of ``state`` (its ``cache`` is the plan being tracked).
+
+        ``prev`` is the state before the step (velocity errors by finite differences over
+        it; without it, as in a reset state, they are 0).
+        """
         robot, ref = state.robot, state.ref
+        dt = self.config.control_dt_s
         pos, rot = planning_frame_pos_rot_error(
-            state.cache, robot.keypoint_pose_w, self.config.control_dt_s, self.config.planner.tau_s
+            state.cache, robot.keypoint_pose_w, dt, self.config.planner.tau_s
         )
         lpos, lrot = local_keypoint_error(
             geo.se3(ref.root_pos_w, ref.root_quat_w),
@@ -248,6 +335,29 @@ class TrackingEnv:
             robot.root_pose_w,
             robot.keypoint_pose_w,
         )
+        if prev is None:
+            zero = jnp.zeros_like(pos)
+            vel = (zero, zero, zero, zero)
+        else:
+            plin, pang = planning_frame_velocity_error(
+                state.cache,
+                prev.robot.keypoint_pose_w,
+                robot.keypoint_pose_w,
+                dt,
+                self.config.planner.waypoint_rate_hz,
+            )
+            llin, lang = local_velocity_error(
+                geo.se3(prev.ref.root_pos_w, prev.ref.root_quat_w),
+                prev.ref.keypoint_pose_w,
+                geo.se3(ref.root_pos_w, ref.root_quat_w),
+                ref.keypoint_pose_w,
+                prev.robot.root_pose_w,
+                prev.robot.keypoint_pose_w,
+                robot.root_pose_w,
+                robot.keypoint_pose_w,
+                dt,
+            )
+            vel = (plin, pang, llin, lang)
         return Metrics(
             planning_pos_err_m=pos,
             planning_rot_err_rad=rot,
@@ -255,6 +365,10 @@ class TrackingEnv:
             local_rot_err_rad=lrot,
             joint_limit_margin=joint_limit_margin(robot.joint_pos, self.consts.joint_range_rad),
             fallen=geo.se3_pos(robot.root_pose_w)[2] < self.config.termination.fall_height_m,
+            planning_linvel_err=vel[0],
+            planning_angvel_err=vel[1],
+            local_linvel_err=vel[2],
+            local_angvel_err=vel[3],
         )
 
     def estimator_target(self, cache: PlanCache, robot: RobotState) -> EstimatorTarget:
@@ -356,6 +470,7 @@ class TrackingEnv:
             truncated=jnp.zeros((), bool),
             metrics=None,  # type: ignore[arg-type]
             domain=domain,
+            guide=self.guidance_ref(clip_idx, frame_idx, cache),
         )
         state = state.replace(metrics=self.metrics(state))
         return _strong(self._with_noise(self._with_observations(state), k_noise))
@@ -436,13 +551,14 @@ class TrackingEnv:
         reward = sum(terms.values(), jnp.zeros((), jnp.float32))
         clip_end = frame >= self.bank.lengths[state.clip_idx] - 1
         truncated = (clip_end | (step_count >= cfg.max_episode_steps)) & ~terminated
-        metrics = self.metrics(after)
+        metrics = self.metrics(after, state)
 
         dropped = jax.random.uniform(k_drop, ()) < cfg.planner.drop_prob
         fresh = self.new_cache(k_plan, state.clip_idx, frame, robot)
         cache = planner_tick(tracked_cache, fresh, dropped)
         after = after.replace(
             cache=cache,
+            guide=self.guidance_ref(state.clip_idx, frame, cache),
             estimator=self.estimator_target(cache, robot),
             reward=reward,
             reward_terms=terms,

@@ -1,0 +1,395 @@
+"""ASYNC-CA guidance: completed base and upper-body joint trajectories for every plan.
+
+The ASYNC-CA env (paper Sec. V) observes and is rewarded against, for its current plan
+``T_k``, the floating-base trajectory ``T_bk_b(t_{k,i})`` (in ``b_{t_k}``) and the 17
+upper-body joints ``q_up(t_{k,i})`` over the same ``H`` waypoints (``GuidanceRef``). It
+comes from one of two sources, named by ``TrackingEnv.guidance_source``:
+
+* ``"mpc"``: a ``GuidanceBank`` of precomputed MPC completions (``mjx-async mpc
+  complete`` folders, layout in ``mjx_async.mpc.batches``), read by
+  ``load_guidance_bank``: one file per clip of the ``MotionBank`` (matched by clip name),
+  plans on the grid ``t_k = k / plan_rate_hz`` of the clip's 50 Hz timeline, packed into
+  padded arrays ``[num_clips, max_plans, H, ...]`` with their planning frames;
+* ``"reference (no MPC guidance given)"`` (``SOURCE_REFERENCE``): the motion's own pelvis
+  and upper-body joints, from the ``MotionBank`` at ``t_{k,i}``, in the reference pelvis
+  frame at ``t_k`` (the same shapes; ``reference_guidance_at``). A warning is logged once
+  when an env falls back to it.
+
+Looking up an env plan (``mpc_guidance_at``): the env's planning frame ``f_k`` (the frame
+of ``t_k``, ``frame_idx - steps_since_update``) reads the latest grid plan ``k`` with
+``plan_frame[k] <= f_k``. On the grid (``f_k = plan_frame[k]``: an env reset at a grid
+frame with jitter-free updates at the grid rate and no latency, as in evaluation) that is
+the file's plan exactly. Off the grid (random reset frames in training), the grid plan is
+re-timed: waypoint ``i`` reads it at ``s + (i - 1) tau`` with ``s = (f_k - plan_frame[k])
+dt`` (lerp / slerp between its waypoints, clamped at its last waypoint, which is held),
+re-expressed relative to its base at ``s`` so that waypoint 1 is again the identity.
+
+The completed base starts at the identity (the MPC's ``z(0) = [I, q_up(t_k)]``) and its
+``q_up`` at the *reference's* joints at ``t_k``: the offline completion of the reference
+plan, not of the env's (robot-anchored) plan, which only exists at run time.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.typing import ArrayLike
+
+from mjx_async import geometry as geo
+from mjx_async.errors import ConfigError
+from mjx_async.motion.bank import MotionBank, bank_frame_at_time
+from mjx_async.pytree import pytree_dataclass, static_field
+from mjx_async.robot import UPPER_BODY_JOINT_NAMES
+
+#: Format tag of ``mpc complete`` files (``mjx_async.mpc.batches.FORMAT``; envs/ does not
+#: import mpc/, a test checks the two agree).
+GUIDANCE_FORMAT = "mjx_async.mpc_guidance/1"
+#: ``guidance_source`` values.
+SOURCE_MPC = "mpc"
+SOURCE_REFERENCE = "reference (no MPC guidance given)"
+#: Padding of ``GuidanceBank.plan_frame`` past a clip's last plan (never <= a frame).
+_NO_PLAN = np.iinfo(np.int32).max
+
+_log = logging.getLogger(__name__)
+_warned_reference = False
+
+
+class GuidanceError(ConfigError):
+    """Guidance files that do not fit the env (names the file, the key and the mismatch)."""
+
+
+@pytree_dataclass
+class GuidanceRef:
+    """The guidance of one env's current plan (leading batch dims under vmap).
+
+    Attributes:
+      base_pose_bk: [H, 7] floating-base pose at ``t_{k,i}`` in ``b_{t_k}`` (waypoint 1 is
+        the identity).
+      q_up: [H, 17] upper-body joints (``robot.UPPER_BODY_JOINT_NAMES``) at ``t_{k,i}`` (rad).
+    """
+
+    base_pose_bk: Array
+    q_up: Array
+
+
+@pytree_dataclass
+class GuidanceBank:
+    """MPC guidance of every clip of a ``MotionBank``, padded (``N`` clips, ``K`` plans).
+
+    Attributes:
+      base_pose_bk: [N, K, H, 7] completed base poses (``b_{t_k}`` of each plan).
+      q_up: [N, K, H, 17] completed upper-body joints (rad).
+      plan_frame: [N, K] int32 50 Hz frame of each planning time; padding is int32 max.
+      num_plans: [N] int32 plans of each clip.
+      plan_rate_hz, tau_s, horizon: the planner grid (static).
+      names: [N] clip names, the bank's order (static).
+      files: [N] the file each clip was read from (static, for messages).
+    """
+
+    base_pose_bk: Array
+    q_up: Array
+    plan_frame: Array
+    num_plans: Array
+    plan_rate_hz: float = static_field(default=1.0)
+    tau_s: float = static_field(default=0.05)
+    horizon: int = static_field(default=20)
+    names: tuple[str, ...] = static_field(default=())
+    files: tuple[str, ...] = static_field(default=())
+
+    @property
+    def num_clips(self) -> int:
+        return int(self.num_plans.shape[0])
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise GuidanceError(f"{path}: not a readable guidance file ({exc})") from exc
+    if str(data.get("format", "")) != GUIDANCE_FORMAT:
+        raise GuidanceError(
+            f"{path}: not an MPC guidance file (format {str(data.get('format', '?'))!r}, "
+            f"expected {GUIDANCE_FORMAT!r})"
+        )
+    return data
+
+
+def _need(data: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+    if key not in data:
+        raise GuidanceError(f"{path}: key '{key}' is missing")
+    return data[key]
+
+
+def load_guidance_bank(
+    folders: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    bank: MotionBank,
+    *,
+    plan_rate_hz: float,
+    horizon: int,
+    tau_s: float,
+) -> GuidanceBank:
+    """Read ``mpc complete`` output folders into a ``GuidanceBank`` aligned with ``bank``.
+
+    Every clip of ``bank`` needs one file (matched by the file's ``clip_name``; files of
+    other clips are ignored) written on the bank's timeline (same fps and frame count), at
+    the env planner's update rate, horizon and waypoint spacing, with finite ``base_pose_bk``
+    and ``q_up``.
+
+    Args:
+      folders: one folder or several (searched together; a clip in two is an error).
+      bank: the env's motion bank.
+      plan_rate_hz, horizon, tau_s: the env planner's (``PlannerConfig.update_rate_hz``,
+        ``horizon``, ``tau_s``).
+
+    Raises:
+      GuidanceError: no files, a missing clip, a clip found twice, other settings, wrong
+        shapes or non-finite values (the message names the file, key and values).
+    """
+    if isinstance(folders, str | os.PathLike):
+        folders = [folders]
+    dirs = [Path(f) for f in folders]
+    if not dirs:
+        raise GuidanceError("load_guidance_bank: no guidance folder given")
+    by_name: dict[str, tuple[Path, dict[str, np.ndarray]]] = {}
+    for d in dirs:
+        if not d.is_dir():
+            raise GuidanceError(f"{d}: guidance folder does not exist")
+        for path in sorted(d.glob("*.npz")):
+            data = _read(path)
+            name = str(_need(data, "clip_name", path))
+            if name in by_name:
+                raise GuidanceError(
+                    f"clip '{name}' has two guidance files: {by_name[name][0]} and {path}"
+                )
+            by_name[name] = (path, data)
+    if not by_name:
+        raise GuidanceError(f"no guidance files (*.npz) in {[str(d) for d in dirs]}")
+    if not bank.names:
+        raise GuidanceError("the MotionBank has no clip names to match guidance files by")
+    missing = [n for n in bank.names if n not in by_name]
+    if missing:
+        raise GuidanceError(
+            f"no guidance for {len(missing)} of the bank's {bank.num_clips} clips in "
+            f"{[str(d) for d in dirs]}: missing {missing[:5]}{' ...' if len(missing) > 5 else ''}"
+            f"; guidance clips found: {sorted(by_name)[:5]}"
+            f"{' ...' if len(by_name) > 5 else ''} (clip names must match)"
+        )
+    lengths = np.asarray(jax.device_get(bank.lengths))
+    nj = len(UPPER_BODY_JOINT_NAMES)
+    per_clip = []
+    for c, name in enumerate(bank.names):
+        path, data = by_name[name]
+        checks = (
+            ("plan_rate_hz", plan_rate_hz, "the env planner's update_rate_hz"),
+            ("tau_s", tau_s, "the env planner's waypoint spacing tau_s"),
+            ("horizon", horizon, "the env planner's horizon"),
+            ("timeline_fps", bank.fps, "the MotionBank's fps"),
+            ("timeline_num_frames", int(lengths[c]), f"the bank's length of clip '{name}'"),
+        )
+        for key, want, what in checks:
+            got = float(_need(data, key, path))
+            if abs(got - float(want)) > 1e-6 * max(1.0, abs(float(want))):
+                raise GuidanceError(f"{path}: {key} = {got:g} does not match {what} ({want:g})")
+        joints = tuple(str(j) for j in _need(data, "joint_names", path))
+        if joints != tuple(UPPER_BODY_JOINT_NAMES):
+            raise GuidanceError(
+                f"{path}: joint_names {joints} are not robot.UPPER_BODY_JOINT_NAMES"
+            )
+        frames = np.asarray(_need(data, "plan_frame", path))
+        num = int(frames.shape[0]) if frames.ndim == 1 else -1
+        shapes = {
+            "plan_frame": (num,),
+            "base_pose_bk": (num, horizon, 7),
+            "q_up": (num, horizon, nj),
+        }
+        for key, shape in shapes.items():
+            arr = np.asarray(_need(data, key, path))
+            if num < 1 or arr.shape != shape:
+                raise GuidanceError(
+                    f"{path}: {key} has shape {arr.shape}, expected {shape} "
+                    "([plans, horizon, ...], at least one plan)"
+                )
+        if frames[0] != 0 or np.any(np.diff(frames) <= 0):
+            raise GuidanceError(
+                f"{path}: plan_frame must start at 0 and increase, got {frames[:5].tolist()} ..."
+            )
+        for key in ("base_pose_bk", "q_up"):
+            arr = np.asarray(data[key], np.float64)
+            bad = ~np.all(np.isfinite(arr.reshape(num, -1)), axis=1)
+            if bad.any():
+                raise GuidanceError(
+                    f"{path}: {key} has NaN or inf in {int(bad.sum())} plan(s), first plan "
+                    f"{int(np.argmax(bad))} (t_k = {int(frames[np.argmax(bad)])} frames)"
+                )
+        per_clip.append((path, frames, data["base_pose_bk"], data["q_up"]))
+    kmax = max(p[1].shape[0] for p in per_clip)
+
+    def pad(a: np.ndarray, fill: float | int) -> np.ndarray:
+        extra = kmax - a.shape[0]
+        if not extra:
+            return a
+        return np.concatenate([a, np.full((extra, *a.shape[1:]), fill, a.dtype)])
+
+    return GuidanceBank(
+        base_pose_bk=jnp.asarray(
+            np.stack([pad(np.asarray(p[2], np.float32), 0.0) for p in per_clip]), jnp.float32
+        ),
+        q_up=jnp.asarray(
+            np.stack([pad(np.asarray(p[3], np.float32), 0.0) for p in per_clip]), jnp.float32
+        ),
+        plan_frame=jnp.asarray(
+            np.stack([pad(p[1].astype(np.int32), _NO_PLAN) for p in per_clip]), jnp.int32
+        ),
+        num_plans=jnp.asarray([p[1].shape[0] for p in per_clip], jnp.int32),
+        plan_rate_hz=float(plan_rate_hz),
+        tau_s=float(tau_s),
+        horizon=int(horizon),
+        names=tuple(bank.names),
+        files=tuple(str(p[0]) for p in per_clip),
+    )
+
+
+def load_guidance_for(
+    folders: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    bank: MotionBank,
+    config: object,
+) -> GuidanceBank:
+    """``load_guidance_bank`` with the planner settings of an ``EnvConfig``."""
+    p = config.planner  # type: ignore[attr-defined]
+    if p.synchronous:
+        raise GuidanceError("guidance needs an asynchronous planner (PlannerConfig.synchronous)")
+    return load_guidance_bank(
+        folders, bank, plan_rate_hz=p.update_rate_hz, horizon=p.horizon, tau_s=p.tau_s
+    )
+
+
+def warn_reference_guidance(env_name: str = "") -> None:
+    """Log once per process that an env uses the motion's own base / joints as guidance."""
+    global _warned_reference
+    if _warned_reference:
+        return
+    _warned_reference = True
+    _log.warning(
+        "%sno MPC guidance given: the guidance observations and rewards use the motion's "
+        "own base and upper-body joints (guidance_source = %r)",
+        f"{env_name}: " if env_name else "",
+        SOURCE_REFERENCE,
+    )
+
+
+# --------------------------------------------------------------------------- lookup
+
+
+def _sample_poses(poses: Array, u: Array) -> Array:
+    """Poses ``[H, 7]`` at continuous waypoint indices ``u [M]`` (clamped): ``[M, 7]``."""
+    h = poses.shape[-2]
+    u = jnp.clip(u, 0.0, h - 1.0)
+    lo = jnp.floor(u).astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, h - 1)
+    return geo.se3_interpolate(poses[lo], poses[hi], u - lo)
+
+
+def _sample_vectors(values: Array, u: Array) -> Array:
+    """Rows ``[H, J]`` at continuous indices ``u [M]`` (clamped, lerp): ``[M, J]``."""
+    h = values.shape[-2]
+    u = jnp.clip(u, 0.0, h - 1.0)
+    lo = jnp.floor(u).astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, h - 1)
+    a = (u - lo)[:, None]
+    return values[lo] + a * (values[hi] - values[lo])
+
+
+def retime_guidance(
+    base_pose_bk: ArrayLike, q_up: ArrayLike, offset_s: ArrayLike, tau_s: float
+) -> GuidanceRef:
+    """One plan's guidance read ``offset_s`` after its planning time (see module docstring).
+
+    Args:
+      base_pose_bk: [H, 7] the plan's base poses (in its own ``b_{t_k}``).
+      q_up: [H, 17] its joints.
+      offset_s: [] time from the plan's ``t_k`` to the env's (>= 0).
+      tau_s: waypoint spacing.
+    Returns:
+      ``GuidanceRef`` at ``offset_s + (i - 1) tau``, base relative to the base at
+      ``offset_s``; exactly the inputs when ``offset_s == 0`` and the plan's first base
+      pose is the identity.
+    """
+    base = jnp.asarray(base_pose_bk, jnp.float32)
+    q = jnp.asarray(q_up, jnp.float32)
+    h = base.shape[-2]
+    u = jnp.asarray(offset_s, jnp.float32) / tau_s + jnp.arange(h, dtype=jnp.float32)
+    poses = _sample_poses(base, u)
+    anchored = geo.se3_relative(poses[:1], poses)
+    at_grid = jnp.asarray(offset_s) <= 0.0
+    return GuidanceRef(
+        base_pose_bk=jnp.where(at_grid, base, anchored),
+        q_up=jnp.where(at_grid, q, _sample_vectors(q, u)),
+    )
+
+
+def mpc_guidance_at(
+    guidance: GuidanceBank, clip_idx: ArrayLike, frame_k: ArrayLike, control_dt_s: float
+) -> GuidanceRef:
+    """The guidance of an env plan made at frame ``frame_k`` of clip ``clip_idx`` (scalars).
+
+    Reads the latest grid plan at or before ``frame_k``, re-timed (``retime_guidance``).
+    """
+    clip = jnp.asarray(clip_idx, jnp.int32)
+    f = jnp.maximum(jnp.asarray(frame_k, jnp.int32), 0)
+    frames = guidance.plan_frame[clip]
+    count = jnp.sum(frames <= f).astype(jnp.int32)
+    k = jnp.clip(count - 1, 0, guidance.num_plans[clip] - 1)
+    offset_s = (f - frames[k]).astype(jnp.float32) * control_dt_s
+    return retime_guidance(
+        guidance.base_pose_bk[clip, k], guidance.q_up[clip, k], offset_s, guidance.tau_s
+    )
+
+
+def reference_guidance_at(
+    bank: MotionBank,
+    clip_idx: ArrayLike,
+    frame_k: ArrayLike,
+    *,
+    control_dt_s: float,
+    tau_s: float,
+    horizon: int,
+    upper_body_joint_idx: Sequence[int] | np.ndarray,
+) -> GuidanceRef:
+    """The fallback guidance: the motion's own pelvis and upper-body joints at ``t_{k,i}``.
+
+    ``t_{k,i} = frame_k dt + (i - 1) tau`` (interpolated, clamped to the clip, as
+    ``bank_frame_at_time``); poses relative to the pelvis at ``t_k`` (waypoint 1 is the
+    identity), the same as the guidance files' ``ref_base_pose_bk`` / ``ref_q_up``.
+    """
+    clip = jnp.asarray(clip_idx, jnp.int32)
+    t_k = jnp.maximum(jnp.asarray(frame_k, jnp.int32), 0).astype(jnp.float32) * control_dt_s
+    times = t_k + tau_s * jnp.arange(horizon, dtype=jnp.float32)
+    frames = jax.vmap(lambda t: bank_frame_at_time(bank, clip, t))(times)
+    root = geo.se3(frames.root_pos_w, frames.root_quat_w)
+    idx = jnp.asarray(np.asarray(upper_body_joint_idx), jnp.int32)
+    return GuidanceRef(
+        base_pose_bk=geo.se3_relative(root[:1], root).astype(jnp.float32),
+        q_up=jnp.take(frames.joint_pos, idx, axis=-1).astype(jnp.float32),
+    )
+
+
+def planning_frame_index(frame_idx: ArrayLike, steps_since_update: ArrayLike) -> Array:
+    """The frame of the cached plan's ``t_k``: ``max(frame_idx - n_t, 0)``.
+
+    Holds for fresh, latent and stale (dropped-update) caches alike: the frame and the
+    cache's step count advance together.
+    """
+    return jnp.maximum(jnp.asarray(frame_idx) - jnp.asarray(steps_since_update), 0).astype(
+        jnp.int32
+    )
