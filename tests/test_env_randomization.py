@@ -16,12 +16,17 @@ from env_fns import CompiledEnv
 
 from mjx_async.envs import TrackingEnv, student_config
 from mjx_async.envs.config import DomainRandConfig
+from mjx_async.envs.physics import physics_preset
 from mjx_async.envs.randomization import DomainParams
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank
 from mjx_async.motion.procedural import generate_clip
 
 NUM_ENVS = 2
+# The faithful physics (the scene as shipped, 5 solver iterations): with the fast preset's
+# 2 unconverged iterations, two differently fused but equal-valued programs drift apart
+# by ~1e-5 rad in 10 steps, which would hide what these tests check (the plumbing).
+_CFG = dataclasses.replace(student_config(), physics=physics_preset("faithful"))
 DR = DomainRandConfig(
     enabled=True,
     push_interval_steps=(3, 6),
@@ -36,12 +41,12 @@ def bank() -> MotionBank:
 
 @pytest.fixture(scope="module")
 def dr_env(bank) -> TrackingEnv:
-    return TrackingEnv(bank, dataclasses.replace(student_config(), domain_rand=DR))
+    return TrackingEnv(bank, dataclasses.replace(_CFG, domain_rand=DR))
 
 
 @pytest.fixture(scope="module")
 def plain_env(bank) -> TrackingEnv:
-    return TrackingEnv(bank, student_config())
+    return TrackingEnv(bank, _CFG)
 
 
 @pytest.fixture(scope="module")
@@ -173,6 +178,21 @@ def test_friction_and_mass_change_the_physics(dr_env, dr, start) -> None:
         q = _run(dr.step_no_reset, d.replace(domain=changed), acts)
         gap = np.abs(q[-1][0] - q[-1][1]).max()
         assert gap > 1e-4, f"no physics change (max |dq| = {gap})"
+
+
+def test_friction_scale_reaches_the_explicit_foot_floor_pairs(dr_env) -> None:
+    """The scene's foot contacts are <pair>s with their own friction: it is scaled too."""
+    d = dr_env.domain
+    params = _neutral(dr_env, 1)
+    params = jax.tree.map(lambda x: x[0], params).replace(friction_scale=jnp.float32(0.5))
+    model = d.model(params)
+    nominal = np.asarray(dr_env.mjx_model.pair_friction)
+    scaled = np.asarray(model.pair_friction)
+    m = dr_env.robot.model
+    foot = [i for i in range(m.npair) if m.pair(i).name.endswith("_floor")]
+    assert foot, "the env model has no floor pairs"
+    np.testing.assert_allclose(scaled[foot, :2], 0.5 * nominal[foot, :2], rtol=1e-6)
+    np.testing.assert_array_equal(scaled[foot, 2:], nominal[foot, 2:])
 
 
 def test_action_delay_shifts_the_trajectory(dr_env, dr, start) -> None:
