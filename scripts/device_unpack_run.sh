@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Run HERE after a device training call: unpack RUN.tgz.part-* from the call's files
+# folder into .device_runs/RUN (replacing the old copy), keep a copy of every checkpoint
+# in runs/RUN (never lost), and leave in .device_runs/RUN only what a resume needs (the
+# latest checkpoint, logs, config) so that the next call's carry stays under 64 MiB.
+#
+#   bash scripts/device_unpack_run.sh FILES_AT RUN
+set -euo pipefail
+files=$1; run=$2
+cd "$(dirname "$0")/.."
+tmp=$(mktemp -d)
+cat "$files/$run".tgz.part-* | tar xzf - -C "$tmp"
+mkdir -p runs/"$run"
+cp -a "$tmp/$run"/. runs/"$run"/          # the full copy (best.npz included)
+rm -rf .device_runs/"$run" && mkdir -p .device_runs
+mv "$tmp/$run" .device_runs/"$run" && rm -rf "$tmp"
+rm -f .device_runs/"$run"/checkpoints/best.npz .device_runs/"$run"/checkpoints/best.json
+du -sh .device_runs/"$run" runs/"$run"
+ls .device_runs/"$run"/checkpoints
