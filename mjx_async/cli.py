@@ -203,6 +203,20 @@ def _cmd_bench_ppo(args: argparse.Namespace) -> int:
     return 0 if result.finite else 1
 
 
+def _cmd_bench_scaling(args: argparse.Namespace) -> int:
+    from mjx_async.train.scaling import run_from_args
+
+    return run_from_args(args)
+
+
+def _device_count(text: str) -> str:
+    """``--devices``: a positive integer or ``all`` (kept as text; resolved by the runner)."""
+    value = text.strip().lower()
+    if value == "all" or (value.isdigit() and int(value) >= 1):
+        return value if value == "all" else str(int(value))
+    raise argparse.ArgumentTypeError(f"expected a positive integer or 'all', got {text!r}")
+
+
 def _hidden_sizes(text: str) -> tuple[int, ...]:
     try:
         widths = tuple(int(w) for w in text.split(","))
@@ -301,8 +315,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import json
 
     from mjx_async.errors import ConfigError
-    from mjx_async.train import presets
+    from mjx_async.train import distributed, presets
 
+    if args.devices != "1":
+        distributed.nvlink_multicast_off()  # before the GPU backend and NCCL start
+    distributed.initialize_from_env()  # a no-op unless launched as a multi-process job
     task = presets.TASKS[args.task]
     cfg, env_cfg = presets.apply_overrides(
         presets.preset(args.task, args.preset), presets.env_config(args.task), args.set
@@ -365,6 +382,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         keep_last=args.keep_last,
         on_iteration=write_record,
         time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
+        devices=args.devices,
     )
     last = result.history[-1] if result.history else {}
     print(
@@ -665,6 +683,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(
+        "--devices",
+        type=_device_count,
+        default="1",
+        metavar="N|all",
+        help="data-parallel devices: split the envs and minibatches over the first N local "
+        "devices (or all devices of the job), parameters replicated; num_envs must divide by "
+        "N. A run resumes on any device count (default: 1)",
+    )
+    train.add_argument(
         "--checkpoint-every", type=int, default=10, help="checkpoint every N iterations"
     )
     train.add_argument(
@@ -764,6 +791,41 @@ def build_parser() -> argparse.ArgumentParser:
         "explicit options still win",
     )
     bppo.set_defaults(func=_cmd_bench_ppo)
+    bscale = bsub.add_parser(
+        "scaling",
+        help="student distillation iteration on 1, 2, 4, 8 devices (data parallel)",
+        description="Time the student task's paper-preset distillation iteration (compile, "
+        "s / iteration, env steps/s, speedup, efficiency) with the envs and minibatches "
+        "split over each device count in turn, and print a markdown table (see "
+        "mjx_async/train/scaling.py). Also runnable as `python3 -P -m "
+        "mjx_async.train.scaling [options]`.",
+    )
+    bscale.add_argument(
+        "--devices",
+        type=int,
+        nargs="+",
+        default=[1, 2, 4, 8],
+        help="device counts to time, in order (default: 1 2 4 8)",
+    )
+    bscale.add_argument(
+        "--env",
+        choices=("async3pt", "toy"),
+        default="async3pt",
+        help="env (toy: the history point mass, no MJX; for checking the plumbing)",
+    )
+    bscale.add_argument("--iterations", type=int, default=5, help="timed iterations per row")
+    bscale.add_argument(
+        "--weak", action="store_true", help="scale num_envs with the device count (weak scaling)"
+    )
+    bscale.add_argument("--envs", type=int, default=None, help="num_envs (default: the preset's)")
+    bscale.add_argument("--steps", type=int, default=None, help="rollout steps per iteration")
+    bscale.add_argument("--epochs", type=int, default=None, help="SGD epochs per iteration")
+    bscale.add_argument("--minibatches", type=int, default=None, help="minibatches per epoch")
+    bscale.add_argument(
+        "--quick", action="store_true", help="the quick preset's sizes (explicit sizes still win)"
+    )
+    bscale.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    bscale.set_defaults(func=_cmd_bench_scaling)
     return parser
 
 

@@ -14,6 +14,9 @@ Modules:
   loading, ``latest_checkpoint``.
 * ``runner``: the host loop ``run_training`` (checkpoints, exact resume, CSV / TensorBoard
   / plots, progress bar, NaN stop).
+* ``sharding``: data parallelism over several devices (envs and minibatches split along a
+  1-D mesh ``data``, parameters replicated); ``distributed``: multi-process start-up from
+  the environment, NVLink multicast off; ``scaling``: the device-scaling benchmark.
 """
 
 from mjx_async.train.checkpoint import (

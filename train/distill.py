@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass, static_field
 from mjx_async.train import networks as nets
-from mjx_async.train import optim, ppo
+from mjx_async.train import optim, ppo, sharding
 from mjx_async.train.env_protocol import Env
 from mjx_async.train.normalizer import (
     NormalizerState,
@@ -821,13 +821,17 @@ def distill_loss(
 
 
 def update(
-    cfg: DistillConfig, env: Env, state: DistillState, batch: DistillTransition
+    cfg: DistillConfig,
+    env: Env,
+    state: DistillState,
+    batch: DistillTransition,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[DistillState, DistillUpdateMetrics]:
     """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``distill_loss``.
 
     ``lambda_act`` / ``lambda_se`` are ``weights_at(cfg, state.iteration)``; the learning
     rate follows ``cfg.ppo.lr_schedule`` as in ``ppo.update``. Touches neither the
-    normaliser nor the envs.
+    normaliser nor the envs. ``mesh``: split each minibatch across its devices.
     """
     p = cfg.ppo
     net = network_config(cfg, env)
@@ -887,16 +891,25 @@ def update(
         ppo.initial_lr(p, state.iteration, state.lr),
         flat,
         k_epochs,
+        mesh,
     )
     return state.replace(params=params, opt_state=opt_state, lr=lr, key=key), metrics
 
 
 def train_iteration(
-    cfg: DistillConfig, env: Env, teacher: Teacher | None, state: DistillState
+    cfg: DistillConfig,
+    env: Env,
+    teacher: Teacher | None,
+    state: DistillState,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[DistillState, DistillIterationMetrics]:
-    """Rollout with labels, distillation update, then the student normaliser update."""
+    """Rollout with labels, distillation update, then the student normaliser update.
+
+    ``mesh``: the data-parallel mesh the state is split over (``train.sharding``), or
+    ``None`` on one device.
+    """
     state, batch, stats = rollout(cfg, env, teacher, state)
-    state, metrics = update(cfg, env, state, batch)
+    state, metrics = update(cfg, env, state, batch, mesh)
     if cfg.ppo.normalize_obs:
         state = state.replace(normalizer=normalizer_update(state.normalizer, batch.raw_obs))
     state = state.replace(
@@ -927,14 +940,36 @@ def make_distill_train(
 
 
 def make_distill_iteration(
-    cfg: DistillConfig, env: Env, teacher: Teacher | None
+    cfg: DistillConfig,
+    env: Env,
+    teacher: Teacher | None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[DistillState], tuple[DistillState, DistillIterationMetrics]]:
     """A jitted ``train_iteration`` for a host loop; donates its input state.
 
     The teacher's arrays are passed as (non-donated) arguments, not baked in as constants.
     Compiles once; later calls with states it returned reuse the executable.
+
+    With a ``mesh`` (``train.sharding.data_mesh``) the envs are split across its devices;
+    parameters, optimiser state, normaliser and the teacher are replicated. Pass a state
+    placed by ``sharding.put_state`` (or returned by this function).
     """
     check_env(env, teacher, cfg)
+    if mesh is not None:
+        sharding.check_env_batch(cfg.ppo.num_envs, mesh, "ppo.num_envs")
+        state_like = jax.eval_shape(
+            functools.partial(init, cfg, env, teacher), jax.random.PRNGKey(0)
+        )
+        step = functools.partial(train_iteration, cfg, env, mesh=mesh)
+        sharded = sharding.shard_jit(step, mesh, state_like, leading=1)
+        teacher_on_mesh = sharding.put_replicated(teacher, mesh)
+
+        def sharded_iteration(
+            state: DistillState,
+        ) -> tuple[DistillState, DistillIterationMetrics]:
+            return sharded(teacher_on_mesh, ppo._unalias(state))
+
+        return sharded_iteration
     jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=1)
 
     def iteration(state: DistillState) -> tuple[DistillState, DistillIterationMetrics]:

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import networks as nets
-from mjx_async.train import optim
+from mjx_async.train import optim, sharding
 from mjx_async.train.env_protocol import Env
 from mjx_async.train.normalizer import (
     NormalizerState,
@@ -669,16 +669,22 @@ def sgd_epochs(
     lr: jax.Array,
     flat: Any,
     key: jax.Array,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[Any, optim.AdamState, jax.Array, Any]:
     """``cfg.num_epochs`` epochs of ``cfg.num_minibatches`` clipped Adam steps.
 
     Shared by PPO and distillation. Each epoch draws a fresh permutation of the
-    ``cfg.batch_size`` samples of ``flat`` (a pytree of ``[batch_size, ...]`` arrays).
+    ``cfg.batch_size`` samples of ``flat`` (a pytree of ``[batch_size, ...]`` arrays): the
+    same global minibatches on any number of devices. With a ``mesh`` (data parallelism,
+    ``train.sharding``) each minibatch is split across its devices along the sample axis;
+    the loss is still the mean over the whole minibatch, so the gradient is too.
 
     Args:
       grad_fn: ``(params, minibatch) -> ((total_loss, parts), grads)``; ``parts`` has an
         ``approx_kl`` field (used by the ``adaptive_kl`` schedule after every minibatch).
       metrics_of: ``(total_loss, parts, grad_norm, lr) -> metrics pytree`` of one step.
+      mesh: the data-parallel mesh (``train.sharding.data_mesh``), or ``None`` (one device:
+        nothing is constrained).
     Returns:
       ``(params, opt_state, lr, metrics)`` with the metrics averaged over all steps.
     """
@@ -702,7 +708,7 @@ def sgd_epochs(
             lambda x: x[perm].reshape((cfg.num_minibatches, cfg.minibatch_size, *x.shape[1:])),
             flat,
         )
-        return jax.lax.scan(minibatch_step, carry, shuffled)
+        return jax.lax.scan(minibatch_step, carry, sharding.constrain_minibatches(shuffled, mesh))
 
     (params, opt_state, lr), metrics = jax.lax.scan(
         epoch, (params, opt_state, lr), jax.random.split(key, cfg.num_epochs)
@@ -711,14 +717,19 @@ def sgd_epochs(
 
 
 def update(
-    cfg: PPOConfig, env: Env, state: TrainState, batch: Transition
+    cfg: PPOConfig,
+    env: Env,
+    state: TrainState,
+    batch: Transition,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[TrainState, UpdateMetrics]:
     """GAE, then ``num_epochs`` epochs of ``num_minibatches`` Adam steps on the PPO loss.
 
     Each epoch draws a fresh permutation of the ``num_envs * num_steps`` samples. The
     learning rate comes from ``cfg.lr_schedule``: a function of ``state.iteration`` for
     ``constant`` / ``linear`` / ``cosine``, adapted after every minibatch from its
-    approximate KL for ``adaptive_kl``. Does not touch the normaliser or the envs.
+    approximate KL for ``adaptive_kl``. Does not touch the normaliser or the envs. ``mesh``:
+    split each minibatch across its devices (``sgd_epochs``).
     """
     net = network_config(cfg, env.observation_size, env.action_size)
     advantages, returns = gae(
@@ -764,17 +775,22 @@ def update(
         initial_lr(cfg, state.iteration, state.lr),
         flat,
         k_epochs,
+        mesh,
     )
     new_state = state.replace(params=params, opt_state=opt_state, lr=lr, key=key)
     return new_state, metrics
 
 
 def train_iteration(
-    cfg: PPOConfig, env: Env, state: TrainState
+    cfg: PPOConfig, env: Env, state: TrainState, mesh: jax.sharding.Mesh | None = None
 ) -> tuple[TrainState, IterationMetrics]:
-    """Rollout, PPO update, then the normaliser update with the rollout's raw observations."""
+    """Rollout, PPO update, then the normaliser update with the rollout's raw observations.
+
+    ``mesh``: the data-parallel mesh the state is split over (``train.sharding``), or
+    ``None`` on one device; the result is the same up to float reduction order.
+    """
     state, batch, stats = rollout(cfg, env, state)
-    state, metrics = update(cfg, env, state, batch)
+    state, metrics = update(cfg, env, state, batch, mesh)
     if cfg.normalize_obs:
         state = state.replace(normalizer=normalizer_update(state.normalizer, batch.raw_obs))
     state = state.replace(iteration=state.iteration + 1)
@@ -818,14 +834,24 @@ def _unalias(tree: Any) -> Any:
 
 
 def make_iteration(
-    cfg: PPOConfig, env: Env
+    cfg: PPOConfig, env: Env, mesh: jax.sharding.Mesh | None = None
 ) -> Callable[[TrainState], tuple[TrainState, IterationMetrics]]:
     """A jitted ``train_iteration`` for a host loop (logging, checkpoints, eval outside jit).
 
     The input state's buffers are donated to the output: do not reuse a state after passing
     it in. Compiles once; every later call with a state it returned reuses the executable.
+
+    With a ``mesh`` (``train.sharding.data_mesh``) the envs are split across its devices
+    and everything else is replicated; pass a state placed by ``sharding.put_state`` (or
+    returned by this function). ``cfg.num_envs`` must divide by the device count.
     """
     check_env(env)
+    if mesh is not None:
+        sharding.check_env_batch(cfg.num_envs, mesh)
+        state_like = jax.eval_shape(functools.partial(init, cfg, env), jax.random.PRNGKey(0))
+        step = functools.partial(train_iteration, cfg, env, mesh=mesh)
+        sharded = sharding.shard_jit(step, mesh, state_like)
+        return lambda state: sharded(_unalias(state))
     jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=0)
 
     def iteration(state: TrainState) -> tuple[TrainState, IterationMetrics]:

@@ -11,11 +11,15 @@ Reward per step: ``exp(-|p - target| / distance_scale_m) - action_cost * |a|^2``
 
 Observation ``[6]``: position ``[2]``, velocity ``[2]`` and the target offset
 ``target - position`` ``[2]``.
+
+``HistoryPointMass`` wraps it with what a distillation student needs (an observation
+history, a teacher observation and estimator targets), for fast distillation tests.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -173,3 +177,111 @@ def point_mass_ppo_config(**changes: object) -> PPOConfig:
         value_hidden=(32, 32),
     )
     return dataclasses.replace(base, **changes)
+
+
+@pytree_dataclass
+class HistoryPointMassState:
+    """State of one ``HistoryPointMass`` env: the point mass plus the student's extras.
+
+    Attributes:
+      mass: the wrapped ``PointMassState``.
+      history: the last ``history_len`` point-mass observations, oldest first
+        ``[L, 6]`` (zeros at reset).
+      obs: student observation ``[6 + 6 L]`` = ``[current obs, history]``.
+      final_obs: the same before any auto-reset.
+      teacher_obs: the plain point-mass observation ``[6]``.
+      estimator: ``envs.state.EstimatorTarget``: drift position =
+        ``(target - pos, 0)``, drift rot6d = identity, base height = speed (m/s).
+      reward / terminated / truncated: of the last step, as ``PointMassState``.
+    """
+
+    mass: PointMassState
+    history: jax.Array
+    obs: jax.Array
+    final_obs: jax.Array
+    teacher_obs: jax.Array
+    estimator: Any
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class HistoryPointMass:
+    """``PointMass`` with a student observation history, teacher observation and estimator
+    targets: the distillation interface of ``train.distill`` without MJX (tests, plumbing
+    of benchmarks). ``student_obs_layout``: head 6 (current), ``history_len`` x 6, no tail.
+    """
+
+    mass: PointMass = dataclasses.field(default_factory=PointMass)
+    history_len: int = 4
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.history_len, int) or self.history_len < 1:
+            raise ConfigError(
+                f"HistoryPointMass.history_len must be an integer >= 1, got {self.history_len!r}"
+            )
+
+    @property
+    def observation_size(self) -> int:
+        """``6 (1 + history_len)``."""
+        return 6 * (1 + self.history_len)
+
+    @property
+    def action_size(self) -> int:
+        """2."""
+        return 2
+
+    @property
+    def teacher_observation_size(self) -> int:
+        """6 (the plain point-mass observation)."""
+        return 6
+
+    @property
+    def student_obs_layout(self) -> Any:
+        """The ``distill.ObsLayout`` of the student observation."""
+        from mjx_async.train.distill import ObsLayout
+
+        return ObsLayout(
+            head_size=6, history_len=self.history_len, history_blocks=(6,), tail_size=0
+        )
+
+    @staticmethod
+    def _estimator(mass: PointMassState) -> Any:
+        from mjx_async.envs.state import EstimatorTarget  # here: importing envs loads mujoco
+
+        offset = mass.target_m - mass.pos_m
+        return EstimatorTarget(
+            drift_pos=jnp.concatenate([offset, jnp.zeros((1,), jnp.float32)]),
+            drift_rot6d=jnp.asarray([1.0, 0.0, 0.0, 0.0, 1.0, 0.0], jnp.float32),
+            base_height_m=jnp.linalg.norm(mass.vel_mps),
+        )
+
+    def _wrap(self, mass: PointMassState, history: jax.Array, final_obs: jax.Array):
+        return HistoryPointMassState(
+            mass=mass,
+            history=history,
+            obs=jnp.concatenate([mass.obs, history.reshape(-1)]),
+            final_obs=final_obs,
+            teacher_obs=mass.obs,
+            estimator=self._estimator(mass),
+            reward=mass.reward,
+            terminated=mass.terminated,
+            truncated=mass.truncated,
+        )
+
+    def reset(self, key: jax.Array) -> HistoryPointMassState:
+        """A fresh point-mass episode with an all-zero history."""
+        mass = self.mass.reset(key)
+        history = jnp.zeros((self.history_len, 6), jnp.float32)
+        return self._wrap(mass, history, jnp.concatenate([mass.obs, history.reshape(-1)]))
+
+    def step(self, state: HistoryPointMassState, action: jax.Array) -> HistoryPointMassState:
+        """One point-mass step; the history shifts in the observation acted on (and is
+        cleared again by an auto-reset)."""
+        mass = self.mass.step(state.mass, action)
+        shifted = jnp.concatenate([state.history[1:], state.mass.obs[None]], axis=0)
+        done = mass.terminated | mass.truncated
+        final_obs = jnp.concatenate([mass.final_obs, shifted.reshape(-1)])
+        history = jnp.where(done, jnp.zeros_like(shifted), shifted)
+        return self._wrap(mass, history, final_obs)
