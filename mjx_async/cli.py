@@ -504,10 +504,49 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- quickstart
 
 
+#: Clips of the quickstart's short training run and evaluation (a subset of the set).
+QUICKSTART_TRAIN_CLIPS = ("walk_straight", "reach", "wave", "squat")
+
+
 def _cmd_quickstart(args: argparse.Namespace) -> int:
-    motions = Path(args.out) / "motions"
-    print(f"[1/1] built-in procedural motion set -> {motions}")
+    """The whole pipeline, small enough for a laptop CPU, every stage resumable:
+    motions -> teacher PPO (quick preset) -> NumPy export -> evaluation report."""
+    import shutil
+
+    out = Path(args.out)
+    motions = out / "motions"
+    stages = 1 if args.motions_only else 4
+    print(f"[1/{stages}] built-in procedural motion set -> {motions}")
     _generate_motions(motions, args)
+    if args.motions_only:
+        return 0
+    # A few clips of different kinds for the CPU-sized run (the full set is for the GPU).
+    subset = out / "train_motions"
+    subset.mkdir(parents=True, exist_ok=True)
+    for kind in QUICKSTART_TRAIN_CLIPS:
+        found = sorted(motions.glob(f"{kind}_[0-9][0-9][0-9].npz"))
+        if found and not (subset / found[0].name).exists():
+            shutil.copyfile(found[0], subset / found[0].name)
+    run = out / "teacher"
+    print(f"[2/{stages}] PPO teacher, preset quick ({args.iterations} iterations) -> {run}")
+    argv = ["train", "teacher", "--preset", "quick", "--out", str(run), "--motions", str(subset)]
+    argv += ["--iterations", str(args.iterations), "--resume"]
+    if main(argv) != 0:
+        return 2
+    policy = out / "teacher.npz"
+    print(f"[3/{stages}] NumPy policy export -> {policy}")
+    if main(["export", str(run), "--out", str(policy)]) != 0:
+        return 2
+    report = out / "report"
+    print(f"[4/{stages}] evaluation (suite table1, the teacher row) -> {report}/index.md")
+    argv = ["eval", "--policy", f"teacher={run}", "--motions", str(subset), "--suite", "table1"]
+    argv += ["--out", str(report), "--max-seconds", "6", "--num-envs", "4"]
+    if main(argv) != 0:
+        return 2
+    print(
+        f"quickstart: done. Report: {report / 'index.md'}; policy: {policy}; run: {run}. "
+        "Train for real on a GPU with `mjx-async train teacher --preset paper` (README)."
+    )
     return 0
 
 
@@ -538,9 +577,18 @@ def build_parser() -> argparse.ArgumentParser:
     quick = sub.add_parser(
         "quickstart",
         help="the main job on the built-in default data",
-        description="Generate the built-in procedural motion set and print its summary.",
+        description="The whole pipeline on the built-in data, sized for a CPU: generate the "
+        "procedural motion set, train a PPO teacher briefly (preset quick) on four of its "
+        "clips, export it to a NumPy npz and evaluate it (suite table1, the teacher row) "
+        "into OUT/report/index.md. Every stage resumes where it stopped.",
     )
     quick.add_argument("--out", type=Path, default=DEFAULT_QUICKSTART_DIR, help="run folder")
+    quick.add_argument(
+        "--iterations", type=int, default=10, help="PPO iterations of the short teacher run"
+    )
+    quick.add_argument(
+        "--motions-only", action="store_true", help="stop after generating the motion set"
+    )
     _add_generate_args(quick)
     quick.set_defaults(func=_cmd_quickstart)
 
