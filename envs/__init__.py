@@ -10,6 +10,7 @@ from typing import Any
 from mjx_async.envs.config import (
     EnvConfig,
     PlannerConfig,
+    ResetSamplingConfig,
     RewardConfig,
     RewardTerm,
     TerminationConfig,
@@ -23,6 +24,7 @@ __all__ = [
     "EnvConfig",
     "EnvState",
     "PlannerConfig",
+    "ResetSamplingConfig",
     "RewardConfig",
     "RewardTerm",
     "TerminationConfig",

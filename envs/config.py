@@ -20,6 +20,8 @@ from mjx_async.errors import ConfigError
 
 ObservationSet = Literal["teacher", "student", "async_ca"]
 OBSERVATION_SETS: tuple[str, ...] = ("teacher", "student", "async_ca")
+ResetSamplingMode = Literal["uniform", "adaptive"]
+RESET_SAMPLING_MODES: tuple[str, ...] = ("uniform", "adaptive")
 
 
 def _check_range(owner: str, field: str, value: float, lo: float, hi: float) -> None:
@@ -256,6 +258,41 @@ class DomainRandConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ResetSamplingConfig:
+    """Where finished envs restart during training (reference state initialization).
+
+    ``"uniform"``: a uniform clip, then a uniform valid start frame (``TrackingEnv.reset``;
+    training is exactly the plain ``vmap(env.step)``). ``"adaptive"``: failure-weighted
+    sampling of (clip, time bin) pairs over the whole env batch (``envs.sampling``, driven
+    by ``envs.batched.batch_step``): a bin where episodes *terminate* is drawn more often.
+    Only the batched training step reads this; ``env.reset`` / ``env.step`` (eval) stay
+    uniform.
+
+    Attributes:
+      mode: ``"uniform"`` or ``"adaptive"``.
+      bin_steps: control steps per time bin (25 = 0.5 s at 50 Hz).
+      uniform_ratio: weight of the uniform part of the adaptive mixture, in [0, 1].
+      decay: multiplier of the failure counts at every batched step, in [0, 1]
+        (0.99: a memory of about 100 control steps).
+    """
+
+    mode: ResetSamplingMode = "uniform"
+    bin_steps: int = 25
+    uniform_ratio: float = 0.1
+    decay: float = 0.99
+
+    def __post_init__(self) -> None:
+        name = "ResetSamplingConfig"
+        if self.mode not in RESET_SAMPLING_MODES:
+            raise ConfigError(
+                f"{name}.mode must be one of {RESET_SAMPLING_MODES}, got {self.mode!r}"
+            )
+        _check_int(name, "bin_steps", self.bin_steps, 1)
+        _check_range(name, "uniform_ratio", self.uniform_ratio, 0.0, 1.0)
+        _check_range(name, "decay", self.decay, 0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """One tracking env.
 
@@ -270,6 +307,8 @@ class EnvConfig:
       teacher_future_frames: future reference frames (in control steps) in the teacher obs.
       use_time_index: put ``i_hat`` in the student observation (off: the ablation).
       min_steps_left: reset times leave at least this many steps before the clip end.
+      reset_sampling: how training picks the restart (clip, frame) of finished envs
+        (``ResetSamplingConfig``; ``"uniform"`` here, ``"adaptive"`` in the factories).
       planner, reward, termination, domain_rand: component configs.
       physics: the physics configuration (``envs.physics``; default the ``fast`` training
         preset; ``physics_preset("faithful")`` is the scene as shipped).
@@ -284,6 +323,7 @@ class EnvConfig:
     teacher_future_frames: tuple[int, ...] = (1, 5, 10, 20)
     use_time_index: bool = True
     min_steps_left: int = 1
+    reset_sampling: ResetSamplingConfig = dataclasses.field(default_factory=ResetSamplingConfig)
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     termination: TerminationConfig = dataclasses.field(default_factory=TerminationConfig)
@@ -311,6 +351,7 @@ class EnvConfig:
                 f"got {self.teacher_future_frames!r}"
             )
         for field, cls in (
+            ("reset_sampling", ResetSamplingConfig),
             ("planner", PlannerConfig),
             ("reward", RewardConfig),
             ("termination", TerminationConfig),
@@ -337,6 +378,11 @@ class EnvConfig:
 
 
 # --------------------------------------------------------------------------- factories
+
+
+def adaptive_reset_sampling() -> ResetSamplingConfig:
+    """Failure-weighted reset sampling, the training default of the registered envs."""
+    return ResetSamplingConfig(mode="adaptive")
 
 
 def regularization_terms() -> tuple[RewardTerm, ...]:
@@ -379,12 +425,20 @@ def student_reward() -> RewardConfig:
 
 def teacher_config() -> EnvConfig:
     """The privileged whole-body teacher env (plans still cached, for the shared state)."""
-    return EnvConfig(observation_set="teacher", reward=teacher_reward())
+    return EnvConfig(
+        observation_set="teacher",
+        reward=teacher_reward(),
+        reset_sampling=adaptive_reset_sampling(),
+    )
 
 
 def student_config() -> EnvConfig:
     """The ASYNC-3PT student env (1 Hz plans, H = 20 at 20 Hz, 25-step history)."""
-    return EnvConfig(observation_set="student", reward=student_reward())
+    return EnvConfig(
+        observation_set="student",
+        reward=student_reward(),
+        reset_sampling=adaptive_reset_sampling(),
+    )
 
 
 def student_no_time_index_config() -> EnvConfig:
@@ -416,6 +470,7 @@ def sync_wsc_config() -> EnvConfig:
         use_time_index=False,
         planner=PlannerConfig(synchronous=True),
         reward=sync_reward(),
+        reset_sampling=adaptive_reset_sampling(),
     )
 
 
@@ -428,6 +483,7 @@ def sync_wasc_config() -> EnvConfig:
         use_time_index=False,
         planner=PlannerConfig(),
         reward=sync_reward(current_frame=True),
+        reset_sampling=adaptive_reset_sampling(),
     )
 
 
@@ -454,4 +510,8 @@ def async_ca_reward() -> RewardConfig:
 def async_ca_config() -> EnvConfig:
     """The ASYNC-CA env: ASYNC-3PT plus base / upper-body guidance in observation and reward
     (MPC guidance given to the env, else the motion's own; ``envs.guidance``)."""
-    return EnvConfig(observation_set="async_ca", reward=async_ca_reward())
+    return EnvConfig(
+        observation_set="async_ca",
+        reward=async_ca_reward(),
+        reset_sampling=adaptive_reset_sampling(),
+    )

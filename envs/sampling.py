@@ -17,6 +17,10 @@ uniformly inside it; hand the result to ``TrackingEnv.reset_at``::
     ...
     sampler = sampling.update(sampler, state.clip_idx, state.frame_idx, state.terminated)
 
+``sample_at`` is the same draw from given uniforms (one pair per env, by inverse CDF: no
+``[num, C * B]`` noise), which the batched training step uses with each env's own reset
+keys (``envs.batched``). ``summary`` condenses the distribution into a few logged scalars.
+
 Everything is jittable; the state can ride along in a training carry.
 """
 
@@ -139,3 +143,60 @@ def sample(state: SamplerState, key: Array, num: int) -> tuple[Array, Array]:
     u = jax.random.uniform(k_frame, (num,))
     frame = lo + jnp.floor(u * (hi - lo + 1).astype(jnp.float32)).astype(jnp.int32)
     return clip, jnp.minimum(frame, hi)
+
+
+def sample_at(state: SamplerState, u_bin: Array, u_frame: Array) -> tuple[Array, Array]:
+    """The ``(clip, frame)`` start pairs of given uniforms in ``[0, 1)`` (any shape ``S``).
+
+    ``u_bin`` picks a bin by inverse CDF of ``probabilities`` (bins of zero probability
+    are never picked), ``u_frame`` a frame uniformly inside it, as ``sample`` does.
+
+    Returns:
+      ``(clip [S] int32, frame [S] int32)``.
+    """
+    p = probabilities(state).reshape(-1)
+    cdf = jnp.cumsum(p)
+    positive = p > 0
+    last = jnp.max(jnp.where(positive, jnp.arange(p.size), 0))
+    flat = jnp.searchsorted(cdf, jnp.asarray(u_bin, jnp.float32) * cdf[-1], side="right")
+    flat = jnp.minimum(flat, last).astype(jnp.int32)
+    nb = state.failures.shape[1]
+    clip = flat // nb
+    lo = (flat % nb) * state.bin_steps
+    hi = jnp.minimum(lo + state.bin_steps - 1, state.last_start[clip])
+    span = (hi - lo + 1).astype(jnp.float32)
+    frame = lo + jnp.floor(jnp.asarray(u_frame, jnp.float32) * span).astype(jnp.int32)
+    return clip, jnp.minimum(frame, hi)
+
+
+@pytree_dataclass
+class SamplerSummary:
+    """Scalars that describe a sampler's distribution (all ``[]``; logged per iteration).
+
+    Attributes:
+      reset_bin_entropy: entropy of the bin distribution over ``log(valid bins)``, in
+        [0, 1]: 1 is uniform, lower is concentrated on fewer bins.
+      reset_top10_mass: probability on the 10% most likely valid bins (at least one bin;
+        0.1 when uniform, up to 1).
+      reset_failures: the sum of the decayed failure counts.
+    """
+
+    reset_bin_entropy: Array
+    reset_top10_mass: Array
+    reset_failures: Array
+
+
+def summary(state: SamplerState) -> SamplerSummary:
+    """``SamplerSummary`` of ``state`` (one sort of the ``C * B`` probabilities)."""
+    p = probabilities(state).reshape(-1)
+    n_valid = state.valid.sum().astype(jnp.float32)
+    entropy = -jnp.sum(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0))
+    ratio = jnp.where(n_valid > 1, entropy / jnp.log(jnp.maximum(n_valid, 2.0)), 1.0)
+    top_k = jnp.maximum(jnp.ceil(0.1 * n_valid), 1.0)
+    ranked = jnp.sort(p)[::-1]
+    top = jnp.sum(jnp.where(jnp.arange(p.size) < top_k, ranked, 0.0))
+    return SamplerSummary(
+        reset_bin_entropy=ratio.astype(jnp.float32),
+        reset_top10_mass=top.astype(jnp.float32),
+        reset_failures=jnp.sum(state.failures * state.valid),
+    )

@@ -26,6 +26,12 @@ One control step (``control_dt_s``, 5 physics steps of 4 ms by default):
 keeping the finished step's ``reward``, ``reward_terms``, ``terminated``, ``truncated``,
 ``metrics`` and its observation in ``final_obs``. ``step_no_reset`` skips the auto-reset.
 
+Training steps the whole batch with ``batch_step(sampler, states, actions)`` instead
+(``envs.batched``): the same step, but the restart (clip, frame) of finished envs comes
+from a batch-level sampler (``init_sampler()``; ``config.reset_sampling``): uniform (then
+``batch_step`` is ``vmap(step)`` bit for bit) or failure-weighted over (clip, time bin)
+pairs (``envs.sampling``).
+
 An env whose observation or reward reads the ASYNC-CA guidance (``observation_set =
 "async_ca"``, or a ``track_base`` / ``guidance_joints`` reward term) keeps the guidance of
 its cached plan in ``state.guide`` (``envs.guidance.GuidanceRef``), looked up from the
@@ -51,6 +57,7 @@ from jax import Array
 from mujoco import mjx
 
 from mjx_async import geometry as geo
+from mjx_async.envs import batched, sampling
 from mjx_async.envs import guidance as guide_lib
 from mjx_async.envs import observations as obs_lib
 from mjx_async.envs import physics as physics_lib
@@ -77,6 +84,7 @@ from mjx_async.envs.rewards import (
     planning_frame_pos_rot_error,
     planning_frame_velocity_error,
 )
+from mjx_async.envs.sampling import SamplerState, SamplerSummary
 from mjx_async.envs.state import EnvConstants, EnvState, EstimatorTarget, Metrics, RobotState
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank, bank_frame
@@ -405,10 +413,16 @@ class TrackingEnv:
           key: PRNG key (``jax.random.PRNGKey``), ``[2]`` uint32.
         """
         k_clip, k_frame, k_rest = jax.random.split(key, 3)
+        clip, frame = self.uniform_start(k_clip, k_frame)
+        return self.reset_at(k_rest, clip, frame)
+
+    def uniform_start(self, k_clip: Array, k_frame: Array) -> tuple[Array, Array]:
+        """``reset``'s draw: a uniform clip, then a uniform frame in ``[0, last_start]``
+        (``last_start = length - 1 - min_steps_left``); ``([] int32, [] int32)``."""
         clip = jax.random.randint(k_clip, (), 0, self.bank.num_clips, dtype=jnp.int32)
         last_start = jnp.maximum(self.bank.lengths[clip] - 1 - self.config.min_steps_left, 0)
         frame = jax.random.randint(k_frame, (), 0, last_start + 1, dtype=jnp.int32)
-        return self.reset_at(k_rest, clip, frame)
+        return clip, frame
 
     def reset_at(self, key: Array, clip_idx: Array, frame_idx: Array) -> EnvState:
         """Start on the reference of clip ``clip_idx`` at frame ``frame_idx`` (scalars)."""
@@ -597,13 +611,24 @@ class TrackingEnv:
           state: the current ``EnvState``.
           action: ``[29]`` normalized joint targets.
         """
+        nxt, k_reset = self.step_pending_reset(state, action)
+        return self.merge_reset(nxt, self.reset(k_reset))
+
+    def step_pending_reset(self, state: EnvState, action: Array) -> tuple[EnvState, Array]:
+        """``(step_no_reset(state, action), the key step would reset with)``: the first
+        half of ``step``, for a batch-level auto-reset (``envs.batched``)."""
         key, k_plan, k_drop, k_reset, k_dr = self._split_step_key(state.key)
-        nxt = self._advance(state, action, key, k_plan, k_drop, k_dr)
-        fresh = self.reset(k_reset)
+        return self._advance(state, action, key, k_plan, k_drop, k_dr), k_reset
+
+    def merge_reset(self, nxt: EnvState, fresh: EnvState) -> EnvState:
+        """The second half of ``step``: ``fresh`` where ``nxt`` finished (terminated or
+        truncated), keeping ``nxt``'s ``key`` and the fields that describe the finished
+        step (``reward``, ``reward_terms``, ``terminated``, ``truncated``, ``metrics``,
+        ``final_obs = nxt.obs``); ``nxt`` itself elsewhere."""
         done = nxt.terminated | nxt.truncated
         out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, nxt)
         return out.replace(
-            key=key,
+            key=nxt.key,
             reward=nxt.reward,
             reward_terms=nxt.reward_terms,
             terminated=nxt.terminated,
@@ -611,6 +636,23 @@ class TrackingEnv:
             metrics=nxt.metrics,
             final_obs=nxt.obs,
         )
+
+    # ------------------------------------------------------------------ batched training step
+
+    def init_sampler(self) -> SamplerState | None:
+        """The reset sampler of ``config.reset_sampling`` (``None`` for ``"uniform"``)."""
+        return batched.init_sampler(self)
+
+    def batch_step(
+        self, sampler: SamplerState | None, state: EnvState, action: Array
+    ) -> tuple[SamplerState | None, EnvState]:
+        """One step of a batch ``[N]`` with batch-level auto-reset (``envs.batched``);
+        equal to ``jax.vmap(step)`` for ``sampler=None``."""
+        return batched.batch_step(self, sampler, state, action)
+
+    def sampler_stats(self, sampler: SamplerState | None) -> SamplerSummary | None:
+        """Logged scalars of the reset sampler (``None`` without one)."""
+        return None if sampler is None else sampling.summary(sampler)
 
 
 def reward_log(state: EnvState) -> dict[str, Array]:

@@ -78,6 +78,24 @@ def check_ppo(out: dict[str, Any], _: Path) -> None:
     out.update(_compare(state1, metrics1, state4, metrics4))
 
 
+def check_ppo_sampled(out: dict[str, Any], _: Path) -> None:
+    """One PPO iteration of an env with a reset sampler (replicated; fed by a global
+    scatter-add over all envs) on 4 devices vs on one."""
+    from sampled_toy import SampledPointMass
+
+    env = SampledPointMass()
+    cfg = toy.point_mass_ppo_config(num_envs=32, num_steps=16, num_epochs=2, num_minibatches=4)
+    state1 = jax.jit(functools.partial(ppo.init, cfg, env))(jax.random.PRNGKey(3))
+    mesh = sharding.data_mesh(NUM_DEVICES)
+    state4 = sharding.put_state(sharding.to_host(state1), mesh)
+    state1, metrics1 = ppo.make_iteration(cfg, env)(state1)
+    state4, metrics4 = ppo.make_iteration(cfg, env, mesh)(state4)
+    out.update(_compare(state1, metrics1, state4, metrics4))
+    out["sampler_spec"] = _spec(state4.reset_sampler.failures)
+    out["sampler_failures"] = float(np.sum(sharding.to_host(state1.reset_sampler.failures)))
+    out["sampler_diff"] = _max_abs_diff(state1.reset_sampler, state4.reset_sampler)
+
+
 def check_distill(out: dict[str, Any], _: Path) -> None:
     """One distillation iteration (toy student env, random teacher) on 4 devices vs one."""
     env = toy.HistoryPointMass(history_len=3)
@@ -165,6 +183,7 @@ def check_divisibility(out: dict[str, Any], tmp: Path) -> None:
 
 CHECKS = {
     "ppo": check_ppo,
+    "ppo_sampled": check_ppo_sampled,
     "distill": check_distill,
     "resume": check_resume,
     "divisibility": check_divisibility,

@@ -9,6 +9,7 @@ import pytest
 from mjx_async.envs.config import (
     EnvConfig,
     PlannerConfig,
+    ResetSamplingConfig,
     RewardConfig,
     RewardTerm,
     TerminationConfig,
@@ -64,6 +65,12 @@ def test_synchronous_planner_refreshes_every_step() -> None:
         (lambda: RewardConfig(terms=(RewardTerm("nope", 1.0),)), "nope"),
         (lambda: RewardConfig(terms=(RewardTerm("torque", 1.0),) * 2), "more than once"),
         (lambda: RewardTerm("torque", float("nan")), "weight"),
+        (lambda: ResetSamplingConfig(mode="weighted"), "mode"),  # type: ignore[arg-type]
+        (lambda: ResetSamplingConfig(bin_steps=0), "bin_steps"),
+        (lambda: ResetSamplingConfig(bin_steps=2.5), "bin_steps"),  # type: ignore[arg-type]
+        (lambda: ResetSamplingConfig(uniform_ratio=1.5), "uniform_ratio"),
+        (lambda: ResetSamplingConfig(decay=-0.1), "decay"),
+        (lambda: EnvConfig(reset_sampling="adaptive"), "reset_sampling"),  # type: ignore[arg-type]
     ],
 )
 def test_invalid_values_raise_config_error_naming_the_field(make, field) -> None:
@@ -81,3 +88,10 @@ def test_registry_names() -> None:
     assert get_config("async3pt") == student_config()
     with pytest.raises(ConfigError, match="unknown env"):
         get_config("nope")
+
+
+def test_registered_envs_train_with_adaptive_reset_sampling() -> None:
+    assert EnvConfig().reset_sampling == ResetSamplingConfig(mode="uniform")
+    for name in ENVS:
+        rs = get_config(name).reset_sampling
+        assert (rs.mode, rs.bin_steps, rs.uniform_ratio, rs.decay) == ("adaptive", 25, 0.1, 0.99)

@@ -445,6 +445,10 @@ class _CountingEnv:
         self.step_traces += 1
         return self.env.step(state, action)
 
+    def batch_step(self, sampler: Any, state: Any, action: jax.Array) -> Any:
+        self.step_traces += 1  # the trainer's step of an env with a batch step
+        return self.env.batch_step(sampler, state, action)
+
 
 @pytest.fixture(scope="module")
 def tracking_env():
@@ -490,6 +494,7 @@ def test_distill_iteration_on_tracking_env(tracking_env) -> None:
     jax.block_until_ready(state)
     assert env.step_traces - traces_after_init == 1, "the iteration was retraced"
     assert int(state.iteration) == 2 and int(state.env_steps) == 2 * 2 * 4
+    assert state.reset_sampler is not None  # async3pt trains with adaptive reset sampling
     for leaf in jax.tree.leaves((metrics, state.params)):
         assert bool(jnp.all(jnp.isfinite(leaf)))
     assert float(metrics.rollout.action_mse) > 0.0

@@ -235,9 +235,9 @@ def test_csv_config_tensorboard_and_plots_are_written(straight: runner.RunResult
 
 
 def test_flatten_metrics_names_every_field(straight: runner.RunResult) -> None:
-    fields = [f.name for f in dataclasses.fields(ppo.RolloutStats)] + [
-        f.name for f in dataclasses.fields(ppo.UpdateMetrics)
-    ]
+    # (``reset_sampler``: a group of the env's sampler statistics, None for PointMass)
+    fields = [f.name for f in dataclasses.fields(ppo.RolloutStats) if f.name != "reset_sampler"]
+    fields += [f.name for f in dataclasses.fields(ppo.UpdateMetrics)]
     for name in fields:
         assert name in straight.history[0], name
 

@@ -71,6 +71,14 @@ def test_sharded_ppo_iteration_matches_one_device(tmp_path: Path) -> None:
     _assert_matches(_run_worker("ppo", tmp_path))
 
 
+def test_sharded_reset_sampler_matches_one_device(tmp_path: Path) -> None:
+    result = _run_worker("ppo_sampled", tmp_path)
+    _assert_matches(result)
+    assert result["sampler_spec"] == "P()"  # replicated
+    assert result["sampler_failures"] > 0
+    assert result["sampler_diff"] <= 1e-4, result  # the same global failure counts
+
+
 def test_sharded_distill_iteration_matches_one_device(tmp_path: Path) -> None:
     result = _run_worker("distill", tmp_path)
     _assert_matches(result)

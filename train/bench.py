@@ -281,13 +281,16 @@ def make_bench_envs(env_name: str, bank: Any = None) -> tuple[Any, Any, int]:
         env = PointMass()
         return env, BraxProtocolEnv(env), env.max_steps
     from mjx_async.envs.brax_env import BraxTrackingEnv
-    from mjx_async.envs.registry import make_env
+    from mjx_async.envs.config import ResetSamplingConfig
+    from mjx_async.envs.registry import get_config, make_env
 
     if bank is None:
         from mjx_async.eval.bench_env import bench_bank
 
         bank = bench_bank()
-    env = make_env(env_name, bank)
+    # uniform restarts: brax steps env.step, so both trainers run the very same env
+    cfg = dataclasses.replace(get_config(env_name), reset_sampling=ResetSamplingConfig())
+    env = make_env(env_name, bank, cfg)
     brax_env = BraxTrackingEnv(env)
     return env, brax_env, brax_env.episode_length
 

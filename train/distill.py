@@ -52,7 +52,7 @@ from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass, static_field
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, ppo, sharding
-from mjx_async.train.env_protocol import Env
+from mjx_async.train.env_protocol import Env, batched_step, init_reset_sampler
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
@@ -517,6 +517,8 @@ class DistillState:
       env_steps: env steps taken ``[]`` int32 (``iteration * batch_size``; wraps past
         2^31, so a long-run host loop should count in Python ints).
       key: PRNG key.
+      reset_sampler: the env's batch-level reset sampler (as ``ppo.TrainState``), ``None``
+        for an env without one.
     """
 
     params: StudentActorCriticParams
@@ -529,6 +531,7 @@ class DistillState:
     iteration: jax.Array
     env_steps: jax.Array
     key: jax.Array
+    reset_sampler: Any = None
 
 
 @pytree_dataclass
@@ -562,6 +565,7 @@ class DistillRolloutStats:
 
     ``action_mse``: ``L_act`` of the student's mean at the visited states (before the
     update; 0 with ``teacher=None``); ``estimator_mse``: ``L_se`` (unit weights) likewise.
+    ``reset_sampler``: as in ``ppo.RolloutStats`` (``None`` without a sampler).
     """
 
     episode_return: jax.Array
@@ -570,6 +574,7 @@ class DistillRolloutStats:
     reward: jax.Array
     action_mse: jax.Array
     estimator_mse: jax.Array
+    reset_sampler: Any = None
 
 
 @pytree_dataclass
@@ -688,6 +693,7 @@ def init(cfg: DistillConfig, env: Env, teacher: Teacher | None, key: jax.Array) 
         iteration=jnp.zeros((), jnp.int32),
         env_steps=jnp.zeros((), jnp.int32),
         key=key,
+        reset_sampler=init_reset_sampler(env),
     )
 
 
@@ -699,13 +705,15 @@ def rollout(
     The teacher labels ``env_state.teacher_obs`` and the estimator target is
     ``env_state.estimator`` of the same state the student acted on. With
     ``teacher=None`` the action labels are zeros (only valid with ``lambda_act = 0``).
+    The envs step as in ``ppo.rollout`` (``env.batch_step`` with ``state.reset_sampler``
+    when the env has a batch step).
 
     Returns:
       ``(state, batch [T, N, ...], stats)``.
     """
     net = network_config(cfg, env)
     params = state.params
-    step_env = jax.vmap(env.step)
+    step_env = batched_step(env)
 
     def body(carry: Any, _: None) -> tuple[Any, tuple[jax.Array, ...]]:
         key, k_act = jax.random.split(carry.key)
@@ -725,15 +733,19 @@ def rollout(
         if teacher is None:
             act_err = jnp.zeros_like(act_err)
         est_err = jnp.sum(jnp.square(out.estimate - est_target), axis=-1)
-        nxt = step_env(es, action)
-        new_carry = ppo._track_episodes(carry, nxt, key)
+        sampler, nxt = step_env(carry.reset_sampler, es, action)
+        new_carry = ppo._track_episodes(carry, nxt, key).replace(reset_sampler=sampler)
         final_obs = _observe(cfg, state.normalizer, nxt.final_obs)
         ys = (obs, raw_obs, action, log_prob, value, nxt.reward.astype(jnp.float32))
         ys = (*ys, nxt.terminated, nxt.truncated, final_obs, tea, est_target, act_err, est_err)
         return new_carry, ys
 
     carry0 = ppo._episode_carry(
-        state.env_state, state.episode_return, state.episode_length, state.key
+        state.env_state,
+        state.episode_return,
+        state.episode_length,
+        state.key,
+        state.reset_sampler,
     )
     carry, ys = jax.lax.scan(body, carry0, None, length=cfg.ppo.num_steps)
     obs, raw_obs, action, log_prob, value, reward, term, trunc, final_obs, tea, est, ae, ee = ys
@@ -750,7 +762,7 @@ def rollout(
         teacher_action=tea,
         estimator_target=est,
     )
-    base = ppo._episode_stats(carry, reward)
+    base = ppo._episode_stats(carry, reward, env)
     stats = DistillRolloutStats(
         episode_return=base.episode_return,
         episode_length=base.episode_length,
@@ -758,12 +770,14 @@ def rollout(
         reward=base.reward,
         action_mse=jnp.mean(ae),
         estimator_mse=jnp.mean(ee),
+        reset_sampler=base.reset_sampler,
     )
     new_state = state.replace(
         env_state=carry.env_state,
         episode_return=carry.episode_return,
         episode_length=carry.episode_length,
         key=carry.key,
+        reset_sampler=carry.reset_sampler,
     )
     return new_state, batch, stats
 

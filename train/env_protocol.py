@@ -19,10 +19,22 @@ The state is a pytree with at least:
 
 Optional fields for distillation: ``teacher_obs`` (the privileged observation) and
 ``estimator_target`` (e.g. frame drift and height for the student's estimator head).
+
+Optional batch step (``BatchStepEnv``; ``TrackingEnv`` has it, the toy envs do not): an
+env that resets finished envs at the batch level, from a sampler pytree carried in the
+train state (e.g. failure-weighted reset sampling, ``envs.batched``)::
+
+    sampler = env.init_sampler()                          # a pytree, or None
+    sampler, states = env.batch_step(sampler, states, actions)   # [N] envs at once
+    stats = env.sampler_stats(sampler)                    # scalars to log, or None
+
+The trainers go through ``init_reset_sampler`` / ``batched_step`` / ``reset_sampler_stats``,
+which fall back to ``None`` and ``jax.vmap(env.step)`` for an env without it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -65,3 +77,56 @@ class Env(Protocol):
     def step(self, state: Any, action: jax.Array) -> Any:
         """Advance one environment by one control step, auto-resetting when done."""
         ...
+
+
+@runtime_checkable
+class BatchStepEnv(Env, Protocol):
+    """An ``Env`` that also steps a whole batch with a batch-level auto-reset."""
+
+    def init_sampler(self) -> Any:
+        """The initial reset-sampler pytree (replicated across devices), or ``None``."""
+        ...
+
+    def batch_step(self, sampler: Any, states: Any, actions: jax.Array) -> tuple[Any, Any]:
+        """``(sampler, states)`` after one step of every env of the batch ``[N]``."""
+        ...
+
+    def sampler_stats(self, sampler: Any) -> Any:
+        """A pytree of ``[]`` scalars describing the sampler (logged), or ``None``."""
+        ...
+
+
+BatchStep = Callable[[Any, Any, jax.Array], tuple[Any, Any]]
+
+
+def has_batch_step(env: Any) -> bool:
+    """``env`` provides ``init_sampler`` and ``batch_step``."""
+    return callable(getattr(env, "init_sampler", None)) and callable(
+        getattr(env, "batch_step", None)
+    )
+
+
+def init_reset_sampler(env: Any) -> Any:
+    """``env.init_sampler()``, or ``None`` for an env without a batch step."""
+    return env.init_sampler() if has_batch_step(env) else None
+
+
+def batched_step(env: Any) -> BatchStep:
+    """``(sampler, states, actions) -> (sampler, states)``: ``env.batch_step``, or
+    ``jax.vmap(env.step)`` with the sampler passed through."""
+    if has_batch_step(env):
+        return env.batch_step
+    step = jax.vmap(env.step)
+
+    def plain(sampler: Any, states: Any, actions: jax.Array) -> tuple[Any, Any]:
+        return sampler, step(states, actions)
+
+    return plain
+
+
+def reset_sampler_stats(env: Any, sampler: Any) -> Any:
+    """``env.sampler_stats(sampler)``, or ``None`` (no sampler, or no such method)."""
+    stats = getattr(env, "sampler_stats", None)
+    if sampler is None or not callable(stats):
+        return None
+    return stats(sampler)

@@ -17,7 +17,11 @@ Layers, from the bottom:
   seeds. For a host loop (logging, checkpoints and eval outside jit) use
   ``make_iteration(cfg, env)``, a jitted ``train_iteration`` that donates its state.
 
-The env follows ``mjx_async.train.env_protocol.Env`` (one env; vmapped here).
+The env follows ``mjx_async.train.env_protocol.Env`` (one env; vmapped here). An env with
+the optional batch step (``env_protocol.BatchStepEnv``, e.g. ``TrackingEnv`` with adaptive
+reset sampling) is stepped with ``env.batch_step``; its reset sampler rides in
+``TrainState.reset_sampler`` (checkpointed with the rest) and its statistics in
+``RolloutStats.reset_sampler``.
 """
 
 from __future__ import annotations
@@ -35,7 +39,12 @@ from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, sharding
-from mjx_async.train.env_protocol import Env
+from mjx_async.train.env_protocol import (
+    Env,
+    batched_step,
+    init_reset_sampler,
+    reset_sampler_stats,
+)
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
@@ -359,6 +368,9 @@ class TrainState:
       lr: current learning rate ``[]``.
       iteration: completed iterations ``[]`` int32.
       key: PRNG key.
+      reset_sampler: the env's batch-level reset sampler (``env_protocol.BatchStepEnv``,
+        e.g. ``envs.sampling.SamplerState``; replicated across devices), ``None`` for an
+        env without one (no leaves).
     """
 
     params: ActorCriticParams
@@ -370,6 +382,7 @@ class TrainState:
     lr: jax.Array
     iteration: jax.Array
     key: jax.Array
+    reset_sampler: Any = None
 
 
 @pytree_dataclass
@@ -404,13 +417,16 @@ class RolloutStats:
     """Episode statistics of one rollout (all ``[]``).
 
     ``episode_return`` / ``episode_length`` average the episodes that ended during the
-    rollout (0 when none did; check ``episodes``).
+    rollout (0 when none did; check ``episodes``). ``reset_sampler``: the env's reset
+    sampler statistics after the rollout (``env_protocol.reset_sampler_stats``, e.g.
+    ``envs.sampling.SamplerSummary``), ``None`` without a sampler.
     """
 
     episode_return: jax.Array
     episode_length: jax.Array
     episodes: jax.Array
     reward: jax.Array
+    reset_sampler: Any = None
 
 
 @pytree_dataclass
@@ -469,7 +485,8 @@ class LossParts:
 
 @pytree_dataclass
 class _EpisodeCarry:
-    """Scan carry of a rollout: envs, per-env episode counters, completed-episode sums."""
+    """Scan carry of a rollout: envs, per-env episode counters, completed-episode sums,
+    the env's reset sampler (``None`` without one)."""
 
     env_state: Any
     episode_return: jax.Array
@@ -478,6 +495,7 @@ class _EpisodeCarry:
     length_sum: jax.Array
     episodes: jax.Array
     key: jax.Array
+    reset_sampler: Any = None
 
 
 def _track_episodes(carry: _EpisodeCarry, nxt: Any, key: jax.Array) -> _EpisodeCarry:
@@ -485,7 +503,7 @@ def _track_episodes(carry: _EpisodeCarry, nxt: Any, key: jax.Array) -> _EpisodeC
     done = jnp.logical_or(nxt.terminated, nxt.truncated)
     ep_ret = carry.episode_return + nxt.reward.astype(jnp.float32)
     ep_len = carry.episode_length + 1
-    return _EpisodeCarry(
+    return carry.replace(
         env_state=nxt,
         episode_return=jnp.where(done, 0.0, ep_ret),
         episode_length=jnp.where(done, 0, ep_len),
@@ -497,7 +515,11 @@ def _track_episodes(carry: _EpisodeCarry, nxt: Any, key: jax.Array) -> _EpisodeC
 
 
 def _episode_carry(
-    env_state: Any, ep_ret: jax.Array, ep_len: jax.Array, key: jax.Array
+    env_state: Any,
+    ep_ret: jax.Array,
+    ep_len: jax.Array,
+    key: jax.Array,
+    reset_sampler: Any = None,
 ) -> _EpisodeCarry:
     return _EpisodeCarry(
         env_state=env_state,
@@ -507,16 +529,20 @@ def _episode_carry(
         length_sum=jnp.zeros((), jnp.int32),
         episodes=jnp.zeros((), jnp.int32),
         key=key,
+        reset_sampler=reset_sampler,
     )
 
 
-def _episode_stats(carry: _EpisodeCarry, rewards: jax.Array) -> RolloutStats:
+def _episode_stats(
+    carry: _EpisodeCarry, rewards: jax.Array, env: Env | None = None
+) -> RolloutStats:
     n_ep = jnp.maximum(carry.episodes, 1).astype(jnp.float32)
     return RolloutStats(
         episode_return=carry.return_sum / n_ep,
         episode_length=carry.length_sum.astype(jnp.float32) / n_ep,
         episodes=carry.episodes,
         reward=jnp.mean(rewards),
+        reset_sampler=None if env is None else reset_sampler_stats(env, carry.reset_sampler),
     )
 
 
@@ -543,7 +569,8 @@ def check_env(env: Env) -> None:
 
 
 def init(cfg: PPOConfig, env: Env, key: jax.Array) -> TrainState:
-    """Initial parameters, optimiser state, normaliser and ``num_envs`` reset envs."""
+    """Initial parameters, optimiser state, normaliser, ``num_envs`` reset envs and the
+    env's reset sampler (``env.init_sampler()``; ``None`` for an env without one)."""
     net = network_config(cfg, env.observation_size, env.action_size)
     key, k_pol, k_val, k_env = jax.random.split(key, 4)
     params = ActorCriticParams(
@@ -560,6 +587,7 @@ def init(cfg: PPOConfig, env: Env, key: jax.Array) -> TrainState:
         lr=jnp.asarray(cfg.learning_rate, jnp.float32),
         iteration=jnp.zeros((), jnp.int32),
         key=key,
+        reset_sampler=init_reset_sampler(env),
     )
 
 
@@ -570,7 +598,9 @@ def rollout(
 
     Observations are normalised with ``state.normalizer`` (fixed during the rollout);
     ``bootstrap_value`` is the value of each step's ``final_obs`` (the pre-reset
-    observation), so truncated steps bootstrap from the episode they ended.
+    observation), so truncated steps bootstrap from the episode they ended. The batch
+    steps with ``env.batch_step`` and ``state.reset_sampler`` when the env has a batch
+    step (``env_protocol.batched_step``), else with ``jax.vmap(env.step)``.
 
     Returns:
       ``(state, batch, stats)``: the state with advanced envs, episode counters and key;
@@ -578,7 +608,7 @@ def rollout(
     """
     net = network_config(cfg, env.observation_size, env.action_size)
     params = state.params
-    step_env = jax.vmap(env.step)
+    step_env = batched_step(env)
 
     def body(carry: _EpisodeCarry, _: None) -> tuple[_EpisodeCarry, tuple[Any, ...]]:
         key, k_act = jax.random.split(carry.key)
@@ -588,14 +618,20 @@ def rollout(
         action = nets.gaussian_sample(k_act, mean, log_std)
         log_prob = nets.gaussian_log_prob(mean, log_std, action)
         value = nets.value_apply(net.value, params.value, obs)
-        nxt = step_env(carry.env_state, action)
+        sampler, nxt = step_env(carry.reset_sampler, carry.env_state, action)
         reward = nxt.reward.astype(jnp.float32)
-        new_carry = _track_episodes(carry, nxt, key)
+        new_carry = _track_episodes(carry, nxt, key).replace(reset_sampler=sampler)
         final_obs = _observe(cfg, state.normalizer, nxt.final_obs)
         out = (obs, raw_obs, action, log_prob, value, reward, nxt.terminated, nxt.truncated)
         return new_carry, (*out, final_obs)
 
-    carry0 = _episode_carry(state.env_state, state.episode_return, state.episode_length, state.key)
+    carry0 = _episode_carry(
+        state.env_state,
+        state.episode_return,
+        state.episode_length,
+        state.key,
+        state.reset_sampler,
+    )
     carry, ys = jax.lax.scan(body, carry0, None, length=cfg.num_steps)
     obs, raw_obs, action, log_prob, value, reward, terminated, truncated, final_obs = ys
     batch = Transition(
@@ -609,12 +645,13 @@ def rollout(
         truncated=truncated.astype(bool),
         bootstrap_value=nets.value_apply(net.value, params.value, final_obs),
     )
-    stats = _episode_stats(carry, reward)
+    stats = _episode_stats(carry, reward, env)
     new_state = state.replace(
         env_state=carry.env_state,
         episode_return=carry.episode_return,
         episode_length=carry.episode_length,
         key=carry.key,
+        reset_sampler=carry.reset_sampler,
     )
     return new_state, batch, stats
 
@@ -873,6 +910,7 @@ def evaluate(
     """Run a policy (its mean if ``deterministic``) in ``num_envs`` fresh envs.
 
     Returns the statistics of the episodes that ended within ``num_steps`` steps.
+    Finished envs restart through ``env.step`` (uniform restarts, no reset sampler).
     """
     net = network_config(cfg, env.observation_size, env.action_size)
     k_env, k_act = jax.random.split(key)

@@ -13,8 +13,8 @@ Each iteration is ``ppo.make_iteration(cfg, env)`` for a ``PPOConfig``, or
 distillation, or student-scratch with ``teacher=None``); both are jitted and donating, and
 everything else (metrics to host, finiteness checks, files, the progress bar) runs outside
 jit. A checkpoint holds the full state (``ppo.TrainState`` / ``distill.DistillState``:
-params, Adam state, normaliser, PRNG key, iteration, env states and episode counters) plus
-the env-step count, so
+params, Adam state, normaliser, PRNG key, iteration, env states, episode counters and the
+env's reset sampler) plus the env-step count, so
 ``resume=True`` continues the very same rollouts: on one machine, N iterations straight
 and k + resume (N - k) give bitwise identical parameters.
 
@@ -74,6 +74,8 @@ PLOT_METRICS: tuple[str, ...] = (
     "clip_fraction",
     "grad_norm",
     "lr",
+    "reset_bin_entropy",
+    "reset_top10_mass",
     "steps_per_s",
 )
 
