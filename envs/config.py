@@ -273,13 +273,14 @@ class ResetSamplingConfig:
       bin_steps: control steps per time bin (25 = 0.5 s at 50 Hz).
       uniform_ratio: weight of the uniform part of the adaptive mixture, in [0, 1].
       decay: multiplier of the failure counts at every batched step, in [0, 1]
-        (0.99: a memory of about 100 control steps).
+        (0.999: a memory of about 1000 control steps, 20 s, which with thousands of envs
+        averages tens of thousands of episode ends).
     """
 
     mode: ResetSamplingMode = "uniform"
     bin_steps: int = 25
     uniform_ratio: float = 0.1
-    decay: float = 0.99
+    decay: float = 0.999
 
     def __post_init__(self) -> None:
         name = "ResetSamplingConfig"

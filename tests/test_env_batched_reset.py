@@ -97,7 +97,7 @@ def test_config_selects_the_sampler(env, bank) -> None:
     assert env.config.reset_sampling.mode == "adaptive"  # the registered factories' default
     s = env.init_sampler()
     assert isinstance(s, sampling.SamplerState)
-    assert s.bin_steps == 25 and s.uniform_ratio == 0.1 and s.decay == 0.99
+    assert s.bin_steps == 25 and s.uniform_ratio == 0.1 and s.decay == 0.999
     np.testing.assert_array_equal(s.last_start, np.asarray(bank.lengths) - 2)
     cfg = dataclasses.replace(env.config, reset_sampling=ResetSamplingConfig())
     assert TrackingEnv(bank, cfg, robot=env.robot).init_sampler() is None

@@ -94,4 +94,4 @@ def test_registered_envs_train_with_adaptive_reset_sampling() -> None:
     assert EnvConfig().reset_sampling == ResetSamplingConfig(mode="uniform")
     for name in ENVS:
         rs = get_config(name).reset_sampling
-        assert (rs.mode, rs.bin_steps, rs.uniform_ratio, rs.decay) == ("adaptive", 25, 0.1, 0.99)
+        assert (rs.mode, rs.bin_steps, rs.uniform_ratio, rs.decay) == ("adaptive", 25, 0.1, 0.999)
