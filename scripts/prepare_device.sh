@@ -10,4 +10,18 @@ bash ../shared/tools/device-wheels.sh .whl mujoco==3.17.0 mujoco-mjx==3.17.0 min
 assets=$(.venv/bin/python -c "from mjx_async.robot import default_asset_dir; print(default_asset_dir())")
 mkdir -p .device_assets/unitree_g1
 cp "$assets"/scene_mjx.xml "$assets"/g1_mjx.xml .device_assets/unitree_g1/
-du -sh .whl .device_assets
+# Slimmer sets for the carry budget (64 MiB in all): what training needs, and brax extras.
+rm -rf .whl_train && mkdir -p .whl_train
+for f in mujoco-3.17.0 mujoco_mjx-3.17.0 etils mcap mink daqp qpsolvers trimesh; do
+  cp .whl/"$f"*.whl .whl_train/
+done
+bash ../shared/tools/device-wheels.sh .whl_brax brax==0.14.2 jaxopt==0.8.5 \
+  ml_collections==1.1.0 zstandard==0.26.0
+# The real clips for training (walk_004 left out: its first frames are a capture glitch).
+if [ -d ../shared/motions ]; then
+  .venv/bin/mjx-async motions import --out .train_motions/g1_moves --fps 60 \
+    ../shared/motions/g1_moves/*.csv
+  .venv/bin/mjx-async motions import --out .train_motions/twist2_walk \
+    $(ls ../shared/motions/twist2_walk/*.pkl | grep -v walk_004)
+fi
+du -sh .whl .whl_train .whl_brax .device_assets .train_motions
