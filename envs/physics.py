@@ -24,6 +24,9 @@ complete, explicit choice of everything that changes the simulated model:
 * ``timestep_s``: physics timestep; the env runs ``control_dt_s / timestep_s`` substeps.
 * ``integrator``, ``cone``, ``jacobian``: MuJoCo's options of the same names.
 * ``disable``: MuJoCo disable flags by name (``"eulerdamp"``, ``"filterparent"``, ...).
+* ``simulator``: ``"mjx"`` (training and batched evaluation) or ``"c_mujoco"``: the
+  physics substeps run in C MuJoCo on the host (``envs.c_physics``; sim-to-sim
+  evaluation, e.g. a policy trained in ``fast`` scored in ``faithful`` C MuJoCo).
 * ``impl``: MJX backend, ``"jax"`` (used and measured here) or ``"warp"`` (MJX's Warp
   backend; needs the ``warp-lang`` and ``mujoco-warp`` packages, which this project does
   not install and has not tested: selectable for users who have them).
@@ -84,6 +87,7 @@ _DISABLE_FLAGS = (
     "nativeccd", "refsafe", "sensor", "spring", "warmstart",
 )  # fmt: skip
 IMPLS: tuple[str, ...] = ("jax", "warp")
+SIMULATORS: tuple[str, ...] = ("mjx", "c_mujoco")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +103,7 @@ class PhysicsConfig:
     jacobian: str = "auto"
     disable: tuple[str, ...] = ("eulerdamp",)
     impl: str = "jax"
+    simulator: str = "mjx"
 
     def __post_init__(self) -> None:
         def choice(field: str, value: str, options) -> None:
@@ -112,6 +117,7 @@ class PhysicsConfig:
         choice("cone", self.cone, _CONES)
         choice("jacobian", self.jacobian, _JACOBIANS)
         choice("impl", self.impl, IMPLS)
+        choice("simulator", self.simulator, SIMULATORS)
         for field in ("solver_iterations", "ls_iterations"):
             value = getattr(self, field)
             if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 100:

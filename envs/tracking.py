@@ -62,6 +62,7 @@ from mjx_async.envs import guidance as guide_lib
 from mjx_async.envs import observations as obs_lib
 from mjx_async.envs import physics as physics_lib
 from mjx_async.envs import terminations as term_lib
+from mjx_async.envs.c_physics import CMujocoSubsteps
 from mjx_async.envs.config import EnvConfig
 from mjx_async.envs.guidance import GuidanceBank
 from mjx_async.envs.physics import load_robot
@@ -140,6 +141,14 @@ class TrackingEnv:
         self.robot = robot
         self.mjx_model = physics_lib.put_model(model, config.physics)
         self.substeps = config.substeps(robot.physics_dt_s)
+        self._c_physics: CMujocoSubsteps | None = None
+        if config.physics.simulator == "c_mujoco":
+            if config.domain_rand.enabled:
+                raise ConfigError(
+                    "PhysicsConfig.simulator='c_mujoco' (evaluation in C MuJoCo) does not "
+                    "support domain randomization; set EnvConfig.domain_rand.enabled=False"
+                )
+            self._c_physics = CMujocoSubsteps(model, self.substeps)
 
         root_jnt = int(model.body_jntadr[robot.root_body_id])
         if root_jnt < 0 or model.jnt_type[root_jnt] != mujoco.mjtJoint.mjJNT_FREE:
@@ -538,7 +547,12 @@ class TrackingEnv:
         if self.domain is not None:
             qvel, domain = self.domain.push(k_push, domain, data.qvel, self._root_dof)
             data = data.replace(qvel=qvel)
-        data = jax.lax.fori_loop(0, self.substeps, lambda _, d: mjx.step(model, d), data)
+        if self._c_physics is None:
+            data = jax.lax.fori_loop(0, self.substeps, lambda _, d: mjx.step(model, d), data)
+        else:
+            qpos, qvel = self._c_physics(data.qpos, data.qvel, data.ctrl)
+            time = data.time + self.substeps * self.robot.physics_dt_s
+            data = self._reset_forward(model, data.replace(qpos=qpos, qvel=qvel, time=time))
         robot = self.robot_state(data)
         frame = state.frame_idx + 1
         step_count = state.step_count + 1

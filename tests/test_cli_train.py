@@ -83,6 +83,24 @@ def test_overrides_walk_the_dataclasses() -> None:
     assert base.ppo.num_envs != 6  # the preset object is untouched
 
 
+def test_physics_group_takes_a_preset_name_then_fields() -> None:
+    from mjx_async.envs.physics import physics_preset
+
+    _, env_cfg = presets.apply_overrides(
+        presets.preset("teacher", "quick"),
+        presets.env_config("teacher"),
+        ["env.physics=faithful", "env.physics.simulator=c_mujoco"],
+    )
+    assert env_cfg.physics.contacts == "full" and env_cfg.physics.simulator == "c_mujoco"
+    assert env_cfg.physics.solver_iterations == physics_preset("faithful").solver_iterations
+    with pytest.raises(ConfigError, match="unknown physics preset 'fastest'"):
+        presets.apply_overrides(
+            presets.preset("teacher", "quick"),
+            presets.env_config("teacher"),
+            ["env.physics=fastest"],
+        )
+
+
 @pytest.mark.parametrize(
     ("assignment", "match"),
     [

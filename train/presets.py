@@ -13,7 +13,8 @@ A preset (``PRESETS``) sizes the run: ``quick`` (a CPU smoke run of about a minu
 path walks the frozen dataclasses (``num_envs=8`` for the teacher, ``ppo.num_envs=8`` or
 ``student.encoder=conv`` for a student, ``env.planner.update_rate_hz=2`` for the env);
 each is applied with ``dataclasses.replace`` so the dataclasses' own ``__post_init__``
-validates it. Unknown fields and bad values raise ``ConfigError`` naming the field.
+validates it. The physics group also takes a preset name (``env.physics=faithful``).
+Unknown fields and bad values raise ``ConfigError`` naming the field.
 
 ``config_from_json`` rebuilds a config from its ``checkpoint.config_to_json`` view (the
 ``config.json`` of a run), for export and for loading a teacher run.
@@ -195,6 +196,12 @@ def _parse_value(raw: str, current: Any, where: str) -> Any:
     return value
 
 
+def _is_physics(obj: Any) -> bool:
+    from mjx_async.envs.physics import PhysicsConfig
+
+    return isinstance(obj, PhysicsConfig)
+
+
 def _replace_path(obj: Any, path: Sequence[str], raw: str, full: str) -> Any:
     """``obj`` with the field at ``path`` set from ``raw`` (validated by each dataclass)."""
     if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
@@ -209,6 +216,13 @@ def _replace_path(obj: Any, path: Sequence[str], raw: str, full: str) -> Any:
     current = getattr(obj, head)
     if len(path) > 1:
         value = _replace_path(current, path[1:], raw, full)
+    elif dataclasses.is_dataclass(current) and _is_physics(current):
+        from mjx_async.envs.physics import physics_preset
+
+        try:
+            value = physics_preset(raw.strip())  # a named preset: --set env.physics=faithful
+        except ConfigError as e:
+            raise ConfigError(f"--set {full}: {e}") from e
     elif dataclasses.is_dataclass(current):
         raise ConfigError(
             f"--set {full}: {head!r} is a group ({type(current).__name__}); set one of its "
