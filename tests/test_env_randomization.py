@@ -23,10 +23,14 @@ from mjx_async.motion.bank import MotionBank
 from mjx_async.motion.procedural import generate_clip
 
 NUM_ENVS = 2
-# The faithful physics (the scene as shipped, 5 solver iterations): with the fast preset's
-# 2 unconverged iterations, two differently fused but equal-valued programs drift apart
-# by ~1e-5 rad in 10 steps, which would hide what these tests check (the plumbing).
-_CFG = dataclasses.replace(student_config(), physics=physics_preset("faithful"))
+# Foot contacts only, with the shipped solver settings (5 / 8 iterations): with the fast
+# preset's 2 unconverged iterations, two differently fused but equal-valued programs
+# drift apart by ~1e-5 rad in 10 steps, which would hide what these tests check (the
+# plumbing); 6 pairs instead of 49 keep the compile short.
+_CFG = dataclasses.replace(
+    student_config(),
+    physics=dataclasses.replace(physics_preset("faithful"), contacts="feet", timestep_s=0.005),
+)
 DR = DomainRandConfig(
     enabled=True,
     push_interval_steps=(3, 6),
@@ -163,8 +167,10 @@ def test_neutral_params_reproduce_the_unrandomized_physics(
     acts = _actions(0, 10, plain_env.action_size)
     q_plain = _run(plain.step_no_reset, p, acts)
     q_dr = _run(dr.step_no_reset, d, acts)
+    # Equal values in two differently fused float32 programs: ~1e-6 rad after 10 steps
+    # (a real parameter change moves the state by > 1e-4, see the next test).
     for a, b in zip(q_plain, q_dr, strict=True):
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(a, b, rtol=0, atol=5e-6)
 
 
 def test_friction_and_mass_change_the_physics(dr_env, dr, start) -> None:
