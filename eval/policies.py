@@ -42,6 +42,9 @@ TASK_KINDS: dict[str, str] = {
     "teacher": "teacher",
     "student": "async3pt",
     "student-scratch": "async3pt_scratch",
+    "student-no-time-index": "async3pt_no_time_index",
+    "student-sync": "sync",
+    "student-ca": "async_ca",
 }
 TRAIN_RECORD = "train.json"
 CONFIG_NAME = "config.json"

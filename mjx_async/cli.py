@@ -692,7 +692,16 @@ def build_parser() -> argparse.ArgumentParser:
         "train.json.",
     )
     train.add_argument(
-        "task", choices=("teacher", "student", "student-scratch"), help="what to train"
+        "task",
+        choices=(
+            "teacher",
+            "student",
+            "student-scratch",
+            "student-no-time-index",
+            "student-sync",
+            "student-ca",
+        ),
+        help="what to train (train/presets.py TASKS)",
     )
     train.add_argument(
         "--preset",

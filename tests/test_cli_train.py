@@ -282,3 +282,16 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
         np.asarray(teacher.params.mean[0].w), stored["params.policy.mean[0].w"]
     )
     np.testing.assert_array_equal(np.asarray(teacher.normalizer.mean), stored["normalizer.mean"])
+
+
+def test_train_task_choices_are_the_preset_tasks() -> None:
+    """The CLI lists its task choices without importing the training code: keep in sync."""
+    from mjx_async.cli import build_parser
+    from mjx_async.eval.policies import TASK_KINDS
+
+    parser = build_parser()
+    sub = next(a for a in parser._subparsers._actions if a.dest == "command")
+    train = sub.choices["train"]
+    task = next(a for a in train._actions if a.dest == "task")
+    assert tuple(task.choices) == tuple(presets.TASKS)
+    assert set(TASK_KINDS) == set(presets.TASKS)

@@ -5,7 +5,10 @@ A task names what is trained and on which env (``TASKS``):
 * ``teacher``: PPO (``ppo.PPOConfig``) on the privileged ``teacher`` env;
 * ``student``: distillation (``distill.DistillConfig``) on ``async3pt`` from a teacher run;
 * ``student-scratch``: the same student by PPO alone (``distill.student_scratch_config``)
-  on ``async3pt``, no teacher.
+  on ``async3pt``, no teacher (Table I's "ASYNC-3PT from scratch");
+* ``student-no-time-index``, ``student-sync``, ``student-ca``: distillation as ``student``
+  on ``async3pt_no_time_index`` (Table II), ``sync_wsc`` (the synchronous tracker of
+  Table I's Sync W.SC / W.ASC rows) and ``async_ca`` (ASYNC-CA pre-training).
 
 A preset (``PRESETS``) sizes the run: ``quick`` (a CPU smoke run of about a minute) or
 ``paper`` (one H100). ``preset(task, name)`` returns a fresh algorithm config;
@@ -44,6 +47,9 @@ TASKS: dict[str, Task] = {
     "teacher": Task("teacher", False, "ppo"),
     "student": Task("async3pt", True, "distill"),
     "student-scratch": Task("async3pt", False, "distill"),
+    "student-no-time-index": Task("async3pt_no_time_index", True, "distill"),
+    "student-sync": Task("sync_wsc", True, "distill"),
+    "student-ca": Task("async_ca", True, "distill"),
 }
 PRESETS: tuple[str, ...] = ("quick", "paper")
 #: The prefix of overrides that go to the env config rather than the algorithm config.
