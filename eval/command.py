@@ -104,7 +104,10 @@ def run(args: argparse.Namespace) -> int:
     result = run_suite(
         suite, named, default, motion_sets, settings, env_sets=args.set, progress=print
     )
-    command = "mjx-async " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    given = getattr(args, "argv", None)
+    command = "mjx-async " + " ".join(
+        shlex.quote(a) for a in (sys.argv[1:] if given is None else given)
+    )
     index = write_report(
         result,
         args.out,

@@ -889,6 +889,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The command line as given (for records such as a report's "Command:" line), also when
+    # main() is called from Python (quickstart, notebooks) rather than from the shell.
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     if args.version:
         from mjx_async import __version__
 

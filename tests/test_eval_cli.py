@@ -77,6 +77,7 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
     ]
     assert float(rows[1]["success_rate"]) == 0.0 and rows[1]["num_rollouts"] == "2.0"
     index = (out / "index.md").read_text()
+    assert "Command: `mjx-async eval --policy async3pt=hold --suite table2" in index
     for rel in (
         "aggregate.csv",
         "results.json",
