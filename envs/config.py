@@ -15,7 +15,7 @@ import dataclasses
 import math
 from typing import Literal
 
-from mjx_async.envs.physics import PhysicsConfig, physics_preset
+from mjx_async.envs.physics import PhysicsConfig, physics_preset, whole_ratio
 from mjx_async.errors import ConfigError
 
 ObservationSet = Literal["teacher", "student", "async_ca"]
@@ -368,9 +368,8 @@ class EnvConfig:
         Raises:
           ConfigError: ``control_dt_s`` is not a whole multiple of ``physics_dt_s``.
         """
-        ratio = self.control_dt_s / physics_dt_s
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+        n = whole_ratio(self.control_dt_s, physics_dt_s)
+        if n is None:
             raise ConfigError(
                 f"EnvConfig.control_dt_s={self.control_dt_s} is not a whole multiple of the "
                 f"model timestep {physics_dt_s}"

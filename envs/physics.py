@@ -228,15 +228,21 @@ def load_robot(cfg: PhysicsConfig, asset_dir: str | os.PathLike[str] | None = No
     return _load_robot(str(resolve_asset_dir(asset_dir)), cfg)
 
 
+def whole_ratio(period_s: float, step_s: float) -> int | None:
+    """``period_s / step_s`` when it is a whole number >= 1 (to 1e-6), else ``None``."""
+    ratio = period_s / step_s
+    n = round(ratio)
+    return n if n >= 1 and abs(ratio - n) <= 1e-6 * max(1.0, ratio) else None
+
+
 def substeps(cfg: PhysicsConfig, control_dt_s: float) -> int:
     """Physics steps per control step.
 
     Raises:
       ConfigError: ``control_dt_s`` is not a whole multiple of ``cfg.timestep_s``.
     """
-    ratio = control_dt_s / cfg.timestep_s
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+    n = whole_ratio(control_dt_s, cfg.timestep_s)
+    if n is None:
         raise ConfigError(
             f"control period {control_dt_s} s is not a whole multiple of "
             f"PhysicsConfig.timestep_s={cfg.timestep_s}"

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mjx_async.envs.physics import PhysicsConfig, physics_preset
+from mjx_async.envs.physics import substeps as physics_substeps
 
 
 def _variant(contacts: str, it: int, ls: int, dt: float, **kw) -> tuple[str, PhysicsConfig]:
@@ -126,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if late(f"env {name} {preset} at {n} envs"):
                     continue
                 r = bench_env(name, bank, n, steps=args.steps, calls=args.calls, physics=physics)
-                sub = round(0.02 / physics.timestep_s)
+                sub = physics_substeps(physics, 0.02)
                 emit(
                     f"| env {name}{'' if r.finite else ' (NON-FINITE)'} | {preset} | {n} | "
                     f"{r.env_steps_per_s:,.0f} | {r.env_steps_per_s * sub:,.0f} | "
