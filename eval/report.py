@@ -113,19 +113,30 @@ def markdown_table(result: Any) -> str:
     head = (["Motion set"] if multi else []) + ["Method"] + [COLUMNS[c][0] for c in cols]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     notes: list[str] = []
+    no_success_rows = False
     for r in result.rows:
         cells = ([r.motion_set] if multi else []) + [r.label]
         if not r.available:
             notes.append(f"{r.label}" + (f" ({r.motion_set})" if multi else "") + f": {r.reason}")
             cells += ["not available"] + [""] * (len(cols) - 1)
         else:
+            no_success = float(r.aggregate.get("success_rate", 1.0)) == 0.0
             for c in cols:
+                value = r.aggregate.get(c, float("nan"))
                 if r.row.reference_only and c in INTERVAL_KEYS:
                     cells.append("/")
+                elif no_success and c != "success_rate" and not math.isfinite(float(value)):
+                    cells.append("-")  # errors average over successful rollouts: none here
+                    no_success_rows = True
                 else:
-                    cells.append(format_value(c, r.aggregate.get(c, float("nan"))))
+                    cells.append(format_value(c, value))
         lines.append("| " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
+    if no_success_rows:
+        text += (
+            "\n-: no successful rollout in that row; errors and margins are means over "
+            "successful rollouts only.\n"
+        )
     if notes:
         text += "\nNot available:\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     return text

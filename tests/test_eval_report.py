@@ -220,3 +220,18 @@ def test_settings_are_validated() -> None:
         EvalSettings(num_envs=0)
     with pytest.raises(ConfigError, match="max_steps"):
         EvalSettings(max_steps=0)
+
+
+def test_report_table_row_without_success_shows_dash() -> None:
+    rec = _record()
+    per, agg, rows = summarize_record(rec)
+    failed = {k: (0.0 if k == "success_rate" else float("nan")) for k in agg}
+    suite = get_suite("table2")
+    row = RowResult(
+        suite.rows[0], "m", True, policy="p", record=rec, per_rollout=per,
+        aggregate=failed, per_clip=rows,
+    )  # fmt: skip
+    table = report.markdown_table(SuiteResult(suite, [row], {"m": "/x"}, EvalSettings()))
+    body = table.splitlines()[2]
+    assert body.startswith(f"| {suite.rows[0].label} | 0.00 | - | - |"), body
+    assert "no successful rollout" in table
