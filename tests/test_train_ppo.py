@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mjx_async.errors import ConfigError
-from mjx_async.train import ppo
+from mjx_async.train import ppo, rollout_common
 from mjx_async.train.env_protocol import Env
 from mjx_async.train.toy import PointMass
 
@@ -284,6 +284,27 @@ def test_rollout_bootstraps_from_final_obs() -> None:
     ep_return = np.asarray(batch.reward)[:3].sum(0).mean()
     ep_return2 = np.asarray(batch.reward)[3:6].sum(0).mean()
     assert float(stats.episode_return) == pytest.approx((ep_return + ep_return2) / 2, rel=1e-5)
+
+
+def test_track_episodes_and_stats_by_hand() -> None:
+    """rollout_common: two steps of three envs; env 0 ends at step 1, env 2 at step 2."""
+    carry = rollout_common.episode_carry(
+        None, jnp.array([1.0, 0.0, 2.0]), jnp.array([3, 0, 1]), jax.random.PRNGKey(0)
+    )
+    rewards = jnp.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    ends = jnp.array([[True, False, False], [False, False, True]])
+    for t in range(2):
+        nxt = SimpleNamespace(reward=rewards[t], terminated=ends[t], truncated=jnp.zeros(3, bool))
+        carry = rollout_common.track_episodes(carry, nxt, jax.random.PRNGKey(t + 1))
+    np.testing.assert_array_equal(np.asarray(carry.episode_return), [4.0, 7.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(carry.episode_length), [1, 2, 0])
+    np.testing.assert_array_equal(np.asarray(carry.key), np.asarray(jax.random.PRNGKey(2)))
+    stats = rollout_common.episode_stats(carry, rewards)
+    assert int(stats.episodes) == 2 and stats.reset_sampler is None
+    assert float(stats.episode_return) == pytest.approx((2.0 + 11.0) / 2)  # 1+1, 2+3+6
+    assert float(stats.episode_length) == pytest.approx((4 + 3) / 2)
+    assert float(stats.reward) == pytest.approx(3.5)
+    assert ppo.RolloutStats is rollout_common.RolloutStats
 
 
 def test_make_train_rejects_bad_env() -> None:

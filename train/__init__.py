@@ -8,6 +8,8 @@ Modules:
 * ``normalizer``: running mean / variance observation normaliser.
 * ``ppo``: GAE, PPO losses, ``PPOConfig``, ``init`` / ``rollout`` / ``update`` and
   ``make_train(cfg, env) -> train(key)``.
+* ``distill``: teacher-student distillation (DAgger + PPO) on the same loop.
+* ``rollout_common``: the rollout loop and episode bookkeeping of ``ppo`` and ``distill``.
 * ``env_protocol``: the duck-typed env interface the trainer is written against.
 * ``toy``: a point-mass task implementing that interface (tests and smoke runs).
 * ``checkpoint``: atomic npz checkpoints of a state pytree (last K + best), template-checked

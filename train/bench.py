@@ -353,7 +353,7 @@ def time_ours(cfg: ppo.PPOConfig, env: Any, iterations: int, seed: int = 0) -> _
     def iteration_fn(state: ppo.TrainState) -> Any:
         return ppo.train_iteration(cfg, env, state)
 
-    state = ppo._unalias(jax.jit(functools.partial(ppo.init, cfg, env))(jax.random.key(seed)))
+    state = ppo.unalias(jax.jit(functools.partial(ppo.init, cfg, env))(jax.random.key(seed)))
     jax.block_until_ready(state)
     rollout_c, compile_rollout_s = _compile(rollout_fn, state)
     batch_shape = jax.eval_shape(rollout_fn, state)[1]

@@ -32,6 +32,9 @@ Structure mirrors ``ppo.py`` so one host runner can drive either::
     train = make_distill_train(cfg, env, teacher)           # train(key), jit/vmap-able
     iteration = make_distill_iteration(cfg, env, teacher)   # jitted, donates its state
 
+and shares its parts: the rollout loop and episode bookkeeping (``rollout_common``), the
+PPO loss terms, GAE, ``ppo.sgd_epochs``, ``ppo.initial_lr`` and ``ppo.unalias``.
+
 The student observation is one flat vector ``[head, history, tail]``; ``ObsLayout`` says
 where the history sits (TrackingEnv: ``head`` = proprioception 64, ``history`` = 25 x 64
 proprioceptions then 25 x 29 actions, ``tail`` = time index 1 + task 540 + 18).
@@ -51,8 +54,8 @@ import jax.numpy as jnp
 from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass, static_field
 from mjx_async.train import networks as nets
-from mjx_async.train import optim, ppo, sharding
-from mjx_async.train.env_protocol import Env, batched_step, init_reset_sampler
+from mjx_async.train import optim, ppo, rollout_common, sharding
+from mjx_async.train.env_protocol import Env, init_reset_sampler
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
@@ -561,11 +564,12 @@ class DistillTransition:
 
 @pytree_dataclass
 class DistillRolloutStats:
-    """``ppo.RolloutStats`` plus the rollout-time imitation errors (all ``[]``).
+    """``rollout_common.RolloutStats`` (``ppo.RolloutStats``) plus the rollout-time
+    imitation errors (all ``[]``).
 
     ``action_mse``: ``L_act`` of the student's mean at the visited states (before the
     update; 0 with ``teacher=None``); ``estimator_mse``: ``L_se`` (unit weights) likewise.
-    ``reset_sampler``: as in ``ppo.RolloutStats`` (``None`` without a sampler).
+    ``reset_sampler``: as in ``RolloutStats`` (``None`` without a sampler).
     """
 
     episode_return: jax.Array
@@ -705,23 +709,22 @@ def rollout(
     The teacher labels ``env_state.teacher_obs`` and the estimator target is
     ``env_state.estimator`` of the same state the student acted on. With
     ``teacher=None`` the action labels are zeros (only valid with ``lambda_act = 0``).
-    The envs step as in ``ppo.rollout`` (``env.batch_step`` with ``state.reset_sampler``
-    when the env has a batch step).
+    The loop, PRNG use, env stepping and episode bookkeeping are the same as
+    ``ppo.rollout``'s (``rollout_common.collect``: ``env.batch_step`` with
+    ``state.reset_sampler`` when the env has a batch step).
 
     Returns:
       ``(state, batch [T, N, ...], stats)``.
     """
     net = network_config(cfg, env)
     params = state.params
-    step_env = batched_step(env)
+    observe = functools.partial(_observe, cfg, state.normalizer)
 
-    def body(carry: Any, _: None) -> tuple[Any, tuple[jax.Array, ...]]:
-        key, k_act = jax.random.split(carry.key)
-        es = carry.env_state
+    def act(key: jax.Array, es: Any) -> tuple[jax.Array, tuple[jax.Array, ...]]:
         raw_obs = es.obs
-        obs = _observe(cfg, state.normalizer, raw_obs)
+        obs = observe(raw_obs)
         out = student_forward(net, params.student, obs)
-        action = nets.gaussian_sample(k_act, out.mean, out.log_std)
+        action = nets.gaussian_sample(key, out.mean, out.log_std)
         log_prob = nets.gaussian_log_prob(out.mean, out.log_std, action)
         value = nets.value_apply(net.value, params.value, obs)
         if teacher is None:
@@ -733,36 +736,25 @@ def rollout(
         if teacher is None:
             act_err = jnp.zeros_like(act_err)
         est_err = jnp.sum(jnp.square(out.estimate - est_target), axis=-1)
-        sampler, nxt = step_env(carry.reset_sampler, es, action)
-        new_carry = ppo._track_episodes(carry, nxt, key).replace(reset_sampler=sampler)
-        final_obs = _observe(cfg, state.normalizer, nxt.final_obs)
-        ys = (obs, raw_obs, action, log_prob, value, nxt.reward.astype(jnp.float32))
-        ys = (*ys, nxt.terminated, nxt.truncated, final_obs, tea, est_target, act_err, est_err)
-        return new_carry, ys
+        return action, (obs, raw_obs, log_prob, value, tea, est_target, act_err, est_err)
 
-    carry0 = ppo._episode_carry(
-        state.env_state,
-        state.episode_return,
-        state.episode_length,
-        state.key,
-        state.reset_sampler,
+    new_state, extras, steps, base = rollout_common.collect(
+        state, env, act, cfg.ppo.num_steps, observe
     )
-    carry, ys = jax.lax.scan(body, carry0, None, length=cfg.ppo.num_steps)
-    obs, raw_obs, action, log_prob, value, reward, term, trunc, final_obs, tea, est, ae, ee = ys
+    obs, raw_obs, log_prob, value, tea, est, ae, ee = extras
     batch = DistillTransition(
         obs=obs,
         raw_obs=raw_obs,
-        action=action,
+        action=steps.action,
         log_prob=log_prob,
         value=value,
-        reward=reward,
-        terminated=term.astype(bool),
-        truncated=trunc.astype(bool),
-        bootstrap_value=nets.value_apply(net.value, params.value, final_obs),
+        reward=steps.reward,
+        terminated=steps.terminated,
+        truncated=steps.truncated,
+        bootstrap_value=nets.value_apply(net.value, params.value, steps.final_obs),
         teacher_action=tea,
         estimator_target=est,
     )
-    base = ppo._episode_stats(carry, reward, env)
     stats = DistillRolloutStats(
         episode_return=base.episode_return,
         episode_length=base.episode_length,
@@ -771,13 +763,6 @@ def rollout(
         action_mse=jnp.mean(ae),
         estimator_mse=jnp.mean(ee),
         reset_sampler=base.reset_sampler,
-    )
-    new_state = state.replace(
-        env_state=carry.env_state,
-        episode_return=carry.episode_return,
-        episode_length=carry.episode_length,
-        key=carry.key,
-        reset_sampler=carry.reset_sampler,
     )
     return new_state, batch, stats
 
@@ -981,12 +966,12 @@ def make_distill_iteration(
         def sharded_iteration(
             state: DistillState,
         ) -> tuple[DistillState, DistillIterationMetrics]:
-            return sharded(teacher_on_mesh, ppo._unalias(state))
+            return sharded(teacher_on_mesh, ppo.unalias(state))
 
         return sharded_iteration
     jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=1)
 
     def iteration(state: DistillState) -> tuple[DistillState, DistillIterationMetrics]:
-        return jitted(teacher, ppo._unalias(state))
+        return jitted(teacher, ppo.unalias(state))
 
     return iteration

@@ -22,6 +22,10 @@ the optional batch step (``env_protocol.BatchStepEnv``, e.g. ``TrackingEnv`` wit
 reset sampling) is stepped with ``env.batch_step``; its reset sampler rides in
 ``TrainState.reset_sampler`` (checkpointed with the rest) and its statistics in
 ``RolloutStats.reset_sampler``.
+
+Shared with distillation (``distill.py``): the rollout loop and episode bookkeeping
+(``rollout_common``, which also defines ``RolloutStats``), the SGD loop ``sgd_epochs``,
+``initial_lr`` and ``unalias``.
 """
 
 from __future__ import annotations
@@ -38,19 +42,15 @@ import jax.numpy as jnp
 from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import networks as nets
-from mjx_async.train import optim, sharding
-from mjx_async.train.env_protocol import (
-    Env,
-    batched_step,
-    init_reset_sampler,
-    reset_sampler_stats,
-)
+from mjx_async.train import optim, rollout_common, sharding
+from mjx_async.train.env_protocol import Env, init_reset_sampler
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
     normalizer_init,
     normalizer_update,
 )
+from mjx_async.train.rollout_common import RolloutStats  # also public as ppo.RolloutStats
 
 LRSchedule = Literal["constant", "linear", "cosine", "adaptive_kl"]
 LR_SCHEDULES: tuple[str, ...] = ("constant", "linear", "cosine", "adaptive_kl")
@@ -413,23 +413,6 @@ class Transition:
 
 
 @pytree_dataclass
-class RolloutStats:
-    """Episode statistics of one rollout (all ``[]``).
-
-    ``episode_return`` / ``episode_length`` average the episodes that ended during the
-    rollout (0 when none did; check ``episodes``). ``reset_sampler``: the env's reset
-    sampler statistics after the rollout (``env_protocol.reset_sampler_stats``, e.g.
-    ``envs.sampling.SamplerSummary``), ``None`` without a sampler.
-    """
-
-    episode_return: jax.Array
-    episode_length: jax.Array
-    episodes: jax.Array
-    reward: jax.Array
-    reset_sampler: Any = None
-
-
-@pytree_dataclass
 class UpdateMetrics:
     """Means over all minibatch steps of one update (all ``[]``)."""
 
@@ -481,69 +464,6 @@ class LossParts:
     entropy: jax.Array
     approx_kl: jax.Array
     clip_fraction: jax.Array
-
-
-@pytree_dataclass
-class _EpisodeCarry:
-    """Scan carry of a rollout: envs, per-env episode counters, completed-episode sums,
-    the env's reset sampler (``None`` without one)."""
-
-    env_state: Any
-    episode_return: jax.Array
-    episode_length: jax.Array
-    return_sum: jax.Array
-    length_sum: jax.Array
-    episodes: jax.Array
-    key: jax.Array
-    reset_sampler: Any = None
-
-
-def _track_episodes(carry: _EpisodeCarry, nxt: Any, key: jax.Array) -> _EpisodeCarry:
-    """Advance the per-env episode counters by one step that produced ``nxt``."""
-    done = jnp.logical_or(nxt.terminated, nxt.truncated)
-    ep_ret = carry.episode_return + nxt.reward.astype(jnp.float32)
-    ep_len = carry.episode_length + 1
-    return carry.replace(
-        env_state=nxt,
-        episode_return=jnp.where(done, 0.0, ep_ret),
-        episode_length=jnp.where(done, 0, ep_len),
-        return_sum=carry.return_sum + jnp.sum(jnp.where(done, ep_ret, 0.0)),
-        length_sum=carry.length_sum + jnp.sum(jnp.where(done, ep_len, 0)),
-        episodes=carry.episodes + jnp.sum(done.astype(jnp.int32)),
-        key=key,
-    )
-
-
-def _episode_carry(
-    env_state: Any,
-    ep_ret: jax.Array,
-    ep_len: jax.Array,
-    key: jax.Array,
-    reset_sampler: Any = None,
-) -> _EpisodeCarry:
-    return _EpisodeCarry(
-        env_state=env_state,
-        episode_return=ep_ret,
-        episode_length=ep_len,
-        return_sum=jnp.zeros((), jnp.float32),
-        length_sum=jnp.zeros((), jnp.int32),
-        episodes=jnp.zeros((), jnp.int32),
-        key=key,
-        reset_sampler=reset_sampler,
-    )
-
-
-def _episode_stats(
-    carry: _EpisodeCarry, rewards: jax.Array, env: Env | None = None
-) -> RolloutStats:
-    n_ep = jnp.maximum(carry.episodes, 1).astype(jnp.float32)
-    return RolloutStats(
-        episode_return=carry.return_sum / n_ep,
-        episode_length=carry.length_sum.astype(jnp.float32) / n_ep,
-        episodes=carry.episodes,
-        reward=jnp.mean(rewards),
-        reset_sampler=None if env is None else reset_sampler_stats(env, carry.reset_sampler),
-    )
 
 
 # ----------------------------------------------------------------------------- steps
@@ -598,9 +518,10 @@ def rollout(
 
     Observations are normalised with ``state.normalizer`` (fixed during the rollout);
     ``bootstrap_value`` is the value of each step's ``final_obs`` (the pre-reset
-    observation), so truncated steps bootstrap from the episode they ended. The batch
-    steps with ``env.batch_step`` and ``state.reset_sampler`` when the env has a batch
-    step (``env_protocol.batched_step``), else with ``jax.vmap(env.step)``.
+    observation), so truncated steps bootstrap from the episode they ended. The loop,
+    PRNG use and episode bookkeeping are ``rollout_common.collect``'s: the batch steps
+    with ``env.batch_step`` and ``state.reset_sampler`` when the env has a batch step
+    (``env_protocol.batched_step``), else with ``jax.vmap(env.step)``.
 
     Returns:
       ``(state, batch, stats)``: the state with advanced envs, episode counters and key;
@@ -608,50 +529,31 @@ def rollout(
     """
     net = network_config(cfg, env.observation_size, env.action_size)
     params = state.params
-    step_env = batched_step(env)
+    observe = functools.partial(_observe, cfg, state.normalizer)
 
-    def body(carry: _EpisodeCarry, _: None) -> tuple[_EpisodeCarry, tuple[Any, ...]]:
-        key, k_act = jax.random.split(carry.key)
-        raw_obs = carry.env_state.obs
-        obs = _observe(cfg, state.normalizer, raw_obs)
+    def act(key: jax.Array, env_state: Any) -> tuple[jax.Array, tuple[jax.Array, ...]]:
+        raw_obs = env_state.obs
+        obs = observe(raw_obs)
         mean, log_std = nets.policy_apply(net.policy, params.policy, obs)
-        action = nets.gaussian_sample(k_act, mean, log_std)
+        action = nets.gaussian_sample(key, mean, log_std)
         log_prob = nets.gaussian_log_prob(mean, log_std, action)
         value = nets.value_apply(net.value, params.value, obs)
-        sampler, nxt = step_env(carry.reset_sampler, carry.env_state, action)
-        reward = nxt.reward.astype(jnp.float32)
-        new_carry = _track_episodes(carry, nxt, key).replace(reset_sampler=sampler)
-        final_obs = _observe(cfg, state.normalizer, nxt.final_obs)
-        out = (obs, raw_obs, action, log_prob, value, reward, nxt.terminated, nxt.truncated)
-        return new_carry, (*out, final_obs)
+        return action, (obs, raw_obs, log_prob, value)
 
-    carry0 = _episode_carry(
-        state.env_state,
-        state.episode_return,
-        state.episode_length,
-        state.key,
-        state.reset_sampler,
+    new_state, extras, steps, stats = rollout_common.collect(
+        state, env, act, cfg.num_steps, observe
     )
-    carry, ys = jax.lax.scan(body, carry0, None, length=cfg.num_steps)
-    obs, raw_obs, action, log_prob, value, reward, terminated, truncated, final_obs = ys
+    obs, raw_obs, log_prob, value = extras
     batch = Transition(
         obs=obs,
         raw_obs=raw_obs,
-        action=action,
+        action=steps.action,
         log_prob=log_prob,
         value=value,
-        reward=reward,
-        terminated=terminated.astype(bool),
-        truncated=truncated.astype(bool),
-        bootstrap_value=nets.value_apply(net.value, params.value, final_obs),
-    )
-    stats = _episode_stats(carry, reward, env)
-    new_state = state.replace(
-        env_state=carry.env_state,
-        episode_return=carry.episode_return,
-        episode_length=carry.episode_length,
-        key=carry.key,
-        reset_sampler=carry.reset_sampler,
+        reward=steps.reward,
+        terminated=steps.terminated,
+        truncated=steps.truncated,
+        bootstrap_value=nets.value_apply(net.value, params.value, steps.final_obs),
     )
     return new_state, batch, stats
 
@@ -855,9 +757,12 @@ def make_train(
     return train
 
 
-def _unalias(tree: Any) -> Any:
+def unalias(tree: Any) -> Any:
     """Copy leaves that are the same array object as an earlier leaf (donation needs
-    distinct buffers; e.g. an env's ``reset`` may return ``final_obs is obs``)."""
+    distinct buffers; e.g. an env's ``reset`` may return ``final_obs is obs``).
+
+    Shared by the host-loop iterations of PPO and distillation (``make_iteration``,
+    ``distill.make_distill_iteration``), which donate their input state."""
     seen: set[int] = set()
 
     def one(x: Any) -> Any:
@@ -888,11 +793,11 @@ def make_iteration(
         state_like = jax.eval_shape(functools.partial(init, cfg, env), jax.random.PRNGKey(0))
         step = functools.partial(train_iteration, cfg, env, mesh=mesh)
         sharded = sharding.shard_jit(step, mesh, state_like)
-        return lambda state: sharded(_unalias(state))
+        return lambda state: sharded(unalias(state))
     jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=0)
 
     def iteration(state: TrainState) -> tuple[TrainState, IterationMetrics]:
-        return jitted(_unalias(state))
+        return jitted(unalias(state))
 
     return iteration
 
@@ -915,16 +820,17 @@ def evaluate(
     net = network_config(cfg, env.observation_size, env.action_size)
     k_env, k_act = jax.random.split(key)
     env_state = jax.vmap(env.reset)(jax.random.split(k_env, num_envs))
+    vstep = jax.vmap(env.step)
 
-    def body(carry: _EpisodeCarry, _: None) -> tuple[_EpisodeCarry, jax.Array]:
-        key, k = jax.random.split(carry.key)
-        obs = _observe(cfg, normalizer, carry.env_state.obs)
+    def step_env(sampler: None, states: Any, action: jax.Array) -> tuple[None, Any]:
+        return sampler, vstep(states, action)
+
+    def act(k: jax.Array, env_state: Any) -> tuple[jax.Array, None]:
+        obs = _observe(cfg, normalizer, env_state.obs)
         mean, log_std = nets.policy_apply(net.policy, params.policy, obs)
-        action = mean if deterministic else nets.gaussian_sample(k, mean, log_std)
-        nxt = jax.vmap(env.step)(carry.env_state, action)
-        return _track_episodes(carry, nxt, key), nxt.reward.astype(jnp.float32)
+        return (mean if deterministic else nets.gaussian_sample(k, mean, log_std)), None
 
     zeros = jnp.zeros((num_envs,), jnp.float32)
-    carry0 = _episode_carry(env_state, zeros, zeros.astype(jnp.int32), k_act)
-    carry, rewards = jax.lax.scan(body, carry0, None, length=num_steps)
-    return _episode_stats(carry, rewards)
+    carry0 = rollout_common.episode_carry(env_state, zeros, zeros.astype(jnp.int32), k_act)
+    carry, _, steps = rollout_common.scan_steps(step_env, act, carry0, num_steps)
+    return rollout_common.episode_stats(carry, steps.reward)
