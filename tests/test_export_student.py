@@ -136,12 +136,16 @@ def test_numpy_student_matches_jax(
     assert policy.kind == "student" and policy.student.encoder_kind == encoder
     out = policy.forward(raw)
     assert out.action.shape == (N_OBS, ACTIONS) and out.action.dtype == np.float32
-    np.testing.assert_allclose(out.action, want.mean, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(out.latent, want.latent, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(out.estimate, want.estimate, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(policy(raw[0]), want.mean[0], atol=1e-5, rtol=0)  # unbatched
+    # 1e-5 absolute; the inflated normalizer drives some outputs to |a| ~ 15, where
+    # float32 summation order (XLA's threads vs NumPy's BLAS) alone differs by ~10 ulp,
+    # hence the 1e-6 relative allowance on top (7e-7 seen).
+    tol = {"atol": 1e-5, "rtol": 1e-6}
+    np.testing.assert_allclose(out.action, want.mean, **tol)
+    np.testing.assert_allclose(out.latent, want.latent, **tol)
+    np.testing.assert_allclose(out.estimate, want.estimate, **tol)
+    np.testing.assert_allclose(policy(raw[0]), want.mean[0], **tol)  # unbatched
     batched = policy.action(raw.reshape(4, N_OBS // 4, -1))  # any leading axes
-    np.testing.assert_allclose(batched.reshape(N_OBS, -1), want.mean, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(batched.reshape(N_OBS, -1), want.mean, **tol)
     if normalize_obs:
         assert np.any(np.abs(policy.normalize(raw)) == cfg.ppo.obs_clip)  # clip exercised
 
