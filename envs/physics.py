@@ -258,6 +258,9 @@ def put_model(model: mujoco.MjModel, cfg: PhysicsConfig) -> Any:
     """
     from mujoco import mjx
 
+    from mjx_async.jax_compat import install_cpu_cholesky
+
+    install_cpu_cholesky()  # jaxlib 0.10.x's batched CPU Cholesky can deadlock MJX
     try:
         return mjx.put_model(model, impl=cfg.impl)
     except (ImportError, RuntimeError, ValueError) as exc:
