@@ -96,4 +96,5 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
     assert all(int(r["fail_step"]) > 0 for r in clips_rows)
     log = mcap_io.read_mcap(out / "mcap" / "procedural__w_time_index" / "reach_000.mcap")
     assert mcap_io.TOPIC_PLAN in log.messages and mcap_io.TOPIC_METRICS in log.messages
-    assert "| w/ time index | 0.00 | nan |" in (out / "table.md").read_text()
+    table = (out / "table.md").read_text()
+    assert "| w/ time index | 0.00 | - |" in table and "no successful rollout" in table
