@@ -120,16 +120,15 @@ def markdown_table(result: Any) -> str:
             notes.append(f"{r.label}" + (f" ({r.motion_set})" if multi else "") + f": {r.reason}")
             cells += ["not available"] + [""] * (len(cols) - 1)
         else:
-            no_success = float(r.aggregate.get("success_rate", 1.0)) == 0.0
+            no_success = r.aggregate.get("success_rate") == 0.0
             for c in cols:
-                value = r.aggregate.get(c, float("nan"))
+                cell = format_value(c, r.aggregate.get(c, float("nan")))
                 if r.row.reference_only and c in INTERVAL_KEYS:
-                    cells.append("/")
-                elif no_success and c != "success_rate" and not math.isfinite(float(value)):
-                    cells.append("-")  # errors average over successful rollouts: none here
+                    cell = "/"
+                elif no_success and cell == "nan":
+                    cell = "-"  # errors average over successful rollouts: none here
                     no_success_rows = True
-                else:
-                    cells.append(format_value(c, value))
+                cells.append(cell)
         lines.append("| " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     if no_success_rows:

@@ -12,12 +12,9 @@ set -uo pipefail
 suite=$1; report=$2; shift 2
 export WHEELS=${WHEELS:-.whl_train}
 source scripts/device_env.sh || exit 1
-if [ ! -d /tmp/motions/procedural ]; then
-  python3 -P -c "
-from mjx_async.motion.procedural import generate_default_set
-generate_default_set('/tmp/motions/procedural', num_clips=120, seed=0, progress=False)
-" || exit 1
-fi
+# resumable: clips already written by device_train.sh in the same machine are kept
+python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
+  2>&1 | tr '\r' '\n' | tail -3 || exit 1
 mkdir -p .device_reports
 python3 -P -m mjx_async.cli eval --suite "$suite" --out .device_reports/"$report" \
   --motions procedural=/tmp/motions/procedural --motions g1_moves=.train_motions/g1_moves \
