@@ -313,6 +313,9 @@ def _load_teacher(run: Path, env: object) -> tuple[object, Path]:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
+    import time
+
+    started = time.perf_counter()  # --time-limit counts setup and compile too
 
     from mjx_async.errors import ConfigError
     from mjx_async.train import distributed, presets
@@ -382,6 +385,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         keep_last=args.keep_last,
         on_iteration=write_record,
         time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
+        time_limit_from=started,
         devices=args.devices,
     )
     last = result.history[-1] if result.history else {}
@@ -724,8 +728,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="MIN",
-        help="stop cleanly after MIN minutes of wall-clock (checkpoint written; --resume "
-        "continues), e.g. to fit a lent machine's time limit",
+        help="stop cleanly within MIN minutes of wall-clock from the command's start "
+        "(setup and compile included; no iteration is started that would end later; "
+        "checkpoint written; --resume continues), e.g. to fit a lent machine's time limit",
     )
     train.add_argument(
         "--teacher", type=Path, default=None, help="teacher run folder (task 'student')"

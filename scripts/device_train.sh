@@ -5,13 +5,22 @@
 #   bash scripts/device_train.sh TASK RUN MINUTES [train args...]
 #
 # TASK: teacher | student | student-scratch. RUN: run name under .device_runs/ (resumed
-# when it holds checkpoints). MINUTES: wall-clock budget of the training loop
-# (`train --time-limit`). The built-in procedural set (120 clips, seed 0) is generated
-# on the machine's CPUs (deterministic: the same clips every call), the real clips come
-# from the carried .train_motions/. At the end the run folder (without its motions) is
-# packed into $OUT/RUN.tgz.part-* (15 MiB parts; join with `cat RUN.tgz.part-* | tar xz`).
+# when it holds checkpoints). MINUTES: wall-clock budget of this whole script, from its
+# start to the packed run: set-up, motion generation, compile and training count
+# (`train --time-limit` gets what is left, and a hard `timeout` backs it up so that the
+# run is always packed). Keep it ~1.5 min under the lent machine's per-call limit.
+# The built-in procedural set (120 clips, seed 0) is generated on the machine's CPUs
+# (deterministic: the same clips every call), the real clips come from the carried
+# .train_motions/. The log goes to $OUT/RUN.log as it is written (it comes back even if
+# the call is cut off). At the end the run folder (without its motions) is packed into
+# $OUT/RUN.tgz.part-* (15 MiB parts; join with `cat RUN.tgz.part-* | tar xz`).
 set -uo pipefail
 task=$1; run=$2; minutes=$3; shift 3
+t0=$(date +%s)
+budget_s=$(python3 -c "print(int(float('$minutes') * 60))")
+log="$OUT/$run.log"
+exec > >(tee -a "$log") 2>&1
+echo "device_train: $task $run, budget ${budget_s} s, started $(date -u +%FT%TZ)"
 export WHEELS=.whl_train
 source scripts/device_env.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
@@ -23,10 +32,16 @@ print('procedural clips ready')
 " || exit 1
 resume=()
 if ls .device_runs/"$run"/checkpoints/ckpt_*.npz >/dev/null 2>&1; then resume=(--resume); fi
-python3 -P -m mjx_async.cli train "$task" --preset paper --out .device_runs/"$run" \
+left_s=$(( budget_s - ($(date +%s) - t0) - 15 ))  # 15 s for packing
+echo "device_train: set-up took $(( $(date +%s) - t0 )) s; training gets ${left_s} s"
+if [ "$left_s" -lt 60 ]; then echo "device_train: no time left to train"; exit 1; fi
+timeout -k 10 -s INT $(( left_s + 20 )) python3 -P -m mjx_async.cli train "$task" \
+  --preset paper --out .device_runs/"$run" \
   --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
-  --time-limit "$minutes" --keep-last 1 "${resume[@]}" "$@"
-rc=$?
+  --time-limit "$(python3 -c "print($left_s / 60)")" --keep-last 1 "${resume[@]}" "$@" 2>&1 \
+  | stdbuf -oL tr "\r" "\n" | grep --line-buffered -v "it/s\]$"
+rc=${PIPESTATUS[0]}
+echo "device_train: train exited with $rc after $(( $(date +%s) - t0 )) s"
 tar czf - -C .device_runs "$run" | split -b 15m - "$OUT/$run.tgz.part-"
 ls -la "$OUT"
 exit $rc

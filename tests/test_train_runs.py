@@ -128,6 +128,61 @@ def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(
         runner.run_training(_cfg(), PointMass(), tmp_path / "x", time_limit_s=0.0)
 
 
+class _FakeClock:
+    """``runner.time`` stand-in: ``perf_counter`` reads ``now``, which the test advances."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+
+def _timed_iterations(
+    monkeypatch: pytest.MonkeyPatch, cfg: ppo.PPOConfig, compile_s: float, step_s: float
+) -> _FakeClock:
+    """Every iteration takes ``step_s`` on a fake clock, the first ``compile_s``."""
+    clock = _FakeClock()
+    real = runner._iteration_fn(cfg, PointMass())
+    calls = []
+
+    def timed(state: ppo.TrainState) -> tuple[ppo.TrainState, ppo.IterationMetrics]:
+        clock.now += compile_s if not calls else step_s
+        calls.append(1)
+        return real(state)
+
+    monkeypatch.setattr(runner, "_iteration_fn", lambda c, e: timed)
+    monkeypatch.setattr(runner, "time", clock)
+    return clock
+
+
+def test_time_limit_starts_no_iteration_that_would_end_past_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Iterations of 10 s after a 100 s compile, limit 135 s: iteration 4 ends at 130 s and a
+    fifth would end at 140 s, so the run stops after 4 (the compile is not a forecast)."""
+    cfg = _cfg(num_iterations=10)
+    clock = _timed_iterations(monkeypatch, cfg, compile_s=100.0, step_s=10.0)
+    out = runner.run_training(cfg, PointMass(), tmp_path, progress=False, time_limit_s=135.0)
+    assert out.stopped_early and int(out.state.iteration) == 4
+    assert clock.now == 130.0
+    assert out.last_checkpoint == ckpt.checkpoint_path(tmp_path, 4)
+
+
+def test_time_limit_counts_from_time_limit_from(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Setup before the loop counts when the caller says so (the CLI passes its own start):
+    400 s already spent of a 500 s limit leaves room for the compile and 5 iterations."""
+    cfg = _cfg(num_iterations=20)
+    clock = _timed_iterations(monkeypatch, cfg, compile_s=40.0, step_s=10.0)
+    clock.now = 400.0
+    out = runner.run_training(
+        cfg, PointMass(), tmp_path, progress=False, time_limit_s=500.0, time_limit_from=0.0
+    )
+    assert out.stopped_early and int(out.state.iteration) == 6 and clock.now == 490.0
+
+
 def test_resume_with_a_different_config_is_refused(
     straight: runner.RunResult, tmp_path: Path
 ) -> None:
