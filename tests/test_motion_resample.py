@@ -98,3 +98,24 @@ def test_resample_rejects_bad_fps(g1, fps):
 def test_resample_rejects_clip_too_short_for_rate(g1):
     with pytest.raises(MotionError, match="too short"):
         resample(_analytic(g1, 1000.0, 3), fps=50.0)
+
+
+def test_resampling_clips_of_new_lengths_compiles_nothing(g1):
+    """Resampling is NumPy: clips of many lengths must not each compile JAX's eager ops
+    (with ``geometry.slerp`` a 139-clip training set spent 150 s compiling on a CPU, and
+    more on a GPU, before training started)."""
+    import jax
+
+    compiles: list[str] = []
+
+    def listen(event: str, duration_s: float, **kwargs: object) -> None:
+        if "backend_compile" in event:
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for n in (41, 43, 47):  # lengths no other test uses
+            resample(_analytic(g1, 60.0, n), fps=50.0)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert compiles == []

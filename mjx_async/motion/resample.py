@@ -3,7 +3,8 @@
 Output frame ``k`` sits at ``t_k = k / fps`` seconds after the clip's first frame (the start
 time is kept) for ``k = 0 .. floor(duration_s * fps)``, so the last output frame lies at or
 before the clip's last frame. Root positions and joint angles are interpolated linearly
-between the two neighbouring source frames, the root quaternion by ``geometry.slerp``.
+between the two neighbouring source frames, the root quaternion by ``geometry_np.slerp``
+(NumPy, float64: clips of many lengths would otherwise compile JAX's eager ops per length).
 A sample that falls exactly on a source frame copies that frame.
 
 The original rate is recorded in ``metadata["source_fps"]`` (kept from the first resampling
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjx_async import geometry as geo
+from mjx_async import geometry_np as gnp
 from mjx_async.errors import MotionError
 from mjx_async.motion.clip import CONTROL_FPS, MotionClip
 
@@ -75,7 +76,7 @@ def resample(clip: MotionClip, fps: float = CONTROL_FPS) -> MotionClip:
     root_pos = (1.0 - a) * clip.root_pos_w[i0] + a * clip.root_pos_w[i1]
     joint_pos = (1.0 - a) * clip.joint_pos[i0] + a * clip.joint_pos[i1]
     on_frame = alpha == 0.0
-    slerped = np.asarray(geo.slerp(clip.root_quat_w[i0], clip.root_quat_w[i1], alpha), np.float64)
+    slerped = gnp.slerp(clip.root_quat_w[i0], clip.root_quat_w[i1], alpha)
     root_quat = np.where(on_frame[:, None], clip.root_quat_w[i0], slerped)
     metadata = dict(clip.metadata)
     metadata.setdefault("source_fps", repr(clip.fps))
