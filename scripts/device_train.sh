@@ -24,12 +24,10 @@ echo "device_train: $task $run, budget ${budget_s} s, started $(date -u +%FT%TZ)
 export WHEELS=.whl_train
 source scripts/device_env.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
-mkdir -p /tmp/motions .device_runs
-python3 -P -c "
-from mjx_async.motion.procedural import generate_default_set
-generate_default_set('/tmp/motions/procedural', num_clips=120, seed=0, progress=False)
-print('procedural clips ready')
-" || exit 1
+mkdir -p .device_runs
+# the same CLI as scripts/device_eval.sh: all cores, and clips already written are kept
+python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
+  2>&1 | tr '\r' '\n' | tail -3 || exit 1
 resume=()
 if ls .device_runs/"$run"/checkpoints/ckpt_*.npz >/dev/null 2>&1; then resume=(--resume); fi
 left_s=$(( budget_s - ($(date +%s) - t0) - 15 ))  # 15 s for packing

@@ -537,7 +537,6 @@ def run_training(
                 # the first iteration of a process includes the compile: no forecast from it
                 steady_dt = dt if it > start + 1 else 0.0
                 out_of_time = elapsed + steady_dt >= time_limit_s
-            if time_limit_s is not None:
                 out_of_time = distributed.agree(out_of_time)  # every process stops together
             if it % checkpoint_every == 0 or it == total or out_of_time:
                 leaf = _non_finite_leaf(state.params)
