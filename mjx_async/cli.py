@@ -387,6 +387,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
         time_limit_from=started,
         devices=args.devices,
+        checkpoint_env_state=args.checkpoint_env_state,
     )
     last = result.history[-1] if result.history else {}
     print(
@@ -758,6 +759,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--keep-last", type=int, default=3, help="ckpt_*.npz files to keep (plus best.npz)"
+    )
+    train.add_argument(
+        "--checkpoint-env-state",
+        action="store_true",
+        help="also store every env's MJX state in checkpoints, so that a resume continues "
+        "the episodes in flight bit-exactly (340 MB instead of 19 MB per checkpoint at 8192 "
+        "G1 envs); without it a resume restarts the envs",
     )
     train.add_argument(
         "--set",

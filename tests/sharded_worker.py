@@ -133,6 +133,7 @@ def _run(run_dir: Path, devices: Any, total: int, resume: bool = False) -> runne
         tensorboard=False,
         plots=False,
         devices=devices,
+        checkpoint_env_state=True,
     )
 
 

@@ -180,6 +180,7 @@ def test_run_training_drives_distillation_with_exact_resume(tmp_path: Path) -> N
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_iterations=4))
     env, teacher = SynthEnv(), _synth_teacher()
     kw = dict(teacher=teacher, progress=False, checkpoint_every=2, tensorboard=False, plots=False)
+    kw["checkpoint_env_state"] = True  # exact resume: the episodes in flight continue
     straight = runner.run_training(cfg, env, tmp_path / "a", **kw)
     assert isinstance(straight.state, distill.DistillState)
     assert int(straight.state.iteration) == 4

@@ -277,6 +277,7 @@ def _run(run_dir: Path, total: int, resume: bool = False) -> runner.RunResult:
         checkpoint_every=2,
         tensorboard=False,
         plots=False,
+        checkpoint_env_state=True,
     )
 
 

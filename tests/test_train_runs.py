@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -20,6 +21,8 @@ from mjx_async.train import ppo, runner
 from mjx_async.train.toy import PointMass, PointMassState, point_mass_ppo_config
 
 ITERS = 6
+#: checkpoints with the env state: resumes continue the episodes in flight bit-exactly
+EXACT = dict(checkpoint_env_state=True)
 
 
 def _cfg(**changes: object) -> ppo.PPOConfig:
@@ -53,7 +56,7 @@ def straight(tmp_path_factory: pytest.TempPathFactory) -> runner.RunResult:
     """An uninterrupted 6-iteration run, checkpoints every 2, keeping 2."""
     run_dir = tmp_path_factory.mktemp("straight")
     return runner.run_training(
-        _cfg(), PointMass(), run_dir, checkpoint_every=2, keep_last=2, progress=False
+        _cfg(), PointMass(), run_dir, checkpoint_every=2, keep_last=2, progress=False, **EXACT
     )
 
 
@@ -79,11 +82,12 @@ def test_interrupted_and_resumed_run_is_bitwise_identical(
             checkpoint_every=2,
             progress=False,
             on_iteration=crash_at_5,
+            **EXACT,
         )
     latest = ckpt.latest_checkpoint(tmp_path)
     assert latest is not None and ckpt.read_info(latest).iteration == 4
     resumed = runner.run_training(
-        _cfg(), PointMass(), tmp_path, resume=True, checkpoint_every=2, progress=False
+        _cfg(), PointMass(), tmp_path, resume=True, checkpoint_every=2, progress=False, **EXACT
     )
     assert int(resumed.state.iteration) == ITERS
     _assert_bitwise_equal(resumed.state, straight.state)
@@ -101,13 +105,15 @@ def test_split_run_three_plus_three_is_bitwise_identical(
     straight: runner.RunResult, tmp_path: Path
 ) -> None:
     first = runner.run_training(
-        _cfg(), PointMass(), tmp_path, num_iterations=3, checkpoint_every=100, progress=False
-    )
+        _cfg(), PointMass(), tmp_path, num_iterations=3, checkpoint_every=100, progress=False,
+        **EXACT,
+    )  # fmt: skip
     assert int(first.state.iteration) == 3
     assert first.last_checkpoint == ckpt.checkpoint_path(tmp_path, 3)
     second = runner.run_training(
-        _cfg(), PointMass(), tmp_path, resume=True, num_iterations=ITERS, progress=False
-    )
+        _cfg(), PointMass(), tmp_path, resume=True, num_iterations=ITERS, progress=False,
+        **EXACT,
+    )  # fmt: skip
     _assert_bitwise_equal(second.state, straight.state)
 
 
@@ -117,15 +123,81 @@ def test_time_limit_stops_with_a_checkpoint_and_resumes_exactly(
     """A run that hits its wall-clock limit checkpoints where it stopped; resuming it gives
     the uninterrupted run's parameters bit for bit."""
     first = runner.run_training(
-        _cfg(), PointMass(), tmp_path, checkpoint_every=100, progress=True, time_limit_s=1e-9
-    )
+        _cfg(), PointMass(), tmp_path, checkpoint_every=100, progress=True, time_limit_s=1e-9,
+        **EXACT,
+    )  # fmt: skip
     assert first.stopped_early and int(first.state.iteration) == 1
     assert first.last_checkpoint == ckpt.checkpoint_path(tmp_path, 1)
-    second = runner.run_training(_cfg(), PointMass(), tmp_path, resume=True, progress=False)
+    second = runner.run_training(
+        _cfg(), PointMass(), tmp_path, resume=True, progress=False, **EXACT
+    )
     assert not second.stopped_early
     _assert_bitwise_equal(second.state, straight.state)
     with pytest.raises(ConfigError, match="time_limit_s"):
         runner.run_training(_cfg(), PointMass(), tmp_path / "x", time_limit_s=0.0)
+
+
+_ENV_FIELDS = ("env_state", "episode_return", "episode_length")
+
+
+def test_default_checkpoints_hold_the_learner_and_a_resume_restarts_the_envs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without ``checkpoint_env_state`` a checkpoint stores no env leaf; resuming it loads
+    the learner exactly and gives every env a fresh reset keyed by the seed and iteration."""
+    cfg = _cfg()
+    first = runner.run_training(cfg, PointMass(), tmp_path, num_iterations=2, progress=False)
+    path = ckpt.latest_checkpoint(tmp_path)
+    names = ckpt.stored_leaf_names(path)
+    assert any(n.startswith("params.") for n in names) and "iteration" in names
+    assert not [n for n in names if n.split(".")[0] in _ENV_FIELDS]
+    again = runner.run_training(
+        cfg, PointMass(), tmp_path, resume=True, num_iterations=2, progress=True
+    )
+    assert "holds no env state" in capsys.readouterr().err
+    for field in ("params", "opt_state", "normalizer", "lr", "iteration", "key"):
+        _assert_bitwise_equal(getattr(again.state, field), getattr(first.state, field))
+    fresh = jax.jit(lambda k: ppo.init(cfg, PointMass(), k))(
+        jax.random.fold_in(jax.random.PRNGKey(0), 2)
+    )
+    for field in _ENV_FIELDS:
+        _assert_bitwise_equal(getattr(again.state, field), getattr(fresh, field))
+    assert float(jnp.max(jnp.abs(again.state.env_state.pos_m - first.state.env_state.pos_m))) > 0
+    # it trains on from there, the CSV continuing at iteration 3
+    rest = runner.run_training(cfg, PointMass(), tmp_path, resume=True, progress=False)
+    assert int(rest.state.iteration) == ITERS
+    rows = runner.read_metrics_csv(tmp_path / runner.CSV_NAME)
+    assert [int(r["iteration"]) for r in rows] == list(range(1, ITERS + 1))
+    assert all(np.isfinite(r["episode_return"]) for r in rows)
+
+
+def test_checkpoints_with_and_without_env_state_resume_either_way(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    """A checkpoint with the env state (older runs, or ``checkpoint_env_state``) resumes
+    without it (the stored envs are skipped), and one without resumes with it (fresh
+    envs); the learner is restored either way."""
+    latest = ckpt.latest_checkpoint(straight.run_dir)
+    assert [n for n in ckpt.stored_leaf_names(latest) if n.startswith("env_state")]
+    run = tmp_path / "with"
+    run.mkdir()
+    (run / "checkpoints").mkdir()
+    shutil.copy(latest, run / "checkpoints" / latest.name)
+    shutil.copy(straight.run_dir / runner.CSV_NAME, run / runner.CSV_NAME)
+    loaded = runner.run_training(
+        _cfg(), PointMass(), run, resume=True, num_iterations=ITERS, progress=False
+    )
+    _assert_bitwise_equal(loaded.state.params, straight.state.params)
+    assert not np.array_equal(
+        np.asarray(loaded.state.env_state.pos_m), np.asarray(straight.state.env_state.pos_m)
+    )
+    runner.run_training(_cfg(), PointMass(), tmp_path / "without", num_iterations=2, progress=False)
+    resumed = runner.run_training(
+        _cfg(), PointMass(), tmp_path / "without", resume=True, progress=False, **EXACT
+    )
+    assert int(resumed.state.iteration) == ITERS
+    names = ckpt.stored_leaf_names(ckpt.latest_checkpoint(tmp_path / "without"))
+    assert [n for n in names if n.startswith("env_state")]  # EXACT writes them again
 
 
 class _FakeClock:
@@ -449,7 +521,9 @@ def test_resume_from_a_corrupt_latest_checkpoint_is_a_clear_error(
     latest.write_bytes(latest.read_bytes()[:100])
     with pytest.raises(ckpt.CheckpointError, match=r"ckpt_00000002\.npz"):
         runner.run_training(_cfg(), PointMass(), tmp_path, resume=True, progress=False)
-    ckpt.load_checkpoint(ckpt.checkpoint_path(tmp_path, 1), like=_template(_cfg()))
+    ckpt.load_checkpoint(
+        ckpt.checkpoint_path(tmp_path, 1), like=runner.learner_part(_template(_cfg()))
+    )
 
 
 # ----------------------------------------------------------------------------- NaN
@@ -502,7 +576,7 @@ def test_nan_metric_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: P
     latest = ckpt.latest_checkpoint(tmp_path)
     assert latest == ckpt.checkpoint_path(tmp_path, 2)
     template = jax.eval_shape(lambda k: ppo.init(cfg, env, k), jax.random.PRNGKey(0))
-    state, info = ckpt.load_checkpoint(latest, like=template)
+    state, info = ckpt.load_checkpoint(latest, like=runner.learner_part(template))
     assert info.iteration == 2
     assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(state.params))
     assert isinstance(runner.TrainingDivergedError("x"), MjxAsyncError)

@@ -17,7 +17,9 @@ the best metric so far.
 
 ``load_checkpoint(path, like=template)`` checks every leaf's path, shape and dtype against
 the template and raises ``CheckpointError`` naming the first mismatch; unreadable,
-truncated or foreign files raise ``CheckpointError`` naming the file.
+truncated or foreign files raise ``CheckpointError`` naming the file. ``ignore=`` drops
+stored subtrees the template leaves out (``train.runner`` stores the learner without the
+batched env state by default, and reads older checkpoints that hold it).
 """
 
 from __future__ import annotations
@@ -355,13 +357,35 @@ def _describe(shape: tuple[int, ...], dtype: Any) -> str:
     return f"shape {tuple(shape)} dtype {np.dtype(dtype).name}"
 
 
-def load_checkpoint(path: str | os.PathLike[str], like: PyTree) -> tuple[PyTree, CheckpointInfo]:
+def stored_leaf_names(path: str | os.PathLike[str]) -> list[str]:
+    """The leaf keys a checkpoint holds (from the zip directory: no array is read).
+
+    Raises ``CheckpointError`` on a missing or unreadable file.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = [n[: -len(".npy")] if n.endswith(".npy") else n for n in z.namelist()]
+    except (zipfile.BadZipFile, OSError) as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from e
+    return [n for n in names if n != _META_KEY]
+
+
+def _under(key: str, prefixes: tuple[str, ...]) -> bool:
+    return any(key == p or key.startswith((f"{p}.", f"{p}[")) for p in prefixes)
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], like: PyTree, *, ignore: tuple[str, ...] = ()
+) -> tuple[PyTree, CheckpointInfo]:
     """Load a checkpoint into the structure of ``like``.
 
     Args:
       path: a ``ckpt_*.npz`` or ``best.npz``.
       like: a template state with the expected tree structure, shapes and dtypes (real
         arrays or ``jax.ShapeDtypeStruct``s, e.g. from ``jax.eval_shape(ppo.init, ...)``).
+      ignore: top-level paths (``"env_state"``) whose stored leaves are skipped, for a
+        template that leaves those subtrees out (``None``); absent ones are fine too.
 
     Returns:
       ``(state, info)``: the state as device arrays in ``like``'s structure.
@@ -373,6 +397,7 @@ def load_checkpoint(path: str | os.PathLike[str], like: PyTree) -> tuple[PyTree,
     arrays, info = read_checkpoint(path)
     prng = {k[len("__prng__") :]: str(v) for k, v in arrays.items() if k.startswith("__prng__")}
     arrays = {k: v for k, v in arrays.items() if not k.startswith("__prng__")}
+    arrays = {k: v for k, v in arrays.items() if not _under(k, tuple(ignore))}
     flat, treedef = jax.tree_util.tree_flatten_with_path(like)
     expected = [leaf_key(p) for p, _ in flat]
     missing = [k for k in expected if k not in arrays]

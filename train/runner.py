@@ -330,6 +330,7 @@ def run_training(
     time_limit_s: float | None = None,
     time_limit_from: float | None = None,
     devices: sharding.DeviceSpec = 1,
+    checkpoint_env_state: bool = False,
 ) -> RunResult:
     """Train ``cfg`` on ``env`` in a host loop, with checkpoints and logs in ``run_dir``.
 
@@ -371,6 +372,13 @@ def run_training(
         over the global batch (``train.sharding``). ``num_envs`` must divide by the device
         count. The device count is recorded under ``run`` in ``config.json`` but is not
         part of the resume check: a run resumes on any device count.
+      checkpoint_env_state: also store the batched env state (``ENV_BATCHED_FIELDS``:
+        MJX data of every env and the running episode sums), so that a resume continues
+        the episodes in flight and is bit-exact. Off by default: a checkpoint then holds
+        the learner (parameters, Adam state, normaliser, learning rate, PRNG key, the
+        reset sampler's failure statistics) and a resume restarts every env with a fresh
+        reset. At 8192 G1 envs that is 19 MB instead of 340 MB per checkpoint (and one
+        second less per checkpoint on an H200). A run resumes from either kind.
 
     Returns:
       A ``RunResult``.
@@ -420,6 +428,7 @@ def run_training(
         "keep_last": keep_last,
         "best_metric": best_metric,
         "devices": sharding.num_devices(mesh),
+        "checkpoint_env_state": checkpoint_env_state,
     }
     if is_distill:
         run_opts["teacher"] = None if teacher is None else teacher.config
@@ -437,7 +446,24 @@ def run_training(
             "resume=True to continue it or choose a new run dir"
         )
     if resume and latest is not None:
-        state, info = ckpt.load_checkpoint(latest, like=template)
+        has_env = any(
+            k.startswith("env_state.") or k == "env_state" for k in ckpt.stored_leaf_names(latest)
+        )
+        if checkpoint_env_state and has_env:
+            state, info = ckpt.load_checkpoint(latest, like=template)
+        else:
+            learner, info = ckpt.load_checkpoint(
+                latest, like=learner_part(template), ignore=sharding.ENV_BATCHED_FIELDS
+            )
+            # every env starts a fresh episode (keyed by the seed and the iteration)
+            fresh = jax.jit(init_fn)(jax.random.fold_in(jax.random.PRNGKey(seed), info.iteration))
+            state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
+            if progress:
+                print(
+                    f"run_training: {latest.name} holds no env state; every env restarts "
+                    "with a fresh reset",
+                    file=sys.stderr,
+                )
         if mesh is not None:
             state = sharding.put_state(state, mesh)
         diff = [
@@ -547,7 +573,8 @@ def run_training(
                     )
                 # A sharded state is gathered to the host first (every process takes
                 # part); only process 0 writes.
-                saved = state if mesh is None else sharding.to_host(state)
+                saved = state if checkpoint_env_state else learner_part(state)
+                saved = saved if mesh is None else sharding.to_host(saved)
                 if main_process:
                     last_ckpt = ckpt.save_checkpoint(
                         run_dir,
@@ -590,6 +617,13 @@ def run_training(
         last_checkpoint=last_ckpt,
         stopped_early=stopped_early,
     )
+
+
+def learner_part(state: Any) -> Any:
+    """The learner part of a train state (or of its ``jax.eval_shape`` template): the
+    ``ENV_BATCHED_FIELDS`` set to ``None``. It is what a default checkpoint stores, so
+    ``ckpt.load_checkpoint(path, like=learner_part(template))`` reads one."""
+    return state.replace(**{f: None for f in sharding.ENV_BATCHED_FIELDS})
 
 
 def _plot_quietly(history: list[dict[str, float]], path: Path) -> None:
