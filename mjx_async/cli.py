@@ -387,7 +387,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
         time_limit_from=started,
         devices=args.devices,
-        checkpoint_env_state=args.checkpoint_env_state,
+        checkpoint_env_state={"always": True, "never": False}.get(
+            args.checkpoint_env_state, "auto"
+        ),
     )
     last = result.history[-1] if result.history else {}
     print(
@@ -762,10 +764,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--checkpoint-env-state",
-        action="store_true",
-        help="also store every env's MJX state in checkpoints, so that a resume continues "
-        "the episodes in flight bit-exactly (340 MB instead of 19 MB per checkpoint at 8192 "
-        "G1 envs); without it a resume restarts the envs",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="store every env's MJX state in checkpoints, so that a resume continues the "
+        "episodes in flight and is bit-exact ('auto': when it is at most 64 MiB, e.g. a CPU "
+        "run; 8192 G1 envs take 340 MB against 19 MB for the learner); without it a resume "
+        "restarts the envs (default: auto)",
     )
     train.add_argument(
         "--set",

@@ -23,6 +23,8 @@ from mjx_async.train.toy import PointMass, PointMassState, point_mass_ppo_config
 ITERS = 6
 #: checkpoints with the env state: resumes continue the episodes in flight bit-exactly
 EXACT = dict(checkpoint_env_state=True)
+#: checkpoints of the learner only: resumes restart the envs
+LEARNER = dict(checkpoint_env_state=False)
 
 
 def _cfg(**changes: object) -> ppo.PPOConfig:
@@ -143,16 +145,18 @@ _ENV_FIELDS = ("env_state", "episode_return", "episode_length")
 def test_default_checkpoints_hold_the_learner_and_a_resume_restarts_the_envs(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Without ``checkpoint_env_state`` a checkpoint stores no env leaf; resuming it loads
+    """With ``checkpoint_env_state=False`` a checkpoint stores no env leaf; resuming it loads
     the learner exactly and gives every env a fresh reset keyed by the seed and iteration."""
     cfg = _cfg()
-    first = runner.run_training(cfg, PointMass(), tmp_path, num_iterations=2, progress=False)
+    first = runner.run_training(
+        cfg, PointMass(), tmp_path, num_iterations=2, progress=False, **LEARNER
+    )
     path = ckpt.latest_checkpoint(tmp_path)
     names = ckpt.stored_leaf_names(path)
     assert any(n.startswith("params.") for n in names) and "iteration" in names
     assert not [n for n in names if n.split(".")[0] in _ENV_FIELDS]
     again = runner.run_training(
-        cfg, PointMass(), tmp_path, resume=True, num_iterations=2, progress=True
+        cfg, PointMass(), tmp_path, resume=True, num_iterations=2, progress=True, **LEARNER
     )
     assert "holds no env state" in capsys.readouterr().err
     for field in ("params", "opt_state", "normalizer", "lr", "iteration", "key"):
@@ -164,11 +168,41 @@ def test_default_checkpoints_hold_the_learner_and_a_resume_restarts_the_envs(
         _assert_bitwise_equal(getattr(again.state, field), getattr(fresh, field))
     assert float(jnp.max(jnp.abs(again.state.env_state.pos_m - first.state.env_state.pos_m))) > 0
     # it trains on from there, the CSV continuing at iteration 3
-    rest = runner.run_training(cfg, PointMass(), tmp_path, resume=True, progress=False)
+    rest = runner.run_training(cfg, PointMass(), tmp_path, resume=True, progress=False, **LEARNER)
     assert int(rest.state.iteration) == ITERS
     rows = runner.read_metrics_csv(tmp_path / runner.CSV_NAME)
     assert [int(r["iteration"]) for r in rows] == list(range(1, ITERS + 1))
     assert all(np.isfinite(r["episode_return"]) for r in rows)
+
+
+def test_auto_keeps_a_small_env_state_and_leaves_out_a_large_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The default ``"auto"``: a CPU-sized env state is checkpointed (exact resume), one
+    over ``ENV_STATE_AUTO_MAX_BYTES`` is not, with a message; config.json says which."""
+    small = runner.run_training(_cfg(), PointMass(), tmp_path / "small", num_iterations=1)
+    names = ckpt.stored_leaf_names(small.last_checkpoint)
+    assert "env_state.pos_m" in names and "episode_return" in names
+    assert json.loads((tmp_path / "small" / runner.CONFIG_NAME).read_text())["run"][
+        "checkpoint_env_state"
+    ]
+    template = jax.eval_shape(lambda k: ppo.init(_cfg(), PointMass(), k), jax.random.PRNGKey(0))
+    size = runner.env_state_bytes(template)
+    assert size == sum(np.asarray(x).nbytes for x in _env_leaves(small.state))
+    monkeypatch.setattr(runner, "ENV_STATE_AUTO_MAX_BYTES", size - 1)
+    capsys.readouterr()
+    large = runner.run_training(_cfg(), PointMass(), tmp_path / "large", num_iterations=1)
+    assert "checkpoints leave out the env state" in capsys.readouterr().err
+    names = ckpt.stored_leaf_names(large.last_checkpoint)
+    assert not [n for n in names if n.split(".")[0] in _ENV_FIELDS]
+    with pytest.raises(ConfigError, match="checkpoint_env_state"):
+        runner.run_training(_cfg(), PointMass(), tmp_path / "x", checkpoint_env_state="yes")
+
+
+def _env_leaves(state: ppo.TrainState) -> list[jax.Array]:
+    leaves = jax.tree_util.tree_leaves([getattr(state, f) for f in _ENV_FIELDS])
+    return [jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+            for x in leaves]  # fmt: skip
 
 
 def test_checkpoints_with_and_without_env_state_resume_either_way(
@@ -185,13 +219,15 @@ def test_checkpoints_with_and_without_env_state_resume_either_way(
     shutil.copy(latest, run / "checkpoints" / latest.name)
     shutil.copy(straight.run_dir / runner.CSV_NAME, run / runner.CSV_NAME)
     loaded = runner.run_training(
-        _cfg(), PointMass(), run, resume=True, num_iterations=ITERS, progress=False
+        _cfg(), PointMass(), run, resume=True, num_iterations=ITERS, progress=False, **LEARNER
     )
     _assert_bitwise_equal(loaded.state.params, straight.state.params)
     assert not np.array_equal(
         np.asarray(loaded.state.env_state.pos_m), np.asarray(straight.state.env_state.pos_m)
     )
-    runner.run_training(_cfg(), PointMass(), tmp_path / "without", num_iterations=2, progress=False)
+    runner.run_training(
+        _cfg(), PointMass(), tmp_path / "without", num_iterations=2, progress=False, **LEARNER
+    )
     resumed = runner.run_training(
         _cfg(), PointMass(), tmp_path / "without", resume=True, progress=False, **EXACT
     )
@@ -521,9 +557,7 @@ def test_resume_from_a_corrupt_latest_checkpoint_is_a_clear_error(
     latest.write_bytes(latest.read_bytes()[:100])
     with pytest.raises(ckpt.CheckpointError, match=r"ckpt_00000002\.npz"):
         runner.run_training(_cfg(), PointMass(), tmp_path, resume=True, progress=False)
-    ckpt.load_checkpoint(
-        ckpt.checkpoint_path(tmp_path, 1), like=runner.learner_part(_template(_cfg()))
-    )
+    ckpt.load_checkpoint(ckpt.checkpoint_path(tmp_path, 1), like=_template(_cfg()))
 
 
 # ----------------------------------------------------------------------------- NaN
@@ -576,7 +610,7 @@ def test_nan_metric_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path: P
     latest = ckpt.latest_checkpoint(tmp_path)
     assert latest == ckpt.checkpoint_path(tmp_path, 2)
     template = jax.eval_shape(lambda k: ppo.init(cfg, env, k), jax.random.PRNGKey(0))
-    state, info = ckpt.load_checkpoint(latest, like=runner.learner_part(template))
+    state, info = ckpt.load_checkpoint(latest, like=template)
     assert info.iteration == 2
     assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(state.params))
     assert isinstance(runner.TrainingDivergedError("x"), MjxAsyncError)

@@ -41,9 +41,10 @@ import time
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mjx_async.errors import ConfigError, MjxAsyncError
@@ -54,6 +55,8 @@ CONFIG_NAME = "config.json"
 CSV_NAME = "metrics.csv"
 PLOT_NAME = "learning_curves.png"
 TB_DIR = "tb"
+#: ``run_training(checkpoint_env_state="auto")`` stores the env state up to this size.
+ENV_STATE_AUTO_MAX_BYTES = 64 * 2**20
 CSV_COLUMNS: tuple[str, ...] = (
     "iteration",
     "env_steps",
@@ -330,7 +333,7 @@ def run_training(
     time_limit_s: float | None = None,
     time_limit_from: float | None = None,
     devices: sharding.DeviceSpec = 1,
-    checkpoint_env_state: bool = False,
+    checkpoint_env_state: bool | Literal["auto"] = "auto",
 ) -> RunResult:
     """Train ``cfg`` on ``env`` in a host loop, with checkpoints and logs in ``run_dir``.
 
@@ -374,11 +377,13 @@ def run_training(
         part of the resume check: a run resumes on any device count.
       checkpoint_env_state: also store the batched env state (``ENV_BATCHED_FIELDS``:
         MJX data of every env and the running episode sums), so that a resume continues
-        the episodes in flight and is bit-exact. Off by default: a checkpoint then holds
-        the learner (parameters, Adam state, normaliser, learning rate, PRNG key, the
-        reset sampler's failure statistics) and a resume restarts every env with a fresh
-        reset. At 8192 G1 envs that is 19 MB instead of 340 MB per checkpoint (and one
-        second less per checkpoint on an H200). A run resumes from either kind.
+        the episodes in flight and reproduces the uninterrupted run bit for bit. Without
+        it a checkpoint holds the learner (parameters, Adam state, normaliser, learning
+        rate, PRNG key, the reset sampler's statistics) and a resume restarts every env
+        with a fresh reset. ``"auto"`` (default): store it when it is at most
+        ``ENV_STATE_AUTO_MAX_BYTES`` (a CPU run of a few hundred G1 envs: ~10 MB), not
+        when larger (8192 G1 envs: 340 MB per checkpoint, against 19 MB for the learner,
+        and about a second per checkpoint on an H200). A run resumes from either kind.
 
     Returns:
       A ``RunResult``.
@@ -430,6 +435,11 @@ def run_training(
         "devices": sharding.num_devices(mesh),
         "checkpoint_env_state": checkpoint_env_state,
     }
+    if checkpoint_env_state not in (True, False, "auto"):
+        raise ConfigError(
+            "run_training checkpoint_env_state must be True, False or 'auto', got "
+            f"{checkpoint_env_state!r}"
+        )
     if is_distill:
         run_opts["teacher"] = None if teacher is None else teacher.config
     config = resolved_config(cfg, env, run_opts)
@@ -437,6 +447,17 @@ def run_training(
     steps_per_iteration = ppo_cfg.num_envs * ppo_cfg.num_steps
 
     template = jax.eval_shape(init_fn, jax.random.PRNGKey(seed))
+    if checkpoint_env_state == "auto":
+        env_bytes = env_state_bytes(template)
+        checkpoint_env_state = env_bytes <= ENV_STATE_AUTO_MAX_BYTES
+        if not checkpoint_env_state and progress:
+            print(
+                f"run_training: checkpoints leave out the env state ({env_bytes / 2**20:.0f} "
+                f"MiB > {ENV_STATE_AUTO_MAX_BYTES / 2**20:.0f} MiB): a resume restarts the "
+                "envs (checkpoint_env_state=True keeps them)",
+                file=sys.stderr,
+            )
+        config["run"]["checkpoint_env_state"] = checkpoint_env_state
     latest = ckpt.latest_checkpoint(run_dir)
     wall_offset = 0.0
     history: list[dict[str, float]] = []
@@ -617,6 +638,18 @@ def run_training(
         last_checkpoint=last_ckpt,
         stopped_early=stopped_early,
     )
+
+
+def env_state_bytes(state: Any) -> int:
+    """Bytes of a train state's (or template's) ``ENV_BATCHED_FIELDS``."""
+    leaves = jax.tree_util.tree_leaves([getattr(state, f) for f in sharding.ENV_BATCHED_FIELDS])
+    return int(sum(math.prod(x.shape) * _itemsize(x.dtype) for x in leaves))
+
+
+def _itemsize(dtype: Any) -> int:
+    if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+        return 8  # the threefry key data: 2 x uint32
+    return jnp.dtype(dtype).itemsize
 
 
 def learner_part(state: Any) -> Any:
