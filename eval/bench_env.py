@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 from collections.abc import Sequence
 from typing import Any
 
-from mjx_async.eval.bench_physics import bench_c_mujoco, bench_mjx
+from mjx_async.eval.bench_physics import PreparedBench, bench_c_mujoco, bench_mjx, run_prepared
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,13 +41,11 @@ def bench_bank(num_clips: int = 8, duration_s: float = 12.0, seed: int = 0):
     return MotionBank.from_clips(clips)
 
 
-def bench_env(
-    name: str, bank, num_envs: int, *, steps: int = 20, calls: int = 5, physics: Any = None
-) -> EnvBenchResult:
-    """Env steps per second of the registered env ``name`` at ``num_envs``, with its
-    default physics or ``physics`` (an ``envs.physics.PhysicsConfig``)."""
+def prepare_env(
+    name: str, bank, num_envs: int, *, steps: int = 20, physics: Any = None
+) -> PreparedBench:
+    """The ``bench_env`` rollout of env ``name``, traced and lowered, not compiled."""
     import jax
-    import jax.numpy as jnp
 
     from mjx_async.envs.registry import get_config, make_env
 
@@ -70,19 +67,40 @@ def bench_env(
 
     run = jax.jit(rollout, donate_argnums=0)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), num_envs))
-    start = time.perf_counter()
-    state = run(state, jax.random.PRNGKey(1))
-    jax.block_until_ready(state.reward)
-    compile_s = time.perf_counter() - start
-    start = time.perf_counter()
-    for i in range(calls):
-        state = run(state, jax.random.PRNGKey(2 + i))
-    jax.block_until_ready(state.reward)
-    seconds = time.perf_counter() - start
+    key = jax.random.PRNGKey(1)
+    return PreparedBench(
+        lowered=run.lower(state, key),
+        state=state,
+        arg=lambda i: jax.random.PRNGKey(1 + i),
+        num_envs=num_envs,
+        control_steps=steps,
+    )
+
+
+def time_env(name: str, prepared: PreparedBench, calls: int = 5) -> EnvBenchResult:
+    """Time a ``prepare_env`` rollout (compiling it first if needed). ``compile_s`` is the
+    compile plus the first call."""
+    import jax.numpy as jnp
+
+    compile_before = prepared.compile_s if prepared.compiled is not None else 0.0
+    state, seconds, first_s = run_prepared(prepared, calls)
     finite = bool(jnp.all(jnp.isfinite(state.obs)))
     return EnvBenchResult(
-        name, num_envs, num_envs * steps * calls / seconds, seconds, compile_s, finite
+        name,
+        prepared.num_envs,
+        prepared.num_envs * prepared.control_steps * calls / seconds,
+        seconds,
+        compile_before + first_s,
+        finite,
     )
+
+
+def bench_env(
+    name: str, bank, num_envs: int, *, steps: int = 20, calls: int = 5, physics: Any = None
+) -> EnvBenchResult:
+    """Env steps per second of the registered env ``name`` at ``num_envs``, with its
+    default physics or ``physics`` (an ``envs.physics.PhysicsConfig``)."""
+    return time_env(name, prepare_env(name, bank, num_envs, steps=steps, physics=physics), calls)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,10 +11,11 @@ only when taken on the GPU.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -37,20 +38,76 @@ def _control_noise(rng: np.random.Generator, shape: tuple[int, ...], scale: floa
     return (scale * rng.standard_normal(shape)).astype(np.float32)
 
 
-def bench_mjx(
+@dataclasses.dataclass
+class PreparedBench:
+    """A jitted benchmark rollout split into compile and timing, so that several can be
+    compiled at once (``compile_all``: XLA compiles without the GIL) and timed one by one.
+
+    Attributes:
+      lowered: the ``jax.stages.Lowered`` rollout ``(state, arg) -> state``, its state
+        argument donated.
+      state: the initial batched state (consumed by ``run_prepared``).
+      arg: ``arg(i)`` is the ``i``-th call's second argument (call 0 is the warm-up).
+      num_envs / control_steps: batch size and 50 Hz control steps per call.
+      substeps: physics steps per control step (raw physics rows; 0 if not recorded).
+      compiled: the executable once ``compile`` ran; ``compile_s`` its compile time.
+    """
+
+    lowered: Any
+    state: Any
+    arg: Callable[[int], Any]
+    num_envs: int
+    control_steps: int
+    substeps: int = 0
+    compiled: Any = None
+    compile_s: float = float("nan")
+
+    def compile(self) -> PreparedBench:
+        if self.compiled is None:
+            start = time.perf_counter()
+            self.compiled = self.lowered.compile()
+            self.compile_s = time.perf_counter() - start
+        return self
+
+
+def compile_all(prepared: Sequence[PreparedBench], threads: int = 8) -> None:
+    """Compile every benchmark, ``threads`` at a time (1: one after the other)."""
+    if threads <= 1:
+        for p in prepared:
+            p.compile()
+        return
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+        for _ in pool.map(PreparedBench.compile, prepared):
+            pass
+
+
+def run_prepared(p: PreparedBench, calls: int) -> tuple[Any, float, float]:
+    """Warm up once, then time ``calls`` calls: ``(final state, seconds, first-call s)``
+    where the first call's seconds include the compile if it had not happened yet."""
+    import jax
+
+    start = time.perf_counter()
+    p.compile()
+    state = p.compiled(p.state, p.arg(0))
+    p.state = None  # donated
+    jax.block_until_ready(state)
+    first_s = time.perf_counter() - start
+    start = time.perf_counter()
+    for i in range(calls):
+        state = p.compiled(state, p.arg(i + 1))
+    jax.block_until_ready(state)
+    return state, time.perf_counter() - start, first_s
+
+
+def prepare_mjx(
     num_envs: int,
     *,
     control_steps_per_call: int = 20,
-    calls: int = 5,
     target_noise_rad: float = 0.1,
     seed: int = 0,
     physics: Any = None,
-) -> PhysicsBenchResult:
-    """MJX physics: ``num_envs`` G1s, ``control_steps_per_call`` 50 Hz steps per jit call.
-
-    ``physics``: an ``envs.physics.PhysicsConfig`` (default: the ``faithful`` preset, the
-    scene as shipped).
-    """
+) -> PreparedBench:
+    """The raw MJX physics rollout of ``bench_mjx``, traced and lowered, not compiled."""
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -85,24 +142,58 @@ def bench_mjx(
     batched = jax.jit(jax.vmap(rollout), donate_argnums=0)
     keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
     data = jax.jit(jax.vmap(init))(keys)
-    data = batched(data, keys)  # compile + warm-up
-    jax.block_until_ready(data.qpos)
-    start = time.perf_counter()
-    for i in range(calls):
-        data = batched(data, jax.random.split(jax.random.PRNGKey(i + 1), num_envs))
-    jax.block_until_ready(data.qpos)
-    seconds = time.perf_counter() - start
-    env_steps = num_envs * control_steps_per_call * calls
+    return PreparedBench(
+        lowered=batched.lower(data, keys),
+        state=data,
+        arg=lambda i: keys if i == 0 else jax.random.split(jax.random.PRNGKey(i), num_envs),
+        num_envs=num_envs,
+        control_steps=control_steps_per_call,
+        substeps=substeps,
+    )
+
+
+def time_mjx(prepared: PreparedBench, calls: int = 5) -> PhysicsBenchResult:
+    """Time a ``prepare_mjx`` rollout (compiling it first if needed)."""
+    import jax
+    import jax.numpy as jnp
+
+    data, seconds, _ = run_prepared(prepared, calls)
+    env_steps = prepared.num_envs * prepared.control_steps * calls
+    substeps = prepared.substeps
     finite = bool(jnp.all(jnp.isfinite(data.qpos)))
     return PhysicsBenchResult(
         backend=f"mjx ({jax.default_backend()})",
-        num_envs=num_envs,
+        num_envs=prepared.num_envs,
         substeps=substeps,
         physics_steps_per_s=env_steps * substeps / seconds,
         env_steps_per_s=env_steps / seconds,
         seconds=seconds,
         note="" if finite else "non-finite state!",
     )
+
+
+def bench_mjx(
+    num_envs: int,
+    *,
+    control_steps_per_call: int = 20,
+    calls: int = 5,
+    target_noise_rad: float = 0.1,
+    seed: int = 0,
+    physics: Any = None,
+) -> PhysicsBenchResult:
+    """MJX physics: ``num_envs`` G1s, ``control_steps_per_call`` 50 Hz steps per jit call.
+
+    ``physics``: an ``envs.physics.PhysicsConfig`` (default: the ``faithful`` preset, the
+    scene as shipped).
+    """
+    prepared = prepare_mjx(
+        num_envs,
+        control_steps_per_call=control_steps_per_call,
+        target_noise_rad=target_noise_rad,
+        seed=seed,
+        physics=physics,
+    )
+    return time_mjx(prepared, calls)
 
 
 def bench_c_mujoco(

@@ -12,6 +12,9 @@ table):
 3. For each variant of ``VARIANTS`` (contact set, solver / line-search iterations,
    timestep x substeps, Jacobian layout) at ``--variant-envs``: the raw MJX physics.
 
+Every rollout of 2. and 3. is traced first and compiled up front, ``--compile-threads`` at
+a time (XLA compiles without the GIL: nine G1 programs take about as long as the slowest
+two instead of their sum), then they are timed one after the other, alone on the device.
 Each result row is printed (markdown) as soon as it is measured, and the whole table is
 written to ``--out`` if given. Fidelity figures come from ``eval.physics_fidelity``.
 
@@ -66,20 +69,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=["fast=8192,32768", "faithful=8192"],
         help="PRESET=N,N,...: the presets whose envs are measured, and at which batch sizes",
     )
-    parser.add_argument("--names", nargs="+", default=["async3pt"])
+    parser.add_argument("--names", nargs="*", default=["async3pt"])
     parser.add_argument("--variant-envs", type=int, default=8192)
     parser.add_argument("--steps", type=int, default=20, help="control steps per jit call")
     parser.add_argument("--calls", type=int, default=3, help="timed calls")
     parser.add_argument("--cpu-batch", type=int, default=2048)
     parser.add_argument("--deadline", type=float, default=480.0, help="seconds")
     parser.add_argument("--skip-variants", action="store_true")
+    parser.add_argument(
+        "--compile-threads",
+        type=int,
+        default=8,
+        help="rollouts compiled at once before timing (1: compile each just before it runs)",
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
 
     import jax
 
-    from mjx_async.eval.bench_env import bench_bank, bench_env
-    from mjx_async.eval.bench_physics import bench_c_mujoco, bench_mjx
+    from mjx_async.eval.bench_env import bench_bank, prepare_env, time_env
+    from mjx_async.eval.bench_physics import bench_c_mujoco, compile_all, prepare_mjx, time_mjx
 
     t0 = time.perf_counter()
     rows = [
@@ -108,47 +117,69 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"| C MuJoCo rollout, {cpu.backend} | faithful | {cpu.num_envs} | "
         f"{cpu.env_steps_per_s:,.0f} | {cpu.physics_steps_per_s:,.0f} | - | 1.00 | - |"
     )
-    bank = bench_bank()
+    bank = bench_bank() if args.names else None
+    # (kind, label, preset or None, envs, physics, env name or None), in priority order
+    plan = []
     for item in args.env_presets:
         preset, _, sizes = item.partition("=")
         physics = physics_preset(preset)
         for n in [int(x) for x in sizes.split(",") if x] or [8192]:
-            if late(f"{preset} at {n} envs"):
-                continue
-            t = time.perf_counter()
-            raw = bench_mjx(n, control_steps_per_call=args.steps, calls=args.calls, physics=physics)
-            emit(
-                f"| raw MJX physics | {preset} | {n} | {raw.env_steps_per_s:,.0f} | "
-                f"{raw.physics_steps_per_s:,.0f} | 1.00 | "
-                f"{raw.env_steps_per_s / cpu.env_steps_per_s:.2f} | "
-                f"{time.perf_counter() - t - raw.seconds:.0f} |"
-            )
-            for name in args.names:
-                if late(f"env {name} {preset} at {n} envs"):
-                    continue
-                r = bench_env(name, bank, n, steps=args.steps, calls=args.calls, physics=physics)
-                sub = physics_substeps(physics, 0.02)
-                emit(
-                    f"| env {name}{'' if r.finite else ' (NON-FINITE)'} | {preset} | {n} | "
-                    f"{r.env_steps_per_s:,.0f} | {r.env_steps_per_s * sub:,.0f} | "
-                    f"{r.env_steps_per_s / raw.env_steps_per_s:.2f} | "
-                    f"{r.env_steps_per_s / cpu.env_steps_per_s:.2f} | {r.compile_s:.0f} |"
-                )
+            plan.append(("raw", preset, n, physics, None))
+            plan += [("env", preset, n, physics, name) for name in args.names]
     if not args.skip_variants:
-        for label, physics in VARIANTS:
-            if late(f"variant {label}"):
-                continue
-            t = time.perf_counter()
-            raw = bench_mjx(
-                args.variant_envs, control_steps_per_call=args.steps, calls=args.calls,
-                physics=physics,
-            )  # fmt: skip
+        plan += [("variant", lab, args.variant_envs, phys, None) for lab, phys in VARIANTS]
+
+    def prepare(entry):
+        kind, _, n, physics, name = entry
+        if kind == "env":
+            return prepare_env(name, bank, n, steps=args.steps, physics=physics)
+        return prepare_mjx(n, control_steps_per_call=args.steps, physics=physics)
+
+    prepared: list = [None] * len(plan)
+    if args.compile_threads > 1:
+        t = time.perf_counter()
+        for i, entry in enumerate(plan):
+            if time.perf_counter() - t0 > args.deadline:
+                break  # the rest is compiled (and reported skipped) below
+            prepared[i] = prepare(entry)
+        traced = [p for p in prepared if p is not None]
+        traced_s = time.perf_counter() - t
+        compile_all(traced, threads=args.compile_threads)
+        print(
+            f"traced {len(traced)} rollouts in {traced_s:.0f} s, compiled them "
+            f"{args.compile_threads} at a time in {time.perf_counter() - t - traced_s:.0f} s",
+            flush=True,
+        )
+    raw = None
+    for i, (kind, label, n, physics, name) in enumerate(plan):
+        what = {"raw": f"{label} at {n} envs", "env": f"env {name} {label} at {n} envs"}.get(
+            kind, f"variant {label}"
+        )
+        if late(what):
+            prepared[i] = None
+            continue
+        p = prepared[i] if prepared[i] is not None else prepare(plan[i])
+        prepared[i] = None  # its buffers are donated and freed as it runs
+        if kind == "env":
+            r = time_env(name, p, calls=args.calls)
+            sub = physics_substeps(physics, 0.02)
+            ratio = f"{r.env_steps_per_s / raw.env_steps_per_s:.2f}" if raw else "-"
             emit(
-                f"| raw MJX physics | {label} | {args.variant_envs} | "
-                f"{raw.env_steps_per_s:,.0f} | {raw.physics_steps_per_s:,.0f} | - | "
-                f"{raw.env_steps_per_s / cpu.env_steps_per_s:.2f} | "
-                f"{time.perf_counter() - t - raw.seconds:.0f} |"
+                f"| env {name}{'' if r.finite else ' (NON-FINITE)'} | {label} | {n} | "
+                f"{r.env_steps_per_s:,.0f} | {r.env_steps_per_s * sub:,.0f} | {ratio} | "
+                f"{r.env_steps_per_s / cpu.env_steps_per_s:.2f} | {r.compile_s:.0f} |"
             )
+            continue
+        t = time.perf_counter()
+        compiled_before = p.compiled is not None
+        r = time_mjx(p, calls=args.calls)
+        compile_s = p.compile_s if compiled_before else time.perf_counter() - t - r.seconds
+        raw = r if kind == "raw" else None
+        emit(
+            f"| raw MJX physics | {label} | {n} | {r.env_steps_per_s:,.0f} | "
+            f"{r.physics_steps_per_s:,.0f} | {'1.00' if kind == 'raw' else '-'} | "
+            f"{r.env_steps_per_s / cpu.env_steps_per_s:.2f} | {compile_s:.0f} |"
+        )
     print("\n".join([*rows, "", *skipped]))
     return 0
 

@@ -1,0 +1,67 @@
+"""``eval.bench_physics.PreparedBench``: rollouts compiled up front (several at once) and
+timed afterwards give the same results as compiling each when it runs."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_async.eval.bench_physics import PreparedBench, compile_all, run_prepared
+
+
+def _prepared(scale: float) -> PreparedBench:
+    def rollout(x: jax.Array, key: jax.Array) -> jax.Array:
+        return x * scale + jax.random.uniform(key, x.shape)
+
+    x0 = jnp.arange(6.0)
+    return PreparedBench(
+        lowered=jax.jit(rollout, donate_argnums=0).lower(x0, jax.random.PRNGKey(0)),
+        state=x0,
+        arg=lambda i: jax.random.PRNGKey(i),
+        num_envs=6,
+        control_steps=1,
+    )
+
+
+def _expected(scale: float, calls: int) -> np.ndarray:
+    x = np.arange(6.0, dtype=np.float32)
+    for i in range(calls + 1):
+        x = x * np.float32(scale) + np.asarray(jax.random.uniform(jax.random.PRNGKey(i), (6,)))
+    return x
+
+
+def test_compiled_in_threads_then_timed_matches_compiled_on_demand() -> None:
+    scales = (0.5, 1.0, 2.0, 3.0)
+    together = [_prepared(s) for s in scales]
+    compile_all(together, threads=4)
+    assert all(p.compiled is not None and p.compile_s >= 0 for p in together)
+    for s, p in zip(scales, together, strict=True):
+        state, seconds, first_s = run_prepared(p, calls=3)
+        np.testing.assert_allclose(np.asarray(state), _expected(s, 3), rtol=1e-6)
+        assert seconds > 0 and first_s > 0 and p.state is None  # the input was consumed
+    lazy = _prepared(2.0)
+    state, _, _ = run_prepared(lazy, calls=3)  # compiles on demand
+    assert lazy.compiled is not None
+    np.testing.assert_allclose(np.asarray(state), _expected(2.0, 3), rtol=1e-6)
+    one_by_one = [_prepared(s) for s in scales]
+    compile_all(one_by_one, threads=1)
+    assert all(p.compiled is not None for p in one_by_one)
+
+
+def test_physics_study_writes_its_table_with_up_front_compiles(tmp_path) -> None:
+    """The study end to end on CPU, raw physics only (no env rows): C MuJoCo first, then
+    the preset's MJX rollout compiled up front and timed, the table written to --out."""
+    from mjx_async.eval import physics_study
+
+    out = tmp_path / "study.md"
+    argv = ["--env-presets", "fast=2", "--names", "--skip-variants", "--steps", "2"]
+    argv += ["--calls", "1", "--cpu-batch", "2", "--compile-threads", "2", "--out", str(out)]
+    assert physics_study.main(argv) == 0
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("| what | physics | envs | env steps/s")
+    c_row = next(x for x in lines if x.startswith("| C MuJoCo rollout"))
+    raw = next(x for x in lines if x.startswith("| raw MJX physics | fast | 2 |"))
+    assert float(raw.split("|")[4].replace(",", "")) > 0
+    assert raw.split("|")[6].strip() == "1.00" and "faithful" in c_row
+    assert not [x for x in lines if "skipped" in x or x.startswith("| env ")]
