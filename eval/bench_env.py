@@ -4,8 +4,10 @@ Each env runs ``steps`` control steps per jitted call (vmapped ``env.step`` with
 actions, auto-reset included) at each batch size; the raw MJX physics of the same model
 (same substeps, random PD targets) and C MuJoCo (``mujoco.rollout`` on all cores) run in
 the same process, so the printed ratios compare like with like. Absolute figures count
-only from the GPU.
+only from the GPU. The table is ``eval.physics_study``'s for one preset without its
+variants (every rollout compiled up front, then timed alone).
 
+    mjx-async bench env --envs 4096 8192 16384
     python3 -P -m mjx_async.eval.bench_env --envs 4096 8192 16384
 """
 
@@ -16,7 +18,7 @@ import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
-from mjx_async.eval.bench_physics import PreparedBench, bench_c_mujoco, bench_mjx, run_prepared
+from mjx_async.eval.bench_physics import PreparedBench, run_prepared
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +105,27 @@ def bench_env(
     return time_env(name, prepare_env(name, bank, num_envs, steps=steps, physics=physics), calls)
 
 
+def study_argv(
+    envs: Sequence[int],
+    names: Sequence[str],
+    *,
+    steps: int = 20,
+    calls: int = 5,
+    cpu_batch: int = 2048,
+    physics: str = "fast",
+    compile_threads: int = 8,
+    deadline_s: float = 1e9,
+    out: str | None = None,
+) -> list[str]:
+    """The ``eval.physics_study`` arguments of this benchmark: the env rows of one preset
+    at each batch size beside its raw physics, and C MuJoCo, without the variants."""
+    argv = ["--env-presets", f"{physics}={','.join(str(n) for n in envs)}", "--names", *names]
+    argv += ["--steps", str(steps), "--calls", str(calls), "--cpu-batch", str(cpu_batch)]
+    argv += ["--compile-threads", str(compile_threads), "--deadline", str(deadline_s)]
+    argv += ["--skip-variants"] + (["--out", out] if out else [])
+    return argv
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, nargs="+", default=[4096, 8192, 16384])
@@ -113,33 +136,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--physics", default="fast", help="physics preset of the envs and the raw physics"
     )
+    parser.add_argument("--compile-threads", type=int, default=8)
+    parser.add_argument("--deadline", type=float, default=1e9, help="seconds")
+    parser.add_argument("--out", default=None, help="also write the table here")
     args = parser.parse_args(argv)
-    from mjx_async.envs.physics import physics_preset
+    from mjx_async.eval import physics_study
 
-    physics = physics_preset(args.physics)
-    bank = bench_bank()
-    cpu = bench_c_mujoco(args.cpu_batch, control_steps=args.steps, physics=physics)
-    rows = [
-        "| what | envs | env steps/s | x raw MJX (same envs) | x C MuJoCo | compile s |",
-        "|---|---|---|---|---|---|",
-        f"| C MuJoCo rollout, {cpu.backend} | {cpu.num_envs} | {cpu.env_steps_per_s:,.0f} "
-        f"| - | 1.00 | - |",
-    ]
-    for n in args.envs:
-        raw = bench_mjx(n, control_steps_per_call=args.steps, calls=args.calls, physics=physics)
-        rows.append(
-            f"| raw MJX physics | {n} | {raw.env_steps_per_s:,.0f} | 1.00 | "
-            f"{raw.env_steps_per_s / cpu.env_steps_per_s:.2f} | - |"
+    return physics_study.main(
+        study_argv(
+            args.envs,
+            args.names,
+            steps=args.steps,
+            calls=args.calls,
+            cpu_batch=args.cpu_batch,
+            physics=args.physics,
+            compile_threads=args.compile_threads,
+            deadline_s=args.deadline,
+            out=args.out,
         )
-        for name in args.names:
-            r = bench_env(name, bank, n, steps=args.steps, calls=args.calls, physics=physics)
-            rows.append(
-                f"| env {name}{'' if r.finite else ' (NON-FINITE)'} | {n} | "
-                f"{r.env_steps_per_s:,.0f} | {r.env_steps_per_s / raw.env_steps_per_s:.2f} | "
-                f"{r.env_steps_per_s / cpu.env_steps_per_s:.2f} | {r.compile_s:.0f} |"
-            )
-        print("\n".join(rows), flush=True)
-    return 0
+    )
 
 
 if __name__ == "__main__":

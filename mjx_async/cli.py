@@ -176,6 +176,25 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_env(args: argparse.Namespace) -> int:
+    from mjx_async.eval import physics_study
+    from mjx_async.eval.bench_env import study_argv
+
+    return physics_study.main(
+        study_argv(
+            args.envs,
+            args.names,
+            steps=args.steps,
+            calls=args.calls,
+            cpu_batch=args.cpu_batch,
+            physics=args.physics,
+            compile_threads=args.compile_threads,
+            deadline_s=args.deadline,
+            out=None if args.out is None else str(args.out),
+        )
+    )
+
+
 def _cmd_bench_ppo(args: argparse.Namespace) -> int:
     from mjx_async.train.bench import DEFAULT_SIZES, QUICK_SIZES, format_table, run_bench_ppo
 
@@ -768,7 +787,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="store every env's MJX state in checkpoints, so that a resume continues the "
         "episodes in flight and is bit-exact ('auto': when it is at most 64 MiB, e.g. a CPU "
-        "run; 8192 G1 envs take 340 MB against 19 MB for the learner); without it a resume "
+        "run; 8192 G1 teacher envs take 691 MB against 19 MB for the learner); without it a resume "
         "restarts the envs (default: auto)",
     )
     train.add_argument(
@@ -823,6 +842,30 @@ def build_parser() -> argparse.ArgumentParser:
     bmpc.add_argument("--clip-seconds", type=float, default=20.0, help="length of each clip")
     bmpc.add_argument("--workers", type=int, default=None, help="processes (default: all)")
     bmpc.set_defaults(func=_cmd_bench_mpc)
+    benv = bsub.add_parser(
+        "env",
+        help="env steps/s of the teacher and student envs beside raw MJX physics and C MuJoCo",
+        description="Env steps per second of each env at each batch size (vmapped env.step "
+        "with random actions, auto-reset included) beside the raw MJX physics of the same "
+        "preset (same substeps, random PD targets) and C MuJoCo (mujoco.rollout on all "
+        "cores), in one process, as a markdown table with the env / raw ratios. Every "
+        "rollout is compiled up front (--compile-threads at a time), then timed alone. "
+        "Absolute figures count only from the GPU.",
+    )
+    benv.add_argument("--envs", type=int, nargs="+", default=[4096, 8192, 16384])
+    benv.add_argument(
+        "--names", nargs="*", default=["async3pt", "teacher"], help="env names (none: raw only)"
+    )
+    benv.add_argument("--physics", default="fast", help="physics preset (default: fast)")
+    benv.add_argument("--steps", type=int, default=20, help="control steps per jitted call")
+    benv.add_argument("--calls", type=int, default=5, help="timed calls per row")
+    benv.add_argument("--cpu-batch", type=int, default=2048, help="C MuJoCo batch")
+    benv.add_argument("--compile-threads", type=int, default=8, help="rollouts compiled at once")
+    benv.add_argument(
+        "--deadline", type=float, default=1e9, help="skip the rows left after this many seconds"
+    )
+    benv.add_argument("--out", type=Path, default=None, help="also write the table here")
+    benv.set_defaults(func=_cmd_bench_env)
     bppo = bsub.add_parser(
         "ppo",
         help="one PPO iteration split into rollout and update, beside brax's PPO",

@@ -49,15 +49,16 @@ def test_compiled_in_threads_then_timed_matches_compiled_on_demand() -> None:
     assert all(p.compiled is not None for p in one_by_one)
 
 
-def test_physics_study_writes_its_table_with_up_front_compiles(tmp_path) -> None:
-    """The study end to end on CPU, raw physics only (no env rows): C MuJoCo first, then
-    the preset's MJX rollout compiled up front and timed, the table written to --out."""
-    from mjx_async.eval import physics_study
+def test_bench_env_writes_the_study_table_with_up_front_compiles(tmp_path) -> None:
+    """``mjx-async bench env`` (the physics study for one preset) end to end on CPU, raw
+    physics only (no env names): C MuJoCo first, then the preset's MJX rollout compiled
+    up front and timed, the table written to --out."""
+    from mjx_async.cli import main
 
     out = tmp_path / "study.md"
-    argv = ["--env-presets", "fast=2", "--names", "--skip-variants", "--steps", "2"]
-    argv += ["--calls", "1", "--cpu-batch", "2", "--compile-threads", "2", "--out", str(out)]
-    assert physics_study.main(argv) == 0
+    argv = ["bench", "env", "--envs", "2", "--names", "--steps", "2", "--calls", "1"]
+    argv += ["--cpu-batch", "2", "--compile-threads", "2", "--out", str(out)]
+    assert main(argv) == 0
     lines = out.read_text().splitlines()
     assert lines[0].startswith("| what | physics | envs | env steps/s")
     c_row = next(x for x in lines if x.startswith("| C MuJoCo rollout"))

@@ -24,6 +24,7 @@ COMMANDS = [
     ["mpc", "plot"],
     ["bench"],
     ["bench", "mpc"],
+    ["bench", "env"],
     ["train"],
     ["export"],
 ]

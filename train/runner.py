@@ -381,8 +381,8 @@ def run_training(
         it a checkpoint holds the learner (parameters, Adam state, normaliser, learning
         rate, PRNG key, the reset sampler's statistics) and a resume restarts every env
         with a fresh reset. ``"auto"`` (default): store it when it is at most
-        ``ENV_STATE_AUTO_MAX_BYTES`` (a CPU run of a few hundred G1 envs: ~10 MB), not
-        when larger (8192 G1 envs: 340 MB per checkpoint, against 19 MB for the learner,
+        ``ENV_STATE_AUTO_MAX_BYTES`` (a CPU run of 256 G1 teacher envs: 22 MB), not
+        when larger (8192 G1 teacher envs: 691 MB per checkpoint, against 19 MB for the learner,
         and about a second per checkpoint on an H200). A run resumes from either kind.
 
     Returns:
