@@ -123,3 +123,27 @@ def test_format_and_to_dict(g1, sole_height_m):
     assert "left_hand" in text
     d = json.loads(json.dumps(q.to_dict()))
     assert d["num_frames"] == T and len(d["keypoint_pos_min_w"]) == 3
+
+
+def test_joint_speed_spike_and_joints_held_at_a_limit(g1, sole_height_m):
+    """A first-frame jump (the glitch of two TWIST2 walks: 0.75 rad in one 30 fps frame)
+    shows as the max joint speed at frame 0, flagged; knees clamped at their lower limit
+    show as the at-limit fraction. The home pose has neither."""
+    clip = _standing(g1, sole_height_m)
+    home = clip_quality(clip)
+    assert home.joint_speed_max_radps == 0.0 and home.joint_at_limit_fraction == 0.0
+    assert home.joint_at_limit_worst_joint == "" and "GLITCH" not in format_quality(home)
+    joints = clip.joint_pos.copy()
+    hip = g1.joint_names.index("left_hip_pitch_joint")
+    joints[0, hip] += 0.4  # frame 0 -> 1 moves 0.4 rad: 20 rad/s at 50 fps
+    knee = g1.joint_names.index("right_knee_joint")
+    joints[10:30, knee] = g1.joint_range_rad[knee, 0] + 0.005  # 20 of 51 frames
+    q = clip_quality(clip.replace(joint_pos=joints))
+    assert q.joint_speed_max_radps == pytest.approx(0.4 * FPS, rel=1e-6)
+    assert q.joint_speed_worst_joint == "left_hip_pitch_joint" and q.joint_speed_worst_frame == 0
+    assert q.joint_at_limit_fraction == pytest.approx(20 / T)
+    assert q.joint_at_limit_worst_joint == "right_knee_joint"
+    assert q.joint_limit_violations == 0
+    text = format_quality(q)
+    assert "max joint speed 20.0 rad/s (left_hip_pitch_joint, frame 0)  (GLITCH?)" in text
+    assert "of frames, most often right_knee_joint" in text

@@ -35,6 +35,11 @@ from mjx_async import geometry as geo
 from mjx_async.motion.clip import MotionClip
 from mjx_async.motion.kinematics import ClipKinematics, _bucket, _pad_last, clip_kinematics
 
+#: A joint within this of a limit counts as at the limit (rad).
+AT_LIMIT_RAD = 0.01
+#: ``format_quality`` flags joint speeds above this (rad/s).
+JOINT_SPEED_WARN_RADPS = 10.0
+
 #: A foot within this height of the clip's floor level may be in stance (m).
 STANCE_HEIGHT_M = 0.025
 #: ... and only if its vertical speed is below this (m/s) ...
@@ -70,6 +75,14 @@ class ClipQuality:
       joint_limit_violations: number of (frame, joint) entries outside the joint limits.
       joint_limit_max_excess_rad: largest excursion beyond a limit (rad, 0 if none).
       joint_limit_worst_joint: the joint of that excursion ("" if none).
+      joint_speed_max_radps: largest joint speed between two consecutive frames
+        (|delta q| x fps, rad/s); a spike at the first or last frames marks a glitch that
+        kicks a robot reset there (reference state initialisation copies it).
+      joint_speed_worst_joint / joint_speed_worst_frame: where it is (frame ``i``: between
+        frames ``i`` and ``i + 1``; "" and -1 for a one-frame clip).
+      joint_at_limit_fraction: fraction of frames with some joint within
+        ``AT_LIMIT_RAD`` of a limit (retargeting that clamps, e.g. knees locked straight).
+      joint_at_limit_worst_joint: the joint most often there ("" if none).
     """
 
     name: str
@@ -94,6 +107,11 @@ class ClipQuality:
     joint_limit_violations: int
     joint_limit_max_excess_rad: float
     joint_limit_worst_joint: str
+    joint_speed_max_radps: float = 0.0
+    joint_speed_worst_joint: str = ""
+    joint_speed_worst_frame: int = -1
+    joint_at_limit_fraction: float = 0.0
+    joint_at_limit_worst_joint: str = ""
 
     def to_dict(self) -> dict[str, object]:
         """Plain Python values (lists for arrays), e.g. for JSON."""
@@ -174,6 +192,10 @@ def clip_quality(clip: MotionClip, kinematics: ClipKinematics | None = None) -> 
     excess = np.maximum(rng[:, 0] - q, q - rng[:, 1])
     violations = int(np.count_nonzero(excess > 0.0))
     worst = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    speed = np.abs(np.diff(q, axis=0)) * clip.fps  # [T - 1, J]
+    fast = np.unravel_index(int(np.argmax(speed)), speed.shape) if speed.size else (-1, -1)
+    at_limit = excess > -AT_LIMIT_RAD  # [T, J]
+    limit_joint = int(np.argmax(at_limit.sum(axis=0)))
 
     def ro(a: np.ndarray) -> np.ndarray:
         a = np.array(a, dtype=np.float64)
@@ -203,6 +225,11 @@ def clip_quality(clip: MotionClip, kinematics: ClipKinematics | None = None) -> 
         joint_limit_violations=violations,
         joint_limit_max_excess_rad=float(max(0.0, excess[worst])),
         joint_limit_worst_joint=JOINT_NAMES[worst[1]] if violations else "",
+        joint_speed_max_radps=float(speed[fast]) if speed.size else 0.0,
+        joint_speed_worst_joint=JOINT_NAMES[fast[1]] if speed.size else "",
+        joint_speed_worst_frame=int(fast[0]),
+        joint_at_limit_fraction=float(at_limit.any(axis=1).mean()),
+        joint_at_limit_worst_joint=JOINT_NAMES[limit_joint] if at_limit.any() else "",
     )
 
 
@@ -231,4 +258,14 @@ def format_quality(q: ClipQuality) -> str:
         )
     else:
         lines.append("  joint limits: ok")
+    if q.joint_at_limit_fraction > 0:
+        lines.append(
+            f"  at a joint limit (within {AT_LIMIT_RAD} rad) in {q.joint_at_limit_fraction:.0%} "
+            f"of frames, most often {q.joint_at_limit_worst_joint}"
+        )
+    flag = "  (GLITCH?)" if q.joint_speed_max_radps > JOINT_SPEED_WARN_RADPS else ""
+    lines.append(
+        f"  max joint speed {q.joint_speed_max_radps:.1f} rad/s ({q.joint_speed_worst_joint}, "
+        f"frame {q.joint_speed_worst_frame}){flag}"
+    )
     return "\n".join(lines)

@@ -19,7 +19,7 @@ def _clip_paths(path: Path) -> list[Path]:
 
 def summarize_clips(clips: Sequence[MotionClip]) -> str:
     """A table of one line per clip plus totals and the worst plausibility figures."""
-    from mjx_async.motion.quality import clip_quality
+    from mjx_async.motion.quality import JOINT_SPEED_WARN_RADPS, clip_quality
 
     if not clips:
         return "no clips"
@@ -41,7 +41,13 @@ def summarize_clips(clips: Sequence[MotionClip]) -> str:
             f"lowest foot {q.lowest_foot_height_min_m * 100:+.1f}.."
             f"{q.lowest_foot_height_max_m * 100:+.1f} cm  "
             f"slip {q.foot_slip_m * 100:.2f} cm  pen {q.foot_penetration_m * 1000:.1f} mm  "
-            f"limit viol {q.joint_limit_violations}"
+            f"limit viol {q.joint_limit_violations}  at limit {q.joint_at_limit_fraction:.0%}  "
+            f"max jspeed {q.joint_speed_max_radps:.1f} rad/s"
+            + (
+                f" (frame {q.joint_speed_worst_frame}: GLITCH?)"
+                if q.joint_speed_max_radps > JOINT_SPEED_WARN_RADPS
+                else ""
+            )
         )
     total_s = sum(kind_seconds.values())
     lines = [*rows, ""]
