@@ -43,7 +43,13 @@ def _cmd_motions_generate(args: argparse.Namespace) -> int:
 def _cmd_motions_import(args: argparse.Namespace) -> int:
     from mjx_async.motion.io import import_motions
 
-    paths = import_motions(args.sources, args.out, fmt=args.format, fps=args.fps)
+    paths = import_motions(
+        args.sources,
+        args.out,
+        fmt=args.format,
+        fps=args.fps,
+        max_joint_speed_radps=args.max_joint_speed,
+    )
     for p in paths:
         print(p)
     print(f"imported {len(paths)} clip(s) into {args.out}")
@@ -639,6 +645,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     imp.add_argument("sources", nargs="+", type=Path, help="motion files")
     imp.add_argument("--out", type=Path, required=True, help="output folder")
+    imp.add_argument(
+        "--max-joint-speed",
+        type=float,
+        default=None,
+        metavar="RAD_PER_S",
+        help="limit every joint's frame-to-frame speed (retargeting IK flips become ramps; "
+        "'motions info' shows each clip's max joint speed); default: joints as loaded",
+    )
     _add_source_format(imp)
     imp.set_defaults(func=_cmd_motions_import)
 

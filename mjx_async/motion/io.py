@@ -547,6 +547,7 @@ def import_motions(
     out_dir: str | os.PathLike[str],
     fmt: str | None = None,
     fps: float | None = None,
+    max_joint_speed_radps: float | None = None,
 ) -> list[Path]:
     """Convert motion files to internal npz clips in ``out_dir``; all or nothing.
 
@@ -560,11 +561,20 @@ def import_motions(
       out_dir: destination folder (created if needed).
       fmt: format of every source (default: per file, ``detect_format``).
       fps: frame rate for CSV sources (see ``load_motion``).
+      max_joint_speed_radps: if given, limit every joint's frame-to-frame speed to this
+        (``motion.repair.repair_clip``: retargeting jumps become ramps; recorded in the
+        clip metadata); ``None``: the joints are written as loaded.
     Returns:
       the written paths, in source order.
     """
+    from mjx_async.motion.repair import check_max_joint_speed, repair_clip
+
+    if max_joint_speed_radps is not None:
+        check_max_joint_speed(max_joint_speed_radps)
     files = _expand_sources(sources)
     clips = [load_motion(f, fmt=fmt, fps=fps) for f in files]
+    if max_joint_speed_radps is not None:
+        clips = [repair_clip(c, max_joint_speed_radps) for c in clips]
     out = Path(out_dir)
     targets: dict[str, Path] = {}
     for f, clip in zip(files, clips, strict=True):

@@ -38,7 +38,7 @@ from mjx_async.motion.kinematics import ClipKinematics, _bucket, _pad_last, clip
 #: A joint within this of a limit counts as at the limit (rad).
 AT_LIMIT_RAD = 0.01
 #: ``format_quality`` flags joint speeds above this (rad/s).
-JOINT_SPEED_WARN_RADPS = 10.0
+JOINT_SPEED_WARN_RADPS = 15.0
 
 #: A foot within this height of the clip's floor level may be in stance (m).
 STANCE_HEIGHT_M = 0.025
@@ -76,7 +76,7 @@ class ClipQuality:
       joint_limit_max_excess_rad: largest excursion beyond a limit (rad, 0 if none).
       joint_limit_worst_joint: the joint of that excursion ("" if none).
       joint_speed_max_radps: largest joint speed between two consecutive frames
-        (|delta q| x fps, rad/s); a spike at the first or last frames marks a glitch that
+        (|delta q| x fps, rad/s); above ``JOINT_SPEED_WARN_RADPS`` it is likely a glitch that
         kicks a robot reset there (reference state initialisation copies it).
       joint_speed_worst_joint / joint_speed_worst_frame: where it is (frame ``i``: between
         frames ``i`` and ``i + 1``; "" and -1 for a one-frame clip).
