@@ -17,11 +17,13 @@ for f in mujoco-3.17.0 mujoco_mjx-3.17.0 etils mcap mink daqp qpsolvers trimesh;
 done
 bash ../shared/tools/device-wheels.sh .whl_brax brax==0.14.2 jaxopt==0.8.5 \
   ml_collections==1.1.0 zstandard==0.26.0
-# The real clips for training (walk_004 left out: its first frames are a capture glitch).
+# The real clips for training (walk_004 left out: its first frames are a capture glitch),
+# with the retargeting IK flips (arm joints jumping 1-1.3 rad in one frame) ramped at
+# 15 rad/s (README, "motions import --max-joint-speed"; since session 5).
 if [ -d ../shared/motions ]; then
   .venv/bin/mjx-async motions import --out .train_motions/g1_moves --fps 60 \
-    ../shared/motions/g1_moves/*.csv
-  .venv/bin/mjx-async motions import --out .train_motions/twist2_walk \
+    --max-joint-speed 15 ../shared/motions/g1_moves/*.csv
+  .venv/bin/mjx-async motions import --out .train_motions/twist2_walk --max-joint-speed 15 \
     $(ls ../shared/motions/twist2_walk/*.pkl | grep -v walk_004)
 fi
 du -sh .whl .whl_train .whl_brax .device_assets .train_motions
