@@ -412,6 +412,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
         time_limit_from=started,
         devices=args.devices,
+        allow_config_change=args.allow_config_change,
         checkpoint_env_state={"always": True, "never": False}.get(
             args.checkpoint_env_state, "auto"
         ),
@@ -751,6 +752,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", type=Path, required=True, help="run folder RUN")
     train.add_argument(
         "--resume", action="store_true", help="continue the latest checkpoint of RUN"
+    )
+    train.add_argument(
+        "--allow-config-change",
+        action="store_true",
+        help="with --resume: continue although the config (preset or --set) differs from "
+        "the checkpoint's, e.g. a lower learning rate after a divergence; the differing "
+        "fields are printed, and the state must still match in shapes",
     )
     train.add_argument(
         "--motions",

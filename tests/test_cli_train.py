@@ -254,6 +254,13 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
     assert rows[:2] == first_two
     assert ckpt.read_info(ckpt.latest_checkpoint(run)).iteration == 3
+    # --allow-config-change continues under the changed config and says what changed
+    capsys.readouterr()
+    changed = ("--resume", "--allow-config-change", "--set", "learning_rate=1e-3")
+    assert _train(run, tiny_motions, *changed, "--iterations", "4") == 0
+    assert "with changed ppo.learning_rate" in capsys.readouterr().err
+    assert json.loads((run / runner.CONFIG_NAME).read_text())["ppo"]["learning_rate"] == 1e-3
+    assert ckpt.read_info(ckpt.latest_checkpoint(run)).iteration == 4
 
     out = tmp_path / "policy.npz"
     assert main(["export", str(run), "--out", str(out)]) == 0
@@ -266,7 +273,7 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
     assert policy.planner_horizon == 20 and policy.waypoint_dt_s == pytest.approx(0.05)
     names = [n for n, _ in policy.obs_segments]
     assert names == ["proprio", "future_bodies", "privileged", "last_action"]
-    assert policy.metadata["iteration"] == 3 and policy.metadata["task"] == "teacher"
+    assert policy.metadata["iteration"] == 4 and policy.metadata["task"] == "teacher"
     action = policy.action(np.zeros(policy.obs_size, np.float32))
     assert action.shape == (29,) and np.all(np.isfinite(action))
     stored, _ = ckpt.read_checkpoint(ckpt.latest_checkpoint(run))
