@@ -254,11 +254,24 @@ def put_model(model: mujoco.MjModel, cfg: PhysicsConfig) -> Any:
     """``mjx.put_model`` with the configured backend.
 
     Raises:
-      ConfigError: ``impl='warp'`` on a machine without MJX's Warp backend.
+      ConfigError: ``impl='warp'`` on a machine without MJX's Warp backend, or
+        ``cone='elliptic'`` with frictionless (condim 1) contacts, which MJX's JAX
+        backend does not implement.
     """
+    import mujoco
     from mujoco import mjx
 
     from mjx_async.jax_compat import install_cpu_cholesky
+
+    if cfg.impl == "jax" and model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
+        colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        condim = [int(c) for c in model.pair_dim] + [int(c) for c in model.geom_condim[colliding]]
+        if 1 in condim:
+            raise ConfigError(
+                f"PhysicsConfig(cone='elliptic', contacts={cfg.contacts!r}): MJX's JAX "
+                "backend has no elliptic cone for condim-1 (frictionless) contacts, which "
+                "this contact set has; use cone='pyramidal' or contacts='feet'"
+            )
 
     install_cpu_cholesky()  # jaxlib 0.10.x's batched CPU Cholesky can deadlock MJX
     try:

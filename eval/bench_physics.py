@@ -70,15 +70,29 @@ class PreparedBench:
         return self
 
 
-def compile_all(prepared: Sequence[PreparedBench], threads: int = 8) -> None:
-    """Compile every benchmark, ``threads`` at a time (1: one after the other)."""
-    if threads <= 1:
-        for p in prepared:
+def compile_all(
+    prepared: Sequence[PreparedBench], threads: int = 8, *, keep_errors: bool = False
+) -> list[Exception | None]:
+    """Compile every benchmark, ``threads`` at a time (1: one after the other).
+
+    With ``keep_errors`` a benchmark that fails to compile is left uncompiled and its
+    exception returned at its index (``None`` for the others); without, the first error
+    is raised.
+    """
+
+    def one(p: PreparedBench) -> Exception | None:
+        try:
             p.compile()
-        return
+        except Exception as e:
+            if not keep_errors:
+                raise
+            return e
+        return None
+
+    if threads <= 1:
+        return [one(p) for p in prepared]
     with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
-        for _ in pool.map(PreparedBench.compile, prepared):
-            pass
+        return list(pool.map(one, prepared))
 
 
 def run_prepared(p: PreparedBench, calls: int) -> tuple[Any, float, float]:

@@ -54,7 +54,8 @@ VARIANTS: tuple[tuple[str, PhysicsConfig], ...] = (
     _variant("feet_hands_legs", 1, 4, 0.005),
     _variant("feet_hands_legs", 2, 4, 0.01),
     _variant("feet_hands_legs", 2, 4, 0.005, jacobian="dense"),
-    _variant("feet_hands_legs", 2, 4, 0.005, cone="elliptic"),
+    # (MJX has no elliptic cone for condim-1 contacts, which the hand-leg pairs are)
+    _variant("feet", 2, 4, 0.005, cone="elliptic"),
     _variant("feet_hands_legs", 2, 4, 0.004),
     _variant("feet_hands_legs", 5, 8, 0.005),
     _variant("full", 5, 8, 0.005),
@@ -88,7 +89,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     import jax
 
     from mjx_async.eval.bench_env import bench_bank, prepare_env, time_env
-    from mjx_async.eval.bench_physics import bench_c_mujoco, compile_all, prepare_mjx, time_mjx
+    from mjx_async.eval.bench_physics import (
+        PreparedBench,
+        bench_c_mujoco,
+        compile_all,
+        prepare_mjx,
+        time_mjx,
+    )
 
     t0 = time.perf_counter()
     rows = [
@@ -135,16 +142,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             return prepare_env(name, bank, n, steps=args.steps, physics=physics)
         return prepare_mjx(n, control_steps_per_call=args.steps, physics=physics)
 
+    # per row: None (not traced yet), a PreparedBench, or the exception that stopped it
     prepared: list = [None] * len(plan)
     if args.compile_threads > 1:
         t = time.perf_counter()
         for i, entry in enumerate(plan):
             if time.perf_counter() - t0 > args.deadline:
                 break  # the rest is compiled (and reported skipped) below
-            prepared[i] = prepare(entry)
-        traced = [p for p in prepared if p is not None]
+            try:
+                prepared[i] = prepare(entry)
+            except Exception as e:
+                prepared[i] = e
+        ids = [i for i, p in enumerate(prepared) if isinstance(p, PreparedBench)]
+        traced = [prepared[i] for i in ids]
         traced_s = time.perf_counter() - t
-        compile_all(traced, threads=args.compile_threads)
+        errors = compile_all(traced, threads=args.compile_threads, keep_errors=True)
+        for i, err in zip(ids, errors, strict=True):
+            if err is not None:
+                prepared[i] = err
         print(
             f"traced {len(traced)} rollouts in {traced_s:.0f} s, compiled them "
             f"{args.compile_threads} at a time in {time.perf_counter() - t - traced_s:.0f} s",
@@ -158,10 +173,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         if late(what):
             prepared[i] = None
             continue
-        p = prepared[i] if prepared[i] is not None else prepare(plan[i])
-        prepared[i] = None  # its buffers are donated and freed as it runs
+        p, prepared[i] = prepared[i], None  # its buffers are donated and freed as it runs
+        try:
+            p = prepare(plan[i]) if p is None else p
+            if isinstance(p, Exception):
+                raise p
+            r = time_env(name, p, calls=args.calls) if kind == "env" else time_mjx(p, args.calls)
+        except Exception as e:  # one row's failure (e.g. an unsupported option) is reported
+            failed = f"{type(e).__name__}: {' '.join(str(e).split())[:160]}"
+            emit(f"| {what}: FAILED ({failed}) | - | {n} | - | - | - | - | - |")
+            raw = None if kind == "raw" else raw  # no ratio against another preset's raw
+            continue
         if kind == "env":
-            r = time_env(name, p, calls=args.calls)
             sub = physics_substeps(physics, 0.02)
             ratio = f"{r.env_steps_per_s / raw.env_steps_per_s:.2f}" if raw else "-"
             emit(
@@ -170,10 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{r.env_steps_per_s / cpu.env_steps_per_s:.2f} | {r.compile_s:.0f} |"
             )
             continue
-        t = time.perf_counter()
-        compiled_before = p.compiled is not None
-        r = time_mjx(p, calls=args.calls)
-        compile_s = p.compile_s if compiled_before else time.perf_counter() - t - r.seconds
+        compile_s = p.compile_s
         raw = r if kind == "raw" else None
         emit(
             f"| raw MJX physics | {label} | {n} | {r.env_steps_per_s:,.0f} | "

@@ -66,3 +66,26 @@ def test_bench_env_writes_the_study_table_with_up_front_compiles(tmp_path) -> No
     assert float(raw.split("|")[4].replace(",", "")) > 0
     assert raw.split("|")[6].strip() == "1.00" and "faithful" in c_row
     assert not [x for x in lines if "skipped" in x or x.startswith("| env ")]
+
+
+def test_a_failing_row_is_reported_and_the_study_goes_on(tmp_path, monkeypatch) -> None:
+    """MJX has no elliptic cone for condim-1 contacts (the hand-leg pairs; refused by
+    ``put_model``): that variant's row says FAILED with the reason; the rows around it
+    are still measured."""
+    from mjx_async.envs.physics import PhysicsConfig
+    from mjx_async.eval import physics_study
+
+    bad = PhysicsConfig(contacts="feet_hands_legs", cone="elliptic")
+    good = PhysicsConfig(contacts="feet", solver_iterations=2, ls_iterations=4, timestep_s=0.005)
+    monkeypatch.setattr(physics_study, "VARIANTS", (("bad", bad), ("good", good)))
+    out = tmp_path / "study.md"
+    argv = ["--env-presets", "fast=2", "--names", "--variant-envs", "2", "--steps", "2"]
+    argv += ["--calls", "1", "--cpu-batch", "2", "--compile-threads", "2", "--out", str(out)]
+    assert physics_study.main(argv) == 0
+    lines = out.read_text().splitlines()
+    failed = [x for x in lines if "FAILED" in x]
+    assert len(failed) == 1 and failed[0].startswith("| variant bad: FAILED (ConfigError")
+    assert "no elliptic cone for condim-1" in failed[0]
+    good_row = next(x for x in lines if x.startswith("| raw MJX physics | good | 2 |"))
+    assert float(good_row.split("|")[4].replace(",", "")) > 0
+    assert any(x.startswith("| raw MJX physics | fast | 2 |") for x in lines)

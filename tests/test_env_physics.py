@@ -108,6 +108,19 @@ def test_warp_backend_is_refused_clearly_when_missing() -> None:
         phys.put_model(phys.physics_model(cfg), cfg)
 
 
+@pytest.mark.parametrize("contacts", ["feet_hands_legs", "full"])
+def test_elliptic_cone_with_frictionless_pairs_is_refused_clearly(contacts: str) -> None:
+    """MJX's JAX backend raises a bare NotImplementedError deep in make_data for these;
+    put_model names the option and the way out instead. Feet-only contacts work."""
+    cfg = phys.PhysicsConfig(contacts=contacts, cone="elliptic")
+    with pytest.raises(ConfigError, match=r"cone='elliptic'.*condim-1.*contacts='feet'"):
+        phys.put_model(phys.physics_model(cfg), cfg)
+    ok = phys.PhysicsConfig(contacts="feet", cone="elliptic")
+    from mujoco import mjx
+
+    mjx.make_data(phys.put_model(phys.physics_model(ok), ok))
+
+
 def test_light_reset_matches_a_full_forward() -> None:
     """The reset skips collision + constraint solve: everything the env reads is equal."""
     from mujoco import mjx
