@@ -13,7 +13,8 @@
 # (deterministic: the same clips every call), the real clips come from the carried
 # .train_motions/. The log goes to $OUT/RUN.log as it is written (it comes back even if
 # the call is cut off). At the end the run folder (without its motions) is packed into
-# $OUT/RUN.tgz.part-* (15 MiB parts; join with `cat RUN.tgz.part-* | tar xz`).
+# $OUT/RUN.tgz.part-* by scripts/device_pack_run.sh (15 MiB parts; the latest checkpoint
+# alone if the whole run would not come back).
 set -uo pipefail
 task=$1; run=$2; minutes=$3; shift 3
 t0=$(date +%s)
@@ -40,6 +41,5 @@ timeout -k 10 -s INT $(( left_s + 20 )) python3 -P -m mjx_async.cli train "$task
   | stdbuf -oL tr "\r" "\n" | grep --line-buffered -v "it/s\]$"
 rc=${PIPESTATUS[0]}
 echo "device_train: train exited with $rc after $(( $(date +%s) - t0 )) s"
-tar czf - -C .device_runs "$run" | split -b 15m - "$OUT/$run.tgz.part-"
-ls -la "$OUT"
+bash scripts/device_pack_run.sh "$run"
 exit $rc
