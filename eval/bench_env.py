@@ -139,7 +139,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--compile-threads", type=int, default=8)
     parser.add_argument("--deadline", type=float, default=1e9, help="seconds")
     parser.add_argument("--out", default=None, help="also write the table here")
-    args = parser.parse_args(argv)
+    return run_from_args(parser.parse_args(argv))
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Run the benchmark for the parsed options of ``mjx-async bench env`` (or ``main``):
+    ``envs``, ``names``, ``steps``, ``calls``, ``cpu_batch``, ``physics``,
+    ``compile_threads``, ``deadline``, ``out``."""
     from mjx_async.eval import physics_study
 
     return physics_study.main(
@@ -152,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             physics=args.physics,
             compile_threads=args.compile_threads,
             deadline_s=args.deadline,
-            out=args.out,
+            out=None if args.out is None else str(args.out),
         )
     )
 

@@ -183,22 +183,9 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_env(args: argparse.Namespace) -> int:
-    from mjx_async.eval import physics_study
-    from mjx_async.eval.bench_env import study_argv
+    from mjx_async.eval.bench_env import run_from_args
 
-    return physics_study.main(
-        study_argv(
-            args.envs,
-            args.names,
-            steps=args.steps,
-            calls=args.calls,
-            cpu_batch=args.cpu_batch,
-            physics=args.physics,
-            compile_threads=args.compile_threads,
-            deadline_s=args.deadline,
-            out=None if args.out is None else str(args.out),
-        )
-    )
+    return run_from_args(args)
 
 
 def _cmd_bench_ppo(args: argparse.Namespace) -> int:
