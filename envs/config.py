@@ -395,7 +395,11 @@ def regularization_terms() -> tuple[RewardTerm, ...]:
 
 
 def teacher_reward() -> RewardConfig:
-    """Whole-body tracking reward of the privileged teacher (exp kernels, mjlab-style)."""
+    """Whole-body tracking reward of the privileged teacher (exp kernels, mjlab-style).
+
+    ``feet_pos`` (0.1 m) is ours: mjlab's terms alone let the session-5 teacher turn by
+    sliding its feet, and it fell after about 100 degrees of a turn-in-place clip.
+    """
     return RewardConfig(
         terms=(
             RewardTerm("anchor_pos", 0.5, (("sigma", 0.3),)),
@@ -404,6 +408,7 @@ def teacher_reward() -> RewardConfig:
             RewardTerm("body_ori", 1.0, (("sigma", 0.4),)),
             RewardTerm("body_linvel", 1.0, (("sigma", 1.0),)),
             RewardTerm("body_angvel", 1.0, (("sigma", 3.14),)),
+            RewardTerm("feet_pos", 1.0, (("sigma", 0.1),)),
             *regularization_terms(),
         )
     )

@@ -296,6 +296,24 @@ def body_angvel(consts: Any, before: Any, after: Any, params: Mapping[str, float
     return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.get("sigma", 3.14))
 
 
+def feet_pos(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+    """``exp(-mean_f |p_ref,f - p_f|^2 / sigma^2)`` of the two sole sites, each in its own
+    ground-level pelvis heading frame (so z is the height above the floor and x, y the
+    placement relative to the pelvis).
+
+    With ``body_pos``'s 0.3 m a foot that slides instead of stepping loses almost nothing;
+    a tighter ``sigma`` (0.1 m) rewards lifting and placing the feet like the reference.
+    """
+    ref_frame = geo.heading_frame(after.ref.root_pos_w, after.ref.root_quat_w)
+    rob_frame = geo.heading_frame(
+        geo.se3_pos(after.robot.root_pose_w), geo.se3_quat(after.robot.root_pose_w)
+    )
+    ref = geo.se3_apply(geo.se3_inverse(ref_frame)[None], after.ref.foot_pos_w)
+    rob = geo.se3_apply(geo.se3_inverse(rob_frame)[None], after.robot.foot_pos_w)
+    d = ref - rob
+    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.get("sigma", 0.1))
+
+
 # --------------------------------------------------------------------------- penalties
 
 
@@ -346,6 +364,7 @@ REWARD_TERMS: dict[str, RewardFn] = {
     "body_ori": body_ori,
     "body_linvel": body_linvel,
     "body_angvel": body_angvel,
+    "feet_pos": feet_pos,
     "action_rate": action_rate,
     "joint_limit": joint_limit,
     "torque": torque,

@@ -145,3 +145,34 @@ def test_teacher_kernels_are_one_on_the_reference_and_drop_with_error() -> None:
     # exp(-0.3^2 / 0.3^2) = exp(-1)
     v = rewards.REWARD_TERMS["anchor_pos"](None, None, after, {"sigma": 0.3})
     assert float(v) == pytest.approx(math.exp(-1.0), rel=1e-5)
+
+
+def test_feet_pos_is_heading_relative_and_penalises_a_foot_left_on_the_ground() -> None:
+    yaw = 0.7
+    ref = SimpleNamespace(
+        root_pos_w=jnp.array([1.0, 2.0, 0.78]),
+        root_quat_w=geo.quat_from_yaw(yaw),
+        # the left foot is lifted 0.1 m, the right foot stands
+        foot_pos_w=jnp.array([[1.1, 2.1, 0.1], [0.9, 1.9, 0.0]]),
+    )
+    # the robot at another place and heading, feet at the same pelvis-relative offsets
+    shift, turn = jnp.array([-3.0, 0.5, 0.0]), geo.quat_from_yaw(-1.2)
+    rel = ref.foot_pos_w - ref.root_pos_w * jnp.array([1.0, 1.0, 0.0])
+    rel = geo.quat_rotate(turn[None], rel)
+    root_w = ref.root_pos_w + shift
+    robot = SimpleNamespace(
+        root_pose_w=geo.se3(root_w, geo.quat_mul(turn, ref.root_quat_w)),
+        foot_pos_w=rel + root_w * jnp.array([1.0, 1.0, 0.0]),
+    )
+    after = SimpleNamespace(ref=ref, robot=robot)
+    term = rewards.REWARD_TERMS["feet_pos"]
+    assert float(term(None, None, after, {"sigma": 0.1})) == pytest.approx(1.0, abs=1e-5)
+    # a shuffling robot: the lifted foot stays on the floor (0.1 m off) -> exp(-(0.01 / 2) / 0.01)
+    robot.foot_pos_w = robot.foot_pos_w.at[0, 2].set(0.0)
+    got = float(term(None, None, after, {"sigma": 0.1}))
+    assert got == pytest.approx(math.exp(-0.5), rel=1e-4)
+    # the pelvis height does not enter: lowering the robot's pelvis changes nothing
+    robot.root_pose_w = geo.se3(
+        root_w - jnp.array([0.0, 0.0, 0.2]), geo.se3_quat(robot.root_pose_w)
+    )
+    assert float(term(None, None, after, {"sigma": 0.1})) == pytest.approx(got, rel=1e-5)

@@ -633,3 +633,28 @@ def test_nan_at_a_checkpoint_iteration_is_not_saved(
     with pytest.raises(runner.TrainingDivergedError, match=r"'approx_kl' is inf at iteration 2"):
         runner.run_training(cfg, PointMass(), tmp_path, checkpoint_every=1, progress=False)
     assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["ckpt_00000001.npz"]
+
+
+def test_env_steps_stay_cumulative_when_a_resume_changes_the_batch(tmp_path: Path) -> None:
+    """A learner-only checkpoint resumed with twice the envs: the env-step count adds the new
+    batch to what the checkpoint says was done, not iteration x the new batch."""
+    small = _cfg()
+    first = runner.run_training(
+        small, PointMass(), tmp_path, num_iterations=2, progress=False, checkpoint_env_state=False
+    )
+    done = 2 * small.num_envs * small.num_steps
+    assert first.history[-1]["env_steps"] == done
+    big = _cfg(num_envs=2 * small.num_envs)
+    out = runner.run_training(
+        big,
+        PointMass(),
+        tmp_path,
+        resume=True,
+        num_iterations=3,
+        progress=False,
+        allow_config_change=True,
+        checkpoint_env_state=False,
+    )
+    want = done + big.num_envs * big.num_steps
+    assert out.history[-1]["env_steps"] == want
+    assert ckpt.read_info(out.last_checkpoint).env_steps == want

@@ -460,6 +460,8 @@ def run_training(
         config["run"]["checkpoint_env_state"] = checkpoint_env_state
     latest = ckpt.latest_checkpoint(run_dir)
     wall_offset = 0.0
+    # env steps done before this process's first iteration (a resume may change the batch)
+    env_steps_offset = 0
     history: list[dict[str, float]] = []
     if latest is not None and not resume:
         raise ConfigError(
@@ -501,6 +503,7 @@ def run_training(
                 f"{', '.join(diff)} (pass allow_config_change=True to continue anyway)"
             )
         wall_offset = info.wall_time_s
+        env_steps_offset = int(info.env_steps) - int(info.iteration) * steps_per_iteration
         history = [
             r for r in read_metrics_csv(run_dir / CSV_NAME) if r["iteration"] <= info.iteration
         ]
@@ -553,7 +556,7 @@ def run_training(
             dt = time.perf_counter() - t0
             row = {
                 "iteration": float(it),
-                "env_steps": float(it * steps_per_iteration),
+                "env_steps": float(env_steps_offset + it * steps_per_iteration),
                 "wall_time_s": wall_offset + time.perf_counter() - t_start,
                 "iteration_time_s": dt,
                 "steps_per_s": steps_per_iteration / max(dt, 1e-9),
@@ -601,7 +604,7 @@ def run_training(
                         run_dir,
                         saved,
                         iteration=it,
-                        env_steps=it * steps_per_iteration,
+                        env_steps=env_steps_offset + it * steps_per_iteration,
                         config=config,
                         metrics=values,
                         wall_time_s=row["wall_time_s"],
