@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from env_fns import CompiledEnv
 
+from mjx_async import geometry_np as gnp
 from mjx_async.envs import TrackingEnv, student_config, teacher_config
 from mjx_async.motion.bank import MotionBank
 from mjx_async.motion.clip import MotionClip
@@ -28,22 +29,11 @@ FRAMES = (0, 10, 40)
 
 
 def _turned(clip: MotionClip, yaw: float, shift: np.ndarray) -> MotionClip:
-    c, s = np.cos(yaw), np.sin(yaw)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    qz = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-    w1, x1, y1, z1 = qz
-    w2, x2, y2, z2 = clip.root_quat_w.T
-    quat = np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=1,
-    )
+    turn = gnp.quat_from_yaw(np.float64(yaw))
     return clip.replace(
-        name=clip.name + "_turned", root_pos_w=clip.root_pos_w @ rot.T + shift, root_quat_w=quat
+        name=clip.name + "_turned",
+        root_pos_w=gnp.quat_rotate(turn, clip.root_pos_w) + shift,
+        root_quat_w=gnp.quat_mul(turn, clip.root_quat_w),
     )
 
 
