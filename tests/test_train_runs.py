@@ -348,6 +348,8 @@ def test_tensorboard_missing_degrades_with_a_message(
         ({"checkpoint_every": 0}, "checkpoint_every"),
         ({"keep_last": 0}, "keep_last"),
         ({"num_iterations": -1}, "num_iterations"),
+        ({"plot_every_s": -1.0}, "plot_every_s"),
+        ({"plot_every_s": float("nan")}, "plot_every_s"),
     ],
 )
 def test_bad_run_arguments_name_the_argument(
@@ -358,6 +360,28 @@ def test_bad_run_arguments_name_the_argument(
 
 
 # ----------------------------------------------------------------------------- logs
+
+
+@pytest.mark.parametrize(("plot_every_s", "drawings"), [(0.0, 4 + 1), (1e9, 1 + 1)])
+def test_checkpoint_plots_are_throttled_by_plot_every_s(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, plot_every_s: float, drawings: int
+) -> None:
+    # 4 iterations, a checkpoint after each: every checkpoint draws with 0 s, only the
+    # first with a long interval; the end of the run always draws.
+    drawn: list[int] = []
+    monkeypatch.setattr(runner, "plot_learning_curves", lambda h, p: drawn.append(len(h)))
+    runner.run_training(
+        _cfg(),
+        PointMass(),
+        tmp_path,
+        num_iterations=4,
+        checkpoint_every=1,
+        plot_every_s=plot_every_s,
+        progress=False,
+        tensorboard=False,
+    )
+    assert len(drawn) == drawings
+    assert drawn[0] == 1 and drawn[-1] == 4
 
 
 def test_csv_config_tensorboard_and_plots_are_written(straight: runner.RunResult) -> None:

@@ -328,6 +328,7 @@ def run_training(
     best_metric: str | None = "episode_return",
     tensorboard: bool = True,
     plots: bool = True,
+    plot_every_s: float = 60.0,
     on_iteration: Callable[[int, dict[str, float]], None] | None = None,
     allow_config_change: bool = False,
     time_limit_s: float | None = None,
@@ -355,7 +356,12 @@ def run_training(
       best_metric: metric for ``best.npz`` (higher is better); ``None`` for no best.
       tensorboard: also write TensorBoard event files (skipped with a message if
         tensorboardX is missing).
-      plots: write ``learning_curves.png`` at each checkpoint and at the end.
+      plots: write ``learning_curves.png`` at the end and at checkpoints (see
+        ``plot_every_s``).
+      plot_every_s: redraw the plot at a checkpoint only when this many seconds have
+        passed since the last drawing (the first checkpoint always draws). Drawing takes
+        0.5-2 s of host time, which at one checkpoint every ~10 s of GPU training was
+        ~10 % of the wall time; 0 redraws at every checkpoint.
       on_iteration: called as ``on_iteration(iteration, row)`` after each iteration's
         logging and checkpoint (e.g. for eval); an exception it raises ends the run.
       allow_config_change: let ``resume`` continue under a config that differs from the
@@ -412,6 +418,10 @@ def run_training(
     ):
         if not isinstance(value, int) or isinstance(value, bool) or value < lo:
             raise ConfigError(f"run_training {name} must be an integer >= {lo}, got {value!r}")
+    if isinstance(plot_every_s, bool) or not (
+        isinstance(plot_every_s, (int, float)) and math.isfinite(plot_every_s) and plot_every_s >= 0
+    ):
+        raise ConfigError(f"run_training plot_every_s must be >= 0 seconds, got {plot_every_s!r}")
     if time_limit_s is not None and not time_limit_s > 0:
         raise ConfigError(f"run_training time_limit_s must be > 0 seconds, got {time_limit_s!r}")
     mesh = sharding.mesh_for(devices)
@@ -530,6 +540,7 @@ def run_training(
         iteration_fn = _iteration_fn(cfg, env) if mesh is None else _iteration_fn(cfg, env, mesh)
     start = int(sharding.to_host(state.iteration))
     last_ckpt = latest if resume else None
+    last_plot_t: float | None = None  # perf_counter of the last checkpoint-time plot
     csv_log = _CsvLog(run_dir / CSV_NAME, history) if main_process else None
     tb = _TensorBoard(run_dir / TB_DIR, tensorboard and main_process)
     from tqdm import tqdm
@@ -611,8 +622,10 @@ def run_training(
                         keep_last=keep_last,
                         best_metric=best_metric,
                     )
-                    if plots:
+                    now = time.perf_counter()
+                    if plots and (last_plot_t is None or now - last_plot_t >= plot_every_s):
                         _plot_quietly(history, run_dir / PLOT_NAME)
+                        last_plot_t = now
                 else:
                     last_ckpt = ckpt.checkpoint_path(run_dir, it)
             if on_iteration is not None:
