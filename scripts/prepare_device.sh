@@ -12,9 +12,14 @@ mkdir -p .device_assets/unitree_g1
 cp "$assets"/scene_mjx.xml "$assets"/g1_mjx.xml .device_assets/unitree_g1/
 # Slimmer sets for the carry budget (64 MiB in all): what training needs, and brax extras.
 rm -rf .whl_train && mkdir -p .whl_train
-for f in mujoco-3.17.0 mujoco_mjx-3.17.0 etils mcap mink daqp qpsolvers trimesh; do
+for f in etils mcap mink daqp qpsolvers trimesh; do
   cp .whl/"$f"*.whl .whl_train/
 done
+# mujoco without its Studio viewer and Filament renderer (26.7 -> 8.9 MB), mujoco-mjx
+# without its test models (7.3 -> 0.7 MB): nothing training, eval or the MPC imports.
+python3 scripts/slim_wheel.py .whl/mujoco-3.17.0-*.whl .whl_train \
+  mujoco/experimental/ mujoco/_render_filament mujoco/mjrf.py mujoco/rendering/filament/
+python3 scripts/slim_wheel.py .whl/mujoco_mjx-3.17.0-*.whl .whl_train mujoco/mjx/test_data/
 bash ../shared/tools/device-wheels.sh .whl_brax brax==0.14.2 jaxopt==0.8.5 \
   ml_collections==1.1.0 zstandard==0.26.0
 # The real clips for training (walk_004 left out: its first frames are a capture glitch),

@@ -291,6 +291,18 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
     )
     np.testing.assert_array_equal(np.asarray(teacher.normalizer.mean), stored["normalizer.mean"])
 
+    # Its policy-only subset (what a student's device carry holds) loads as the same teacher.
+    slim_run = tmp_path / "teacher_policy"
+    slim = ckpt.save_subset(path, slim_run, ("params.policy", "normalizer"))
+    assert slim.name == path.name and slim.stat().st_size < path.stat().st_size / 2
+    names = ckpt.stored_leaf_names(slim)
+    assert not any(k.startswith(("params.value", "opt_state")) for k in names)
+    same, slim_path = _load_teacher(slim_run, student_env)
+    assert slim_path == slim
+    for a, b in zip(jax.tree.leaves(same.params), jax.tree.leaves(teacher.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(same.normalizer.m2), np.asarray(teacher.normalizer.m2))
+
 
 def test_train_task_choices_are_the_preset_tasks() -> None:
     """The CLI lists its task choices without importing the training code: keep in sync."""

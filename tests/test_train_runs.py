@@ -453,6 +453,32 @@ def test_checkpoint_round_trip_and_metadata(straight: runner.RunResult) -> None:
     assert side["iteration"] == ITERS
 
 
+def test_save_subset_keeps_only_the_named_leaves(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    src = ckpt.latest_checkpoint(straight.run_dir)
+    out = ckpt.save_subset(src, tmp_path / "slim", ("params.policy", "normalizer"))
+    assert out == ckpt.checkpoint_path(tmp_path / "slim", ITERS)
+    full, info = ckpt.read_checkpoint(src)
+    part, part_info = ckpt.read_checkpoint(out)
+    assert part and all(k.startswith(("params.policy.", "normalizer.")) for k in part)
+    assert set(part) == {k for k in full if k.startswith(("params.policy.", "normalizer."))}
+    for k, v in part.items():
+        np.testing.assert_array_equal(v, full[k])
+    assert (part_info.iteration, part_info.config) == (info.iteration, info.config)
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["subset"] == ["params.policy", "normalizer"]
+    assert side["prng_keys"] == {} and side["subset_of"] == str(src.resolve())
+    # a subset is no resume point: the first missing leaf is named
+    with pytest.raises(ckpt.CheckpointError, match="of the template is missing"):
+        ckpt.load_checkpoint(out, like=_template(_cfg()))
+    with pytest.raises(ckpt.CheckpointError, match=r"no leaf under 'params\.critic'"):
+        ckpt.save_subset(src, tmp_path / "x", ("params.critic",))
+    with pytest.raises(ckpt.CheckpointError, match="overwrite its source"):
+        ckpt.save_subset(src, straight.run_dir, ("params.policy",))
+    assert ckpt.read_checkpoint(src)[0].keys() == full.keys()  # the source is untouched
+
+
 def test_typed_prng_keys_round_trip(tmp_path: Path) -> None:
     tree = {"key": jax.random.split(jax.random.key(3), 4), "x": jnp.arange(3.0)}
     path = ckpt.save_checkpoint(tmp_path, tree, iteration=1, env_steps=0, config={})

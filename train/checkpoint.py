@@ -298,6 +298,45 @@ def save_checkpoint(
     return path
 
 
+def save_subset(
+    src: str | os.PathLike[str], run_dir: str | os.PathLike[str], keep: tuple[str, ...]
+) -> Path:
+    """Copy checkpoint ``src`` into ``run_dir`` with only the leaves under ``keep``.
+
+    For shipping what a reader needs and no more: a frozen distillation teacher needs
+    ``("params.policy", "normalizer")`` of a PPO checkpoint, 3 MB of the G1 teacher's
+    19 MB (the value network and Adam's moments are the rest), which is what lets a
+    student run and its teacher fit one device carry. The copy keeps the name
+    (``ckpt_<iteration>.npz``) and the metadata of ``src``, plus ``subset_of`` and
+    ``subset``; it cannot be resumed (``load_checkpoint`` names the first missing leaf).
+
+    Raises:
+      CheckpointError: ``src`` unreadable, or a prefix in ``keep`` that matches no leaf.
+    """
+    src = Path(src)
+    arrays, info = read_checkpoint(src)
+    if not _CKPT_RE.match(src.name):
+        raise CheckpointError(f"checkpoint {src}: save_subset copies ckpt_<iteration>.npz files")
+    keep = tuple(keep)
+    for prefix in keep:
+        if not any(_under(k, (prefix,)) for k in arrays):
+            raise CheckpointError(f"checkpoint {src}: no leaf under {prefix!r}")
+    with np.load(src, allow_pickle=False) as data:
+        meta = _parse_meta(src, data[_META_KEY])
+    kept = {k: v for k, v in arrays.items() if _under(k, keep) and not k.startswith("__prng__")}
+    meta["prng_keys"] = {k: v for k, v in meta.get("prng_keys", {}).items() if _under(k, keep)}
+    meta["subset_of"] = str(src.resolve())
+    meta["subset"] = list(keep)
+    text = json.dumps(meta, indent=1, sort_keys=True)
+    kept[_META_KEY] = np.frombuffer(text.encode("utf-8"), np.uint8)
+    out = checkpoint_path(run_dir, info.iteration)
+    if out.resolve() == src.resolve():
+        raise CheckpointError(f"checkpoint {src}: save_subset would overwrite its source")
+    atomic_savez(out, kept)
+    _atomic_write_text(out.with_suffix(".json"), text)
+    return out
+
+
 # ----------------------------------------------------------------------------- load
 
 

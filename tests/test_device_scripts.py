@@ -1,0 +1,69 @@
+"""The device-preparation helpers in scripts/ that run here (not on the GPU machine)."""
+
+from __future__ import annotations
+
+import importlib.util
+import zipfile
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _load(name: str) -> object:
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _wheel(path: Path, files: dict[str, bytes]) -> Path:
+    record = "".join(f"{name},sha256=x,{len(data)}\n" for name, data in files.items())
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        z.writestr("pkg-1.0.dist-info/RECORD", record + "pkg-1.0.dist-info/RECORD,,\n")
+    return path
+
+
+def test_slim_wheel_drops_the_prefixes_and_their_record_lines(tmp_path: Path) -> None:
+    slim = _load("slim_wheel").slim_wheel  # type: ignore[attr-defined]
+    files = {
+        "pkg/__init__.py": b"x = 1\n",
+        "pkg/core.so": b"\0" * 100,
+        "pkg/studio/viewer.py": b"big\n",
+        "pkg/studio/assets/a.bin": b"\1" * 1000,
+        "pkg/_render_filament.so": b"\2" * 500,
+        "pkg/studio_notes.txt": b"kept: not under the folder prefix\n",
+    }
+    src = _wheel(tmp_path / "pkg-1.0-py3-none-any.whl", files)
+    out = slim(src, tmp_path / "out", ["pkg/studio/", "pkg/_render_filament"])
+    assert out.name == src.name and out.parent == tmp_path / "out"
+    with zipfile.ZipFile(out) as z:
+        names = set(z.namelist())
+        record = z.read("pkg-1.0.dist-info/RECORD").decode()
+        assert z.read("pkg/core.so") == files["pkg/core.so"]
+    assert names == {
+        "pkg/__init__.py",
+        "pkg/core.so",
+        "pkg/studio_notes.txt",
+        "pkg-1.0.dist-info/RECORD",
+    }
+    assert "studio/" not in record and "filament" not in record
+    assert "pkg/core.so,sha256=x,100" in record and "pkg/studio_notes.txt" in record
+    assert not list((tmp_path / "out").glob("*.tmp"))
+
+
+def test_slim_wheel_refuses_package_roots_and_prefixes_that_match_nothing(
+    tmp_path: Path,
+) -> None:
+    slim = _load("slim_wheel").slim_wheel  # type: ignore[attr-defined]
+    src = _wheel(tmp_path / "pkg-1.0-py3-none-any.whl", {"pkg/__init__.py": b""})
+    for bad in (["pkg"], ["pkg/__init__.py"]):
+        with pytest.raises(SystemExit, match="refusing prefix"):
+            slim(src, tmp_path / "out", bad)
+    with pytest.raises(SystemExit, match="no member"):
+        slim(src, tmp_path / "out", ["pkg/absent/"])
+    assert not list((tmp_path / "out").glob("*"))  # nothing half-written is left
