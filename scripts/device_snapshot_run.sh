@@ -8,11 +8,12 @@
 set -uo pipefail
 root=$PWD
 rm -rf /tmp/src && mkdir -p /tmp/src && tar xf .device_src.tar -C /tmp/src || exit 1
-mkdir -p "$root/.device_runs" "$root/.jax_cache"
-# XLA's persistent compilation cache in the (git-ignored) repository root, which the lent
-# machine keeps between calls while it stays warm: a second training chunk of the same
-# run then skips the train step's compile.
-export JAX_COMPILATION_CACHE_DIR="$root/.jax_cache"
+mkdir -p "$root/.device_runs" "$root/.device_jax_cache"
+# XLA's persistent compilation cache in the (git-ignored) repository root: the lent
+# machine keeps it between calls while it stays warm, and carrying .device_jax_cache
+# (brought back by scripts/device_pack_cache.sh) seeds it on a fresh machine. A chunk
+# whose compile is cached skips the training iteration's ~60 s compile.
+export JAX_COMPILATION_CACHE_DIR="$root/.device_jax_cache"
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 for d in .whl .whl_train .whl_brax .device_assets .train_motions .device_runs; do
   if [ -e "$root/$d" ]; then ln -sfn "$root/$d" "/tmp/src/$d"; fi

@@ -42,4 +42,5 @@ timeout -k 10 -s INT $(( left_s + 20 )) python3 -P -m mjx_async.cli train "$task
 rc=${PIPESTATUS[0]}
 echo "device_train: train exited with $rc after $(( $(date +%s) - t0 )) s"
 bash scripts/device_pack_run.sh "$run"
+bash scripts/device_pack_cache.sh "$t0"
 exit $rc

@@ -15,5 +15,11 @@ cp -a "$tmp/$run"/. runs/"$run"/          # the full copy (best.npz included)
 rm -rf .device_runs/"$run" && mkdir -p .device_runs
 mv "$tmp/$run" .device_runs/"$run" && rm -rf "$tmp"
 rm -f .device_runs/"$run"/checkpoints/best.npz .device_runs/"$run"/checkpoints/best.json
+# XLA's compilation cache, when the call brought it back (scripts/device_pack_cache.sh):
+# merged into .device_jax_cache, carried by the next teacher chunk.
+if [ -e "$files/jax_cache.tgz" ]; then
+  mkdir -p .device_jax_cache && tar xzf "$files/jax_cache.tgz" -C .device_jax_cache
+  du -sh .device_jax_cache
+fi
 du -sh .device_runs/"$run" runs/"$run"
 ls .device_runs/"$run"/checkpoints
