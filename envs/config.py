@@ -138,6 +138,8 @@ class TerminationConfig:
     Attributes:
       terms: names in ``mjx_async.envs.terminations.TERMINATION_TERMS`` that are active.
       anchor_height_error_m: |z_ref - z| of the pelvis.
+      anchor_xy_error_m: horizontal distance of the pelvis from the reference's (world;
+        term ``anchor_xy``, active in the teacher env).
       orientation_error: |g_ref - g| of the projected gravity (unitless, in [0, 2]).
       end_effector_height_error_m: |z_ref - z| of either hand keypoint or foot site.
       fall_height_m: pelvis height under which the ``fallen`` metric is set.
@@ -145,6 +147,7 @@ class TerminationConfig:
 
     terms: tuple[str, ...] = ("anchor_height", "anchor_orientation", "ee_height", "nan_state")
     anchor_height_error_m: float = 0.25
+    anchor_xy_error_m: float = 0.5
     orientation_error: float = 0.8
     end_effector_height_error_m: float = 0.25
     fall_height_m: float = 0.35
@@ -160,6 +163,7 @@ class TerminationConfig:
             )
         name = "TerminationConfig"
         _check_range(name, "anchor_height_error_m", self.anchor_height_error_m, 1e-3, 10.0)
+        _check_range(name, "anchor_xy_error_m", self.anchor_xy_error_m, 1e-3, 10.0)
         _check_range(name, "orientation_error", self.orientation_error, 1e-3, 2.0)
         _check_range(
             name, "end_effector_height_error_m", self.end_effector_height_error_m, 1e-3, 10.0
@@ -428,11 +432,19 @@ def student_reward() -> RewardConfig:
     return RewardConfig(terms=(track_3pt_term(), *regularization_terms()))
 
 
+def teacher_termination() -> TerminationConfig:
+    """The default terms plus ``anchor_xy`` (0.5 m): a teacher that stays behind a walk
+    ends its episode, as falling would (the fix for the session-11 teacher that stood)."""
+    base = TerminationConfig()
+    return dataclasses.replace(base, terms=(*base.terms, "anchor_xy"))
+
+
 def teacher_config() -> EnvConfig:
     """The privileged whole-body teacher env (plans still cached, for the shared state)."""
     return EnvConfig(
         observation_set="teacher",
         reward=teacher_reward(),
+        termination=teacher_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )
 

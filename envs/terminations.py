@@ -25,6 +25,19 @@ def anchor_height(state: Any, cfg: Any) -> Array:
     return jnp.abs(state.ref.root_pos_w[..., 2] - z) > cfg.anchor_height_error_m
 
 
+def anchor_xy(state: Any, cfg: Any) -> Array:
+    """Pelvis more than ``anchor_xy_error_m`` from the reference's, horizontally (world).
+
+    Without it the teacher's walks end in a standing still: the heights, the orientation
+    and the pelvis-relative body poses all match, the world-frame ``anchor_pos`` kernel
+    (sigma 0.3 m) is already ~0 a metre behind, and stepping only risks a fall. The
+    session-11 teacher (908 iterations) "succeeded" on 16 / 16 straight walks at a
+    quarter of the reference's speed, never lifting a foot 4 cm.
+    """
+    d = state.ref.root_pos_w[..., :2] - geo.se3_pos(state.robot.root_pose_w)[..., :2]
+    return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.anchor_xy_error_m
+
+
 def anchor_orientation(state: Any, cfg: Any) -> Array:
     """``|g_ref - g|`` of the projected gravity exceeds ``orientation_error``."""
     g_ref = geo.projected_gravity(state.ref.root_quat_w)
@@ -51,6 +64,7 @@ def nan_state(state: Any, cfg: Any) -> Array:
 #: name -> termination term.
 TERMINATION_TERMS: dict[str, TerminationFn] = {
     "anchor_height": anchor_height,
+    "anchor_xy": anchor_xy,
     "anchor_orientation": anchor_orientation,
     "ee_height": ee_height,
     "nan_state": nan_state,

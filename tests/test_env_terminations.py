@@ -1,0 +1,72 @@
+"""Termination terms against hand-computed states, and which env configs use them."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_async import geometry as geo
+from mjx_async.envs import terminations
+from mjx_async.envs.config import (
+    TerminationConfig,
+    student_config,
+    teacher_config,
+    teacher_termination,
+)
+from mjx_async.errors import ConfigError
+
+
+def _state(robot_pos: list[float], ref_pos: list[float]) -> SimpleNamespace:
+    robot = SimpleNamespace(root_pose_w=geo.se3(jnp.asarray(robot_pos), geo.quat_from_yaw(0.3)))
+    ref = SimpleNamespace(root_pos_w=jnp.asarray(ref_pos))
+    return SimpleNamespace(robot=robot, ref=ref)
+
+
+@pytest.mark.parametrize(
+    ("robot_pos", "ref_pos", "expected"),
+    [
+        ([0.0, 0.0, 0.78], [0.3, 0.39, 0.78], False),  # 0.492 m: inside
+        ([0.0, 0.0, 0.78], [0.3, 0.41, 0.78], True),  # 0.508 m
+        ([1.0, -2.0, 0.78], [1.0, -2.0, 0.20], False),  # height is anchor_height's business
+        ([0.0, 0.0, 0.78], [-0.6, 0.0, 0.78], True),  # behind by 0.6 m (a robot that stood)
+    ],
+)
+def test_anchor_xy_is_the_horizontal_pelvis_distance(
+    robot_pos: list[float], ref_pos: list[float], expected: bool
+) -> None:
+    cfg = TerminationConfig()
+    assert cfg.anchor_xy_error_m == 0.5
+    assert bool(terminations.anchor_xy(_state(robot_pos, ref_pos), cfg)) is expected
+
+
+def test_anchor_xy_threshold_is_configurable_and_checked() -> None:
+    state = _state([0.0, 0.0, 0.78], [0.3, 0.4, 0.78])
+    assert bool(terminations.anchor_xy(state, TerminationConfig(anchor_xy_error_m=0.49)))
+    assert not bool(terminations.anchor_xy(state, TerminationConfig(anchor_xy_error_m=0.51)))
+    with pytest.raises(ConfigError, match="anchor_xy_error_m"):
+        TerminationConfig(anchor_xy_error_m=0.0)
+
+
+def test_anchor_xy_is_a_teacher_term_only() -> None:
+    assert teacher_config().termination == teacher_termination()
+    assert teacher_config().termination.terms == (*TerminationConfig().terms, "anchor_xy")
+    assert "anchor_xy" not in student_config().termination.terms
+    # the OR of the active terms: only anchor_xy fires here
+    state = _state([0.0, 0.0, 0.78], [1.0, 0.0, 0.78])
+    full = SimpleNamespace(
+        robot=SimpleNamespace(
+            root_pose_w=state.robot.root_pose_w,
+            projected_gravity_b=geo.projected_gravity(geo.quat_from_yaw(0.3)),
+        ),
+        ref=SimpleNamespace(root_pos_w=state.ref.root_pos_w, root_quat_w=geo.quat_from_yaw(0.3)),
+    )
+    only = TerminationConfig(terms=("anchor_height", "anchor_orientation"))
+    assert not bool(terminations.terminated(full, only))
+    both = TerminationConfig(terms=("anchor_height", "anchor_orientation", "anchor_xy"))
+    assert bool(terminations.terminated(full, both))
+    np.testing.assert_allclose(
+        float(jnp.linalg.norm(full.ref.root_pos_w[:2] - full.robot.root_pose_w[:2])), 1.0
+    )
