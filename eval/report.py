@@ -141,6 +141,61 @@ def markdown_table(result: Any) -> str:
     return text
 
 
+#: Clips whose reference pelvis moves at least this fast (m/s) count as locomotion.
+MOVING_REF_SPEED_MPS = 0.1
+#: Robot / reference speed under which a policy is flagged as falling behind.
+BEHIND_SPEED_RATIO = 0.5
+
+
+def locomotion_table(result: Any) -> str:
+    """Robot against reference pelvis speed on the successful clips that move.
+
+    Success only asks that the robot does not fall, so a policy that stands while the
+    reference walks away passes it (the session-11 teacher did, at a quarter of the
+    reference's speed). Per row: the successful clips whose reference moves at least
+    ``MOVING_REF_SPEED_MPS``, their mean robot and reference speeds, and the ratio, flagged
+    under ``BEHIND_SPEED_RATIO``. Empty when no such clip exists.
+    """
+    lines: list[str] = []
+    flagged = False
+    for r in result.rows:
+        if not r.available:
+            continue
+        moving = []
+        for c in r.per_clip:
+            try:
+                ok = float(c.get("num_success", 0.0)) > 0
+                robot, ref = float(c["speed_mps"]), float(c["ref_speed_mps"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            if ok and math.isfinite(robot) and math.isfinite(ref) and ref >= MOVING_REF_SPEED_MPS:
+                moving.append((robot, ref))
+        if not moving:
+            continue
+        robot_mps = float(np.mean([m[0] for m in moving]))
+        ref_mps = float(np.mean([m[1] for m in moving]))
+        ratio = robot_mps / ref_mps
+        flag = ratio < BEHIND_SPEED_RATIO
+        flagged |= flag
+        lines.append(
+            f"| {r.motion_set} | {r.label} | {len(moving)} | {robot_mps:.3f} | {ref_mps:.3f} | "
+            f"{ratio:.2f}{' **behind**' if flag else ''} |"
+        )
+    if not lines:
+        return ""
+    head = [
+        "| Motion set | Method | moving clips | robot speed (m/s) | ref. speed (m/s) | ratio |",
+        "|---|---|---|---|---|---|",
+    ]
+    text = "\n".join(head + lines) + "\n"
+    if flagged:
+        text += (
+            f"\n**behind**: the policy moves at under {BEHIND_SPEED_RATIO:g}x the reference's "
+            "speed on clips it completes; it stays upright without following the motion.\n"
+        )
+    return text
+
+
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     keys: list[str] = []
@@ -404,6 +459,16 @@ def write_report(
         "Files: [aggregate.csv](aggregate.csv), [results.json](results.json), [table.md](table.md)",
         "",
     ]
+    loco = locomotion_table(result)
+    if loco:
+        lines += [
+            "## Locomotion check",
+            "",
+            "Pelvis path length over time on the successful clips whose reference moves "
+            f"(>= {MOVING_REF_SPEED_MPS:g} m/s): success alone is met by standing still.",
+            "",
+            loco,
+        ]
     if made:
         lines += ["## Plots", ""]
         for title, p in made:

@@ -235,3 +235,48 @@ def test_report_table_row_without_success_shows_dash() -> None:
     body = table.splitlines()[2]
     assert body.startswith(f"| {suite.rows[0].label} | 0.00 | - | - |"), body
     assert "no successful rollout" in table
+
+
+def _clip(success: float, robot_mps: float, ref_mps: float) -> dict[str, float]:
+    return {"num_success": success, "speed_mps": robot_mps, "ref_speed_mps": ref_mps}
+
+
+def test_locomotion_check_flags_a_policy_that_stands(tmp_path: Path) -> None:
+    suite = get_suite("table1")
+    stands = [
+        _clip(1.0, 0.05, 0.30),
+        _clip(1.0, 0.10, 0.30),
+        _clip(0.0, 0.00, 0.40),  # fell: not counted
+        _clip(1.0, 0.01, 0.02),  # a standing reference: not locomotion
+        _clip(1.0, float("nan"), 0.3),  # no speed (too short): skipped
+    ]
+    walks = [_clip(1.0, 0.27, 0.30)]
+    still = [_clip(1.0, 0.01, 0.02)]
+    rows = [
+        RowResult(suite.rows[0], "m", True, per_clip=stands),
+        RowResult(suite.rows[4], "m", True, per_clip=walks),
+        RowResult(suite.rows[3], "m", True, per_clip=still),
+        RowResult(suite.rows[1], "m", False, reason="no policy"),
+    ]
+    text = report.locomotion_table(SuiteResult(suite, rows, {"m": "/x"}, EvalSettings()))
+    lines = text.splitlines()
+    assert lines[2] == f"| m | {suite.rows[0].label} | 2 | 0.075 | 0.300 | 0.25 **behind** |"
+    assert lines[3] == f"| m | {suite.rows[4].label} | 1 | 0.270 | 0.300 | 0.90 |"
+    assert len([ln for ln in lines if ln.startswith("| m |")]) == 2  # no moving clip: no line
+    assert "stays upright without following the motion" in text
+    only_still = SuiteResult(suite, [rows[2]], {"m": "/x"}, EvalSettings())
+    assert report.locomotion_table(only_still) == ""
+
+
+def test_report_has_the_locomotion_check_when_clips_move(tmp_path: Path) -> None:
+    rec = _record()
+    per, agg, rows = summarize_record(rec)
+    moving = [dict(r, speed_mps=0.05, ref_speed_mps=0.3, num_success=1.0) for r in rows]
+    suite = get_suite("table1")
+    row = RowResult(
+        suite.rows[0], "m", True, policy="t", record=rec, per_rollout=per,
+        aggregate=agg, per_clip=moving,
+    )  # fmt: skip
+    index = report.write_report(SuiteResult(suite, [row], {"m": "/x"}, EvalSettings()), tmp_path)
+    text = index.read_text()
+    assert "## Locomotion check" in text and "**behind**" in text
