@@ -314,9 +314,9 @@ def save_subset(
       CheckpointError: ``src`` unreadable, or a prefix in ``keep`` that matches no leaf.
     """
     src = Path(src)
-    arrays, info = read_checkpoint(src)
     if not _CKPT_RE.match(src.name):
         raise CheckpointError(f"checkpoint {src}: save_subset copies ckpt_<iteration>.npz files")
+    arrays, info = read_checkpoint(src)
     keep = tuple(keep)
     for prefix in keep:
         if not any(_under(k, (prefix,)) for k in arrays):
