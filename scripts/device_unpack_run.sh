@@ -3,6 +3,8 @@
 # folder into .device_runs/RUN (replacing the old copy), keep a copy of every checkpoint
 # in runs/RUN (never lost), and leave in .device_runs/RUN only what a resume needs (the
 # latest checkpoint, logs, config) so that the next call's carry stays under 64 MiB.
+# That slim copy is also put in docs/results/checkpoints/RUN, which is committed: git-ignored
+# folders do not survive into the next session's checkout (session 12 lost runs/ that way).
 #
 #   bash scripts/device_unpack_run.sh FILES_AT RUN
 set -euo pipefail
@@ -21,5 +23,7 @@ if [ -e "$files/jax_cache.tgz" ]; then
   mkdir -p .device_jax_cache && tar xzf "$files/jax_cache.tgz" -C .device_jax_cache
   du -sh .device_jax_cache
 fi
-du -sh .device_runs/"$run" runs/"$run"
+rm -rf docs/results/checkpoints/"$run" && mkdir -p docs/results/checkpoints
+cp -a .device_runs/"$run" docs/results/checkpoints/"$run"
+du -sh .device_runs/"$run" runs/"$run" docs/results/checkpoints/"$run"
 ls .device_runs/"$run"/checkpoints
