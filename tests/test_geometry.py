@@ -208,12 +208,19 @@ def _floats(lo: float, hi: float) -> st.SearchStrategy[float]:
     return st.floats(lo, hi, **_F)
 
 
+def _no_subnormals(v: np.ndarray) -> np.ndarray:
+    """Zero the subnormal entries: XLA on CPU flushes them to zero, numpy keeps them (a
+    so3_exp near pi gave a quaternion with a 1.6e-308 entry that came back as 0.0)."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.where(np.abs(v) < np.finfo(np.float64).tiny, 0.0, v)
+
+
 def _unit(n: int) -> st.SearchStrategy[np.ndarray]:
     return (
         st.lists(_floats(-1.0, 1.0), min_size=n, max_size=n)
         .map(np.array)
         .filter(lambda v: np.linalg.norm(v) > 0.2)
-        .map(lambda v: v / np.linalg.norm(v))
+        .map(lambda v: _no_subnormals(v / np.linalg.norm(v)))
     )
 
 
@@ -241,7 +248,7 @@ unit_quats = st.one_of(
     special_quats,
     # rotations close to pi (w ~ 0) and close to identity, either sign
     st.builds(
-        lambda w, s: s * np.asarray(G.so3_exp(w), dtype=np.float64),
+        lambda w, s: _no_subnormals(s * np.asarray(G.so3_exp(w), dtype=np.float64)),
         rotvecs,
         st.sampled_from([1.0, -1.0]),
     ),
