@@ -145,6 +145,8 @@ class EnvState:
       reward: [] total reward of the step.
       reward_terms: name -> [] weighted term (logged as ``reward/<name>``).
       terminated: [] bool failure. truncated: [] bool clip end / time limit.
+      termination_terms: name -> [] bool, which active termination terms fired at this
+        step (their OR is ``terminated``; all False in a reset state).
       metrics: ``Metrics``.
       domain: ``randomization.DomainParams`` of this episode, ``None`` when domain
         randomization is off.
@@ -171,6 +173,7 @@ class EnvState:
     reward_terms: dict[str, Array]
     terminated: Array
     truncated: Array
+    termination_terms: dict[str, Array]
     metrics: Metrics
     domain: Any = None
     guide: Any = None

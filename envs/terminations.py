@@ -71,9 +71,20 @@ TERMINATION_TERMS: dict[str, TerminationFn] = {
 }
 
 
+def term_flags(state: Any, cfg: Any) -> dict[str, Array]:
+    """``{name: [] bool}`` of every active term in ``cfg.terms`` (logged by training as
+    ``termination/<name>``, the share of ended episodes each term ended)."""
+    return {name: TERMINATION_TERMS[name](state, cfg) for name in cfg.terms}
+
+
+def any_flag(flags: dict[str, Array]) -> Array:
+    """OR of ``term_flags``: ``[] bool`` (False when no term is active)."""
+    out = jnp.zeros((), bool)
+    for flag in flags.values():
+        out = out | flag
+    return out
+
+
 def terminated(state: Any, cfg: Any) -> Array:
     """OR of the active terms in ``cfg.terms``: ``[] bool``."""
-    out = jnp.zeros((), bool)
-    for name in cfg.terms:
-        out = out | TERMINATION_TERMS[name](state, cfg)
-    return out
+    return any_flag(term_flags(state, cfg))

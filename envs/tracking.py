@@ -491,6 +491,7 @@ class TrackingEnv:
             reward_terms={n: zero for n in self.reward_names},
             terminated=jnp.zeros((), bool),
             truncated=jnp.zeros((), bool),
+            termination_terms={n: jnp.zeros((), bool) for n in self.config.termination.terms},
             metrics=None,  # type: ignore[arg-type]
             domain=domain,
             guide=self.guidance_ref(clip_idx, frame_idx, cache),
@@ -571,7 +572,8 @@ class TrackingEnv:
             key=key,
             domain=domain,
         )
-        terminated = term_lib.terminated(after, cfg.termination)
+        term_flags = term_lib.term_flags(after, cfg.termination)
+        terminated = term_lib.any_flag(term_flags)
         terms = {}
         for name, weight, params in self._reward_terms:
             value = weight * REWARD_TERMS[name](self.consts, state, after, params)
@@ -592,6 +594,7 @@ class TrackingEnv:
             reward_terms=terms,
             terminated=terminated,
             truncated=truncated,
+            termination_terms=term_flags,
             metrics=metrics,
         )
         return self._with_noise(self._with_observations(after), k_noise)
@@ -637,8 +640,8 @@ class TrackingEnv:
     def merge_reset(self, nxt: EnvState, fresh: EnvState) -> EnvState:
         """The second half of ``step``: ``fresh`` where ``nxt`` finished (terminated or
         truncated), keeping ``nxt``'s ``key`` and the fields that describe the finished
-        step (``reward``, ``reward_terms``, ``terminated``, ``truncated``, ``metrics``,
-        ``final_obs = nxt.obs``); ``nxt`` itself elsewhere."""
+        step (``reward``, ``reward_terms``, ``terminated``, ``truncated``,
+        ``termination_terms``, ``metrics``, ``final_obs = nxt.obs``); ``nxt`` itself elsewhere."""
         done = nxt.terminated | nxt.truncated
         out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, nxt)
         return out.replace(
@@ -647,6 +650,7 @@ class TrackingEnv:
             reward_terms=nxt.reward_terms,
             terminated=nxt.terminated,
             truncated=nxt.truncated,
+            termination_terms=nxt.termination_terms,
             metrics=nxt.metrics,
             final_obs=nxt.obs,
         )

@@ -234,6 +234,14 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
     rows = runner.read_metrics_csv(run / runner.CSV_NAME)
     assert [int(r["iteration"]) for r in rows] == [1, 2]
     assert [r["env_steps"] for r in rows] == [16.0, 32.0]
+    # per-term reward means (summing to the mean step reward) and termination shares
+    teacher_terms = ("anchor_height", "anchor_orientation", "ee_height", "nan_state")
+    for r in rows:
+        terms = [v for k, v in r.items() if k.startswith("reward/")]
+        assert len(terms) >= 7 and "reward/feet_pos" in r
+        assert sum(terms) == pytest.approx(r["reward"], rel=1e-4, abs=1e-6)
+        shares = [r[f"termination/{n}"] for n in (*teacher_terms, "anchor_xy")]
+        assert all(0.0 <= v <= 1.0 for v in shares)
     config = json.loads((run / runner.CONFIG_NAME).read_text())
     assert config["ppo"]["num_envs"] == 4 and config["ppo"]["policy_hidden"] == [16]
     assert config["env"]["__class__"].endswith("EnvConfig")

@@ -67,6 +67,10 @@ def test_anchor_xy_is_a_teacher_term_only() -> None:
     assert not bool(terminations.terminated(full, only))
     both = TerminationConfig(terms=("anchor_height", "anchor_orientation", "anchor_xy"))
     assert bool(terminations.terminated(full, both))
+    flags = terminations.term_flags(full, both)
+    assert list(flags) == list(both.terms)  # each active term, in order
+    assert [bool(v) for v in flags.values()] == [False, False, True]
+    assert bool(terminations.any_flag(flags)) and not bool(terminations.any_flag({}))
     np.testing.assert_allclose(
         float(jnp.linalg.norm(full.ref.root_pos_w[:2] - full.robot.root_pose_w[:2])), 1.0
     )

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mjx_async.errors import ConfigError
-from mjx_async.train import ppo, rollout_common
+from mjx_async.train import ppo, rollout_common, runner
 from mjx_async.train.env_protocol import Env
 from mjx_async.train.toy import PointMass
 
@@ -305,6 +305,44 @@ def test_track_episodes_and_stats_by_hand() -> None:
     assert float(stats.episode_length) == pytest.approx((4 + 3) / 2)
     assert float(stats.reward) == pytest.approx(3.5)
     assert ppo.RolloutStats is rollout_common.RolloutStats
+    assert stats.reward_terms == {} and stats.terminations == {}  # env without terms
+
+
+def test_reward_term_means_and_termination_shares_by_hand() -> None:
+    """Three envs, two steps: env 0 is ended by ``anchor_xy`` and ``ee_height`` at step 0,
+    env 2 by ``ee_height`` at step 1, env 1 is truncated at step 1 (no term counts it)."""
+    zero = jnp.zeros(3)
+    no = jnp.zeros(3, bool)
+    env0 = SimpleNamespace(
+        reward_terms={"a": zero, "b": zero}, termination_terms={"anchor_xy": no, "ee_height": no}
+    )
+    carry = rollout_common.episode_carry(env0, zero, jnp.zeros(3, jnp.int32), jax.random.key(0))
+    a = jnp.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    b = jnp.array([[0.5, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    xy = jnp.array([[True, False, False], [False, False, False]])
+    ee = jnp.array([[True, False, False], [False, False, True]])
+    trunc = jnp.array([[False, False, False], [False, True, False]])
+    for t in range(2):
+        nxt = SimpleNamespace(
+            reward=a[t] + b[t],
+            reward_terms={"a": a[t], "b": b[t]},
+            termination_terms={"anchor_xy": xy[t], "ee_height": ee[t]},
+            terminated=xy[t] | ee[t],
+            truncated=trunc[t],
+        )
+        carry = rollout_common.track_episodes(carry, nxt, jax.random.key(t + 1))
+    stats = rollout_common.episode_stats(carry, a + b)
+    assert int(stats.episodes) == 3
+    assert float(stats.reward_terms["a"]) == pytest.approx(21.0 / 6)
+    assert float(stats.reward_terms["b"]) == pytest.approx(-0.5 / 6)
+    assert float(sum(stats.reward_terms.values())) == pytest.approx(float(stats.reward))
+    assert float(stats.terminations["anchor_xy"]) == pytest.approx(1 / 3)
+    assert float(stats.terminations["ee_height"]) == pytest.approx(2 / 3)
+    # named reward/<term> and termination/<term> in the training log
+    flat = runner.flatten_metrics({"rollout": stats})  # type: ignore[arg-type]
+    assert flat["reward/a"] == pytest.approx(3.5)
+    assert flat["termination/ee_height"] == pytest.approx(2 / 3)
+    assert flat["episodes"] == 3.0 and "reward_terms" not in " ".join(flat)
 
 
 def test_make_train_rejects_bad_env() -> None:

@@ -708,3 +708,28 @@ def test_env_steps_stay_cumulative_when_a_resume_changes_the_batch(tmp_path: Pat
     want = done + big.num_envs * big.num_steps
     assert out.history[-1]["env_steps"] == want
     assert ckpt.read_info(out.last_checkpoint).env_steps == want
+
+
+def test_learning_curves_draw_the_reward_and_termination_terms(tmp_path: Path) -> None:
+    from matplotlib import image
+
+    history = [
+        {
+            "env_steps": 100.0 * i,
+            "episode_return": float(i),
+            "episodes": 1.0,
+            "reward/anchor_pos": 0.1 * i,
+            "reward/feet_pos": 0.2,
+            "termination/anchor_xy": 0.5 / i,
+        }
+        for i in range(1, 5)
+    ]
+    with_terms = runner.plot_learning_curves(history, tmp_path / "a.png")
+    plain = [{k: v for k, v in r.items() if "/" not in k} for r in history]
+    without = runner.plot_learning_curves(plain, tmp_path / "b.png")
+    assert with_terms is not None and without is not None
+    # the same one-row grid; the two term panels are drawn instead of left blank
+    a, b = image.imread(with_terms), image.imread(without)
+    assert a.shape == b.shape
+    right = slice(a.shape[1] // 3, None)
+    assert np.abs(a[:, right] - b[:, right]).mean() > 0.01

@@ -569,7 +569,7 @@ class DistillRolloutStats:
 
     ``action_mse``: ``L_act`` of the student's mean at the visited states (before the
     update; 0 with ``teacher=None``); ``estimator_mse``: ``L_se`` (unit weights) likewise.
-    ``reset_sampler``: as in ``RolloutStats`` (``None`` without a sampler).
+    ``reset_sampler``, ``reward_terms``, ``terminations``: as in ``RolloutStats``.
     """
 
     episode_return: jax.Array
@@ -579,6 +579,8 @@ class DistillRolloutStats:
     action_mse: jax.Array
     estimator_mse: jax.Array
     reset_sampler: Any = None
+    reward_terms: Any = None
+    terminations: Any = None
 
 
 @pytree_dataclass
@@ -763,6 +765,8 @@ def rollout(
         action_mse=jnp.mean(ae),
         estimator_mse=jnp.mean(ee),
         reset_sampler=base.reset_sampler,
+        reward_terms=base.reward_terms,
+        terminations=base.terminations,
     )
     return new_state, batch, stats
 

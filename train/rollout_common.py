@@ -70,6 +70,10 @@ class EpisodeCarry:
       episodes: how many ended ``[]`` int32.
       key: PRNG key.
       reset_sampler: the env's batch-level reset sampler, ``None`` without one.
+      reward_term_sums: name -> ``[]`` float32 sum over the rollout's steps and envs of
+        each weighted reward term (``env_state.reward_terms``; ``{}`` for an env without).
+      termination_counts: name -> ``[]`` int32 number of the ended episodes that the
+        termination term ended (``env_state.termination_terms``; terms may overlap).
     """
 
     env_state: Any
@@ -80,6 +84,8 @@ class EpisodeCarry:
     episodes: jax.Array
     key: jax.Array
     reset_sampler: Any = None
+    reward_term_sums: Any = None
+    termination_counts: Any = None
 
 
 @pytree_dataclass
@@ -109,7 +115,11 @@ class RolloutStats:
     ``episode_return`` / ``episode_length`` average the episodes that ended during the
     rollout (0 when none did; check ``episodes``). ``reset_sampler``: the env's reset
     sampler statistics after the rollout (``env_protocol.reset_sampler_stats``, e.g.
-    ``envs.sampling.SamplerSummary``), ``None`` without a sampler.
+    ``envs.sampling.SamplerSummary``), ``None`` without a sampler. ``reward_terms``:
+    name -> mean per step of each weighted reward term (they sum to ``reward``);
+    ``terminations``: name -> share of the ended episodes that each termination term
+    ended (0 when none ended); both ``{}`` for an env that does not report them. The
+    training log names them ``reward/<name>`` and ``termination/<name>``.
     """
 
     episode_return: jax.Array
@@ -117,6 +127,8 @@ class RolloutStats:
     episodes: jax.Array
     reward: jax.Array
     reset_sampler: Any = None
+    reward_terms: Any = None
+    terminations: Any = None
 
 
 def episode_carry(
@@ -127,7 +139,10 @@ def episode_carry(
     reset_sampler: Any = None,
 ) -> EpisodeCarry:
     """The carry at the start of a rollout: the envs, their running episode counters
-    (``[N]``), the key and the reset sampler; the completed-episode sums at zero."""
+    (``[N]``), the key and the reset sampler; the completed-episode sums (and the reward
+    term and termination counters of ``env_state``'s terms) at zero."""
+    reward_names = getattr(env_state, "reward_terms", None) or {}
+    term_names = getattr(env_state, "termination_terms", None) or {}
     return EpisodeCarry(
         env_state=env_state,
         episode_return=episode_return,
@@ -137,6 +152,8 @@ def episode_carry(
         episodes=jnp.zeros((), jnp.int32),
         key=key,
         reset_sampler=reset_sampler,
+        reward_term_sums={n: jnp.zeros((), jnp.float32) for n in reward_names},
+        termination_counts={n: jnp.zeros((), jnp.int32) for n in term_names},
     )
 
 
@@ -145,12 +162,24 @@ def track_episodes(carry: EpisodeCarry, nxt: Any, key: jax.Array) -> EpisodeCarr
     as the next key (the reset sampler is left as it was).
 
     An env whose step ended its episode (``terminated | truncated``) adds the episode's
-    return and length to the sums and restarts its counters at 0.
+    return and length to the sums and restarts its counters at 0. Every step adds its
+    reward terms to ``reward_term_sums``, and every terminated env one to the
+    ``termination_counts`` of each term that fired.
     """
     done = jnp.logical_or(nxt.terminated, nxt.truncated)
     ep_ret = carry.episode_return + nxt.reward.astype(jnp.float32)
     ep_len = carry.episode_length + 1
+    reward_sums = {
+        n: v + jnp.sum(nxt.reward_terms[n].astype(jnp.float32))
+        for n, v in carry.reward_term_sums.items()
+    }
+    term_counts = {
+        n: v + jnp.sum((nxt.termination_terms[n] & nxt.terminated).astype(jnp.int32))
+        for n, v in carry.termination_counts.items()
+    }
     return carry.replace(
+        reward_term_sums=reward_sums,
+        termination_counts=term_counts,
         env_state=nxt,
         episode_return=jnp.where(done, 0.0, ep_ret),
         episode_length=jnp.where(done, 0, ep_len),
@@ -165,12 +194,17 @@ def episode_stats(carry: EpisodeCarry, rewards: jax.Array, env: Env | None = Non
     """``RolloutStats`` of a finished rollout from its final carry and ``rewards [T, N]``;
     with ``env``, also its reset sampler statistics (``None`` without an env)."""
     n_ep = jnp.maximum(carry.episodes, 1).astype(jnp.float32)
+    n_steps = float(max(rewards.size, 1))
     return RolloutStats(
         episode_return=carry.return_sum / n_ep,
         episode_length=carry.length_sum.astype(jnp.float32) / n_ep,
         episodes=carry.episodes,
         reward=jnp.mean(rewards),
         reset_sampler=None if env is None else reset_sampler_stats(env, carry.reset_sampler),
+        reward_terms={n: v / n_steps for n, v in (carry.reward_term_sums or {}).items()},
+        terminations={
+            n: v.astype(jnp.float32) / n_ep for n, v in (carry.termination_counts or {}).items()
+        },
     )
 
 

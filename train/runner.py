@@ -109,14 +109,24 @@ class RunResult:
 # ----------------------------------------------------------------------------- helpers
 
 
+#: Dict fields of the rollout statistics whose entries are logged as ``PREFIX/<name>``.
+_TERM_DICTS: dict[str, str] = {"reward_terms": "reward", "terminations": "termination"}
+
+
 def flatten_metrics(metrics: ppo.IterationMetrics) -> dict[str, float]:
     """``IterationMetrics`` -> ``{name: float}``, named by the field (``policy_loss``);
-    a field name shared by two groups keeps its group (``rollout/x``, ``update/x``)."""
+    a field name shared by two groups keeps its group (``rollout/x``, ``update/x``). The
+    per-term reward means and termination shares are ``reward/<term>`` and
+    ``termination/<term>``."""
     host = sharding.to_host(metrics)
-    flat = [
-        (ckpt.leaf_key(path).split("."), float(np.asarray(v)))
-        for path, v in jax.tree_util.tree_flatten_with_path(host)[0]
-    ]
+    flat = []
+    for path, v in jax.tree_util.tree_flatten_with_path(host)[0]:
+        group = getattr(path[-2], "name", None) if len(path) >= 2 else None
+        if group in _TERM_DICTS and isinstance(path[-1], jax.tree_util.DictKey):
+            parts = [f"{_TERM_DICTS[group]}/{path[-1].key}"]
+        else:
+            parts = ckpt.leaf_key(path).split(".")
+        flat.append((parts, float(np.asarray(v))))
     counts: dict[str, int] = {}
     for parts, _ in flat:
         counts[parts[-1]] = counts.get(parts[-1], 0) + 1
@@ -242,7 +252,9 @@ def plot_learning_curves(
     history: list[dict[str, float]], out_path: str | os.PathLike[str]
 ) -> Path | None:
     """Draw the ``PLOT_METRICS`` present in ``history`` against env steps into a PNG
-    (written atomically). Returns the path, or ``None`` when ``history`` is empty."""
+    (written atomically), plus one panel with every ``reward/<term>`` and one with every
+    ``termination/<term>`` when the env reports them. Returns the path, or ``None`` when
+    ``history`` is empty."""
     if not history:
         return None
     import matplotlib
@@ -251,8 +263,16 @@ def plot_learning_curves(
     from matplotlib import pyplot as plt
 
     names = [m for m in PLOT_METRICS if m in history[0]]
+    groups = {
+        title: [k for k in history[0] if k.startswith(prefix)]
+        for title, prefix in (
+            ("reward terms (mean per step)", "reward/"),
+            ("terminations (share of ended episodes)", "termination/"),
+        )
+    }
+    groups = {title: keys for title, keys in groups.items() if keys}
     cols = 3
-    rows = max(1, math.ceil(len(names) / cols))
+    rows = max(1, math.ceil((len(names) + len(groups)) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.6 * rows), squeeze=False)
     x = np.array([r["env_steps"] for r in history])
     ended = np.array([r.get("episodes", 1.0) > 0 for r in history])
@@ -265,7 +285,14 @@ def plot_learning_curves(
         ax.set_title(name, fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(names) :]:
+    for ax, (title, keys) in zip(list(axes.flat)[len(names) :], groups.items(), strict=False):
+        for key in keys:
+            ax.plot(x, [r[key] for r in history], lw=1.0, label=key.split("/", 1)[1])
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, ncol=2)
+    for ax in list(axes.flat)[len(names) + len(groups) :]:
         ax.axis("off")
     for ax in axes[-1]:
         ax.set_xlabel("env steps", fontsize=8)
