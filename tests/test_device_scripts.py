@@ -67,3 +67,70 @@ def test_slim_wheel_refuses_package_roots_and_prefixes_that_match_nothing(
     with pytest.raises(SystemExit, match="no member"):
         slim(src, tmp_path / "out", ["pkg/absent/"])
     assert not list((tmp_path / "out").glob("*"))  # nothing half-written is left
+
+
+def _bash(script: Path, *args: str | Path) -> str:
+    import subprocess
+
+    out = subprocess.run(
+        ["bash", str(script), *map(str, args)], capture_output=True, text=True, check=True
+    )
+    return out.stdout
+
+
+def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None:
+    """device_unpack_run.sh keeps the full run in runs/, the slim one in .device_runs/ and
+    docs/results/checkpoints/ (committed); restore_runs.sh brings the slim one back into a
+    checkout that has neither runs/ nor .device_runs/ (a new session's), keeping what is
+    there."""
+    import shutil
+    import subprocess
+    import tarfile
+
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    for name in ("device_unpack_run.sh", "restore_runs.sh"):
+        shutil.copy(SCRIPTS / name, repo / "scripts" / name)
+    run = tmp_path / "packed" / "teacher"
+    (run / "checkpoints").mkdir(parents=True)
+    for name, data in {
+        "checkpoints/ckpt_000010.npz": b"old",
+        "checkpoints/ckpt_000020.npz": b"new",
+        "checkpoints/best.npz": b"best",
+        "checkpoints/best.json": b"{}",
+        "metrics.csv": b"iteration\n10\n20\n",
+    }.items():
+        (run / name).write_bytes(data)
+    files = tmp_path / "files"
+    files.mkdir()
+    with tarfile.open(files / "whole.tgz", "w:gz") as tar:
+        tar.add(run, arcname="teacher")
+    blob = (files / "whole.tgz").read_bytes()
+    (files / "teacher.tgz.part-aa").write_bytes(blob[: len(blob) // 2])
+    (files / "teacher.tgz.part-ab").write_bytes(blob[len(blob) // 2 :])
+
+    _bash(repo / "scripts" / "device_unpack_run.sh", files, "teacher")
+    assert (repo / "runs/teacher/checkpoints/best.npz").read_bytes() == b"best"
+    committed = repo / "docs/results/checkpoints/teacher"
+    for slim in (repo / ".device_runs/teacher", committed):
+        assert (slim / "checkpoints/ckpt_000020.npz").read_bytes() == b"new"
+        assert not (slim / "checkpoints/best.npz").exists()
+        assert (slim / "metrics.csv").read_text().endswith("20\n")
+
+    shutil.rmtree(repo / "runs")
+    shutil.rmtree(repo / ".device_runs")
+    (repo / "runs/teacher").mkdir(parents=True)  # a local run of that name is kept
+    (repo / "runs/teacher/mine.txt").write_text("local")
+    out = _bash(repo / "scripts" / "restore_runs.sh")
+    assert "runs/teacher exists, kept" in out
+    assert (repo / ".device_runs/teacher/checkpoints/ckpt_000020.npz").read_bytes() == b"new"
+    assert sorted(p.name for p in (repo / "runs/teacher").iterdir()) == ["mine.txt"]
+    # a part missing from the call's files: the unpack fails and the old copies stay
+    (files / "teacher.tgz.part-ab").unlink()
+    failed = subprocess.run(
+        ["bash", str(repo / "scripts" / "device_unpack_run.sh"), str(files), "teacher"],
+        capture_output=True,
+        text=True,
+    )
+    assert failed.returncode != 0
+    assert (committed / "checkpoints/ckpt_000020.npz").read_bytes() == b"new"
