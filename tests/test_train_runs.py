@@ -422,8 +422,11 @@ def test_csv_config_tensorboard_and_plots_are_written(straight: runner.RunResult
 
 
 def test_flatten_metrics_names_every_field(straight: runner.RunResult) -> None:
-    # (``reset_sampler``: a group of the env's sampler statistics, None for PointMass)
-    fields = [f.name for f in dataclasses.fields(ppo.RolloutStats) if f.name != "reset_sampler"]
+    # (``reset_sampler``: a group of the env's sampler statistics, None for PointMass;
+    # ``reward_terms`` / ``terminations``: per-term groups, ``{}`` for PointMass and logged
+    # as ``reward/<term>``, ``termination/<term>``: test_train_ppo.py checks those)
+    groups = ("reset_sampler", "reward_terms", "terminations")
+    fields = [f.name for f in dataclasses.fields(ppo.RolloutStats) if f.name not in groups]
     fields += [f.name for f in dataclasses.fields(ppo.UpdateMetrics)]
     for name in fields:
         assert name in straight.history[0], name
