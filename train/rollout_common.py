@@ -201,10 +201,8 @@ def episode_stats(carry: EpisodeCarry, rewards: jax.Array, env: Env | None = Non
         episodes=carry.episodes,
         reward=jnp.mean(rewards),
         reset_sampler=None if env is None else reset_sampler_stats(env, carry.reset_sampler),
-        reward_terms={n: v / n_steps for n, v in (carry.reward_term_sums or {}).items()},
-        terminations={
-            n: v.astype(jnp.float32) / n_ep for n, v in (carry.termination_counts or {}).items()
-        },
+        reward_terms={n: v / n_steps for n, v in carry.reward_term_sums.items()},
+        terminations={n: v.astype(jnp.float32) / n_ep for n, v in carry.termination_counts.items()},
     )
 
 
