@@ -134,3 +134,77 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     )
     assert failed.returncode != 0
     assert (committed / "checkpoints/ckpt_000020.npz").read_bytes() == b"new"
+
+
+_FAKE_MUJOCO_OK = b"""
+__version__ = "0.0.2"
+class MjModel:
+    @staticmethod
+    def from_xml_string(xml):
+        assert "<mujoco>" in xml
+        return MjModel()
+class MjData:
+    def __init__(self, model):
+        self.time = 0.0
+def mj_step(model, data):
+    data.time += 0.002
+"""
+
+
+def _fake_mujoco_wheel(folder: Path, version: str, init: bytes) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    info = f"mujoco-{version}.dist-info"
+    files = {
+        "mujoco/__init__.py": init,
+        "mujoco/mjx.py": b"",
+        f"{info}/METADATA": f"Metadata-Version: 2.1\nName: mujoco\nVersion: {version}\n".encode(),
+        f"{info}/WHEEL": b"Wheel-Version: 1.0\nGenerator: test\nRoot-Is-Purelib: true\n"
+        b"Tag: py3-none-any\n",
+    }
+    record = "".join(f"{name},,\n" for name in files) + f"{info}/RECORD,,\n"
+    with zipfile.ZipFile(folder / f"mujoco-{version}-py3-none-any.whl", "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        z.writestr(f"{info}/RECORD", record)
+
+
+def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Path) -> None:
+    """device_env.sh checks that the installed mujoco builds and steps a model; when the
+    slim wheels of $WHEELS fail and .whl was carried, .whl is installed over them, and
+    without .whl it stops with a message that says so."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    (repo / "mjx_async").mkdir()
+    shutil.copy(SCRIPTS / "device_env.sh", repo / "scripts" / "device_env.sh")
+    _fake_mujoco_wheel(repo / ".whl_train", "0.0.1", b"raise ImportError('slim: broken')\n")
+    env = {
+        **os.environ,
+        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+        "MJX_ASYNC_DEVICE_SITE": str(tmp_path / "site"),
+        "MJX_ASYNC_DEVICE_PKG": str(tmp_path / "pkg"),
+        "WHEELS": ".whl_train",
+        "PIP_DISABLE_PIP_VERSION_CHECK": "1",
+    }
+    script = "source scripts/device_env.sh && echo READY $PYTHONPATH"
+
+    def source() -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            ["bash", "-c", script], cwd=repo, env=env, capture_output=True, text=True
+        )
+
+    failed = source()
+    assert failed.returncode != 0 and "READY" not in failed.stdout
+    assert "no .whl was carried" in failed.stdout
+
+    _fake_mujoco_wheel(repo / ".whl", "0.0.2", _FAKE_MUJOCO_OK)
+    ok = source()
+    assert ok.returncode == 0, ok.stderr
+    assert "installing .whl over it" in ok.stdout
+    assert "mujoco 0.0.2 imports and steps" in ok.stdout
+    assert f"READY {tmp_path / 'pkg'}:{tmp_path / 'site'}" in ok.stdout
+    assert (tmp_path / "pkg/mjx_async/envs").is_symlink()
