@@ -19,12 +19,12 @@ def _load(name: str) -> object:
     return module
 
 
-def _wheel(path: Path, files: dict[str, bytes]) -> Path:
+def _wheel(path: Path, files: dict[str, bytes], info: str = "pkg-1.0.dist-info") -> Path:
     record = "".join(f"{name},sha256=x,{len(data)}\n" for name, data in files.items())
     with zipfile.ZipFile(path, "w") as z:
         for name, data in files.items():
             z.writestr(name, data)
-        z.writestr("pkg-1.0.dist-info/RECORD", record + "pkg-1.0.dist-info/RECORD,,\n")
+        z.writestr(f"{info}/RECORD", record + f"{info}/RECORD,,\n")
     return path
 
 
@@ -161,11 +161,7 @@ def _fake_mujoco_wheel(folder: Path, version: str, init: bytes) -> None:
         f"{info}/WHEEL": b"Wheel-Version: 1.0\nGenerator: test\nRoot-Is-Purelib: true\n"
         b"Tag: py3-none-any\n",
     }
-    record = "".join(f"{name},,\n" for name in files) + f"{info}/RECORD,,\n"
-    with zipfile.ZipFile(folder / f"mujoco-{version}-py3-none-any.whl", "w") as z:
-        for name, data in files.items():
-            z.writestr(name, data)
-        z.writestr(f"{info}/RECORD", record)
+    _wheel(folder / f"mujoco-{version}-py3-none-any.whl", files, info)
 
 
 def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Path) -> None:

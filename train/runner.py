@@ -276,23 +276,22 @@ def plot_learning_curves(
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.6 * rows), squeeze=False)
     x = np.array([r["env_steps"] for r in history])
     ended = np.array([r.get("episodes", 1.0) > 0 for r in history])
-    for ax, name in zip(axes.flat, names, strict=False):
+    panels = list(axes.flat)
+    for ax, title in zip(panels, [*names, *groups], strict=False):
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax, name in zip(panels, names, strict=False):
         y = np.array([r[name] for r in history])
         if name in ("episode_return", "episode_length"):  # 0 means "no episode ended"
             ax.plot(x[ended], y[ended], lw=1.2, marker=".", ms=3)
         else:
             ax.plot(x, y, lw=1.2)
-        ax.set_title(name, fontsize=9)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
-    for ax, (title, keys) in zip(list(axes.flat)[len(names) :], groups.items(), strict=False):
+    for ax, keys in zip(panels[len(names) :], groups.values(), strict=False):
         for key in keys:
             ax.plot(x, [r[key] for r in history], lw=1.0, label=key.split("/", 1)[1])
-        ax.set_title(title, fontsize=9)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
         ax.legend(fontsize=6, ncol=2)
-    for ax in list(axes.flat)[len(names) + len(groups) :]:
+    for ax in panels[len(names) + len(groups) :]:
         ax.axis("off")
     for ax in axes[-1]:
         ax.set_xlabel("env steps", fontsize=8)
