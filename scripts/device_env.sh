@@ -21,11 +21,12 @@ d = mujoco.MjData(m)
 mujoco.mj_step(m, d)
 print("device_env: mujoco", mujoco.__version__, "imports and steps")'
 }
-wheels=(); for d in ${WHEELS:-.whl}; do wheels+=("$d"/*.whl); done
+wheel_dirs=${WHEELS:-.whl}
+wheels=(); for d in $wheel_dirs; do wheels+=("$d"/*.whl); done
 _device_pip "${wheels[@]}" || return 1
 if ! _device_mujoco_ok; then
-  if [ -d .whl ] && [[ " ${WHEELS:-.whl} " != *" .whl "* ]]; then
-    echo "device_env: mujoco from ${WHEELS:-.whl} failed the check; installing .whl over it"
+  if [ -d .whl ] && [[ " $wheel_dirs " != *" .whl "* ]]; then
+    echo "device_env: mujoco from $wheel_dirs failed the check; installing .whl over it"
     _device_pip .whl/*.whl || return 1
     _device_mujoco_ok || return 1
   else
