@@ -10,6 +10,11 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_REPO / ".jax_cache"))
 
+# Faster XLA CPU compiles for the cold runs of CI (tests/xla_flags.py says which and why).
+from xla_flags import apply_fast_compile_flags  # noqa: E402
+
+apply_fast_compile_flags()
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
