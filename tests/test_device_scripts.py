@@ -75,7 +75,6 @@ def test_slim_wheel_refuses_package_roots_and_prefixes_that_match_nothing(
 
 
 def _bash(script: Path, *args: str | Path) -> str:
-
     out = subprocess.run(
         ["bash", str(script), *map(str, args)], capture_output=True, text=True, check=True
     )
@@ -87,7 +86,6 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     docs/results/checkpoints/ (committed); restore_runs.sh brings the slim one back into a
     checkout that has neither runs/ nor .device_runs/ (a new session's), keeping what is
     there."""
-
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
     for name in ("device_unpack_run.sh", "restore_runs.sh"):
@@ -169,7 +167,6 @@ def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Pa
     """device_env.sh checks that the installed mujoco builds and steps a model; when the
     slim wheels of $WHEELS fail and .whl was carried, .whl is installed over them, and
     without .whl it stops with a message that says so."""
-
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
     (repo / "mjx_async").mkdir()

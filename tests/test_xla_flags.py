@@ -5,7 +5,12 @@ from __future__ import annotations
 import os
 
 import pytest
-from xla_flags import FAST_COMPILE_FLAGS, fast_compile_flags_apply, with_fast_compile_flags
+from xla_flags import (
+    FAST_COMPILE_FLAGS,
+    fast_compile_flags_apply,
+    flag_names,
+    with_fast_compile_flags,
+)
 
 
 def test_flags_are_added_to_an_empty_setting() -> None:
@@ -26,7 +31,6 @@ def test_turned_off_by_the_environment(monkeypatch) -> None:
 
 
 def test_this_run_compiles_with_them() -> None:
-    if os.environ.get("MJX_ASYNC_TEST_XLA_FLAGS", "1") == "0" or not fast_compile_flags_apply():
+    if not fast_compile_flags_apply():
         pytest.skip("fast-compile flags are off here (turned off, or another jaxlib)")
-    names = {f.split("=")[0] for f in os.environ["XLA_FLAGS"].split()}
-    assert {f.split("=")[0] for f in FAST_COMPILE_FLAGS} <= names
+    assert flag_names(" ".join(FAST_COMPILE_FLAGS)) <= flag_names(os.environ["XLA_FLAGS"])

@@ -34,9 +34,15 @@ def fast_compile_flags_apply() -> bool:
         return False
 
 
+def flag_names(xla_flags: str) -> set[str]:
+    """The names (``--name`` without ``=value``) that an ``XLA_FLAGS`` string sets."""
+    return {f.split("=")[0] for f in xla_flags.split()}
+
+
 def with_fast_compile_flags(xla_flags: str) -> str:
     """``xla_flags`` plus every fast-compile flag whose name it does not already set."""
-    added = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in xla_flags]
+    user = flag_names(xla_flags)
+    added = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in user]
     return " ".join([*xla_flags.split(), *added])
 
 
