@@ -2,7 +2,7 @@
 
 XLA's CPU compiles dominate a cold run of the suite, and CI always starts cold (a clean clone
 has no compilation cache). These three flags together halve the compile of an MJX env step
-for a step that runs about 2x slower, which the tests' short rollouts do not feel
+for a step that runs about 1.4x slower, which the tests' short rollouts do not feel
 (``scripts/bench_test_compile.py``; BENCHMARKS.md, "Test-suite compile flags"). They are
 set only under the pinned jaxlib, whose XLA knows them (an unknown flag in ``XLA_FLAGS``
 aborts the process), never override a flag the user set, and
@@ -34,15 +34,19 @@ def fast_compile_flags_apply() -> bool:
         return False
 
 
+def _flag_name(flag: str) -> str:
+    return flag.split("=")[0]
+
+
 def flag_names(xla_flags: str) -> set[str]:
     """The names (``--name`` without ``=value``) that an ``XLA_FLAGS`` string sets."""
-    return {f.split("=")[0] for f in xla_flags.split()}
+    return {_flag_name(f) for f in xla_flags.split()}
 
 
 def with_fast_compile_flags(xla_flags: str) -> str:
     """``xla_flags`` plus every fast-compile flag whose name it does not already set."""
     user = flag_names(xla_flags)
-    added = [f for f in FAST_COMPILE_FLAGS if f.split("=")[0] not in user]
+    added = [f for f in FAST_COMPILE_FLAGS if _flag_name(f) not in user]
     return " ".join([*xla_flags.split(), *added])
 
 
