@@ -7,8 +7,20 @@
 #   bash scripts/device_snapshot_run.sh 'bash scripts/device_train.sh teacher teacher 8'
 set -uo pipefail
 root=$PWD
-rm -rf /tmp/src && mkdir -p /tmp/src && tar xf .device_src.tar -C /tmp/src || exit 1
+src=${DEVICE_SNAPSHOT_DIR:-/tmp/src}  # the tests point it at a temporary folder
+rm -rf "$src" && mkdir -p "$src" && tar xf .device_src.tar -C "$src" || exit 1
 mkdir -p "$root/.device_runs" "$root/.device_jax_cache"
+# A run committed under docs/results/checkpoints/ (tracked, so it is in the device's copy
+# of the tree; .gitattributes keeps it out of .device_src.tar) seeds .device_runs/ when
+# the call does not carry that run: the resume then costs no carry room.
+for committed in "$root"/docs/results/checkpoints/*/; do
+  [ -d "$committed" ] || continue
+  name=$(basename "$committed")
+  if [ ! -e "$root/.device_runs/$name" ]; then
+    cp -r "$committed" "$root/.device_runs/$name" || exit 1
+    echo "device_snapshot_run: .device_runs/$name seeded from docs/results/checkpoints/$name"
+  fi
+done
 # XLA's persistent compilation cache in the (git-ignored) repository root: the lent
 # machine keeps it between calls while it stays warm, and carrying .device_jax_cache
 # (brought back by scripts/device_pack_cache.sh) seeds it on a fresh machine. A chunk
@@ -16,6 +28,6 @@ mkdir -p "$root/.device_runs" "$root/.device_jax_cache"
 export JAX_COMPILATION_CACHE_DIR="$root/.device_jax_cache"
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 for d in .whl .whl_train .whl_brax .device_assets .train_motions .device_runs; do
-  if [ -e "$root/$d" ]; then ln -sfn "$root/$d" "/tmp/src/$d"; fi
+  if [ -e "$root/$d" ]; then ln -sfn "$root/$d" "$src/$d"; fi
 done
-cd /tmp/src && exec bash -c "$*"
+cd "$src" && exec bash -c "$*"

@@ -198,3 +198,63 @@ def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Pa
     assert "mujoco 0.0.2 imports and steps" in ok.stdout
     assert f"READY {tmp_path / 'pkg'}:{tmp_path / 'site'}" in ok.stdout
     assert (tmp_path / "pkg/mjx_async/envs").is_symlink()
+
+
+def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
+    tmp_path: Path,
+) -> None:
+    """device_snapshot_run.sh runs the command in the unpacked snapshot, with
+    .device_runs/RUN seeded from docs/results/checkpoints/RUN when the call did not carry
+    that run, and a carried run left as it came."""
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "device_snapshot_run.sh", repo / "scripts")
+    payload = tmp_path / "payload"
+    payload.mkdir()
+    (payload / "code.txt").write_text("snapshot\n")
+    with tarfile.open(repo / ".device_src.tar", "w") as tar:
+        tar.add(payload / "code.txt", arcname="code.txt")
+    for run, data in {"teacher": "committed", "student": "committed"}.items():
+        ckpt = repo / "docs/results/checkpoints" / run / "checkpoints"
+        ckpt.mkdir(parents=True)
+        (ckpt / "ckpt_00000431.npz").write_text(data)
+    carried = repo / ".device_runs/student/checkpoints"
+    carried.mkdir(parents=True)
+    (carried / "ckpt_00000500.npz").write_text("carried")
+
+    snapshot = tmp_path / "snapshot"
+    out = subprocess.run(
+        [
+            "bash",
+            "scripts/device_snapshot_run.sh",
+            "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints",
+        ],
+        cwd=repo,
+        env={**os.environ, "DEVICE_SNAPSHOT_DIR": str(snapshot)},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "seeded from docs/results/checkpoints/teacher" in out
+    assert "docs/results/checkpoints/student" not in out
+    assert out.startswith("device_snapshot_run: .device_runs/teacher seeded")
+    assert "snapshot\n" in out and "ckpt_00000431.npz" in out
+    assert sorted(p.name for p in carried.iterdir()) == ["ckpt_00000500.npz"]
+    seeded = repo / ".device_runs/teacher/checkpoints/ckpt_00000431.npz"
+    assert seeded.read_text() == "committed"
+
+
+def test_committed_checkpoints_stay_out_of_the_device_snapshot() -> None:
+    """`git archive HEAD -o .device_src.tar` leaves docs/results/checkpoints/ out (it
+    reaches the device as part of the tree), so a run is not carried twice."""
+    repo = SCRIPTS.parent
+    if not (repo / ".git").exists() or shutil.which("git") is None:
+        pytest.skip("not a git checkout")
+    out = subprocess.run(
+        ["git", "check-attr", "export-ignore", "docs/results/checkpoints/teacher/metrics.csv"],
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert out.strip().endswith("export-ignore: set")
