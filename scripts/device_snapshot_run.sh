@@ -12,7 +12,8 @@ rm -rf "$src" && mkdir -p "$src" && tar xf .device_src.tar -C "$src" || exit 1
 mkdir -p "$root/.device_runs" "$root/.device_jax_cache"
 # A run committed under docs/results/checkpoints/ (tracked, so it is in the device's copy
 # of the tree; .gitattributes keeps it out of .device_src.tar) seeds .device_runs/ when
-# the call does not carry that run: the resume then costs no carry room.
+# the call does not carry that run: the resume then costs no carry room. This is the
+# device's half of scripts/restore_runs.sh (one destination, quiet about kept runs).
 for committed in "$root"/docs/results/checkpoints/*/; do
   [ -d "$committed" ] || continue
   name=$(basename "$committed")
