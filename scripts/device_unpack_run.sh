@@ -2,7 +2,8 @@
 # Run HERE after a device training call: unpack RUN.tgz.part-* from the call's files
 # folder into .device_runs/RUN (replacing the old copy), keep a copy of every checkpoint
 # in runs/RUN (never lost), and leave in .device_runs/RUN only what a resume needs (the
-# latest checkpoint, logs, config) so that the next call's carry stays under 64 MiB.
+# latest checkpoint, logs, config, with Adam's moments as bfloat16) so that the next call's
+# carry stays under 64 MiB.
 # That slim copy is also put in docs/results/checkpoints/RUN, which is committed: git-ignored
 # folders do not survive into the next session's checkout (session 12 lost runs/ that way).
 #
@@ -17,6 +18,10 @@ cp -a "$tmp/$run"/. runs/"$run"/          # the full copy (best.npz included)
 rm -rf .device_runs/"$run" && mkdir -p .device_runs
 mv "$tmp/$run" .device_runs/"$run" && rm -rf "$tmp"
 rm -f .device_runs/"$run"/checkpoints/best.npz .device_runs/"$run"/checkpoints/best.json
+# Adam's moments of the carried and committed copy as bfloat16 (scripts/compact_run.py):
+# 12.5 MB instead of 18.7 MB for the teacher, still resumable; runs/ keeps float32.
+JAX_PLATFORMS=cpu "${MJX_ASYNC_PYTHON:-.venv/bin/python}" scripts/compact_run.py \
+  .device_runs/"$run"
 # XLA's compilation cache, when the call brought it back (scripts/device_pack_cache.sh):
 # merged into .device_jax_cache, carried by the next teacher chunk.
 if [ -e "$files/jax_cache.tgz" ]; then

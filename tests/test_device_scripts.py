@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import importlib.util
 import os
 import shutil
@@ -86,20 +87,33 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     docs/results/checkpoints/ (committed); restore_runs.sh brings the slim one back into a
     checkout that has neither runs/ nor .device_runs/ (a new session's), keeping what is
     there."""
+    import numpy as np
+
+    from mjx_async.train import checkpoint as ckpt
+
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
-    for name in ("device_unpack_run.sh", "restore_runs.sh"):
+    for name in ("device_unpack_run.sh", "restore_runs.sh", "compact_run.py"):
         shutil.copy(SCRIPTS / name, repo / "scripts" / name)
     run = tmp_path / "packed" / "teacher"
-    (run / "checkpoints").mkdir(parents=True)
-    for name, data in {
-        "checkpoints/ckpt_000010.npz": b"old",
-        "checkpoints/ckpt_000020.npz": b"new",
-        "checkpoints/best.npz": b"best",
-        "checkpoints/best.json": b"{}",
-        "metrics.csv": b"iteration\n10\n20\n",
-    }.items():
-        (run / name).write_bytes(data)
+    rng = np.random.default_rng(0)
+    moments = rng.normal(size=4096).astype(np.float32)
+    # named fields, as in ppo.TrainState: leaf keys like ``opt_state.mu``
+    learner = collections.namedtuple("learner", "params opt_state")
+    adam = collections.namedtuple("adam", "mu nu step")
+    params = collections.namedtuple("params", "w")
+    for iteration in (10, 20):
+        state = learner(
+            params(np.full(4096, iteration, np.float32)),
+            adam(moments, moments**2, np.int32(iteration)),
+        )
+        ckpt.save_checkpoint(
+            run, state, iteration=iteration, env_steps=iteration, config={}, keep_last=5
+        )
+    (run / "checkpoints/ckpt_00000010.npz").unlink()  # the pack keeps only the latest
+    shutil.copy(run / "checkpoints/ckpt_00000020.npz", run / "checkpoints/best.npz")
+    (run / "metrics.csv").write_text("iteration\n10\n20\n")
+    full_size = (run / "checkpoints/ckpt_00000020.npz").stat().st_size
     files = tmp_path / "files"
     files.mkdir()
     with tarfile.open(files / "whole.tgz", "w:gz") as tar:
@@ -108,13 +122,30 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     (files / "teacher.tgz.part-aa").write_bytes(blob[: len(blob) // 2])
     (files / "teacher.tgz.part-ab").write_bytes(blob[len(blob) // 2 :])
 
-    _bash(repo / "scripts" / "device_unpack_run.sh", files, "teacher")
-    assert (repo / "runs/teacher/checkpoints/best.npz").read_bytes() == b"best"
+    env = {**os.environ, "MJX_ASYNC_PYTHON": sys.executable}
+    subprocess.run(
+        ["bash", str(repo / "scripts" / "device_unpack_run.sh"), str(files), "teacher"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+    )
+    full = repo / "runs/teacher/checkpoints/ckpt_00000020.npz"
+    assert (repo / "runs/teacher/checkpoints/best.npz").is_file()
+    assert full.stat().st_size == full_size  # runs/ keeps the float32 moments
     committed = repo / "docs/results/checkpoints/teacher"
     for slim in (repo / ".device_runs/teacher", committed):
-        assert (slim / "checkpoints/ckpt_000020.npz").read_bytes() == b"new"
+        path = slim / "checkpoints/ckpt_00000020.npz"
+        # the moments (2/3 of the file) are stored as bfloat16: about 1/3 smaller
+        assert path.stat().st_size < 0.75 * full_size
+        arrays, info = ckpt.read_checkpoint(path)
+        assert info.iteration == 20 and arrays["opt_state.mu"].dtype == np.float32
+        np.testing.assert_array_equal(arrays["params.w"], np.full(4096, 20, np.float32))
+        np.testing.assert_allclose(arrays["opt_state.mu"], moments, rtol=2**-8)
+        assert not np.array_equal(arrays["opt_state.mu"], moments)
         assert not (slim / "checkpoints/best.npz").exists()
         assert (slim / "metrics.csv").read_text().endswith("20\n")
+    compact_bytes = (committed / "checkpoints/ckpt_00000020.npz").read_bytes()
 
     shutil.rmtree(repo / "runs")
     shutil.rmtree(repo / ".device_runs")
@@ -122,7 +153,8 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     (repo / "runs/teacher/mine.txt").write_text("local")
     out = _bash(repo / "scripts" / "restore_runs.sh")
     assert "runs/teacher exists, kept" in out
-    assert (repo / ".device_runs/teacher/checkpoints/ckpt_000020.npz").read_bytes() == b"new"
+    restored = repo / ".device_runs/teacher/checkpoints/ckpt_00000020.npz"
+    assert restored.read_bytes() == compact_bytes
     assert sorted(p.name for p in (repo / "runs/teacher").iterdir()) == ["mine.txt"]
     # a part missing from the call's files: the unpack fails and the old copies stay
     (files / "teacher.tgz.part-ab").unlink()
@@ -130,9 +162,10 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
         ["bash", str(repo / "scripts" / "device_unpack_run.sh"), str(files), "teacher"],
         capture_output=True,
         text=True,
+        env=env,
     )
     assert failed.returncode != 0
-    assert (committed / "checkpoints/ckpt_000020.npz").read_bytes() == b"new"
+    assert (committed / "checkpoints/ckpt_00000020.npz").read_bytes() == compact_bytes
 
 
 _FAKE_MUJOCO_OK = b"""

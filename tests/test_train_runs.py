@@ -482,6 +482,75 @@ def test_save_subset_keeps_only_the_named_leaves(
     assert ckpt.read_checkpoint(src)[0].keys() == full.keys()  # the source is untouched
 
 
+def test_bf16_bits_round_to_nearest_even_and_keep_range() -> None:
+    x = np.array(
+        [1.0, 1.0 + 2**-8, 1.0 + 3 * 2**-8, -2.5, 1e-38, 3e38, np.inf, -np.inf, 0.0, -0.0],
+        np.float32,
+    )
+    bits = ckpt.float32_to_bf16_bits(x)
+    assert bits.dtype == np.uint16
+    # 1 + 2**-8 is a tie: to the even mantissa (1.0); 1 + 3 * 2**-8 ties up to 1 + 2**-6
+    assert list(bits[:4]) == [0x3F80, 0x3F80, 0x3F82, 0xC020]
+    back = ckpt.bf16_bits_to_float32(bits)
+    assert back.dtype == np.float32
+    np.testing.assert_allclose(back[4:6], x[4:6], rtol=2**-8)  # no under- or overflow
+    assert back[4] > 0 and np.isfinite(back[5])
+    assert list(back[6:8]) == [np.inf, -np.inf]
+    assert back[8] == 0 and np.signbit(back[9])
+    nan = ckpt.bf16_bits_to_float32(ckpt.float32_to_bf16_bits(np.array([np.nan], np.float32)))
+    assert np.isnan(nan).all()
+    rng = np.random.default_rng(1)
+    y = (rng.normal(size=10_000) * 10.0 ** rng.uniform(-30, 30, 10_000)).astype(np.float32)
+    z = ckpt.bf16_bits_to_float32(ckpt.float32_to_bf16_bits(y))
+    assert np.all(np.abs(z - y) <= np.abs(y) * 2**-8)
+    np.testing.assert_array_equal(ckpt.float32_to_bf16_bits(z), ckpt.float32_to_bf16_bits(y))
+
+
+def test_compact_copy_stores_moments_as_bf16_and_resumes(
+    straight: runner.RunResult, tmp_path: Path
+) -> None:
+    src = ckpt.latest_checkpoint(straight.run_dir)
+    out = ckpt.compact_copy(src, tmp_path / "compact")
+    assert out == ckpt.checkpoint_path(tmp_path / "compact", ITERS)
+    with np.load(out) as data:
+        raw = {k: data[k].dtype for k in data.files}
+    moments = [k for k in raw if k.startswith("opt_state.") and k != "opt_state.step"]
+    assert moments and all(raw[k] == np.uint16 for k in moments)
+    assert all(raw[k] != np.uint16 for k in raw if not k.startswith("opt_state."))
+    state, info = ckpt.load_checkpoint(out, like=_template(_cfg()))
+    ref, ref_info = ckpt.load_checkpoint(src, like=_template(_cfg()))
+    assert (info.iteration, info.config) == (ref_info.iteration, ref_info.config)
+    _assert_bitwise_equal((state.params, state.normalizer), (ref.params, ref.normalizer))
+    for (key, a), (_, b) in zip(_leaves(state.opt_state), _leaves(ref.opt_state), strict=True):
+        np.testing.assert_allclose(a, b, rtol=2**-8, err_msg=key)
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert sorted(side["bf16_leaves"]) == sorted(moments)
+    # a subset of a compact copy holds float32 again and says nothing of bfloat16
+    part = ckpt.save_subset(out, tmp_path / "part", ("params.policy", "opt_state.mu"))
+    assert "bf16_leaves" not in json.loads(part.with_suffix(".json").read_text())
+    assert ckpt.read_checkpoint(part)[0]["opt_state.mu.policy.log_std"].dtype == np.float32
+    # the compact copy is a resume point: training goes on from it
+    shutil.copytree(straight.run_dir / "checkpoints", tmp_path / "run/checkpoints")
+    for p in ckpt.list_checkpoints(tmp_path / "run"):
+        p.unlink()
+    shutil.copy(out, ckpt.checkpoint_path(tmp_path / "run", ITERS))
+    more = runner.run_training(
+        _cfg(), PointMass(), tmp_path / "run", resume=True, num_iterations=ITERS + 2,
+        progress=False, **LEARNER,
+    )  # fmt: skip
+    assert int(more.state.iteration) == ITERS + 2
+    with pytest.raises(ckpt.CheckpointError, match=r"no float32 leaf under 'params\.critic'"):
+        ckpt.compact_copy(src, tmp_path / "x", ("params.critic",))
+    with pytest.raises(ckpt.CheckpointError, match="overwrite its source"):
+        ckpt.compact_copy(src, straight.run_dir)
+    # a listed leaf that is not bfloat16 in the file is named
+    bad = dict(np.load(out))
+    bad["opt_state.mu.policy.log_std"] = bad["opt_state.mu.policy.log_std"].astype(np.int16)
+    np.savez(tmp_path / "ckpt_00000099.npz", **bad)
+    with pytest.raises(ckpt.CheckpointError, match=r"opt_state\.mu\.policy\.log_std.*int16"):
+        ckpt.read_checkpoint(tmp_path / "ckpt_00000099.npz")
+
+
 def test_typed_prng_keys_round_trip(tmp_path: Path) -> None:
     tree = {"key": jax.random.split(jax.random.key(3), 4), "x": jnp.arange(3.0)}
     path = ckpt.save_checkpoint(tmp_path, tree, iteration=1, env_steps=0, config={})

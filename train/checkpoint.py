@@ -15,6 +15,10 @@ crash mid-write leaves the previous checkpoints untouched; older ones are pruned
 after the new one is on disk. ``best.npz`` is a hard link (or copy) of the checkpoint with
 the best metric so far.
 
+``compact_copy`` writes a resumable copy whose float32 leaves under given prefixes (Adam's
+moments, two thirds of a PPO learner) are stored as bfloat16 bit patterns (``uint16``);
+``read_checkpoint`` widens them back to float32, so every reader sees the usual dtypes.
+
 ``load_checkpoint(path, like=template)`` checks every leaf's path, shape and dtype against
 the template and raises ``CheckpointError`` naming the first mismatch; unreadable,
 truncated or foreign files raise ``CheckpointError`` naming the file. ``ignore=`` drops
@@ -325,6 +329,7 @@ def save_subset(
         meta = _parse_meta(src, data[_META_KEY])
     kept = {k: v for k, v in arrays.items() if _under(k, keep) and not k.startswith("__prng__")}
     meta["prng_keys"] = {k: v for k, v in meta.get("prng_keys", {}).items() if _under(k, keep)}
+    meta.pop("bf16_leaves", None)  # read_checkpoint widened them: the copy holds float32
     meta["subset_of"] = str(src.resolve())
     meta["subset"] = list(keep)
     text = json.dumps(meta, indent=1, sort_keys=True)
@@ -333,6 +338,77 @@ def save_subset(
     if out.resolve() == src.resolve():
         raise CheckpointError(f"checkpoint {src}: save_subset would overwrite its source")
     atomic_savez(out, kept)
+    _atomic_write_text(out.with_suffix(".json"), text)
+    return out
+
+
+# ----------------------------------------------------------------------------- bfloat16
+
+
+def float32_to_bf16_bits(x: np.ndarray) -> np.ndarray:
+    """The bfloat16 bit patterns (``uint16``) of a float32 array, rounded to nearest even.
+
+    bfloat16 keeps float32's exponent range (no under- or overflow of Adam's second
+    moments, unlike float16) and 8 bits of precision (relative rounding error <= 2**-8). NaN stays
+    NaN; infinities stay infinite.
+    """
+    x = np.ascontiguousarray(x, np.float32)
+    bits = x.view(np.uint32).astype(np.uint64)
+    rounded = (bits + 0x7FFF + ((bits >> 16) & 1)) >> 16
+    nan = np.isnan(x)
+    out = rounded.astype(np.uint16)
+    out[nan] = ((bits[nan] >> 16) | 0x40).astype(np.uint16)  # a quiet NaN, sign kept
+    return out
+
+
+def bf16_bits_to_float32(bits: np.ndarray) -> np.ndarray:
+    """Float32 values of bfloat16 bit patterns (``uint16``): exact widening."""
+    return (np.asarray(bits, np.uint16).astype(np.uint32) << 16).view(np.float32)
+
+
+def compact_copy(
+    src: str | os.PathLike[str],
+    run_dir: str | os.PathLike[str],
+    bf16: tuple[str, ...] = ("opt_state",),
+) -> Path:
+    """Copy checkpoint ``src`` into ``run_dir`` with its float32 leaves under ``bf16``
+    stored as bfloat16, and every other leaf as it is.
+
+    For the copies that travel or are committed: Adam's moments (``opt_state.mu`` /
+    ``.nu``) are two thirds of a PPO learner and lose nothing that matters to a resume at
+    bfloat16's 3 significant digits, while the parameters, normaliser, sampler and keys
+    stay exact (a policy read from the copy acts exactly like one read from ``src``). The
+    copy is resumable: ``read_checkpoint`` / ``load_checkpoint`` return float32 again.
+    It keeps the name ``ckpt_<iteration>.npz`` and the metadata of ``src``, plus
+    ``compact_of`` and ``bf16_leaves``.
+
+    Raises:
+      CheckpointError: ``src`` unreadable or not a ``ckpt_*.npz``, a prefix in ``bf16``
+        that matches no float32 leaf, or ``run_dir`` holding ``src`` itself.
+    """
+    src = Path(src)
+    if not _CKPT_RE.match(src.name):
+        raise CheckpointError(f"checkpoint {src}: compact_copy copies ckpt_<iteration>.npz files")
+    arrays, info = read_checkpoint(src)
+    with np.load(src, allow_pickle=False) as data:
+        meta = _parse_meta(src, data[_META_KEY])
+    arrays = {k: v for k, v in arrays.items() if not k.startswith("__prng__")}
+    narrowed = sorted(
+        k for k, v in arrays.items() if _under(k, tuple(bf16)) and v.dtype == np.float32
+    )
+    for prefix in bf16:
+        if not any(_under(k, (prefix,)) for k in narrowed):
+            raise CheckpointError(f"checkpoint {src}: no float32 leaf under {prefix!r}")
+    out_arrays = {k: (float32_to_bf16_bits(v) if k in narrowed else v) for k, v in arrays.items()}
+    meta["bf16_leaves"] = narrowed
+    meta["compact_of"] = str(src.resolve())
+    text = json.dumps(meta, indent=1, sort_keys=True)
+    out_arrays[_META_KEY] = np.frombuffer(text.encode("utf-8"), np.uint8)
+    out = checkpoint_path(run_dir, info.iteration)
+    if out.resolve() == src.resolve():
+        raise CheckpointError(f"checkpoint {src}: compact_copy would overwrite its source")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_savez(out, out_arrays)
     _atomic_write_text(out.with_suffix(".json"), text)
     return out
 
@@ -372,6 +448,14 @@ def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray]
     if _META_KEY not in arrays:
         raise CheckpointError(f"checkpoint {path} has no {_META_KEY!r} entry: not a checkpoint")
     meta = _parse_meta(path, arrays.pop(_META_KEY))
+    for key in meta.get("bf16_leaves", []):
+        stored = arrays.get(key)
+        if stored is None or stored.dtype != np.uint16:
+            raise CheckpointError(
+                f"checkpoint {path}: leaf {key!r} is listed as bfloat16 but is "
+                f"{'missing' if stored is None else 'stored as ' + stored.dtype.name}"
+            )
+        arrays[key] = bf16_bits_to_float32(stored)
     metrics = {k: float(v) for k, v in meta.get("metrics", {}).items()}
     info = CheckpointInfo(
         path=path,
