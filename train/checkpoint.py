@@ -349,8 +349,8 @@ def float32_to_bf16_bits(x: np.ndarray) -> np.ndarray:
     """The bfloat16 bit patterns (``uint16``) of a float32 array, rounded to nearest even.
 
     bfloat16 keeps float32's exponent range (no under- or overflow of Adam's second
-    moments, unlike float16) and 8 bits of precision (relative rounding error <= 2**-8). NaN stays
-    NaN; infinities stay infinite.
+    moments, unlike float16) and 8 significant bits (relative rounding error <= 2**-8 for
+    normal numbers). NaN stays NaN; infinities stay infinite.
     """
     x = np.ascontiguousarray(x, np.float32)
     bits = x.view(np.uint32).astype(np.uint64)
@@ -376,7 +376,7 @@ def compact_copy(
 
     For the copies that travel or are committed: Adam's moments (``opt_state.mu`` /
     ``.nu``) are two thirds of a PPO learner and lose nothing that matters to a resume at
-    bfloat16's 3 significant digits, while the parameters, normaliser, sampler and keys
+    bfloat16's 8 significant bits, while the parameters, normaliser, sampler and keys
     stay exact (a policy read from the copy acts exactly like one read from ``src``). The
     copy is resumable: ``read_checkpoint`` / ``load_checkpoint`` return float32 again.
     It keeps the name ``ckpt_<iteration>.npz`` and the metadata of ``src``, plus
