@@ -55,6 +55,7 @@ def init_sampler(env: TrackingEnv) -> SamplerState | None:
         min_steps_left=env.config.min_steps_left,
         uniform_ratio=cfg.uniform_ratio,
         decay=cfg.decay,
+        max_clip_share=cfg.max_clip_share,
     )
 
 

@@ -279,12 +279,15 @@ class ResetSamplingConfig:
       decay: multiplier of the failure counts at every batched step, in [0, 1]
         (0.999: a memory of about 1000 control steps, 20 s, which with thousands of envs
         averages tens of thousands of episode ends).
+      max_clip_share: the most of the failure-weighted part one clip may take, in (0, 1]
+        (1: no cap); the excess goes to the other failing clips (``envs.sampling``).
     """
 
     mode: ResetSamplingMode = "uniform"
     bin_steps: int = 25
     uniform_ratio: float = 0.1
     decay: float = 0.999
+    max_clip_share: float = 1.0
 
     def __post_init__(self) -> None:
         name = "ResetSamplingConfig"
@@ -295,6 +298,7 @@ class ResetSamplingConfig:
         _check_int(name, "bin_steps", self.bin_steps, 1)
         _check_range(name, "uniform_ratio", self.uniform_ratio, 0.0, 1.0)
         _check_range(name, "decay", self.decay, 0.0, 1.0)
+        _check_range(name, "max_clip_share", self.max_clip_share, 1e-6, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -385,8 +389,14 @@ class EnvConfig:
 
 
 def adaptive_reset_sampling() -> ResetSamplingConfig:
-    """Failure-weighted reset sampling, the training default of the registered envs."""
-    return ResetSamplingConfig(mode="adaptive")
+    """Failure-weighted reset sampling, the training default of the registered envs.
+
+    No clip gets more than 10 % of the failure-weighted part (``max_clip_share``). In
+    session 30 the uncapped teacher sampler gave one g1_moves clip (M_Move8, never
+    lower than 2.3 cm to the floor and at a joint limit 70 % of the time) half of all
+    resets, and three clips 74 %.
+    """
+    return ResetSamplingConfig(mode="adaptive", max_clip_share=0.1)
 
 
 def regularization_terms() -> tuple[RewardTerm, ...]:

@@ -8,7 +8,13 @@ failure-weighted one::
 
     p = uniform_ratio * valid / n_valid + (1 - uniform_ratio) * failures / sum(failures)
 
-(uniform alone while no failure has been seen). ``sample`` draws a bin, then a frame
+(uniform alone while no failure has been seen). With ``max_clip_share < 1`` the
+failure-weighted part gives no clip more than that share of itself: the capped clips'
+excess goes to the other failing clips in proportion to their weight (water-filling),
+and to the uniform part only where too few clips fail to take it. Counts feed back on
+themselves (a bin drawn more often ends more episodes), so without a cap one clip that
+no policy can track (session 30: a g1_moves clip that never touches the floor) can take
+half of all resets. ``sample`` draws a bin, then a frame
 uniformly inside it; hand the result to ``TrackingEnv.reset_at``::
 
     sampler = sampling.init(bank.lengths, bin_steps=25, min_steps_left=1)
@@ -46,6 +52,8 @@ class SamplerState:
       bin_steps: frames per bin (static).
       uniform_ratio: weight of the uniform part in [0, 1] (static).
       decay: multiplier of the old counts at each ``update`` in [0, 1] (static).
+      max_clip_share: the most of the failure-weighted part one clip may hold, in
+        (0, 1]; 1 is no cap (static).
     """
 
     failures: Array
@@ -54,6 +62,7 @@ class SamplerState:
     bin_steps: int = static_field(default=25)
     uniform_ratio: float = static_field(default=0.1)
     decay: float = static_field(default=0.99)
+    max_clip_share: float = static_field(default=1.0)
 
 
 def init(
@@ -62,6 +71,7 @@ def init(
     min_steps_left: int = 1,
     uniform_ratio: float = 0.1,
     decay: float = 0.99,
+    max_clip_share: float = 1.0,
 ) -> SamplerState:
     """A sampler with no failures for clips of ``lengths`` [C] frames.
 
@@ -71,6 +81,7 @@ def init(
       min_steps_left: a start leaves at least this many frames (as ``EnvConfig``).
       uniform_ratio: weight of the uniform part, in [0, 1].
       decay: old-count multiplier per update, in [0, 1].
+      max_clip_share: cap on one clip's share of the failure-weighted part, in (0, 1].
 
     Raises:
       ConfigError: a bad argument (named in the message).
@@ -84,6 +95,8 @@ def init(
         raise ConfigError(f"sampling.init: uniform_ratio must be in [0, 1], got {uniform_ratio}")
     if not 0.0 <= decay <= 1.0:
         raise ConfigError(f"sampling.init: decay must be in [0, 1], got {decay}")
+    if not 0.0 < max_clip_share <= 1.0:
+        raise ConfigError(f"sampling.init: max_clip_share must be in (0, 1], got {max_clip_share}")
     last_start = np.maximum(lengths.astype(np.int64) - 1 - min_steps_left, 0)
     num_bins = int(last_start.max()) // bin_steps + 1
     valid = np.arange(num_bins)[None, :] * bin_steps <= last_start[:, None]
@@ -94,6 +107,7 @@ def init(
         bin_steps=bin_steps,
         uniform_ratio=float(uniform_ratio),
         decay=float(decay),
+        max_clip_share=float(max_clip_share),
     )
 
 
@@ -103,6 +117,23 @@ def bin_of(state: SamplerState, frame_idx: Array) -> Array:
     return jnp.clip(b, 0, state.failures.shape[1] - 1)
 
 
+def capped_shares(share: Array, cap: float) -> Array:
+    """``min(cap, lam * share)`` per clip, with ``lam >= 1`` the smallest that keeps the
+    total at 1 (water-filling of [C] shares that sum to 1).
+
+    Where fewer than ``1 / cap`` clips have a positive share, each of them gets ``cap``
+    and the total stays below 1 (the caller gives the rest elsewhere).
+    """
+    ranked = jnp.sort(share)[::-1]
+    j = jnp.arange(share.shape[0], dtype=jnp.float32)
+    rest = jnp.cumsum(ranked[::-1])[::-1]  # sum of the shares from rank j on
+    lam = (1.0 - j * cap) / jnp.where(rest > 0, rest, 1.0)
+    # j clips capped is consistent when the (j+1)-th largest stays under the cap
+    ok = (rest > 0) & (j * cap < 1.0) & (lam * ranked <= cap * (1.0 + 1e-6))
+    lam_star = jnp.where(ok.any(), lam[jnp.argmax(ok)], jnp.inf)
+    return jnp.where(share > 0, jnp.minimum(cap, lam_star * share), 0.0)
+
+
 def probabilities(state: SamplerState) -> Array:
     """[C, B] sampling probabilities (zero on invalid bins, sum 1)."""
     valid = state.valid.astype(jnp.float32)
@@ -110,6 +141,11 @@ def probabilities(state: SamplerState) -> Array:
     f = state.failures * valid
     total = f.sum()
     weighted = jnp.where(total > 0, f / jnp.where(total > 0, total, 1.0), uniform)
+    if state.max_clip_share < 1.0:
+        share = weighted.sum(axis=1)
+        capped = capped_shares(share, state.max_clip_share)
+        scale = jnp.where(share > 0, capped / jnp.where(share > 0, share, 1.0), 0.0)
+        weighted = weighted * scale[:, None] + (1.0 - capped.sum()) * uniform
     return state.uniform_ratio * uniform + (1.0 - state.uniform_ratio) * weighted
 
 
