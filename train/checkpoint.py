@@ -317,27 +317,49 @@ def save_subset(
     Raises:
       CheckpointError: ``src`` unreadable, or a prefix in ``keep`` that matches no leaf.
     """
-    src = Path(src)
-    if not _CKPT_RE.match(src.name):
-        raise CheckpointError(f"checkpoint {src}: save_subset copies ckpt_<iteration>.npz files")
-    arrays, info = read_checkpoint(src)
+    src, arrays, info, meta = _read_for_copy(src, "save_subset")
     keep = tuple(keep)
     for prefix in keep:
         if not any(_under(k, (prefix,)) for k in arrays):
             raise CheckpointError(f"checkpoint {src}: no leaf under {prefix!r}")
-    with np.load(src, allow_pickle=False) as data:
-        meta = _parse_meta(src, data[_META_KEY])
-    kept = {k: v for k, v in arrays.items() if _under(k, keep) and not k.startswith("__prng__")}
+    kept = {k: v for k, v in arrays.items() if _under(k, keep)}
     meta["prng_keys"] = {k: v for k, v in meta.get("prng_keys", {}).items() if _under(k, keep)}
-    meta.pop("bf16_leaves", None)  # read_checkpoint widened them: the copy holds float32
     meta["subset_of"] = str(src.resolve())
     meta["subset"] = list(keep)
+    return _write_copy(src, run_dir, info.iteration, kept, meta, "save_subset")
+
+
+def _read_for_copy(
+    src: str | os.PathLike[str], what: str
+) -> tuple[Path, dict[str, np.ndarray], CheckpointInfo, dict[str, Any]]:
+    """``src`` of a copy (a ``ckpt_*.npz``): its stored leaves (float32 where they were
+    stored as bfloat16; no ``__prng__`` entries: the metadata carries those), its info and
+    its raw metadata, without ``bf16_leaves`` (the leaves are widened)."""
+    src = Path(src)
+    if not _CKPT_RE.match(src.name):
+        raise CheckpointError(f"checkpoint {src}: {what} copies ckpt_<iteration>.npz files")
+    arrays, info = read_checkpoint(src)
+    with np.load(src, allow_pickle=False) as data:
+        meta = _parse_meta(src, data[_META_KEY])
+    meta.pop("bf16_leaves", None)
+    arrays = {k: v for k, v in arrays.items() if not k.startswith("__prng__")}
+    return src, arrays, info, meta
+
+
+def _write_copy(
+    src: Path,
+    run_dir: str | os.PathLike[str],
+    iteration: int,
+    arrays: dict[str, np.ndarray],
+    meta: dict[str, Any],
+    what: str,
+) -> Path:
+    """Write a copy of ``src`` as ``run_dir``'s ``ckpt_<iteration>.npz`` (+ ``.json``)."""
     text = json.dumps(meta, indent=1, sort_keys=True)
-    kept[_META_KEY] = np.frombuffer(text.encode("utf-8"), np.uint8)
-    out = checkpoint_path(run_dir, info.iteration)
+    out = checkpoint_path(run_dir, iteration)
     if out.resolve() == src.resolve():
-        raise CheckpointError(f"checkpoint {src}: save_subset would overwrite its source")
-    atomic_savez(out, kept)
+        raise CheckpointError(f"checkpoint {src}: {what} would overwrite its source")
+    atomic_savez(out, {**arrays, _META_KEY: np.frombuffer(text.encode("utf-8"), np.uint8)})
     _atomic_write_text(out.with_suffix(".json"), text)
     return out
 
@@ -386,31 +408,17 @@ def compact_copy(
       CheckpointError: ``src`` unreadable or not a ``ckpt_*.npz``, a prefix in ``bf16``
         that matches no float32 leaf, or ``run_dir`` holding ``src`` itself.
     """
-    src = Path(src)
-    if not _CKPT_RE.match(src.name):
-        raise CheckpointError(f"checkpoint {src}: compact_copy copies ckpt_<iteration>.npz files")
-    arrays, info = read_checkpoint(src)
-    with np.load(src, allow_pickle=False) as data:
-        meta = _parse_meta(src, data[_META_KEY])
-    arrays = {k: v for k, v in arrays.items() if not k.startswith("__prng__")}
+    src, arrays, info, meta = _read_for_copy(src, "compact_copy")
     narrowed = sorted(
         k for k, v in arrays.items() if _under(k, tuple(bf16)) and v.dtype == np.float32
     )
     for prefix in bf16:
         if not any(_under(k, (prefix,)) for k in narrowed):
             raise CheckpointError(f"checkpoint {src}: no float32 leaf under {prefix!r}")
-    out_arrays = {k: (float32_to_bf16_bits(v) if k in narrowed else v) for k, v in arrays.items()}
+    out = {k: (float32_to_bf16_bits(v) if k in narrowed else v) for k, v in arrays.items()}
     meta["bf16_leaves"] = narrowed
     meta["compact_of"] = str(src.resolve())
-    text = json.dumps(meta, indent=1, sort_keys=True)
-    out_arrays[_META_KEY] = np.frombuffer(text.encode("utf-8"), np.uint8)
-    out = checkpoint_path(run_dir, info.iteration)
-    if out.resolve() == src.resolve():
-        raise CheckpointError(f"checkpoint {src}: compact_copy would overwrite its source")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_savez(out, out_arrays)
-    _atomic_write_text(out.with_suffix(".json"), text)
-    return out
+    return _write_copy(src, run_dir, info.iteration, out, meta, "compact_copy")
 
 
 # ----------------------------------------------------------------------------- load
