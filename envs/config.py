@@ -139,7 +139,7 @@ class TerminationConfig:
       terms: names in ``mjx_async.envs.terminations.TERMINATION_TERMS`` that are active.
       anchor_height_error_m: |z_ref - z| of the pelvis.
       anchor_xy_error_m: horizontal distance of the pelvis from the reference's (world;
-        term ``anchor_xy``, active in the teacher env).
+        term ``anchor_xy``, active in every training env: ``tracking_termination``).
       orientation_error: |g_ref - g| of the projected gravity (unitless, in [0, 2]).
       end_effector_height_error_m: |z_ref - z| of either hand keypoint or foot site.
       fall_height_m: pelvis height under which the ``fallen`` metric is set.
@@ -442,9 +442,18 @@ def student_reward() -> RewardConfig:
     return RewardConfig(terms=(track_3pt_term(), *regularization_terms()))
 
 
-def teacher_termination() -> TerminationConfig:
-    """The default terms plus ``anchor_xy`` (0.5 m): a teacher that stays behind a walk
-    ends its episode, as falling would (the fix for the session-11 teacher that stood)."""
+def tracking_termination() -> TerminationConfig:
+    """The default terms plus ``anchor_xy`` (0.5 m): a robot that stays behind a walk ends
+    its episode, as falling would.
+
+    The teacher needs it (a teacher once learnt to stand still on walks). The students
+    need it for another reason: each plan re-anchors the reference's motion on the robot
+    (``planner.plan_in_base_frame``), so a student cannot see how far it lags the
+    reference in the world, but the teacher labelling its states does, and the teacher
+    never trained beyond 0.5 m of lag. Ending the episode there keeps every labelled state
+    inside the teacher's training distribution. Evaluation ignores it (a rollout fails only
+    when the robot falls, ``eval.rollout``).
+    """
     base = TerminationConfig()
     return dataclasses.replace(base, terms=(*base.terms, "anchor_xy"))
 
@@ -454,7 +463,7 @@ def teacher_config() -> EnvConfig:
     return EnvConfig(
         observation_set="teacher",
         reward=teacher_reward(),
-        termination=teacher_termination(),
+        termination=tracking_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )
 
@@ -464,6 +473,7 @@ def student_config() -> EnvConfig:
     return EnvConfig(
         observation_set="student",
         reward=student_reward(),
+        termination=tracking_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )
 
@@ -497,6 +507,7 @@ def sync_wsc_config() -> EnvConfig:
         use_time_index=False,
         planner=PlannerConfig(synchronous=True),
         reward=sync_reward(),
+        termination=tracking_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )
 
@@ -510,6 +521,7 @@ def sync_wasc_config() -> EnvConfig:
         use_time_index=False,
         planner=PlannerConfig(),
         reward=sync_reward(current_frame=True),
+        termination=tracking_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )
 
@@ -540,5 +552,6 @@ def async_ca_config() -> EnvConfig:
     return EnvConfig(
         observation_set="async_ca",
         reward=async_ca_reward(),
+        termination=tracking_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )

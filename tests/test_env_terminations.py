@@ -10,12 +10,8 @@ import pytest
 
 from mjx_async import geometry as geo
 from mjx_async.envs import terminations
-from mjx_async.envs.config import (
-    TerminationConfig,
-    student_config,
-    teacher_config,
-    teacher_termination,
-)
+from mjx_async.envs.config import TerminationConfig, tracking_termination
+from mjx_async.envs.registry import ENVS, get_config
 from mjx_async.errors import ConfigError
 
 
@@ -50,10 +46,16 @@ def test_anchor_xy_threshold_is_configurable_and_checked() -> None:
         TerminationConfig(anchor_xy_error_m=0.0)
 
 
-def test_anchor_xy_is_a_teacher_term_only() -> None:
-    assert teacher_config().termination == teacher_termination()
-    assert teacher_config().termination.terms == (*TerminationConfig().terms, "anchor_xy")
-    assert "anchor_xy" not in student_config().termination.terms
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_every_training_env_ends_on_lag(name: str) -> None:
+    """The teacher and every student env end an episode at 0.5 m of world lag: a student
+    cannot see the lag (plans re-anchor on it), the teacher labelling it can."""
+    assert get_config(name).termination == tracking_termination()
+    assert tracking_termination().terms == (*TerminationConfig().terms, "anchor_xy")
+    assert "anchor_xy" not in TerminationConfig().terms
+
+
+def test_anchor_xy_is_or_ed_with_the_other_terms() -> None:
     # the OR of the active terms: only anchor_xy fires here
     state = _state([0.0, 0.0, 0.78], [1.0, 0.0, 0.78])
     full = SimpleNamespace(

@@ -147,8 +147,9 @@ def test_termination_when_the_robot_falls(env, fns) -> None:
     s2 = fns.step(s, jnp.zeros((NUM_ENVS, env.action_size)))
     assert np.asarray(s2.terminated).all()
     assert not np.asarray(s2.truncated).any()
-    # which terms fired survives the auto-reset (the reset state has none)
-    assert list(s2.termination_terms) == list(env.config.termination.terms)
+    # which terms fired survives the auto-reset (the reset state has none); a jitted dict
+    # comes back with its keys sorted
+    assert list(s2.termination_terms) == sorted(env.config.termination.terms)
     assert np.asarray(s2.termination_terms["anchor_height"]).all()
     assert not np.asarray(s2.termination_terms["nan_state"]).any()
     assert not any(np.asarray(v).any() for v in s.termination_terms.values())
@@ -163,7 +164,7 @@ def test_teacher_env_shapes(bank) -> None:
     assert teacher.observation_size == teacher.teacher_observation_size
     assert teacher.teacher_observation_size == 64 + 4 * 30 * 9 + 13 + 29
     assert set(s2.reward_terms) == set(teacher.reward_names)
-    assert set(s2.termination_terms) == {*student_config().termination.terms, "anchor_xy"}
+    assert set(s2.termination_terms) == set(teacher.config.termination.terms)
     assert observation_terms("student", use_time_index=False) == (
         "proprio",
         "history",
