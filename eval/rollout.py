@@ -1,13 +1,15 @@
 """Deterministic batched evaluation rollouts: every clip of a ``MotionBank`` from its start.
 
 ``Evaluator(env, policy, settings).run()`` evaluates clip ``c`` (``c < max_clips``) once,
-from frame 0, with the PRNG key ``fold_in(PRNGKey(seed), c)`` (so a clip's rollout does not
-depend on the batch it ran in), for ``min(length_c - 1, max_steps)`` control steps with
-``env.step_no_reset`` (no auto-reset, no early termination: the clip runs to its end, or
-until the robot falls). Clips run ``num_envs`` at a time (the last batch padded with
-copies that are thrown away) in jitted ``lax.scan`` chunks of ``chunk_steps`` steps; the
-host stops a batch early once every rollout in it has ended. One compile per
-(env, policy, settings); the host only moves the recorded arrays.
+from frame 0, with the PRNG key ``fold_in(PRNGKey(seed), c)``, for ``min(length_c - 1,
+max_steps)`` control steps with ``env.step_no_reset`` (no auto-reset, no early termination:
+the clip runs to its end, or until the robot falls). Clips run ``num_envs`` at a time (the
+last batch padded with copies that are thrown away) in jitted ``lax.scan`` chunks of
+``chunk_steps`` steps; the host stops a batch early once every rollout in it has ended.
+One compile per (env, policy, settings); the host only moves the recorded arrays. A
+clip's rollout does not depend on the other clips in its batch, but a batch of another
+size is another compiled program whose float rounding can differ, enough to flip a
+rollout that nearly falls (``docs/evaluation.md``).
 
 Conventions (also in ``docs/evaluation.md``):
 

@@ -89,6 +89,21 @@ def test_evaluation_is_deterministic(hold) -> None:
         np.testing.assert_array_equal(a, again.fields[key], err_msg=key)
 
 
+def test_a_clips_rollout_does_not_depend_on_its_batch_companions(hold) -> None:
+    ev, rec = hold
+    assert list(ev.clip_ids) == [0, 1]
+    try:
+        ev.clip_ids = np.asarray([1, 1])  # clip 1 beside itself, not beside clip 0
+        alone = ev.run()
+    finally:
+        ev.clip_ids = np.asarray([0, 1])
+    for key in ("robot.root_pose_w", "robot.joint_pos", "metrics.planning_pos_err_m"):
+        a, b = rec.fields[key][1], alone.fields[key][0]
+        n = min(len(a), len(b))
+        assert n > 10, key
+        np.testing.assert_array_equal(a[:n], b[:n], err_msg=key)
+
+
 def test_kinematic_replay_has_zero_tracking_error(env, replay) -> None:
     rec = replay
     assert not rec.failed.any() and rec.valid.sum() == 2 * 150
