@@ -49,6 +49,7 @@ def _cmd_motions_import(args: argparse.Namespace) -> int:
         fmt=args.format,
         fps=args.fps,
         max_joint_speed_radps=args.max_joint_speed,
+        trim_start_glitches=args.trim_start_glitches,
     )
     for p in paths:
         print(p)
@@ -640,6 +641,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="RAD_PER_S",
         help="limit every joint's frame-to-frame speed (retargeting IK flips become ramps; "
         "'motions info' shows each clip's max joint speed); default: joints as loaded",
+    )
+    imp.add_argument(
+        "--trim-start-glitches",
+        action="store_true",
+        help="drop each clip's leading frames that jump to the next one (a capture's "
+        "first frames off the motion; 'motions info' counts them); default: keep them",
     )
     _add_source_format(imp)
     imp.set_defaults(func=_cmd_motions_import)

@@ -22,13 +22,16 @@ python3 scripts/slim_wheel.py .whl/mujoco-3.17.0-*.whl .whl_train \
 python3 scripts/slim_wheel.py .whl/mujoco_mjx-3.17.0-*.whl .whl_train mujoco/mjx/test_data/
 bash ../shared/tools/device-wheels.sh .whl_brax brax==0.14.2 jaxopt==0.8.5 \
   ml_collections==1.1.0 zstandard==0.26.0
-# The real clips for training (walk_004 left out: its first frames are a capture glitch),
-# with the retargeting IK flips (arm joints jumping 1-1.3 rad in one frame) ramped at
-# 15 rad/s (README, "motions import --max-joint-speed"; since session 5).
+# The real clips for training, with the retargeting IK flips (arm joints jumping 1-1.3 rad
+# in one frame) ramped at 15 rad/s (README, "motions import --max-joint-speed"; since
+# session 5). The TWIST2 walks also lose their capture-start frames (1 each in walk_001,
+# _002 and _005; since session 33, teacher iteration 2055). walk_004 stays out: it has 3
+# such frames, and adding a clip would change the running teacher's reset-sampler shape.
 if [ -d ../shared/motions ]; then
+  rm -rf .train_motions
   .venv/bin/mjx-async motions import --out .train_motions/g1_moves --fps 60 \
     --max-joint-speed 15 ../shared/motions/g1_moves/*.csv
   .venv/bin/mjx-async motions import --out .train_motions/twist2_walk --max-joint-speed 15 \
-    $(ls ../shared/motions/twist2_walk/*.pkl | grep -v walk_004)
+    --trim-start-glitches $(ls ../shared/motions/twist2_walk/*.pkl | grep -v walk_004)
 fi
 du -sh .whl .whl_train .whl_brax .device_assets .train_motions

@@ -1,5 +1,5 @@
-"""``motion.repair``: joint-speed limiting of retargeting jumps, and ``motions import
---max-joint-speed``."""
+"""``motion.repair``: joint-speed limiting of retargeting jumps, trimming of a capture's
+glitched first frames, and ``motions import --max-joint-speed / --trim-start-glitches``."""
 
 from __future__ import annotations
 
@@ -10,7 +10,12 @@ from mjx_async.errors import MotionError
 from mjx_async.motion.clip import MotionClip, save_clip
 from mjx_async.motion.io import import_motions, load_motion_dir
 from mjx_async.motion.quality import clip_quality
-from mjx_async.motion.repair import limit_joint_speed, repair_clip
+from mjx_async.motion.repair import (
+    limit_joint_speed,
+    repair_clip,
+    start_glitch_frames,
+    trim_start_glitches,
+)
 
 FPS = 60.0
 
@@ -91,3 +96,96 @@ def test_import_cli_option(g1, tmp_path, capsys) -> None:
                  "--max-joint-speed", "20"]) == 0  # fmt: skip
     (loaded,) = load_motion_dir(tmp_path / "o")
     assert loaded.metadata["repair_max_joint_speed_radps"] == "20"
+
+
+def _walk(g1, n: int = 90, fps: float = 30.0, speed_mps: float = 0.05) -> MotionClip:
+    """A slow walk along x: the root moves ``speed_mps``, one hip swings gently."""
+    t = np.arange(n) / fps
+    joints = np.tile(g1.default_joint_pos_rad, (n, 1))
+    hip = g1.joint_names.index("left_hip_pitch_joint")
+    joints[:, hip] += 0.1 * np.sin(2.0 * t)  # at most 0.2 rad/s
+    root = np.stack([speed_mps * t, np.zeros(n), np.full(n, 0.78)], axis=1)
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    return MotionClip(name="walk", fps=fps, root_pos_w=root, root_quat_w=quat, joint_pos=joints)
+
+
+def _with_glitch(clip: MotionClip, frames: int, root_jump_m: float, joint_jump_rad: float):
+    root, joints = clip.root_pos_w.copy(), clip.joint_pos.copy()
+    root[:frames, 0] -= root_jump_m * np.arange(frames, 0, -1)
+    joints[:frames, 0] += joint_jump_rad
+    return clip.replace(name="glitchy", root_pos_w=root, joint_pos=joints)
+
+
+def test_a_first_frame_off_the_motion_is_counted_and_dropped(g1) -> None:
+    """TWIST2 walk_001: frame 0 is 3.2 cm and 0.75 rad from frame 1 at 30 fps."""
+    clean = _walk(g1)
+    assert start_glitch_frames(clean) == 0
+    assert clip_quality(clean).start_glitch_frames == 0
+    bad = _with_glitch(clean, 1, 0.032, 0.75)
+    assert start_glitch_frames(bad) == 1
+    assert clip_quality(bad).start_glitch_frames == 1
+    fixed = trim_start_glitches(bad)
+    assert fixed.num_frames == clean.num_frames - 1
+    np.testing.assert_array_equal(fixed.root_pos_w, bad.root_pos_w[1:])
+    np.testing.assert_array_equal(fixed.joint_pos, bad.joint_pos[1:])
+    np.testing.assert_array_equal(fixed.root_quat_w, bad.root_quat_w[1:])
+    assert fixed.metadata["repair_start_frames_dropped"] == "1"
+    assert start_glitch_frames(fixed) == 0
+    # root alone (1.3 cm at 30 fps = 0.39 m/s, as walk_002) or joints alone both count
+    assert start_glitch_frames(_with_glitch(clean, 1, 0.013, 0.0)) == 1
+    assert start_glitch_frames(_with_glitch(clean, 1, 0.0, 0.3)) == 1
+    # under the floors (0.3 m/s, 6 rad/s) nothing counts, however still the rest is
+    assert start_glitch_frames(_with_glitch(clean, 1, 0.008, 0.15)) == 0
+
+
+def test_two_glitched_frames_and_a_clip_that_starts_moving(g1) -> None:
+    clean = _walk(g1)
+    assert start_glitch_frames(_with_glitch(clean, 2, 0.5, 0.0)) == 2
+    assert trim_start_glitches(_with_glitch(clean, 2, 0.5, 0.0)).num_frames == 88
+    # a walk at 1.2 m/s from its first frame: every step is fast, none stands out
+    running = _walk(g1, speed_mps=1.2)
+    assert start_glitch_frames(running) == 0
+    assert trim_start_glitches(running).num_frames == running.num_frames
+
+
+def test_a_start_that_never_settles_is_a_clear_error(g1) -> None:
+    clean = _walk(g1)
+    root = clean.root_pos_w.copy()
+    # steps of 50, 10, 2, 0.4, 0.08 and 0.04 m into the walk: each far above the frames
+    # after it, so the count runs into its limit of 5
+    steps = np.array([50.0, 10.0, 2.0, 0.4, 0.08, 0.04])
+    root[:6, 0] -= np.cumsum(steps[::-1])[::-1]
+    assert start_glitch_frames(clean.replace(root_pos_w=root), max_frames=9) == 6
+    with pytest.raises(MotionError, match="clip 'shaky': its first 5 frames all jump"):
+        trim_start_glitches(clean.replace(name="shaky", root_pos_w=root))
+
+
+def test_import_trims_start_glitches_before_the_speed_limit(g1, tmp_path, capsys) -> None:
+    from mjx_async.cli import main
+
+    bad = _with_glitch(_walk(g1), 1, 0.032, 0.75)
+    src = save_clip(bad, tmp_path / "src" / "glitchy.npz")
+    import_motions([src], tmp_path / "kept")
+    (kept,) = load_motion_dir(tmp_path / "kept")
+    assert kept.num_frames == bad.num_frames and "repair_start_frames_dropped" not in kept.metadata
+    assert main(["motions", "import", str(src), "--out", str(tmp_path / "o"),
+                 "--trim-start-glitches", "--max-joint-speed", "5"]) == 0  # fmt: skip
+    (loaded,) = load_motion_dir(tmp_path / "o")
+    assert loaded.metadata["repair_start_frames_dropped"] == "1"
+    # nothing left to ramp: the glitch went before the limiter ran
+    assert loaded.metadata["repair_frames_changed"] == "0"
+    np.testing.assert_allclose(loaded.joint_pos, bad.joint_pos[1:], atol=1e-6)
+    assert main(["motions", "info", str(src)]) == 0
+    assert "start glitch: the first 1 frame(s) jump" in capsys.readouterr().out
+
+
+def test_real_twist2_walks_start_glitches(shared_motions) -> None:
+    from mjx_async.motion.io import load_motion
+
+    counts = {
+        p.stem: start_glitch_frames(load_motion(p))
+        for p in sorted((shared_motions / "twist2_walk").glob("*.pkl"))
+    }
+    assert counts == {"walk_001": 1, "walk_002": 1, "walk_003": 0, "walk_004": 3, "walk_005": 1}
+    for p in sorted((shared_motions / "g1_moves").glob("*.csv"))[:4]:
+        assert start_glitch_frames(load_motion(p, fps=60.0)) == 0, p.name

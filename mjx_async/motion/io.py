@@ -548,6 +548,7 @@ def import_motions(
     fmt: str | None = None,
     fps: float | None = None,
     max_joint_speed_radps: float | None = None,
+    trim_start_glitches: bool = False,
 ) -> list[Path]:
     """Convert motion files to internal npz clips in ``out_dir``; all or nothing.
 
@@ -564,15 +565,21 @@ def import_motions(
       max_joint_speed_radps: if given, limit every joint's frame-to-frame speed to this
         (``motion.repair.repair_clip``: retargeting jumps become ramps; recorded in the
         clip metadata); ``None``: the joints are written as loaded.
+      trim_start_glitches: drop each clip's leading frames that jump to the next one
+        (``motion.repair.trim_start_glitches``, before the joint-speed limit; recorded in
+        the clip metadata). A clip whose start never settles is an error.
     Returns:
       the written paths, in source order.
     """
     from mjx_async.motion.repair import check_max_joint_speed, repair_clip
+    from mjx_async.motion.repair import trim_start_glitches as trim_start
 
     if max_joint_speed_radps is not None:
         check_max_joint_speed(max_joint_speed_radps)
     files = _expand_sources(sources)
     clips = [load_motion(f, fmt=fmt, fps=fps) for f in files]
+    if trim_start_glitches:
+        clips = [trim_start(c) for c in clips]
     if max_joint_speed_radps is not None:
         clips = [repair_clip(c, max_joint_speed_radps) for c in clips]
     out = Path(out_dir)

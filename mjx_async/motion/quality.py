@@ -34,6 +34,7 @@ import numpy as np
 from mjx_async import geometry as geo
 from mjx_async.motion.clip import MotionClip
 from mjx_async.motion.kinematics import ClipKinematics, _bucket, _pad_last, clip_kinematics
+from mjx_async.motion.repair import start_glitch_frames
 
 #: A joint within this of a limit counts as at the limit (rad).
 AT_LIMIT_RAD = 0.01
@@ -83,6 +84,9 @@ class ClipQuality:
       joint_at_limit_fraction: fraction of frames with some joint within
         ``AT_LIMIT_RAD`` of a limit (retargeting that clamps, e.g. knees locked straight).
       joint_at_limit_worst_joint: the joint most often there ("" if none).
+      start_glitch_frames: leading frames that jump to the next one
+        (``motion.repair.start_glitch_frames``; ``motions import --trim-start-glitches``
+        drops them).
     """
 
     name: str
@@ -112,6 +116,7 @@ class ClipQuality:
     joint_speed_worst_frame: int = -1
     joint_at_limit_fraction: float = 0.0
     joint_at_limit_worst_joint: str = ""
+    start_glitch_frames: int = 0
 
     def to_dict(self) -> dict[str, object]:
         """Plain Python values (lists for arrays), e.g. for JSON."""
@@ -230,6 +235,7 @@ def clip_quality(clip: MotionClip, kinematics: ClipKinematics | None = None) -> 
         joint_speed_worst_frame=int(fast[0]),
         joint_at_limit_fraction=float(at_limit.any(axis=1).mean()),
         joint_at_limit_worst_joint=JOINT_NAMES[limit_joint] if at_limit.any() else "",
+        start_glitch_frames=start_glitch_frames(clip),
     )
 
 
@@ -268,4 +274,9 @@ def format_quality(q: ClipQuality) -> str:
         f"  max joint speed {q.joint_speed_max_radps:.1f} rad/s ({q.joint_speed_worst_joint}, "
         f"frame {q.joint_speed_worst_frame}){flag}"
     )
+    if q.start_glitch_frames:
+        lines.append(
+            f"  start glitch: the first {q.start_glitch_frames} frame(s) jump to the next "
+            "one (import with --trim-start-glitches to drop them)"
+        )
     return "\n".join(lines)

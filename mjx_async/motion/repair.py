@@ -11,6 +11,17 @@ averaged. Each pass keeps to the limit, so their mean does too. Where the clip a
 keeps to the limit, both passes equal it and nothing changes. A jump becomes a ramp
 centred on it. The root pose is left alone. ``repair_clip`` applies it to a clip and
 records what it did in the metadata.
+
+Teleoperation captures can also start with frames that do not belong to the motion: every
+TWIST2 walk but one begins with a frame whose root sits 1-5 cm from the next frame's (the
+recorder's origin) and whose legs are 0.3-0.75 rad off. The following frames move a few
+millimetres each. A reset at frame 0 copies that jump as a 0.4-1.5 m/s root velocity and
+a 10-22 rad/s joint velocity, and the robot stumbles within a second. ``start_glitch_frames``
+counts such leading frames. A frame counts when its step to the next frame (root or some
+joint) is faster than a floor (``root_floor_mps``, ``joint_floor_radps``) and than
+``ratio`` times the median step over the ``lookahead`` steps after it. A clip that starts
+already moving has steps of similar size, so the ratio test keeps its first frame.
+``trim_start_glitches`` drops the frames it counts and records that in the metadata.
 """
 
 from __future__ import annotations
@@ -67,3 +78,75 @@ def repair_clip(clip: MotionClip, max_joint_speed_radps: float) -> MotionClip:
         "repair_frames_changed": str(changed),
     }
     return clip.replace(joint_pos=fixed.astype(clip.joint_pos.dtype), metadata=metadata)
+
+
+START_GLITCH_MAX_FRAMES = 5
+
+
+def _step_speeds(clip: MotionClip) -> tuple[np.ndarray, np.ndarray]:
+    """[T - 1] root speed (m/s) and largest joint speed (rad/s) between consecutive frames."""
+    fps = float(clip.fps)
+    root = np.linalg.norm(np.diff(np.asarray(clip.root_pos_w, np.float64), axis=0), axis=1)
+    joint = np.abs(np.diff(np.asarray(clip.joint_pos, np.float64), axis=0)).max(axis=1)
+    return root * fps, joint * fps
+
+
+def start_glitch_frames(
+    clip: MotionClip,
+    *,
+    root_floor_mps: float = 0.3,
+    joint_floor_radps: float = 6.0,
+    ratio: float = 5.0,
+    lookahead: int = 10,
+    max_frames: int = START_GLITCH_MAX_FRAMES,
+) -> int:
+    """How many leading frames of ``clip`` jump to the next one (module docstring).
+
+    Counts frames from the start while each one's step is a glitch, at most
+    ``max_frames``: a clip whose start does not settle within them has a glitch count of
+    ``max_frames`` and ``trim_start_glitches`` refuses it.
+    """
+    root, joint = _step_speeds(clip)
+    n = 0
+    while n < min(max_frames, len(root) - 1):
+        after = slice(n + 1, n + 1 + lookahead)
+        root_ref = ratio * float(np.median(root[after]))
+        joint_ref = ratio * float(np.median(joint[after]))
+        jumps = root[n] > max(root_floor_mps, root_ref) or joint[n] > max(
+            joint_floor_radps, joint_ref
+        )
+        if not jumps:
+            break
+        n += 1
+    return n
+
+
+def trim_start_glitches(
+    clip: MotionClip, max_frames: int = START_GLITCH_MAX_FRAMES, **thresholds: float
+) -> MotionClip:
+    """``clip`` without its leading glitch frames (``start_glitch_frames``, which gets
+    ``max_frames`` and the ``thresholds``). The metadata gets
+    ``repair_start_frames_dropped``. A clip without them comes back with only that
+    metadata entry ("0") added.
+
+    Raises:
+      MotionError: the start does not settle within ``max_frames`` frames, or too few
+        frames would be left; names the clip.
+    """
+    limit = max_frames
+    n = start_glitch_frames(clip, max_frames=max_frames, **thresholds)  # type: ignore[arg-type]
+    if n >= limit:
+        raise MotionError(
+            f"clip '{clip.name}': its first {limit} frames all jump to the next one (root "
+            "or joints far faster than the frames after them); the start does not settle, "
+            "so trimming it would be a guess: cut the clip by hand"
+        )
+    if clip.num_frames - n < 2:
+        raise MotionError(f"clip '{clip.name}': only {clip.num_frames - n} frame(s) left")
+    metadata = {**clip.metadata, "repair_start_frames_dropped": str(n)}
+    return clip.replace(
+        root_pos_w=clip.root_pos_w[n:],
+        root_quat_w=clip.root_quat_w[n:],
+        joint_pos=clip.joint_pos[n:],
+        metadata=metadata,
+    )

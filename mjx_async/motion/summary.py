@@ -48,6 +48,7 @@ def summarize_clips(clips: Sequence[MotionClip]) -> str:
                 if q.joint_speed_max_radps > JOINT_SPEED_WARN_RADPS
                 else ""
             )
+            + (f"  start glitch {q.start_glitch_frames} frame(s)" if q.start_glitch_frames else "")
         )
     total_s = sum(kind_seconds.values())
     lines = [*rows, ""]
