@@ -133,11 +133,10 @@ def trim_start_glitches(
       MotionError: the start does not settle within ``max_frames`` frames, or too few
         frames would be left; names the clip.
     """
-    limit = max_frames
-    n = start_glitch_frames(clip, max_frames=max_frames, **thresholds)  # type: ignore[arg-type]
-    if n >= limit:
+    n = start_glitch_frames(clip, max_frames=max_frames, **thresholds)
+    if n >= max_frames:
         raise MotionError(
-            f"clip '{clip.name}': its first {limit} frames all jump to the next one (root "
+            f"clip '{clip.name}': its first {max_frames} frames all jump to the next one (root "
             "or joints far faster than the frames after them); the start does not settle, "
             "so trimming it would be a guess: cut the clip by hand"
         )
