@@ -12,16 +12,17 @@ keeps to the limit, both passes equal it and nothing changes. A jump becomes a r
 centred on it. The root pose is left alone. ``repair_clip`` applies it to a clip and
 records what it did in the metadata.
 
-Teleoperation captures can also start with frames that do not belong to the motion: every
-TWIST2 walk but one begins with a frame whose root sits 1-5 cm from the next frame's (the
-recorder's origin) and whose legs are 0.3-0.75 rad off. The following frames move a few
-millimetres each. A reset at frame 0 copies that jump as a 0.4-1.5 m/s root velocity and
-a 10-22 rad/s joint velocity, and the robot stumbles within a second. ``start_glitch_frames``
-counts such leading frames. A frame counts when its step to the next frame (root or some
-joint) is faster than a floor (``root_floor_mps``, ``joint_floor_radps``) and than
-``ratio`` times the median step over the ``lookahead`` steps after it. A clip that starts
-already moving has steps of similar size, so the ratio test keeps its first frame.
-``trim_start_glitches`` drops the frames it counts and records that in the metadata.
+Teleoperation captures can also start with frames that do not belong to the motion: four
+of the five TWIST2 walks begin with 1-3 frames whose root sits 1-5 cm (walk_004: metres)
+from the next frame's (the recorder's origin) and whose legs are 0.3-0.75 rad off. The
+following frames move a few millimetres each. A reset at frame 0 copies that jump as a
+0.4-1.5 m/s root velocity and a 10-22 rad/s joint velocity, and the robot stumbles within
+a second. ``start_glitch_frames`` counts such leading frames. A frame counts when its step
+to the next frame (root or some joint) is faster than a floor (``root_floor_mps``,
+``joint_floor_radps``) and than ``ratio`` times the median step over the ``lookahead``
+steps after it. A clip that starts already moving has steps of similar size, so the ratio
+test keeps its first frame. ``trim_start_glitches`` drops the frames it counts and records
+that in the metadata.
 """
 
 from __future__ import annotations
