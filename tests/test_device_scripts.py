@@ -291,3 +291,57 @@ def test_committed_checkpoints_stay_out_of_the_device_snapshot() -> None:
         check=True,
     ).stdout
     assert out.strip().endswith("export-ignore: set")
+
+
+def _pack(repo: Path, out: Path, max_bytes: int | None = None) -> str:
+    env = {**os.environ, "OUT": str(out)}
+    if max_bytes is not None:
+        env["DEVICE_PACK_MAX_BYTES"] = str(max_bytes)
+    done = subprocess.run(
+        ["bash", str(SCRIPTS / "device_pack_run.sh"), "student"],
+        cwd=repo,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return done.stdout
+
+
+def _packed_names(out: Path) -> set[str]:
+    blob = b"".join(p.read_bytes() for p in sorted(out.glob("student.tgz.part-*")))
+    (out.parent / "joined.tgz").write_bytes(blob)
+    with tarfile.open(out.parent / "joined.tgz") as tar:
+        return {m.name for m in tar.getmembers() if m.isfile()}
+
+
+def test_a_run_over_the_calls_total_return_limit_is_packed_slim(tmp_path: Path) -> None:
+    """A call brings back at most 64 MiB in all (session 34 lost a part of a student whose
+    best.npz and latest checkpoint packed to 77 MB in six parts): over the byte limit the
+    pack keeps the latest checkpoint, its json, the logs and the config, and drops
+    best.npz; under it the whole run comes back."""
+    import numpy as np
+
+    run = tmp_path / "repo" / ".device_runs" / "student"
+    (run / "checkpoints").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for name in ("best.npz", "ckpt_00000010.npz", "ckpt_00000020.npz"):
+        (run / "checkpoints" / name).write_bytes(rng.bytes(200_000))  # incompressible
+    (run / "checkpoints" / "ckpt_00000020.json").write_text("{}")
+    (run / "config.json").write_text("{}")
+    (run / "metrics.csv").write_text("iteration\n10\n20\n")
+    whole = tmp_path / "whole"
+    whole.mkdir()
+    _pack(run.parents[1], whole)
+    assert "student/checkpoints/best.npz" in _packed_names(whole)
+
+    slim = tmp_path / "slim"
+    slim.mkdir()
+    printed = _pack(run.parents[1], slim, max_bytes=500_000)
+    assert "packing its latest checkpoint only" in printed
+    assert _packed_names(slim) == {
+        "student/checkpoints/ckpt_00000020.npz",
+        "student/checkpoints/ckpt_00000020.json",
+        "student/config.json",
+        "student/metrics.csv",
+    }
