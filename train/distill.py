@@ -325,6 +325,10 @@ class DistillConfig:
       frame_pos_weight: weight of the drift position error in ``L_se``.
       frame_rot_weight: weight of the drift rot6d error in ``L_se``.
       height_weight: weight of the base height error in ``L_se``.
+      log_std_from_teacher: start the student's action log-std at the teacher's learned one
+        (``init``; needs a teacher, else ``student.init_log_std`` is used). A student that
+        explores with the PPO default std of 1 while the teacher acts with ~0.35 visits
+        falling states the teacher never labelled well (session 34: episodes of 66 steps).
       student: the student architecture.
     """
 
@@ -339,6 +343,7 @@ class DistillConfig:
     frame_pos_weight: float = 1.0
     frame_rot_weight: float = 1.0
     height_weight: float = 1.0
+    log_std_from_teacher: bool = True
     student: StudentArch = dataclasses.field(default_factory=StudentArch)
 
     def __post_init__(self) -> None:
@@ -364,6 +369,11 @@ class DistillConfig:
                 continue
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 raise ConfigError(f"DistillConfig.{field} must be an integer >= {lo}, got {v!r}")
+        if not isinstance(self.log_std_from_teacher, bool):
+            raise ConfigError(
+                "DistillConfig.log_std_from_teacher must be true or false, got "
+                f"{self.log_std_from_teacher!r}"
+            )
 
     @property
     def anneal_length(self) -> int:
@@ -380,8 +390,9 @@ def distill_config(**changes: Any) -> DistillConfig:
 
 def student_scratch_config(**changes: Any) -> DistillConfig:
     """ "student-scratch": the same student trained by PPO alone (``lambda_act = lambda_se
-    = 0``; the teacher is still passed but its labels get zero weight)."""
-    base = DistillConfig(lambda_act=0.0, lambda_se=0.0)
+    = 0``; the teacher is still passed but its labels get zero weight, and its log-std is
+    not copied: nothing of the teacher reaches this baseline)."""
+    base = DistillConfig(lambda_act=0.0, lambda_se=0.0, log_std_from_teacher=False)
     return dataclasses.replace(base, **changes)
 
 
@@ -680,13 +691,24 @@ def _observe(cfg: DistillConfig, normalizer: NormalizerState, obs: jax.Array) ->
 
 
 def init(cfg: DistillConfig, env: Env, teacher: Teacher | None, key: jax.Array) -> DistillState:
-    """Initial student / critic parameters, optimiser, normaliser and ``num_envs`` envs."""
-    del teacher  # frozen; part of the signature so every step takes the same arguments
+    """Initial student / critic parameters, optimiser, normaliser and ``num_envs`` envs.
+
+    With ``cfg.log_std_from_teacher`` and a teacher, the student's action log-std starts at
+    the teacher's (``[A]``; its mean network is still freshly initialised).
+    """
     net = network_config(cfg, env)
     key, k_stu, k_val, k_env = jax.random.split(key, 4)
-    params = StudentActorCriticParams(
-        student=nets.student_init(k_stu, net.student), value=nets.value_init(k_val, net.value)
-    )
+    student = nets.student_init(k_stu, net.student)
+    if cfg.log_std_from_teacher and teacher is not None:
+        tea_log_std = jnp.asarray(teacher.params.log_std, jnp.float32)
+        if tea_log_std.shape != student.policy.log_std.shape:
+            raise ConfigError(
+                f"teacher log_std shape {tea_log_std.shape} != student "
+                f"{student.policy.log_std.shape} (DistillConfig.log_std_from_teacher)"
+            )
+        policy = dataclasses.replace(student.policy, log_std=tea_log_std)
+        student = dataclasses.replace(student, policy=policy)
+    params = StudentActorCriticParams(student=student, value=nets.value_init(k_val, net.value))
     n = cfg.ppo.num_envs
     return DistillState(
         params=params,
