@@ -47,6 +47,15 @@ def test_presets_are_fresh_and_sized_as_documented(task: str) -> None:
         assert paper.student.policy_hidden == (512, 256, 128)
         scratch = task == "student-scratch"
         assert (paper.lambda_act == 0.0) is scratch and (quick.lambda_se == 0.0) is scratch
+        # an imitating student steps at a constant rate (session 34); scratch is PPO's
+        assert paper.log_std_from_teacher is not scratch
+        assert quick.log_std_from_teacher is not scratch
+        if scratch:
+            assert p == presets.preset("teacher", "paper")
+        else:
+            assert (p.lr_schedule, p.learning_rate) == ("constant", 5e-4)
+            teacher = presets.preset("teacher", "paper")
+            assert p == dataclasses.replace(teacher, lr_schedule="constant", learning_rate=5e-4)
 
 
 def test_unknown_task_and_preset_are_config_errors() -> None:
@@ -128,6 +137,26 @@ def test_config_from_json_round_trips() -> None:
             assert presets.config_from_json(ckpt.config_to_json(obj)) == obj
     with pytest.raises(ConfigError, match="refusing"):
         presets.config_from_json({"__class__": "os.system"})
+
+
+def test_config_from_json_takes_fields_added_since_the_run_at_their_default() -> None:
+    """A run saved before a field existed (the session-34 student had no
+    ``log_std_from_teacher``) loads with the field at its default, the old behaviour; a
+    bad value and a missing field without a default still fail."""
+    view = ckpt.config_to_json(presets.preset("student", "paper"))
+    assert view["log_std_from_teacher"] is True
+    del view["log_std_from_teacher"]
+    del view["ppo"]["adam"]["weight_decay"]
+    old = presets.config_from_json(view)
+    assert old.log_std_from_teacher is False and old.ppo.adam.weight_decay == 0.0
+    assert old.ppo == presets.preset("student", "paper").ppo
+    run_view = {"distill": view, "env": ckpt.config_to_json(presets.env_config("student"))}
+    assert presets.config_from_json(run_view)["distill"] == old  # a run's config.json
+    with pytest.raises(ConfigError, match="policy_hidden"):
+        presets.config_from_json({**view, "ppo": {**view["ppo"], "policy_hidden": "ab"}})
+    bare = {"__class__": "mjx_async.train.checkpoint.CheckpointInfo"}
+    with pytest.raises(ConfigError, match="cannot build"):
+        presets.config_from_json(bare)
 
 
 # ----------------------------------------------------------------------------- CLI errors

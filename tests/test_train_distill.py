@@ -322,9 +322,9 @@ def test_student_log_std_starts_at_the_teachers() -> None:
     tea_log_std = jnp.array([-1.3, -0.7], jnp.float32)
     teacher = teacher.replace(params=teacher.params.replace(log_std=tea_log_std))
     key = jax.random.PRNGKey(0)
-    state = ds.init(_synth_cfg(), env, teacher, key)
+    state = ds.init(_synth_cfg(log_std_from_teacher=True), env, teacher, key)
     np.testing.assert_array_equal(np.asarray(state.params.student.policy.log_std), tea_log_std)
-    own = ds.init(_synth_cfg(log_std_from_teacher=False), env, teacher, key)
+    own = ds.init(_synth_cfg(), env, teacher, key)  # off by default
     np.testing.assert_array_equal(np.asarray(own.params.student.policy.log_std), [0.0, 0.0])
     for a, b in zip(
         jax.tree.leaves(state.params.student.policy.mean),
@@ -334,7 +334,7 @@ def test_student_log_std_starts_at_the_teachers() -> None:
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     scratch = ds.student_scratch_config(ppo=_synth_cfg().ppo, student=_synth_cfg().student)
     assert not scratch.log_std_from_teacher
-    none = ds.init(_synth_cfg(), env, None, key)
+    none = ds.init(_synth_cfg(log_std_from_teacher=True), env, None, key)
     np.testing.assert_array_equal(np.asarray(none.params.student.policy.log_std), [0.0, 0.0])
     with pytest.raises(ConfigError, match="log_std_from_teacher must be true or false"):
         _synth_cfg(log_std_from_teacher=1)

@@ -329,6 +329,8 @@ class DistillConfig:
         (``init``; needs a teacher, else ``student.init_log_std`` is used). A student that
         explores with the PPO default std of 1 while the teacher acts with ~0.35 visits
         falling states the teacher never labelled well (session 34: episodes of 66 steps).
+        Off by default, as in the runs saved before the field existed; the presets of the
+        imitating student tasks turn it on.
       student: the student architecture.
     """
 
@@ -343,7 +345,7 @@ class DistillConfig:
     frame_pos_weight: float = 1.0
     frame_rot_weight: float = 1.0
     height_weight: float = 1.0
-    log_std_from_teacher: bool = True
+    log_std_from_teacher: bool = False
     student: StudentArch = dataclasses.field(default_factory=StudentArch)
 
     def __post_init__(self) -> None:

@@ -104,6 +104,17 @@ def _paper_ppo() -> ppo.PPOConfig:
     )
 
 
+def _paper_distill_ppo() -> ppo.PPOConfig:
+    """``_paper_ppo`` with a constant learning rate of 5e-4 for a student that imitates.
+
+    The adaptive-KL schedule reads the imitation term's move of the mean as a too-large
+    policy step: in the first H200 student run (session 34) it cut the rate to 1-9e-5
+    within two iterations, and the action error to the teacher stalled at 4.9 from
+    iteration 250 to 537. BENCHMARKS.md ("Student learning rate and exploration noise")
+    has the CPU comparison that chose 5e-4."""
+    return dataclasses.replace(_paper_ppo(), lr_schedule="constant", learning_rate=5e-4)
+
+
 def _quick_student() -> distill.StudentArch:
     """History MLP encoder 64 -> latent 16, estimator 32, policy 64-64."""
     return distill.StudentArch(
@@ -134,7 +145,10 @@ def preset(task: str, name: str) -> TrainConfig:
       entropy 0.005, gamma 0.99, GAE lambda 0.95. Sized for one H100.
 
     ``student`` and ``student-scratch`` (a ``DistillConfig``): ``ppo`` as above (its
-    ``value_hidden`` sizes the critic; ``policy_hidden`` is unused), and the student network
+    ``value_hidden`` sizes the critic; ``policy_hidden`` is unused), except that the
+    ``paper`` students that imitate (every student task but ``student-scratch``) use a
+    constant learning rate of 5e-4; every imitating student starts at the teacher's
+    action log-std (``log_std_from_teacher``); and the student network
 
     * ``quick``: history MLP encoder 64 -> latent 16, estimator 32, policy 64-64;
     * ``paper``: history MLP encoder 512-256 -> latent 64, estimator 128-64, policy
@@ -152,10 +166,15 @@ def preset(task: str, name: str) -> TrainConfig:
     ppo_cfg = _quick_ppo() if name == "quick" else _paper_ppo()
     if spec.algorithm == "ppo":
         return ppo_cfg
+    imitates = task != "student-scratch"
+    if name == "paper" and imitates:
+        ppo_cfg = _paper_distill_ppo()
     student = _quick_student() if name == "quick" else _paper_student()
     factory = (
         distill.student_scratch_config if task == "student-scratch" else distill.distill_config
     )
+    if imitates:  # explores with the teacher's noise (off by default: the older runs')
+        return factory(ppo=ppo_cfg, student=student, log_std_from_teacher=True)
     return factory(ppo=ppo_cfg, student=student)
 
 
@@ -291,7 +310,10 @@ def _from_json(data: Any, where: str) -> Any:
         unknown = sorted(set(kwargs) - names)
         if unknown:
             raise ConfigError(f"{where}: {cls.__name__} has no field(s) {unknown}")
-        return cls(**kwargs)
+        try:
+            return cls(**kwargs)
+        except TypeError as e:  # a field without a default is missing
+            raise ConfigError(f"{where}: cannot build {cls.__name__}: {e}") from e
     if isinstance(data, dict):
         return {k: _from_json(v, f"{where}.{k}") for k, v in data.items()}
     if isinstance(data, list):
@@ -299,11 +321,31 @@ def _from_json(data: Any, where: str) -> Any:
     return data
 
 
+def _added_fields(data: Any, obj: Any, where: str) -> set[str]:
+    """Paths of the fields that ``data`` lacks (``_from_json`` gave them their defaults):
+    fields added to a config class after the run was saved, whose default keeps the old
+    behaviour."""
+    out: set[str] = set()
+    if isinstance(data, dict) and "__class__" in data and dataclasses.is_dataclass(obj):
+        for field in dataclasses.fields(obj):
+            path = f"{where}.{field.name}"
+            if field.name not in data:
+                out.add(path)
+            else:
+                out |= _added_fields(data[field.name], getattr(obj, field.name), path)
+    elif isinstance(data, dict) and isinstance(obj, dict):  # e.g. a run's {distill, env}
+        for k in data.keys() & obj.keys():
+            out |= _added_fields(data[k], obj[k], f"{where}.{k}")
+    return out
+
+
 def config_from_json(data: Any, where: str = "config") -> Any:
     """Rebuild a config dataclass from its ``checkpoint.config_to_json`` view.
 
     Classes are looked up from the ``__class__`` entries (only inside ``mjx_async``);
-    lists become tuples. The result is checked to give back the same JSON view.
+    lists become tuples. The result is checked to give back the same JSON view, except for
+    fields the view lacks that take their default (fields added after the run was saved,
+    e.g. ``DistillConfig.log_std_from_teacher``: their default is the old behaviour).
 
     Raises:
       ConfigError: an unknown class or field, or a view that does not round-trip.
@@ -311,7 +353,8 @@ def config_from_json(data: Any, where: str = "config") -> Any:
     from mjx_async.train.checkpoint import config_diff, config_to_json
 
     obj = _from_json(data, where)
-    diff = config_diff(data, config_to_json(obj), where)
+    added = _added_fields(data, obj, where)
+    diff = [d for d in config_diff(data, config_to_json(obj), where) if d not in added]
     if diff:
         raise ConfigError(f"{where}: could not rebuild the config exactly ({', '.join(diff)})")
     return obj
