@@ -53,9 +53,10 @@ def test_presets_are_fresh_and_sized_as_documented(task: str) -> None:
         if scratch:
             assert p == presets.preset("teacher", "paper")
         else:
-            assert (p.lr_schedule, p.learning_rate) == ("constant", 5e-4)
+            assert (p.lr_schedule, p.learning_rate, p.ent_coef) == ("constant", 5e-4, 0.0)
             teacher = presets.preset("teacher", "paper")
-            assert p == dataclasses.replace(teacher, lr_schedule="constant", learning_rate=5e-4)
+            changes = {"lr_schedule": "constant", "learning_rate": 5e-4, "ent_coef": 0.0}
+            assert p == dataclasses.replace(teacher, **changes)
 
 
 def test_unknown_task_and_preset_are_config_errors() -> None:

@@ -105,14 +105,20 @@ def _paper_ppo() -> ppo.PPOConfig:
 
 
 def _paper_distill_ppo() -> ppo.PPOConfig:
-    """``_paper_ppo`` with a constant learning rate of 5e-4 for a student that imitates.
+    """``_paper_ppo`` with a constant learning rate of 5e-4 and no entropy bonus, for a
+    student that imitates.
 
     The adaptive-KL schedule reads the imitation term's move of the mean as a too-large
     policy step: in the first H200 student run (session 34) it cut the rate to 1-9e-5
     within two iterations, and the action error to the teacher stalled at 4.9 from
-    iteration 250 to 537. BENCHMARKS.md ("Student learning rate and exploration noise")
-    has the CPU comparison that chose 5e-4."""
-    return dataclasses.replace(_paper_ppo(), lr_schedule="constant", learning_rate=5e-4)
+    iteration 250 to 537. With the mean moved that far, PPO's surrogate is clipped on ~90 %
+    of the samples, so nothing opposes the entropy bonus and the std climbs; the student
+    starts at the teacher's std instead (``log_std_from_teacher``). BENCHMARKS.md
+    ("Student learning rate and exploration noise") has the CPU comparison that chose
+    these."""
+    return dataclasses.replace(
+        _paper_ppo(), lr_schedule="constant", learning_rate=5e-4, ent_coef=0.0
+    )
 
 
 def _quick_student() -> distill.StudentArch:
@@ -147,8 +153,8 @@ def preset(task: str, name: str) -> TrainConfig:
     ``student`` and ``student-scratch`` (a ``DistillConfig``): ``ppo`` as above (its
     ``value_hidden`` sizes the critic; ``policy_hidden`` is unused), except that the
     ``paper`` students that imitate (every student task but ``student-scratch``) use a
-    constant learning rate of 5e-4; every imitating student starts at the teacher's
-    action log-std (``log_std_from_teacher``); and the student network
+    constant learning rate of 5e-4 and no entropy bonus; every imitating student starts at
+    the teacher's action log-std (``log_std_from_teacher``); and the student network
 
     * ``quick``: history MLP encoder 64 -> latent 16, estimator 32, policy 64-64;
     * ``paper``: history MLP encoder 512-256 -> latent 64, estimator 128-64, policy
