@@ -708,8 +708,7 @@ def init(cfg: DistillConfig, env: Env, teacher: Teacher | None, key: jax.Array) 
                 f"teacher log_std shape {tea_log_std.shape} != student "
                 f"{student.policy.log_std.shape} (DistillConfig.log_std_from_teacher)"
             )
-        policy = dataclasses.replace(student.policy, log_std=tea_log_std)
-        student = dataclasses.replace(student, policy=policy)
+        student = student.replace(policy=student.policy.replace(log_std=tea_log_std))
     params = StudentActorCriticParams(student=student, value=nets.value_init(k_val, net.value))
     n = cfg.ppo.num_envs
     return DistillState(

@@ -179,9 +179,8 @@ def preset(task: str, name: str) -> TrainConfig:
     factory = (
         distill.student_scratch_config if task == "student-scratch" else distill.distill_config
     )
-    if imitates:  # explores with the teacher's noise (off by default: the older runs')
-        return factory(ppo=ppo_cfg, student=student, log_std_from_teacher=True)
-    return factory(ppo=ppo_cfg, student=student)
+    # an imitating student explores with the teacher's noise (off by default: older runs')
+    return factory(ppo=ppo_cfg, student=student, log_std_from_teacher=imitates)
 
 
 def env_config(task: str) -> Any:
