@@ -259,9 +259,11 @@ def put_model(model: mujoco.MjModel, cfg: PhysicsConfig) -> Any:
         backend does not implement.
     """
     import mujoco
-    from mujoco import mjx
 
     from mjx_async.jax_compat import install_cpu_cholesky
+    from mjx_async.versions import import_mjx
+
+    mjx = import_mjx()
 
     if cfg.impl == "jax" and model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
         colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)

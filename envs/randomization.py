@@ -21,11 +21,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from mujoco import mjx
 
 from mjx_async.envs.config import DomainRandConfig
 from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass
+from mjx_async.versions import import_mjx
+
+mjx = import_mjx()
 
 
 @pytree_dataclass

@@ -54,7 +54,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from mujoco import mjx
 
 from mjx_async import geometry as geo
 from mjx_async.envs import batched, sampling
@@ -90,7 +89,9 @@ from mjx_async.envs.state import EnvConstants, EnvState, EstimatorTarget, Metric
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank, bank_frame
 from mjx_async.robot import G1
-from mjx_async.versions import check_versions
+from mjx_async.versions import check_versions, import_mjx
+
+mjx = import_mjx()
 
 T = TypeVar("T")
 

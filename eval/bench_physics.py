@@ -124,10 +124,11 @@ def prepare_mjx(
     """The raw MJX physics rollout of ``bench_mjx``, traced and lowered, not compiled."""
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
 
     from mjx_async.envs import physics as physics_lib
-    from mjx_async.versions import check_versions
+    from mjx_async.versions import check_versions, import_mjx
+
+    mjx = import_mjx()
 
     check_versions()
     physics = physics_lib.physics_preset("faithful") if physics is None else physics

@@ -125,9 +125,11 @@ def run_mjx(physics: Any, windows: Windows) -> Trajectory:
     """Replay ``windows`` in MJX (batched over windows, jitted) on ``physics``'s model."""
     import jax
     import jax.numpy as jnp
-    from mujoco import mjx
 
     from mjx_async.envs import physics as physics_lib
+    from mjx_async.versions import import_mjx
+
+    mjx = import_mjx()
 
     robot = physics_lib.load_robot(physics)
     mx = physics_lib.put_model(robot.model, physics)
