@@ -271,8 +271,9 @@ def _build_env(env_name: str, env_cfg: object, motions: object) -> object:
 
 
 def _load_teacher(run: Path, env: object) -> tuple[object, Path]:
-    """The frozen distillation teacher of a PPO teacher run: the policy and observation
-    normaliser of its latest checkpoint, sized for ``env``'s teacher observation."""
+    """The frozen distillation teacher of a PPO teacher run (the policy and observation
+    normaliser of its latest checkpoint) or of a teacher exported from one (an npz file of
+    `mjx-async export`), sized for ``env``'s teacher observation."""
     import jax
     import jax.numpy as jnp
 
@@ -283,6 +284,22 @@ def _load_teacher(run: Path, env: object) -> tuple[object, Path]:
     from mjx_async.train.normalizer import normalizer_init
     from mjx_async.train.presets import config_from_json
 
+    if run.is_file():
+        from mjx_async.numpy_policy import NumpyPolicy, PolicyFormatError
+
+        try:
+            policy = NumpyPolicy.load(run)
+        except PolicyFormatError as e:
+            raise ConfigError(
+                f"--teacher {run}: not a teacher run folder nor an exported policy ({e})"
+            ) from e
+        teacher = distill.teacher_from_export(
+            policy,
+            int(env.teacher_observation_size),  # type: ignore[attr-defined]
+            int(env.action_size),  # type: ignore[attr-defined]
+            source=f"--teacher {run}",
+        )
+        return teacher, run
     path = ckpt.latest_checkpoint(run)
     if path is None:
         raise ConfigError(f"--teacher {run}: no checkpoint in {ckpt.checkpoint_dir(run)}")
@@ -341,7 +358,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         presets.preset(args.task, args.preset), presets.env_config(args.task), args.set
     )
     if task.needs_teacher and args.teacher is None:
-        raise ConfigError(f"train {args.task} needs --teacher RUN (a finished teacher run)")
+        raise ConfigError(
+            f"train {args.task} needs --teacher RUN (a finished teacher run, or its exported npz)"
+        )
     if not task.needs_teacher and args.teacher is not None:
         raise ConfigError(f"train {args.task} takes no --teacher (got {args.teacher})")
     run = Path(args.out)
@@ -771,7 +790,11 @@ def build_parser() -> argparse.ArgumentParser:
         "checkpoint written; --resume continues), e.g. to fit a lent machine's time limit",
     )
     train.add_argument(
-        "--teacher", type=Path, default=None, help="teacher run folder (task 'student')"
+        "--teacher",
+        type=Path,
+        default=None,
+        help="teacher run folder, or its exported npz (`mjx-async export`), for the "
+        "distilled student tasks",
     )
     train.add_argument(
         "--iterations",

@@ -341,6 +341,28 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(np.asarray(same.normalizer.m2), np.asarray(teacher.normalizer.m2))
 
+    # The exported npz loads as a teacher that acts as the run's does.
+    from_npz, npz_path = _load_teacher(out, student_env)
+    assert npz_path == out
+    distill.check_env(student_env, from_npz, presets.preset("student", "quick"))
+    assert from_npz.config.hidden == teacher.config.hidden
+    obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (64, student_env.teacher_observation_size))
+    np.testing.assert_allclose(
+        np.asarray(distill.teacher_action(from_npz, obs)),
+        np.asarray(distill.teacher_action(teacher, obs)),
+        rtol=1e-6,
+        atol=1e-6,
+    )
+    log_std = np.asarray(from_npz.params.log_std)
+    np.testing.assert_array_equal(log_std, stored["params.policy.log_std"])
+    # a file that is not an export, or an export of the wrong size, is refused by name
+    bad = tmp_path / "not_a_policy.npz"
+    bad.write_bytes(b"not an npz")
+    with pytest.raises(ConfigError, match="not a teacher run folder nor an exported policy"):
+        _load_teacher(bad, student_env)
+    with pytest.raises(ConfigError, match=r"takes \d+ observations"):
+        distill.teacher_from_export(NumpyPolicy.load(out), 7, 29)
+
 
 def test_train_task_choices_are_the_preset_tasks() -> None:
     """The CLI lists its task choices without importing the training code: keep in sync."""

@@ -63,6 +63,9 @@ from mjx_async.train.normalizer import (
     normalizer_update,
 )
 
+#: ``eps`` of ``normalize`` as the teacher applies it (its default).
+_NORMALIZE_EPS = 1e-8
+
 #: Estimator output: frame drift position (3) + rot6d (6) + base height (1).
 ESTIMATE_SIZE = 10
 
@@ -219,6 +222,56 @@ def teacher_from_ppo(
         config=net.policy,
         normalize_obs=cfg.normalize_obs,
         obs_clip=cfg.obs_clip,
+    )
+
+
+def teacher_from_export(
+    policy: Any, observation_size: int, action_size: int, source: str = "the exported teacher"
+) -> Teacher:
+    """The frozen teacher of an exported teacher npz (``mjx-async export`` of a PPO run).
+
+    ``policy`` is the file loaded by ``mjx_async.numpy_policy.NumpyPolicy.load`` (``source``
+    names it in errors). The
+    export holds the mean MLP, the log-std and the normaliser's mean and variance, all the
+    teacher acts on; the normaliser comes back as ``count = 1`` and ``m2 = var``, so it
+    normalises exactly as the run's own statistics do.
+
+    Raises:
+      ConfigError: a student export, or sizes or normaliser settings that do not fit.
+    """
+    if policy.kind != "mlp":
+        raise ConfigError(
+            f"{source}: a {policy.kind!r} export cannot be a distillation teacher; export "
+            f"the PPO teacher run (`mjx-async export TEACHER_RUN --out teacher.npz`)"
+        )
+    if policy.obs_size != observation_size or policy.action_size != action_size:
+        raise ConfigError(
+            f"{source}: the exported teacher takes {policy.obs_size} observations and gives "
+            f"{policy.action_size} actions; the env's teacher observation has "
+            f"{observation_size} and its action {action_size}"
+        )
+    if not math.isclose(policy.obs_eps, _NORMALIZE_EPS, rel_tol=1e-6):
+        raise ConfigError(
+            f"{source}: obs_eps {policy.obs_eps} differs from the {_NORMALIZE_EPS} with which "
+            f"the teacher's observations are normalised"
+        )
+    hidden = tuple(int(w.shape[1]) for w in policy.weights[:-1])
+    config = nets.PolicyConfig(observation_size, action_size, hidden, policy.activation)
+    mean = tuple(
+        nets.DenseParams(w=jnp.asarray(w, jnp.float32), b=jnp.asarray(b, jnp.float32))
+        for w, b in zip(policy.weights, policy.biases, strict=True)
+    )
+    normalizer = NormalizerState(
+        count=jnp.ones((), jnp.float32),
+        mean=jnp.asarray(policy.obs_mean, jnp.float32),
+        m2=jnp.asarray(policy.obs_var, jnp.float32),
+    )
+    return Teacher(
+        params=nets.PolicyParams(mean=mean, log_std=jnp.asarray(policy.log_std, jnp.float32)),
+        normalizer=normalizer,
+        config=config,
+        normalize_obs=bool(policy.obs_normalize),
+        obs_clip=float(policy.obs_clip),
     )
 
 
