@@ -31,4 +31,9 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 for d in .whl .whl_train .whl_brax .device_assets .train_motions .device_runs; do
   if [ -e "$root/$d" ]; then ln -sfn "$root/$d" "$src/$d"; fi
 done
+# The committed policy exports are in the tree, not in the snapshot (.gitattributes): link
+# them in, so that `--teacher docs/results/policies/teacher.npz` works from the snapshot.
+if [ -d "$root/docs/results/policies" ]; then
+  mkdir -p "$src/docs/results" && ln -sfn "$root/docs/results/policies" "$src/docs/results/policies"
+fi
 cd "$src" && exec bash -c "$*"

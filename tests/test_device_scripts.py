@@ -168,6 +168,57 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     assert (committed / "checkpoints/ckpt_00000020.npz").read_bytes() == compact_bytes
 
 
+def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path: Path) -> None:
+    """A run whose checkpoints/ left the tree names the commit that holds them in
+    `checkpoint_commit`: restore_runs.sh puts them back into runs/RUN (resumable here) and
+    leaves .device_runs/RUN without them (the device distils from the exported npz)."""
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "restore_runs.sh", repo / "scripts")
+    committed = repo / "docs/results/checkpoints/teacher"
+    (committed / "checkpoints").mkdir(parents=True)
+    (committed / "checkpoints/ckpt_00002431.npz").write_bytes(b"weights 2431")
+    (committed / "metrics.csv").write_text("iteration\n2431\n")
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "teacher with its checkpoint")
+    holder = git("rev-parse", "HEAD")
+    git("rm", "-rq", "docs/results/checkpoints/teacher/checkpoints")
+    (committed / "checkpoint_commit").write_text(holder + "\n")
+    git("add", "-A")
+    git("commit", "-qm", "teacher checkpoint out of the tree")
+    assert not (committed / "checkpoints").exists()
+
+    out = _bash(repo / "scripts/restore_runs.sh")
+    assert f"runs/teacher/checkpoints from commit {holder}" in out
+    restored = repo / "runs/teacher/checkpoints/ckpt_00002431.npz"
+    assert restored.read_bytes() == b"weights 2431"
+    assert (repo / "runs/teacher/metrics.csv").is_file()
+    assert not (repo / ".device_runs/teacher/checkpoints").exists()
+    assert git("status", "--porcelain", "--untracked-files=no") == ""  # tracked: untouched
+    # a commit that does not hold the folder: said on stderr, the rest still restored
+    shutil.rmtree(repo / "runs")
+    (committed / "checkpoint_commit").write_text(git("rev-parse", "HEAD") + "\n")
+    done = subprocess.run(
+        ["bash", str(repo / "scripts/restore_runs.sh")], capture_output=True, text=True
+    )
+    assert done.returncode == 0
+    assert "has no docs/results/checkpoints/teacher/checkpoints" in done.stderr
+    assert (repo / "runs/teacher/metrics.csv").is_file()
+
+
 _FAKE_MUJOCO_OK = b"""
 __version__ = "0.0.2"
 class MjModel:
@@ -254,13 +305,16 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     carried = repo / ".device_runs/student/checkpoints"
     carried.mkdir(parents=True)
     (carried / "ckpt_00000500.npz").write_text("carried")
+    (repo / "docs/results/policies").mkdir(parents=True)
+    (repo / "docs/results/policies/teacher.npz").write_text("exported")
 
     snapshot = tmp_path / "snapshot"
     out = subprocess.run(
         [
             "bash",
             "scripts/device_snapshot_run.sh",
-            "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints",
+            "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints;"
+            " cat docs/results/policies/teacher.npz",
         ],
         cwd=repo,
         env={**os.environ, "DEVICE_SNAPSHOT_DIR": str(snapshot)},
@@ -272,25 +326,28 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     assert "docs/results/checkpoints/student" not in out
     assert out.startswith("device_snapshot_run: .device_runs/teacher seeded")
     assert "snapshot\n" in out and "ckpt_00000431.npz" in out
+    assert out.endswith("exported")  # the committed exports are linked into the snapshot
     assert sorted(p.name for p in carried.iterdir()) == ["ckpt_00000500.npz"]
     seeded = repo / ".device_runs/teacher/checkpoints/ckpt_00000431.npz"
     assert seeded.read_text() == "committed"
 
 
 def test_committed_checkpoints_stay_out_of_the_device_snapshot() -> None:
-    """`git archive HEAD -o .device_src.tar` leaves docs/results/checkpoints/ out (it
-    reaches the device as part of the tree), so a run is not carried twice."""
+    """`git archive HEAD -o .device_src.tar` leaves docs/results/checkpoints/ and
+    docs/results/policies/ out (they reach the device as part of the tree), so a run or an
+    export is not carried twice."""
     repo = SCRIPTS.parent
     if not (repo / ".git").exists() or shutil.which("git") is None:
         pytest.skip("not a git checkout")
-    out = subprocess.run(
-        ["git", "check-attr", "export-ignore", "docs/results/checkpoints/teacher/metrics.csv"],
-        cwd=repo,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    assert out.strip().endswith("export-ignore: set")
+    for path in ("docs/results/checkpoints/teacher/metrics.csv", "docs/results/policies/x.npz"):
+        out = subprocess.run(
+            ["git", "check-attr", "export-ignore", path],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        assert out.strip().endswith("export-ignore: set"), path
 
 
 def _pack(repo: Path, out: Path, max_bytes: int | None = None) -> str:
