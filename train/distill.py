@@ -231,10 +231,10 @@ def teacher_from_export(
     """The frozen teacher of an exported teacher npz (``mjx-async export`` of a PPO run).
 
     ``policy`` is the file loaded by ``mjx_async.numpy_policy.NumpyPolicy.load`` (``source``
-    names it in errors). The
-    export holds the mean MLP, the log-std and the normaliser's mean and variance, all the
-    teacher acts on; the normaliser comes back as ``count = 1`` and ``m2 = var``, so it
-    normalises exactly as the run's own statistics do.
+    names it in errors). The export holds the mean MLP, the log-std and the normaliser's
+    mean and variance, all the teacher acts on; the normaliser comes back as ``count = 1``
+    and ``m2 = var``, so it normalises as the run's own statistics do, to float rounding
+    (teacher 2431's actions agree to 3e-7 of their size).
 
     Raises:
       ConfigError: a student export, or sizes or normaliser settings that do not fit.
