@@ -52,6 +52,8 @@ import jax
 import jax.numpy as jnp
 
 from mjx_async.errors import ConfigError
+from mjx_async.export import NORMALIZER_EPS
+from mjx_async.numpy_policy import NumpyPolicy
 from mjx_async.pytree import pytree_dataclass, static_field
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, ppo, rollout_common, sharding
@@ -62,9 +64,6 @@ from mjx_async.train.normalizer import (
     normalizer_init,
     normalizer_update,
 )
-
-#: ``eps`` of ``normalize`` as the teacher applies it (its default).
-_NORMALIZE_EPS = 1e-8
 
 #: Estimator output: frame drift position (3) + rot6d (6) + base height (1).
 ESTIMATE_SIZE = 10
@@ -226,7 +225,10 @@ def teacher_from_ppo(
 
 
 def teacher_from_export(
-    policy: Any, observation_size: int, action_size: int, source: str = "the exported teacher"
+    policy: NumpyPolicy,
+    observation_size: int,
+    action_size: int,
+    source: str = "the exported teacher",
 ) -> Teacher:
     """The frozen teacher of an exported teacher npz (``mjx-async export`` of a PPO run).
 
@@ -250,9 +252,9 @@ def teacher_from_export(
             f"{policy.action_size} actions; the env's teacher observation has "
             f"{observation_size} and its action {action_size}"
         )
-    if not math.isclose(policy.obs_eps, _NORMALIZE_EPS, rel_tol=1e-6):
+    if not math.isclose(policy.obs_eps, NORMALIZER_EPS, rel_tol=1e-6):
         raise ConfigError(
-            f"{source}: obs_eps {policy.obs_eps} differs from the {_NORMALIZE_EPS} with which "
+            f"{source}: obs_eps {policy.obs_eps} differs from the {NORMALIZER_EPS} with which "
             f"the teacher's observations are normalised"
         )
     hidden = tuple(int(w.shape[1]) for w in policy.weights[:-1])
