@@ -1,8 +1,9 @@
 """``mjx-async eval``: evaluate policies on a suite and write the report folder.
 
 The argparse parser lives in ``mjx_async.cli`` (which imports this module only when the
-command runs); this module turns the parsed arguments into a ``suites.run_suite`` call and
-a ``report.write_report``.
+command runs); this module turns the parsed arguments into a ``suites.run_suite`` call whose rows a
+``report.ReportWriter`` writes as each one finishes (a suite that stops part-way leaves a
+partial report of its finished rows).
 """
 
 from __future__ import annotations
@@ -66,10 +67,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Handle ``mjx-async eval``."""
     from mjx_async.eval.policies import parse_policy_args
-    from mjx_async.eval.report import write_report
+    from mjx_async.eval.report import ReportWriter
     from mjx_async.eval.rollout import EvalSettings
     from mjx_async.eval.suites import (
         DEFAULT_EVAL_CLIPS,
+        SuiteResult,
         check_env_sets,
         default_motions,
         get_suite,
@@ -101,20 +103,42 @@ def run(args: argparse.Namespace) -> int:
         folder = Path(args.out) / "motions"
         print(f"eval: {n} built-in procedural clips -> {folder}")
         motion_sets = {"procedural": str(default_motions(folder, n))}
-    result = run_suite(
-        suite, named, default, motion_sets, settings, env_sets=args.set, progress=print
-    )
     given = getattr(args, "argv", None)
     command = "mjx-async " + " ".join(
         shlex.quote(a) for a in (sys.argv[1:] if given is None else given)
     )
-    index = write_report(
-        result,
+    writer = ReportWriter(
         args.out,
         mcap=args.mcap,
         video=args.video,
         video_clips=args.video_clips,
         command=command,
     )
+    done: list[int] = []
+
+    def on_row(partial: SuiteResult) -> None:
+        writer.update(partial)
+        done.append(len(partial.rows))
+
+    try:
+        result = run_suite(
+            suite,
+            named,
+            default,
+            motion_sets,
+            settings,
+            env_sets=args.set,
+            progress=print,
+            on_row=on_row,
+        )
+    except BaseException:
+        if done:
+            print(
+                f"eval: stopped after {done[-1]} finished row(s); their partial report is "
+                f"{Path(args.out) / 'index.md'}",
+                file=sys.stderr,
+            )
+        raise
+    index = writer.update(result)
     print(index)
     return 0

@@ -1,6 +1,8 @@
 """The evaluation report folder: CSV, markdown tables in the paper's units, plots, logs.
 
-``write_report(result, out_dir, mcap=..., video=...)`` writes::
+``write_report(result, out_dir, mcap=..., video=...)`` writes the folder below in one go;
+``ReportWriter`` writes it row by row as a suite runs (``mjx-async eval`` uses it), so a
+suite that stops part-way keeps its finished rows, marked as a partial report::
 
     index.md                  the table, the plots and links to everything below
     table.md                  the markdown table alone
@@ -22,6 +24,7 @@ show "/" as in the paper.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -369,6 +372,188 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
     return made
 
 
+@dataclasses.dataclass
+class _RowFiles:
+    """What ``ReportWriter`` wrote for one finished row."""
+
+    per_clip: Path | None = None
+    mcap: list[Path] | None = None
+    videos: list[Path] | None = None
+    video_note: str = ""
+
+
+class ReportWriter:
+    """Writes the report folder row by row, so that a suite that stops part-way (an
+    error, a kill, a device's time limit) leaves the rows it finished.
+
+    ``update(result)`` writes the per-clip CSV, MCAP logs and videos of rows it has not
+    written yet, then rewrites the summary (``index.md``, ``table.md``, ``aggregate.csv``,
+    ``results.json``, plots) over the rows so far; a result with fewer rows than its
+    ``rows_total`` is marked partial in ``index.md`` and ``results.json``.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | os.PathLike[str],
+        *,
+        mcap: bool = False,
+        video: bool = False,
+        video_clips: int = 1,
+        command: str = "",
+    ) -> None:
+        self.out = Path(out_dir)
+        self.mcap, self.video, self.video_clips = mcap, video, video_clips
+        self.command = command
+        self._files: dict[int, _RowFiles] = {}
+
+    def _row_files(self, r: Any) -> _RowFiles:
+        files = _RowFiles()
+        if not r.available:
+            return files
+        s = row_slug(r)
+        files.per_clip = _write_csv(self.out / "per_clip" / f"{s}.csv", r.per_clip)
+        if self.mcap:
+            files.mcap = write_episode_logs(r.record, self.out / "mcap" / s, prefix=f"{r.label} / ")
+        if self.video:
+            from mjx_async.render import RenderUnavailableError
+
+            files.videos = []
+            for i in range(min(self.video_clips, r.record.num_rollouts)):
+                name = f"{slug(r.record.clip_names[i])}.mp4"
+                try:
+                    files.videos.append(render_episode(r.record, i, self.out / "videos" / s / name))
+                except RenderUnavailableError as e:
+                    files.video_note = f"{r.label}: {e}"
+                    break
+        return files
+
+    def update(self, result: Any) -> Path:
+        """Write what is new in ``result``; returns ``index.md``."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        for i, r in enumerate(result.rows):
+            if i not in self._files:
+                self._files[i] = self._row_files(r)
+        return self._write_summary(result)
+
+    def _write_summary(self, result: Any) -> Path:
+        out = self.out
+        total = getattr(result, "rows_total", None) or len(result.rows)
+        complete = len(result.rows) >= total
+        table = markdown_table(result)
+        _write_text(out / "table.md", f"# {result.suite.title}\n\n{table}")
+        _write_csv(out / "aggregate.csv", aggregate_rows(result))
+        labels = [
+            (f"{r.label} [{r.motion_set}]", self._files[i]) for i, r in enumerate(result.rows)
+        ]
+        per_clip_links = [(lab, f.per_clip) for lab, f in labels if f.per_clip is not None]
+        mcap_links = [(lab, f.mcap) for lab, f in labels if f.mcap is not None]
+        video_links = [(lab, f.videos) for lab, f in labels if f.videos is not None]
+        video_notes = [f.video_note for _, f in labels if f.video_note]
+        made = _plots(result, out)
+        json_rows = aggregate_rows(result)
+        for d, r in zip(json_rows, result.rows, strict=True):
+            d["per_clip"] = r.per_clip
+            d["seconds"] = r.seconds
+        _write_text(
+            out / "results.json",
+            json.dumps(
+                {
+                    "suite": result.suite.name,
+                    "title": result.suite.title,
+                    "complete": complete,
+                    "rows_done": len(result.rows),
+                    "rows_total": total,
+                    "motion_sets": result.motion_sets,
+                    "settings": {k: getattr(result.settings, k) for k in vars(result.settings)}
+                    if hasattr(result.settings, "__dict__")
+                    else str(result.settings),
+                    "command": self.command,
+                    "rows": json_rows,
+                },
+                indent=1,
+                default=lambda o: o.item() if hasattr(o, "item") else str(o),
+            ),
+        )
+        rel = lambda p: Path(p).relative_to(out).as_posix()  # noqa: E731
+        lines = [f"# Evaluation: {result.suite.title}", ""]
+        if not complete:
+            lines += [
+                f"**Partial report: {len(result.rows)} of {total} rows finished.** The suite "
+                "is still running, or it stopped before the other rows (see its output).",
+                "",
+            ]
+        if self.command:
+            lines += [f"Command: `{self.command}`", ""]
+        lines += [
+            "Motion sets: " + ", ".join(f"`{k}` ({v})" for k, v in result.motion_sets.items())
+        ]
+        s = result.settings
+        lines += [
+            "",
+            f"Settings: seed {s.seed}, {s.num_envs} envs per batch, max clips "
+            f"{s.max_clips or 'all'}, max steps per clip {s.max_steps or 'whole clip'}.",
+            "",
+            "Units: success in %, positions in cm, rotations in degrees, linear velocities in "
+            "m/s, angular velocities in rad/s, joint margin as a fraction of the joint range; "
+            "errors and margins are means over successful rollouts (see docs/evaluation.md).",
+            "",
+            "## Results",
+            "",
+            table,
+            "Files: [aggregate.csv](aggregate.csv), [results.json](results.json), "
+            "[table.md](table.md)",
+            "",
+        ]
+        loco = locomotion_table(result)
+        if loco:
+            lines += [
+                "## Locomotion check",
+                "",
+                "Pelvis path length over time on the successful clips whose reference moves "
+                f"(>= {MOVING_REF_SPEED_MPS:g} m/s): success alone is met by standing still.",
+                "",
+                loco,
+            ]
+        if made:
+            lines += ["## Plots", ""]
+            for title, p in made:
+                lines += [f"### {title}", "", f"![{title}]({rel(p)})", ""]
+        if per_clip_links:
+            lines += ["## Per-clip results", ""]
+            lines += [f"- {label}: [{rel(p)}]({rel(p)})" for label, p in per_clip_links]
+            lines += [""]
+        if mcap_links:
+            lines += [
+                "## Episode logs (MCAP)",
+                "",
+                "Open in Foxglove Studio: robot state on `/tf`, `/robot/root_pose`, "
+                "`/robot/joint_state`, `/robot/keypoints`; the cached plan on `/plan`; "
+                "per-step metrics on `/metrics`.",
+                "",
+            ]
+            for label, paths in mcap_links:
+                links = ", ".join(f"[{p.stem}]({rel(p)})" for p in paths)
+                lines += [f"- {label}: {links}"]
+            lines += [""]
+        if self.video:
+            lines += ["## Videos", ""]
+            for label, paths in video_links:
+                if paths:
+                    lines += [f"- {label}: " + ", ".join(f"[{p.stem}]({rel(p)})" for p in paths)]
+            for note in video_notes:
+                lines += [f"- not rendered: {note}"]
+            lines += [""]
+        return _write_text(out / "index.md", "\n".join(lines))
+
+
+def _write_text(path: Path, text: str) -> Path:
+    """Write ``text`` through a temp file and a rename (a reader never sees half a file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
 def write_report(
     result: Any,
     out_dir: str | os.PathLike[str],
@@ -378,126 +563,6 @@ def write_report(
     video_clips: int = 1,
     command: str = "",
 ) -> Path:
-    """Write the report folder (see the module docstring); returns ``index.md``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    table = markdown_table(result)
-    (out / "table.md").write_text(f"# {result.suite.title}\n\n{table}")
-    _write_csv(out / "aggregate.csv", aggregate_rows(result))
-    per_clip_links: list[tuple[str, Path]] = []
-    mcap_links: list[tuple[str, list[Path]]] = []
-    video_links: list[tuple[str, list[Path]]] = []
-    video_notes: list[str] = []
-    for r in result.rows:
-        if not r.available:
-            continue
-        s = row_slug(r)
-        per_clip_links.append(
-            (f"{r.label} [{r.motion_set}]", _write_csv(out / "per_clip" / f"{s}.csv", r.per_clip))
-        )
-        if mcap:
-            mcap_links.append(
-                (
-                    f"{r.label} [{r.motion_set}]",
-                    write_episode_logs(r.record, out / "mcap" / s, prefix=f"{r.label} / "),
-                )
-            )
-        if video:
-            from mjx_async.render import RenderUnavailableError
-
-            vids = []
-            for i in range(min(video_clips, r.record.num_rollouts)):
-                try:
-                    vids.append(
-                        render_episode(
-                            r.record, i, out / "videos" / s / f"{slug(r.record.clip_names[i])}.mp4"
-                        )
-                    )
-                except RenderUnavailableError as e:
-                    video_notes.append(f"{r.label}: {e}")
-                    break
-            video_links.append((f"{r.label} [{r.motion_set}]", vids))
-    made = _plots(result, out)
-    json_rows = aggregate_rows(result)
-    for d, r in zip(json_rows, result.rows, strict=True):
-        d["per_clip"] = r.per_clip
-        d["seconds"] = r.seconds
-    (out / "results.json").write_text(
-        json.dumps(
-            {
-                "suite": result.suite.name,
-                "title": result.suite.title,
-                "motion_sets": result.motion_sets,
-                "settings": {k: getattr(result.settings, k) for k in vars(result.settings)}
-                if hasattr(result.settings, "__dict__")
-                else str(result.settings),
-                "command": command,
-                "rows": json_rows,
-            },
-            indent=1,
-            default=lambda o: o.item() if hasattr(o, "item") else str(o),
-        )
-    )
-    rel = lambda p: Path(p).relative_to(out).as_posix()  # noqa: E731
-    lines = [f"# Evaluation: {result.suite.title}", ""]
-    if command:
-        lines += [f"Command: `{command}`", ""]
-    lines += ["Motion sets: " + ", ".join(f"`{k}` ({v})" for k, v in result.motion_sets.items())]
-    s = result.settings
-    lines += [
-        "",
-        f"Settings: seed {s.seed}, {s.num_envs} envs per batch, max clips "
-        f"{s.max_clips or 'all'}, max steps per clip {s.max_steps or 'whole clip'}.",
-        "",
-        "Units: success in %, positions in cm, rotations in degrees, linear velocities in m/s,"
-        " angular velocities in rad/s, joint margin as a fraction of the joint range; errors and"
-        " margins are means over successful rollouts (see docs/evaluation.md).",
-        "",
-        "## Results",
-        "",
-        table,
-        "Files: [aggregate.csv](aggregate.csv), [results.json](results.json), [table.md](table.md)",
-        "",
-    ]
-    loco = locomotion_table(result)
-    if loco:
-        lines += [
-            "## Locomotion check",
-            "",
-            "Pelvis path length over time on the successful clips whose reference moves "
-            f"(>= {MOVING_REF_SPEED_MPS:g} m/s): success alone is met by standing still.",
-            "",
-            loco,
-        ]
-    if made:
-        lines += ["## Plots", ""]
-        for title, p in made:
-            lines += [f"### {title}", "", f"![{title}]({rel(p)})", ""]
-    if per_clip_links:
-        lines += ["## Per-clip results", ""]
-        lines += [f"- {label}: [{rel(p)}]({rel(p)})" for label, p in per_clip_links]
-        lines += [""]
-    if mcap_links:
-        lines += [
-            "## Episode logs (MCAP)",
-            "",
-            "Open in Foxglove Studio: robot state on `/tf`, `/robot/root_pose`, "
-            "`/robot/joint_state`, `/robot/keypoints`; the cached plan on `/plan`; "
-            "per-step metrics on `/metrics`.",
-            "",
-        ]
-        for label, paths in mcap_links:
-            links = ", ".join(f"[{p.stem}]({rel(p)})" for p in paths)
-            lines += [f"- {label}: {links}"]
-        lines += [""]
-    if video:
-        lines += ["## Videos", ""]
-        for label, paths in video_links:
-            if paths:
-                lines += [f"- {label}: " + ", ".join(f"[{p.stem}]({rel(p)})" for p in paths)]
-        for note in video_notes:
-            lines += [f"- not rendered: {note}"]
-        lines += [""]
-    index = out / "index.md"
-    index.write_text("\n".join(lines))
-    return index
+    """Write the report folder (see the module docstring) in one go; returns ``index.md``."""
+    writer = ReportWriter(out_dir, mcap=mcap, video=video, video_clips=video_clips, command=command)
+    return writer.update(result)

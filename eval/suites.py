@@ -216,6 +216,7 @@ class SuiteResult:
     rows: list[RowResult]
     motion_sets: dict[str, str]
     settings: Any
+    rows_total: int | None = None
 
 
 def summarize_record(record: Any) -> tuple[Any, dict[str, float], list[dict[str, Any]]]:
@@ -318,6 +319,7 @@ def run_suite(
     *,
     env_sets: Sequence[str] = (),
     progress: Callable[[str], None] | None = print,
+    on_row: Callable[[SuiteResult], None] | None = None,
 ) -> SuiteResult:
     """Evaluate every row of ``suite`` on every motion set.
 
@@ -329,6 +331,9 @@ def run_suite(
       settings: ``rollout.EvalSettings`` (a row's ``time_index_rate`` replaces its own).
       env_sets: ``env.FIELD=VALUE`` overrides of every row's env config.
       progress: called with one line per row (``None``: silent).
+      on_row: called after each row, available or not, with the ``SuiteResult`` of the
+        rows so far (``rows_total`` says how many there will be), e.g. a
+        ``report.ReportWriter.update`` that writes finished rows as they come.
 
     Returns:
       a ``SuiteResult`` (unavailable rows included, with their reason).
@@ -336,11 +341,6 @@ def run_suite(
     Raises:
       PolicyLoadError: a policy spec that cannot be loaded at all.
     """
-    from mjx_async.envs.registry import make_env
-    from mjx_async.eval.rollout import Evaluator
-    from mjx_async.motion.bank import MotionBank
-    from mjx_async.motion.io import load_motion_dir
-
     check_env_sets(env_sets)
     say = progress or (lambda _: None)
     loaded = {slot: load_policy_spec(spec) for slot, spec in named.items()}
@@ -353,59 +353,109 @@ def run_suite(
     default_policy = load_policy_spec(default) if default is not None else None
     banks: dict[str, Any] = {}
     envs: dict[tuple[str, str, str], Any] = {}
-    evaluators: dict[tuple[Any, ...], Any] = {}
     results: list[RowResult] = []
-    registry = _env_entries()
+    sets = {k: str(v) for k, v in motion_sets.items()}
+    total = len(motion_sets) * len(suite.rows)
     for set_name, folder in motion_sets.items():
         for row in suite.rows:
-            res = RowResult(row=row, motion_set=set_name, available=False, env_name=row.env)
-            results.append(res)
-            if row.env not in registry:
-                res.reason = f"env '{row.env}' is not in the registry (known: {sorted(registry)})"
-                say(f"[{suite.name}] {row.label} ({set_name}): not available: {res.reason}")
-                continue
-            policy, why = select_policy(row, loaded, default_policy)
-            if policy is None:
-                res.reason = why
-                say(f"[{suite.name}] {row.label} ({set_name}): not available: {why}")
-                continue
-            res.policy = policy.source
-            t0 = time.perf_counter()
-            try:
-                if set_name not in banks:
-                    banks[set_name] = MotionBank.from_clips(load_motion_dir(folder))
-                cfg = row_env_config(row, policy, env_sets)
-                env_key = (set_name, row.env, repr(cfg))
-                if env_key not in envs:
-                    envs[env_key] = make_env(row.env, banks[set_name], cfg)
-                env = envs[env_key]
-                s = dataclasses.replace(settings, time_index_rate=row.time_index_rate)
-                ev_key = (env_key, policy.source, s)
-                if ev_key not in evaluators:
-                    evaluators[ev_key] = Evaluator(env, policy, s)
-                say(f"[{suite.name}] {row.label} ({set_name}): evaluating {policy.source} ...")
-                record = evaluators[ev_key].run()
-            except (PolicyLoadError, ConfigError) as e:
-                res.reason = str(e)
-                say(f"[{suite.name}] {row.label} ({set_name}): not available: {e}")
-                continue
-            res.record = record
-            res.per_rollout, res.aggregate, res.per_clip = summarize_record(record)
-            res.available = True
-            res.seconds = time.perf_counter() - t0
-            a = res.aggregate
-            say(
-                f"[{suite.name}] {row.label} ({set_name}): success {100 * a['success_rate']:.1f}%"
-                f", Pos_1s {a['pos_1s_cm']:.2f} cm, Rot_1s {a['rot_1s_deg']:.2f} deg "
-                f"({res.seconds:.1f} s)"
+            res = _run_row(
+                suite,
+                row,
+                set_name,
+                folder,
+                loaded,
+                default_policy,
+                settings,
+                env_sets,
+                banks,
+                envs,
+                say,
             )
+            results.append(res)
+            if res.available:
+                release_compiled()
+            if on_row is not None:
+                _add_drift_ratios(results)
+                on_row(SuiteResult(suite, list(results), sets, settings, rows_total=total))
     _add_drift_ratios(results)
-    return SuiteResult(
-        suite=suite,
-        rows=results,
-        motion_sets={k: str(v) for k, v in motion_sets.items()},
-        settings=settings,
+    return SuiteResult(suite, results, sets, settings, rows_total=total)
+
+
+def _run_row(
+    suite: Suite,
+    row: SuiteRow,
+    set_name: str,
+    folder: str | os.PathLike[str],
+    loaded: Mapping[str, EvalPolicy],
+    default_policy: EvalPolicy | None,
+    settings: Any,
+    env_sets: Sequence[str],
+    banks: dict[str, Any],
+    envs: dict[tuple[str, str, str], Any],
+    say: Callable[[str], None],
+) -> RowResult:
+    """Evaluate one row on one motion set (``banks`` / ``envs`` are caches shared by the
+    rows of a suite)."""
+    from mjx_async.envs.registry import make_env
+    from mjx_async.eval.rollout import Evaluator
+    from mjx_async.motion.bank import MotionBank
+    from mjx_async.motion.io import load_motion_dir
+
+    res = RowResult(row=row, motion_set=set_name, available=False, env_name=row.env)
+    registry = _env_entries()
+    if row.env not in registry:
+        res.reason = f"env '{row.env}' is not in the registry (known: {sorted(registry)})"
+        say(f"[{suite.name}] {row.label} ({set_name}): not available: {res.reason}")
+        return res
+    policy, why = select_policy(row, loaded, default_policy)
+    if policy is None:
+        res.reason = why
+        say(f"[{suite.name}] {row.label} ({set_name}): not available: {why}")
+        return res
+    res.policy = policy.source
+    t0 = time.perf_counter()
+    try:
+        if set_name not in banks:
+            banks[set_name] = MotionBank.from_clips(load_motion_dir(folder))
+        cfg = row_env_config(row, policy, env_sets)
+        env_key = (set_name, row.env, repr(cfg))
+        if env_key not in envs:
+            envs[env_key] = make_env(row.env, banks[set_name], cfg)
+        s = dataclasses.replace(settings, time_index_rate=row.time_index_rate)
+        say(f"[{suite.name}] {row.label} ({set_name}): evaluating {policy.source} ...")
+        record = Evaluator(envs[env_key], policy, s).run()
+    except (PolicyLoadError, ConfigError) as e:
+        res.reason = str(e)
+        say(f"[{suite.name}] {row.label} ({set_name}): not available: {e}")
+        return res
+    res.record = record
+    res.per_rollout, res.aggregate, res.per_clip = summarize_record(record)
+    res.available = True
+    res.seconds = time.perf_counter() - t0
+    a = res.aggregate
+    say(
+        f"[{suite.name}] {row.label} ({set_name}): success {100 * a['success_rate']:.1f}%"
+        f", Pos_1s {a['pos_1s_cm']:.2f} cm, Rot_1s {a['rot_1s_deg']:.2f} deg "
+        f"({res.seconds:.1f} s)"
     )
+    return res
+
+
+def release_compiled() -> None:
+    """Drop JAX's compiled executables after a row.
+
+    Every row compiles its own evaluation (its env config differs), and XLA:CPU keeps each
+    executable's code in its own memory mappings. Held for a whole suite, these ran out
+    (``LLVM ERROR: Unable to allocate section memory`` in row 12 of a 15-row ``replan`` on
+    CPU, with memory to spare, session 35), so the compiled code is released between rows.
+    The persistent compilation cache on disk is kept.
+    """
+    import gc
+
+    import jax
+
+    gc.collect()
+    jax.clear_caches()
 
 
 def _add_drift_ratios(results: list[RowResult]) -> None:

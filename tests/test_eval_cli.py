@@ -78,6 +78,7 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
     assert float(rows[1]["success_rate"]) == 0.0 and rows[1]["num_rollouts"] == "2.0"
     index = (out / "index.md").read_text()
     assert "Command: `mjx-async eval --policy async3pt=hold --suite table2" in index
+    assert "Partial report" not in index  # every row ran
     for rel in (
         "aggregate.csv",
         "results.json",
@@ -98,3 +99,64 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
     assert mcap_io.TOPIC_PLAN in log.messages and mcap_io.TOPIC_METRICS in log.messages
     table = (out / "table.md").read_text()
     assert "| w/ time index | 0.00 | - |" in table and "no successful rollout" in table
+
+
+def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """The ood suite on two motion sets, where the second evaluation dies: the first set's
+    rows (one evaluated, two not available) and the second's first row are on disk as a
+    partial report, with the evaluated row's per-clip CSV and MCAP logs, and the compiled
+    code was released after the evaluated row."""
+    import json
+
+    import jax
+
+    from mjx_async.eval import rollout
+
+    clips = write_clips(tmp_path / "clips")
+    real_run = rollout.Evaluator.run
+    calls: list[int] = []
+
+    def dies_the_second_time(self):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("simulated: LLVM ERROR: Unable to allocate section memory")
+        return real_run(self)
+
+    released: list[int] = []
+    real_clear = jax.clear_caches
+
+    def counted_clear() -> None:
+        released.append(len(calls))
+        real_clear()
+
+    monkeypatch.setattr(rollout.Evaluator, "run", dies_the_second_time)
+    monkeypatch.setattr(jax, "clear_caches", counted_clear)
+    out = tmp_path / "report"
+    argv = ["eval", "--policy", "async3pt=hold", "--suite", "ood", "--out", str(out)]
+    argv += ["--motions", f"first={clips}", "--motions", f"second={clips}", "--mcap"]
+    argv += ["--num-envs", str(NUM_ENVS), "--max-clips", "2"]
+    for s in ENV_SETS:
+        argv += ["--set", s]
+    with pytest.raises(RuntimeError, match="simulated"):
+        main(argv)
+    assert "stopped after 4 finished row(s)" in capsys.readouterr().err
+    assert released == [1]  # after the one evaluated row, before the next evaluation
+    with (out / "aggregate.csv").open() as f:
+        rows = [(r["motion_set"], r["method"], r["status"]) for r in csv.DictReader(f)]
+    assert rows == [
+        ("first", "ASYNC-CA", "not available"),
+        ("first", "ASYNC-3PT", "ok"),
+        ("first", "Baseline (Sync W.ASC)", "not available"),
+        ("second", "ASYNC-CA", "not available"),
+    ]
+    index = (out / "index.md").read_text()
+    assert "Partial report: 4 of 6 rows finished." in index
+    results = json.loads((out / "results.json").read_text())
+    assert (results["complete"], results["rows_done"], results["rows_total"]) == (False, 4, 6)
+    assert results["rows"][1]["num_rollouts"] == 2.0
+    with (out / "per_clip" / "first__async_3pt.csv").open() as f:
+        assert [r["clip"] for r in csv.DictReader(f)] == ["reach_000", "walk_straight_001"]
+    assert (out / "mcap" / "first__async_3pt" / "reach_000.mcap").is_file()
+    assert not (out / "per_clip" / "second__async_3pt.csv").exists()
