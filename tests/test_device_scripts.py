@@ -402,3 +402,69 @@ def test_a_run_over_the_calls_total_return_limit_is_packed_slim(tmp_path: Path) 
         "student/config.json",
         "student/metrics.csv",
     }
+
+
+_FAKE_EVAL_PYTHON = r"""#!/usr/bin/env bash
+# python3 of the device_eval.sh test: `-c` goes to the real Python; `-m mjx_async.cli
+# eval` writes a one-row report and then sleeps for the suite named in $SLOW_SUITE.
+if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
+if [ "$4" = "motions" ]; then echo "motions ok"; exit 0; fi
+suite=""; out=""
+while [ $# -gt 0 ]; do
+  case "$1" in --suite) suite=$2; shift;; --out) out=$2; shift;; esac; shift
+done
+mkdir -p "$out/motions" && echo "row 1 of $suite" > "$out/index.md"
+echo "clip" > "$out/motions/clip.npz"
+if [ "$suite" = "$SLOW_SUITE" ]; then
+  sleep 300 &
+  trap 'kill $!; echo "partial: 1 of 2 rows" >> "$out/index.md"; exit 130' INT
+  wait
+fi
+exit 0
+"""
+
+
+def test_device_eval_packs_each_suite_and_a_partial_one_at_the_budget(tmp_path: Path) -> None:
+    """device_eval.sh runs the suites in order and packs each report as it ends (without
+    its motions/ copy); the suite still running when MINUTES are spent gets SIGINT, its
+    partial report is packed, the script fails, and the suites after it do not start."""
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "device_eval.sh", repo / "scripts")
+    (repo / "scripts" / "device_env.sh").write_text("echo device_env: stub\n")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name, text in {"python3": _FAKE_EVAL_PYTHON, "nvidia-smi": "#!/bin/sh\necho GPU\n"}.items():
+        (bin_dir / name).write_text(text)
+        (bin_dir / name).chmod(0o755)
+    out = tmp_path / "out"
+    out.mkdir()
+    env = {
+        **os.environ,
+        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
+        "REAL_PYTHON": sys.executable,
+        "SLOW_SUITE": "replan",
+        "OUT": str(out),
+    }
+    jobs = "table2:table2,replan:replan,table1:table1"
+    res = subprocess.run(
+        ["bash", "scripts/device_eval.sh", "0.7", jobs, "--policy", "p.npz"],
+        cwd=repo,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode != 0
+    log = (out / "eval.log").read_text()
+    assert "device_eval: table2 exited with 0" in log
+    assert "device_eval: replan exited with 124" in log, log  # timeout(1): timed out
+    assert "table1" not in log.split("device_eval: replan exited")[1]
+    assert sorted(p.name for p in out.glob("*.tgz")) == ["replan.tgz", "table2.tgz"]
+    with tarfile.open(out / "replan.tgz") as tar:
+        names = tar.getnames()
+        index = tar.extractfile("replan/index.md")
+        assert index is not None
+        text = index.read().decode()
+    assert not any("motions" in n for n in names)
+    assert text == "row 1 of replan\npartial: 1 of 2 rows\n"
