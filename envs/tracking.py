@@ -47,6 +47,7 @@ default), ``state.domain`` is ``None`` and the step is the unrandomized one.
 
 from __future__ import annotations
 
+import copy
 from typing import Any, TypeVar
 
 import jax
@@ -292,6 +293,32 @@ class TrackingEnv:
             body_angvel_w=cvel[:, :3],
             foot_pos_w=data.site_xpos[self._foot_sites],
         )
+
+    def with_update_period(self, period_steps: Array | int) -> TrackingEnv:
+        """This env with the planner updating every ``period_steps`` control steps.
+
+        A shallow copy: only the nominal update period differs (``update_jitter_s`` and
+        ``drop_prob`` still apply). ``period_steps`` may be a traced int32 scalar, so
+        that one compiled evaluation serves every plan update rate (the ``replan``
+        suite); nothing else in the env depends on the rate.
+
+        Raises:
+          ConfigError: a synchronous planner (it refreshes every step), or precomputed
+            MPC guidance (its plans were completed for the config's own rate).
+        """
+        if self.config.planner.synchronous:
+            raise ConfigError("with_update_period: the planner is synchronous (synchronous=True)")
+        if self.guidance is not None:
+            raise ConfigError(
+                "with_update_period: the env's MPC guidance was completed for "
+                f"update_rate_hz={self.config.planner.update_rate_hz:g}; build the env with "
+                "guidance for the other rate instead"
+            )
+        if isinstance(period_steps, int) and period_steps < 1:
+            raise ConfigError(f"with_update_period: period_steps must be >= 1, got {period_steps}")
+        env = copy.copy(self)
+        env._period_steps = period_steps
+        return env
 
     def new_cache(
         self, key: Array, clip_idx: Array, frame_idx: Array, robot: RobotState

@@ -6,7 +6,9 @@ max_steps)`` control steps with ``env.step_no_reset`` (no auto-reset, no early t
 the clip runs to its end, or until the robot falls). Clips run ``num_envs`` at a time (the
 last batch padded with copies that are thrown away) in jitted ``lax.scan`` chunks of
 ``chunk_steps`` steps; the host stops a batch early once every rollout in it has ended.
-One compile per (env, policy, settings); the host only moves the recorded arrays. A
+One compile per (env, policy, settings); the time-index rate and the plan update rate are
+traced arguments of it (``run(time_index_rate=..., update_rate_hz=...)``), so sweeps over
+them reuse it. The host only moves the recorded arrays. A
 clip's rollout does not depend on the other clips in its batch, but a batch of another
 size is another compiled program whose float rounding can differ, enough to flip a
 rollout that nearly falls (``docs/evaluation.md``).
@@ -91,6 +93,7 @@ class EvalSettings:
       max_steps: cap on the control steps per clip (``None``: the whole clip).
       chunk_steps: steps per jitted ``lax.scan`` call.
       time_index_rate: progression rate of the observed time index (1: unchanged).
+      update_rate_hz: plan updates per second (``None``: the env config's own rate).
       record_plans: also record the tracked plan ``[H, 3, 7]`` every step (MCAP logs).
     """
 
@@ -100,6 +103,7 @@ class EvalSettings:
     max_steps: int | None = None
     chunk_steps: int = 50
     time_index_rate: float = 1.0
+    update_rate_hz: float | None = None
     record_plans: bool = False
 
     def __post_init__(self) -> None:
@@ -114,6 +118,13 @@ class EvalSettings:
         r = self.time_index_rate
         if not (isinstance(r, int | float) and math.isfinite(r) and 0.0 < r <= 10.0):
             raise ConfigError(f"EvalSettings.time_index_rate must be in (0, 10], got {r!r}")
+        u = self.update_rate_hz
+        if u is not None and not (
+            isinstance(u, int | float) and not isinstance(u, bool) and 0.5 <= u <= 10.0
+        ):
+            raise ConfigError(
+                f"EvalSettings.update_rate_hz must be None or in [0.5, 10], got {u!r}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -396,39 +407,79 @@ class Evaluator:
             steps = np.minimum(steps, settings.max_steps)
         self.steps = steps.astype(np.int64)
         self.batch = min(settings.num_envs, n)
-        rate = float(settings.time_index_rate)
-        offset = time_index_offset(env)
-        if rate != 1.0 and offset is None:
-            raise ConfigError(
-                f"time_index_rate={rate}: env {type(env).__name__} has no time index in its "
-                f"observation (obs_terms={tuple(getattr(env, 'obs_terms', ()))})"
-            )
+        self._offset = time_index_offset(env)
+        # The plan update period is a traced argument where the env allows it (an
+        # asynchronous planner without precomputed MPC guidance), like the time-index rate:
+        # every rate then shares one compiled program.
+        planner = env.config.planner
+        self._dynamic_period = (
+            not planner.synchronous
+            and getattr(env, "guidance", None) is None
+            and hasattr(env, "with_update_period")
+        )
+        self._check_rates(settings.time_index_rate, settings.update_rate_hz)
         act = policy.bind(env)
         replay = policy.mode == "replay"
-        vstep = jax.vmap(env.step_no_reset)
-        vreplay = jax.vmap(functools.partial(replay_step, env))
         record_plans = settings.record_plans
+        offset, dynamic = self._offset, self._dynamic_period
 
-        # The rate is a traced argument: every rate shares one compiled function.
-        def body(carry: tuple[Any, Any], _: Any) -> tuple[tuple[Any, Any], dict[str, Any]]:
-            state, rate = carry
+        def env_at(period: Any) -> Any:
+            return env.with_update_period(period) if dynamic else env
+
+        def body(carry: tuple[Any, Any, Any], _: Any) -> tuple[tuple[Any, Any, Any], Any]:
+            state, rate, period = carry
+            e = env_at(period)
             if replay:
-                nxt = vreplay(state)
+                nxt = jax.vmap(functools.partial(replay_step, e))(state)
             else:
                 obs = state.obs
                 if offset is not None:
-                    ti = scaled_time_index(env, state.cache.steps_since_update, rate)
+                    ti = scaled_time_index(e, state.cache.steps_since_update, rate)
                     obs = obs.at[:, offset].set(ti)
-                nxt = vstep(state, act(obs))
-            return (nxt, rate), record_step(env, state, nxt, record_plans)
+                nxt = jax.vmap(e.step_no_reset)(state, act(obs))
+            return (nxt, rate, period), record_step(e, state, nxt, record_plans)
 
-        def chunk(state: Any, rate: Any) -> tuple[Any, dict[str, Any]]:
-            (state, _), rec = jax.lax.scan(body, (state, rate), None, length=settings.chunk_steps)
+        def chunk(state: Any, rate: Any, period: Any) -> tuple[Any, dict[str, Any]]:
+            (state, _, _), rec = jax.lax.scan(
+                body, (state, rate, period), None, length=settings.chunk_steps
+            )
             return state, rec
 
-        jitted = jax.jit(chunk)
-        self._chunk = lambda state: jitted(state, jax.numpy.float32(rate))
-        self._reset = jax.jit(jax.vmap(env.reset_at))
+        def reset(keys: Any, clips: Any, frames: Any, period: Any) -> Any:
+            return jax.vmap(env_at(period).reset_at)(keys, clips, frames)
+
+        self._chunk_fn = jax.jit(chunk)
+        self._reset_fn = jax.jit(reset)
+
+    def _check_rates(self, time_index_rate: float, update_rate_hz: float | None) -> None:
+        EvalSettings(time_index_rate=time_index_rate, update_rate_hz=update_rate_hz)  # ranges
+        env = self.env
+        if time_index_rate != 1.0 and self._offset is None:
+            raise ConfigError(
+                f"time_index_rate={time_index_rate}: env {type(env).__name__} has no time index "
+                f"in its observation (obs_terms={tuple(getattr(env, 'obs_terms', ()))})"
+            )
+        own = env.config.planner.update_rate_hz
+        if update_rate_hz is None or self._dynamic_period or update_rate_hz == own:
+            return
+        why = (
+            "its planner is synchronous"
+            if env.config.planner.synchronous
+            else f"its MPC guidance was completed for {own:g} Hz"
+        )
+        raise ConfigError(
+            f"update_rate_hz={update_rate_hz:g}: env {type(env).__name__} cannot plan at another "
+            f"rate ({why})"
+        )
+
+    def _period_steps(self, update_rate_hz: float | None) -> Any:
+        import jax.numpy as jnp
+
+        cfg = self.env.config
+        planner = cfg.planner
+        if update_rate_hz is not None and self._dynamic_period:
+            planner = dataclasses.replace(planner, update_rate_hz=float(update_rate_hz))
+        return jnp.int32(planner.update_period_steps(cfg.control_dt_s))
 
     def _keys(self, ids: np.ndarray) -> Any:
         import jax
@@ -436,11 +487,29 @@ class Evaluator:
         base = jax.random.PRNGKey(self.settings.seed)
         return jax.numpy.stack([jax.random.fold_in(base, int(c)) for c in ids])
 
-    def run(self) -> EvalRecord:
-        """Evaluate every clip; returns the host ``EvalRecord``."""
+    def run(
+        self, *, time_index_rate: float | None = None, update_rate_hz: float | None = None
+    ) -> EvalRecord:
+        """Evaluate every clip; returns the host ``EvalRecord``.
+
+        ``time_index_rate`` / ``update_rate_hz`` replace the settings' values for this run
+        without a new compile (``None``: the settings' own).
+
+        Raises:
+          ConfigError: a rate out of range, a time-index rate for an env without the time
+            index, or an update rate that the env cannot take (synchronous planner,
+            precomputed MPC guidance).
+        """
         import jax
         import jax.numpy as jnp
 
+        s = self.settings
+        rate = s.time_index_rate if time_index_rate is None else float(time_index_rate)
+        update = s.update_rate_hz if update_rate_hz is None else float(update_rate_hz)
+        self._check_rates(rate, update)
+        settings = dataclasses.replace(s, time_index_rate=rate, update_rate_hz=update)
+        period = self._period_steps(update)
+        rate_arg = jnp.float32(rate)
         B = self.batch
         total = int(self.steps.max())
         parts: list[dict[str, np.ndarray]] = []
@@ -448,15 +517,15 @@ class Evaluator:
             ids = self.clip_ids[start : start + B]
             real = len(ids)
             padded = np.concatenate([ids, np.repeat(ids[-1:], B - real)])
-            state = self._reset(
-                self._keys(padded), jnp.asarray(padded, jnp.int32), jnp.zeros(B, jnp.int32)
+            state = self._reset_fn(
+                self._keys(padded), jnp.asarray(padded, jnp.int32), jnp.zeros(B, jnp.int32), period
             )
             chunks: list[dict[str, np.ndarray]] = []
             steps = self.steps[padded]
             fell = np.zeros(B, bool)
             t = 0
             while t < int(steps[:real].max()):
-                state, rec = self._chunk(state)
+                state, rec = self._chunk_fn(state, rate_arg, period)
                 rec = jax.device_get(rec)
                 chunks.append(rec)
                 k = min(self.settings.chunk_steps, total - t)
@@ -496,7 +565,7 @@ class Evaluator:
             joint_names=tuple(robot.joint_names),
             keypoint_names=_keypoint_names(),
             policy=self.policy.name,
-            settings=self.settings,
+            settings=settings,
         )
 
 

@@ -353,6 +353,7 @@ def run_suite(
     default_policy = load_policy_spec(default) if default is not None else None
     banks: dict[str, Any] = {}
     envs: dict[tuple[str, str, str], Any] = {}
+    evaluator: dict[str, Any] = {}  # the one compiled evaluation kept: "key", "ev"
     results: list[RowResult] = []
     sets = {k: str(v) for k, v in motion_sets.items()}
     total = len(motion_sets) * len(suite.rows)
@@ -369,15 +370,17 @@ def run_suite(
                 env_sets,
                 banks,
                 envs,
+                evaluator,
                 say,
             )
             results.append(res)
-            if res.available:
-                release_compiled()
             if on_row is not None:
                 _add_drift_ratios(results)
                 on_row(SuiteResult(suite, list(results), sets, settings, rows_total=total))
     _add_drift_ratios(results)
+    if evaluator:
+        evaluator.clear()
+        release_compiled()
     return SuiteResult(suite, results, sets, settings, rows_total=total)
 
 
@@ -392,10 +395,17 @@ def _run_row(
     env_sets: Sequence[str],
     banks: dict[str, Any],
     envs: dict[tuple[str, str, str], Any],
+    evaluator: dict[str, Any],
     say: Callable[[str], None],
 ) -> RowResult:
-    """Evaluate one row on one motion set (``banks`` / ``envs`` are caches shared by the
-    rows of a suite)."""
+    """Evaluate one row on one motion set.
+
+    ``banks`` / ``envs`` are caches shared by the rows of a suite; ``evaluator`` holds the
+    last compiled evaluation, reused by the next row when only the row's rates differ
+    (the time-index rate and the plan update rate are arguments of the compiled program,
+    so a ``replan`` or ``speed`` sweep compiles once per motion set), and released
+    (``release_compiled``) when a row needs another one.
+    """
     from mjx_async.envs.registry import make_env
     from mjx_async.eval.rollout import Evaluator
     from mjx_async.motion.bank import MotionBank
@@ -417,13 +427,22 @@ def _run_row(
     try:
         if set_name not in banks:
             banks[set_name] = MotionBank.from_clips(load_motion_dir(folder))
-        cfg = row_env_config(row, policy, env_sets)
+        # The env without the row's update rate: the evaluation takes the rate itself.
+        cfg = row_env_config(dataclasses.replace(row, update_rate_hz=None), policy, env_sets)
         env_key = (set_name, row.env, repr(cfg))
         if env_key not in envs:
             envs[env_key] = make_env(row.env, banks[set_name], cfg)
-        s = dataclasses.replace(settings, time_index_rate=row.time_index_rate)
+        ev_key = (env_key, policy.source, settings)
+        if evaluator.get("key") != ev_key:
+            if evaluator:
+                evaluator.clear()
+                release_compiled()
+            evaluator["ev"] = Evaluator(envs[env_key], policy, settings)
+            evaluator["key"] = ev_key
         say(f"[{suite.name}] {row.label} ({set_name}): evaluating {policy.source} ...")
-        record = Evaluator(envs[env_key], policy, s).run()
+        record = evaluator["ev"].run(
+            time_index_rate=row.time_index_rate, update_rate_hz=row.update_rate_hz
+        )
     except (PolicyLoadError, ConfigError) as e:
         res.reason = str(e)
         say(f"[{suite.name}] {row.label} ({set_name}): not available: {e}")
@@ -442,13 +461,13 @@ def _run_row(
 
 
 def release_compiled() -> None:
-    """Drop JAX's compiled executables after a row.
+    """Drop JAX's compiled executables once a row needs another evaluation.
 
-    Every row compiles its own evaluation (its env config differs), and XLA:CPU keeps each
-    executable's code in its own memory mappings. Held for a whole suite, these ran out
-    (``LLVM ERROR: Unable to allocate section memory`` in row 12 of a 15-row ``replan`` on
-    CPU, with memory to spare, session 35), so the compiled code is released between rows.
-    The persistent compilation cache on disk is kept.
+    XLA:CPU keeps each executable's code in its own memory mappings. Held for a whole
+    suite, one compile per row ran them out (``LLVM ERROR: Unable to allocate section
+    memory`` in row 12 of a 15-row ``replan`` on CPU, with memory to spare, session 35),
+    so the compiled code of an evaluation no later row reuses is released. The persistent
+    compilation cache on disk is kept.
     """
     import gc
 

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from eval_common import ENV_SETS, NUM_ENVS, write_clips
 
@@ -118,11 +119,11 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     real_run = rollout.Evaluator.run
     calls: list[int] = []
 
-    def dies_the_second_time(self):
+    def dies_the_second_time(self, **rates):
         calls.append(1)
         if len(calls) == 2:
             raise RuntimeError("simulated: LLVM ERROR: Unable to allocate section memory")
-        return real_run(self)
+        return real_run(self, **rates)
 
     released: list[int] = []
     real_clear = jax.clear_caches
@@ -160,3 +161,43 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
         assert [r["clip"] for r in csv.DictReader(f)] == ["reach_000", "walk_straight_001"]
     assert (out / "mcap" / "first__async_3pt" / "reach_000.mcap").is_file()
     assert not (out / "per_clip" / "second__async_3pt.csv").exists()
+
+
+def test_the_replan_sweep_compiles_one_evaluation_per_motion_set(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The replan suite's five rates run on one Evaluator (the update rate is an argument
+    of its compiled program), and each row's record plans at its own rate."""
+    from mjx_async.eval import rollout
+    from mjx_async.eval.rollout import EvalSettings
+    from mjx_async.eval.suites import get_suite, run_suite
+
+    built: list[int] = []
+    real_init = rollout.Evaluator.__init__
+
+    def counted_init(self, *args, **kwargs):
+        built.append(1)
+        real_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(rollout.Evaluator, "__init__", counted_init)
+    clips = write_clips(tmp_path / "clips")
+    result = run_suite(
+        get_suite("replan"),
+        {"async3pt": "hold"},
+        None,
+        {"procedural": str(clips)},
+        EvalSettings(num_envs=NUM_ENVS, max_steps=60),
+        env_sets=ENV_SETS,
+        progress=None,
+    )
+    assert len(built) == 1
+    assert [r.row.update_rate_hz for r in result.rows] == [0.5, 1.0, 2.0, 5.0, 10.0]
+    for r in result.rows:
+        assert r.available and r.record.settings.update_rate_hz == r.row.update_rate_hz
+        counter = r.record.fields["steps_since_update"][0]
+        period = round(50 / r.row.update_rate_hz)
+        first_update = period if period < 20 else None  # hold falls after ~20 steps
+        if first_update is not None:
+            assert counter[first_update - 1] == period and counter[first_update] == 1
+        else:
+            np.testing.assert_array_equal(counter[:20], range(1, 21))

@@ -128,6 +128,47 @@ def test_kinematic_replay_has_zero_tracking_error(env, replay) -> None:
     np.testing.assert_allclose(per.joint_limit_margin, expected, atol=1e-5)
 
 
+def test_one_compile_serves_every_plan_update_rate(env, hold) -> None:
+    """The plan update rate is an argument of the compiled evaluation: the 1 Hz env's
+    evaluator run at 5 Hz gives what an env built at 5 Hz gives, without a second
+    compile, and the plans then refresh every 10 steps."""
+    import dataclasses
+
+    from mjx_async.envs.registry import make_env
+
+    ev, rec_1hz = hold
+    fast = ev.run(update_rate_hz=5.0)
+    assert ev._chunk_fn._cache_size() == 1 and ev._reset_fn._cache_size() == 1
+    assert fast.settings.update_rate_hz == 5.0 and rec_1hz.settings.update_rate_hz is None
+    np.testing.assert_array_equal(fast.fields["steps_since_update"][0, :11], [*range(1, 11), 1])
+    np.testing.assert_array_equal(rec_1hz.fields["steps_since_update"][0, :11], range(1, 12))
+    planner = dataclasses.replace(env.config.planner, update_rate_hz=5.0)
+    env_5hz = make_env("async3pt", env.bank, dataclasses.replace(env.config, planner=planner))
+    built = Evaluator(env_5hz, hold_policy(), SETTINGS).run()
+    np.testing.assert_array_equal(built.fail_step, fast.fail_step)
+    for key, a in built.fields.items():
+        np.testing.assert_allclose(fast.fields[key], a, rtol=1e-5, atol=1e-6, err_msg=key)
+    with pytest.raises(ConfigError, match="update_rate_hz"):
+        ev.run(update_rate_hz=20.0)
+
+
+def test_update_period_override_is_refused_where_the_rate_is_fixed(env) -> None:
+    import copy
+    import dataclasses
+
+    sync = copy.copy(env)
+    sync.config = dataclasses.replace(
+        env.config, planner=dataclasses.replace(env.config.planner, synchronous=True)
+    )
+    with pytest.raises(ConfigError, match="synchronous"):
+        sync.with_update_period(5)
+    guided = copy.copy(env)
+    guided.guidance = object()  # precomputed MPC guidance: completed for one rate
+    with pytest.raises(ConfigError, match="guidance was completed for update_rate_hz=1"):
+        guided.with_update_period(5)
+    assert env.with_update_period(5)._period_steps == 5 and env._period_steps == 50
+
+
 def test_time_index_override() -> None:
     from mjx_async.envs.config import student_config
 
