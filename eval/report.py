@@ -404,7 +404,7 @@ class ReportWriter:
         self.out = Path(out_dir)
         self.mcap, self.video, self.video_clips = mcap, video, video_clips
         self.command = command
-        self._files: dict[int, _RowFiles] = {}
+        self._files: dict[tuple[str, str], _RowFiles] = {}  # (motion set, row label)
 
     def _row_files(self, r: Any) -> _RowFiles:
         files = _RowFiles()
@@ -430,9 +430,9 @@ class ReportWriter:
     def update(self, result: Any) -> Path:
         """Write what is new in ``result``; returns ``index.md``."""
         self.out.mkdir(parents=True, exist_ok=True)
-        for i, r in enumerate(result.rows):
-            if i not in self._files:
-                self._files[i] = self._row_files(r)
+        for r in result.rows:
+            if (r.motion_set, r.label) not in self._files:
+                self._files[(r.motion_set, r.label)] = self._row_files(r)
         return self._write_summary(result)
 
     def _write_summary(self, result: Any) -> Path:
@@ -443,7 +443,8 @@ class ReportWriter:
         _write_text(out / "table.md", f"# {result.suite.title}\n\n{table}")
         _write_csv(out / "aggregate.csv", aggregate_rows(result))
         labels = [
-            (f"{r.label} [{r.motion_set}]", self._files[i]) for i, r in enumerate(result.rows)
+            (f"{r.label} [{r.motion_set}]", self._files[(r.motion_set, r.label)])
+            for r in result.rows
         ]
         per_clip_links = [(lab, f.per_clip) for lab, f in labels if f.per_clip is not None]
         mcap_links = [(lab, f.mcap) for lab, f in labels if f.mcap is not None]

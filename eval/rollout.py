@@ -225,6 +225,20 @@ class EvalRecord:
             clip_idx=self.clip_idx,
         )
 
+    def subset(
+        self, rows: np.ndarray, clip_idx: np.ndarray, clip_names: tuple[str, ...]
+    ) -> EvalRecord:
+        """The record of rollouts ``rows`` alone, renumbered ``clip_idx`` / renamed
+        ``clip_names`` (one motion set of an evaluation over several)."""
+        rows = np.asarray(rows, np.int64)
+        return dataclasses.replace(
+            self,
+            clip_idx=np.asarray(clip_idx, np.int64),
+            clip_names=tuple(clip_names),
+            steps=self.steps[rows],
+            fields={k: v[rows] for k, v in self.fields.items()},
+        )
+
     def episode_fields(self, i: int) -> dict[str, np.ndarray]:
         """Rollout ``i``'s valid steps: dotted name -> ``[T_i, ...]``."""
         n = int(self.valid[i].sum())
@@ -384,28 +398,54 @@ class Evaluator:
       env: a ``TrackingEnv`` (its bank holds the clips to evaluate).
       policy: an ``EvalPolicy`` (bound to ``env`` here).
       settings: ``EvalSettings``.
+      clip_ids: the bank clips to evaluate, in order (default: the first
+        ``settings.max_clips``, or all).
+      key_ids: per evaluated clip, the id its PRNG key is folded from (default: its bank
+        index). A bank that joins several motion sets keys each clip by its index in its
+        own set, so that it rolls out as it would in that set's own bank.
 
     Raises:
-      ConfigError: a time-index rate != 1 for an env without the time index.
+      ConfigError: a time-index rate != 1 for an env without the time index; clip ids
+        out of the bank, or key ids of another length.
       PolicyLoadError: the policy does not fit the env.
     """
 
-    def __init__(self, env: Any, policy: EvalPolicy, settings: EvalSettings) -> None:
+    def __init__(
+        self,
+        env: Any,
+        policy: EvalPolicy,
+        settings: EvalSettings,
+        clip_ids: Any = None,
+        key_ids: Any = None,
+    ) -> None:
         import jax
 
         self.env, self.policy, self.settings = env, policy, settings
         bank = env.bank
-        n = (
-            bank.num_clips
-            if settings.max_clips is None
-            else min(settings.max_clips, bank.num_clips)
-        )
-        self.clip_ids = np.arange(n)
-        lengths = np.asarray(jax.device_get(bank.lengths))[:n]
+        if clip_ids is None:
+            n = (
+                bank.num_clips
+                if settings.max_clips is None
+                else min(settings.max_clips, bank.num_clips)
+            )
+            clip_ids = np.arange(n)
+        self.clip_ids = np.asarray(clip_ids, np.int64).reshape(-1)
+        n = len(self.clip_ids)
+        if n == 0 or self.clip_ids.min() < 0 or self.clip_ids.max() >= bank.num_clips:
+            raise ConfigError(
+                f"clip_ids must be 1 or more bank clips in [0, {bank.num_clips}), got "
+                f"{self.clip_ids.tolist()[:8]}"
+            )
+        self.key_ids = None if key_ids is None else np.asarray(key_ids, np.int64).reshape(-1)
+        if self.key_ids is not None and self.key_ids.shape != self.clip_ids.shape:
+            raise ConfigError(
+                f"key_ids has {self.key_ids.size} entries for {n} clip_ids; give one per clip"
+            )
+        lengths = np.asarray(jax.device_get(bank.lengths))
         steps = np.maximum(lengths - 1, 1)
         if settings.max_steps is not None:
             steps = np.minimum(steps, settings.max_steps)
-        self.steps = steps.astype(np.int64)
+        self._bank_steps = steps.astype(np.int64)  # per bank clip
         self.batch = min(settings.num_envs, n)
         self._offset = time_index_offset(env)
         # The plan update period is a traced argument where the env allows it (an
@@ -481,6 +521,11 @@ class Evaluator:
             planner = dataclasses.replace(planner, update_rate_hz=float(update_rate_hz))
         return jnp.int32(planner.update_period_steps(cfg.control_dt_s))
 
+    @property
+    def steps(self) -> np.ndarray:
+        """[N] control steps of each evaluated clip (its length - 1, capped)."""
+        return self._bank_steps[self.clip_ids]
+
     def _keys(self, ids: np.ndarray) -> Any:
         import jax
 
@@ -512,16 +557,21 @@ class Evaluator:
         rate_arg = jnp.float32(rate)
         B = self.batch
         total = int(self.steps.max())
+        key_ids = self.clip_ids if self.key_ids is None else self.key_ids
         parts: list[dict[str, np.ndarray]] = []
         for start in range(0, len(self.clip_ids), B):
-            ids = self.clip_ids[start : start + B]
-            real = len(ids)
-            padded = np.concatenate([ids, np.repeat(ids[-1:], B - real)])
+            pos = np.arange(start, min(start + B, len(self.clip_ids)))
+            real = len(pos)
+            pos = np.concatenate([pos, np.repeat(pos[-1:], B - real)])
+            padded = self.clip_ids[pos]
             state = self._reset_fn(
-                self._keys(padded), jnp.asarray(padded, jnp.int32), jnp.zeros(B, jnp.int32), period
+                self._keys(key_ids[pos]),
+                jnp.asarray(padded, jnp.int32),
+                jnp.zeros(B, jnp.int32),
+                period,
             )
             chunks: list[dict[str, np.ndarray]] = []
-            steps = self.steps[padded]
+            steps = self._bank_steps[padded]
             fell = np.zeros(B, bool)
             t = 0
             while t < int(steps[:real].max()):

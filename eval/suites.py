@@ -323,23 +323,31 @@ def run_suite(
 ) -> SuiteResult:
     """Evaluate every row of ``suite`` on every motion set.
 
+    A row is evaluated on all motion sets at once: their clips (the first
+    ``settings.max_clips`` of each) join one bank, each clip keyed by its index in its own
+    set, and the record is split back per set. So a row compiles once, not once per set;
+    the sets' rollouts then run in batches of ``min(num_envs, all clips)``.
+
     Args:
       suite: the ``Suite``.
       named: slot -> policy spec (``policies.load_policy_spec``).
       default: the bare policy spec, or ``None``.
       motion_sets: name -> folder of internal npz clips.
-      settings: ``rollout.EvalSettings`` (a row's ``time_index_rate`` replaces its own).
+      settings: ``rollout.EvalSettings`` (a row's ``time_index_rate`` / ``update_rate_hz``
+        replace its own).
       env_sets: ``env.FIELD=VALUE`` overrides of every row's env config.
-      progress: called with one line per row (``None``: silent).
+      progress: called with one line per row and motion set (``None``: silent).
       on_row: called after each row, available or not, with the ``SuiteResult`` of the
         rows so far (``rows_total`` says how many there will be), e.g. a
         ``report.ReportWriter.update`` that writes finished rows as they come.
 
     Returns:
-      a ``SuiteResult`` (unavailable rows included, with their reason).
+      a ``SuiteResult`` (unavailable rows included, with their reason), one result per
+      motion set and row, grouped by motion set in the order given.
 
     Raises:
       PolicyLoadError: a policy spec that cannot be loaded at all.
+      MotionError: a motion folder that cannot be loaded.
     """
     check_env_sets(env_sets)
     say = progress or (lambda _: None)
@@ -351,113 +359,156 @@ def run_suite(
             f"{sorted({r.slot for r in suite.rows})}"
         )
     default_policy = load_policy_spec(default) if default is not None else None
-    banks: dict[str, Any] = {}
-    envs: dict[tuple[str, str, str], Any] = {}
+    joint = _JointSets.load(motion_sets, settings.max_clips)
+    envs: dict[tuple[str, str], Any] = {}
     evaluator: dict[str, Any] = {}  # the one compiled evaluation kept: "key", "ev"
-    results: list[RowResult] = []
+    done: list[RowResult] = []
     sets = {k: str(v) for k, v in motion_sets.items()}
     total = len(motion_sets) * len(suite.rows)
-    for set_name, folder in motion_sets.items():
-        for row in suite.rows:
-            res = _run_row(
-                suite,
-                row,
-                set_name,
-                folder,
-                loaded,
-                default_policy,
-                settings,
-                env_sets,
-                banks,
-                envs,
-                evaluator,
-                say,
+
+    def in_set_order() -> list[RowResult]:
+        order = {name: i for i, name in enumerate(motion_sets)}
+        rows = {id(r): i for i, r in enumerate(suite.rows)}
+        return sorted(done, key=lambda r: (order[r.motion_set], rows[id(r.row)]))
+
+    for row in suite.rows:
+        done.extend(
+            _run_row(
+                suite, row, joint, loaded, default_policy, settings, env_sets, envs, evaluator, say
             )
-            results.append(res)
-            if on_row is not None:
-                _add_drift_ratios(results)
-                on_row(SuiteResult(suite, list(results), sets, settings, rows_total=total))
-    _add_drift_ratios(results)
+        )
+        if on_row is not None:
+            results = in_set_order()
+            _add_drift_ratios(results)
+            on_row(SuiteResult(suite, results, sets, settings, rows_total=total))
     if evaluator:
         evaluator.clear()
         release_compiled()
+    results = in_set_order()
+    _add_drift_ratios(results)
     return SuiteResult(suite, results, sets, settings, rows_total=total)
+
+
+@dataclasses.dataclass
+class _JointSets:
+    """The motion sets of a suite as one bank: ``set_of[i]`` / ``index_in_set[i]`` /
+    ``names[i]`` of bank clip ``i`` (clips are renamed ``SET/NAME`` in the bank, so that
+    two sets may hold clips of the same name)."""
+
+    bank: Any
+    set_names: tuple[str, ...]
+    set_of: np.ndarray
+    index_in_set: np.ndarray
+    names: tuple[str, ...]
+
+    @classmethod
+    def load(
+        cls, motion_sets: Mapping[str, str | os.PathLike[str]], max_clips: int | None
+    ) -> _JointSets:
+        from mjx_async.motion.bank import MotionBank
+        from mjx_async.motion.io import load_motion_dir
+
+        clips, set_of, index, names = [], [], [], []
+        for k, (set_name, folder) in enumerate(motion_sets.items()):
+            loaded = list(load_motion_dir(folder))[:max_clips]
+            for i, clip in enumerate(loaded):
+                clips.append(dataclasses.replace(clip, name=f"{set_name}/{clip.name}"))
+                set_of.append(k)
+                index.append(i)
+                names.append(clip.name)
+        return cls(
+            MotionBank.from_clips(clips),
+            tuple(motion_sets),
+            np.asarray(set_of, np.int64),
+            np.asarray(index, np.int64),
+            tuple(names),
+        )
 
 
 def _run_row(
     suite: Suite,
     row: SuiteRow,
-    set_name: str,
-    folder: str | os.PathLike[str],
+    joint: _JointSets,
     loaded: Mapping[str, EvalPolicy],
     default_policy: EvalPolicy | None,
     settings: Any,
     env_sets: Sequence[str],
-    banks: dict[str, Any],
-    envs: dict[tuple[str, str, str], Any],
+    envs: dict[tuple[str, str], Any],
     evaluator: dict[str, Any],
     say: Callable[[str], None],
-) -> RowResult:
-    """Evaluate one row on one motion set.
+) -> list[RowResult]:
+    """Evaluate one row on every motion set at once; one ``RowResult`` per set.
 
-    ``banks`` / ``envs`` are caches shared by the rows of a suite; ``evaluator`` holds the
-    last compiled evaluation, reused by the next row when only the row's rates differ
-    (the time-index rate and the plan update rate are arguments of the compiled program,
-    so a ``replan`` or ``speed`` sweep compiles once per motion set), and released
-    (``release_compiled``) when a row needs another one.
+    ``envs`` caches the envs of the suite; ``evaluator`` holds the last compiled
+    evaluation, reused by the next row when only the row's rates differ (the time-index
+    rate and the plan update rate are arguments of the compiled program, so a ``replan``
+    or ``speed`` sweep compiles once), and released (``release_compiled``) when a row
+    needs another one.
     """
     from mjx_async.envs.registry import make_env
     from mjx_async.eval.rollout import Evaluator
-    from mjx_async.motion.bank import MotionBank
-    from mjx_async.motion.io import load_motion_dir
 
-    res = RowResult(row=row, motion_set=set_name, available=False, env_name=row.env)
+    def results(**kw: Any) -> list[RowResult]:
+        return [
+            RowResult(row=row, motion_set=name, env_name=row.env, **kw) for name in joint.set_names
+        ]
+
+    def unavailable(reason: str, policy: str = "") -> list[RowResult]:
+        for name in joint.set_names:
+            say(f"[{suite.name}] {row.label} ({name}): not available: {reason}")
+        return results(available=False, reason=reason, policy=policy)
+
     registry = _env_entries()
     if row.env not in registry:
-        res.reason = f"env '{row.env}' is not in the registry (known: {sorted(registry)})"
-        say(f"[{suite.name}] {row.label} ({set_name}): not available: {res.reason}")
-        return res
+        return unavailable(f"env '{row.env}' is not in the registry (known: {sorted(registry)})")
     policy, why = select_policy(row, loaded, default_policy)
     if policy is None:
-        res.reason = why
-        say(f"[{suite.name}] {row.label} ({set_name}): not available: {why}")
-        return res
-    res.policy = policy.source
+        return unavailable(why)
     t0 = time.perf_counter()
     try:
-        if set_name not in banks:
-            banks[set_name] = MotionBank.from_clips(load_motion_dir(folder))
         # The env without the row's update rate: the evaluation takes the rate itself.
         cfg = row_env_config(dataclasses.replace(row, update_rate_hz=None), policy, env_sets)
-        env_key = (set_name, row.env, repr(cfg))
+        env_key = (row.env, repr(cfg))
         if env_key not in envs:
-            envs[env_key] = make_env(row.env, banks[set_name], cfg)
+            envs[env_key] = make_env(row.env, joint.bank, cfg)
         ev_key = (env_key, policy.source, settings)
         if evaluator.get("key") != ev_key:
             if evaluator:
                 evaluator.clear()
                 release_compiled()
-            evaluator["ev"] = Evaluator(envs[env_key], policy, settings)
+            evaluator["ev"] = Evaluator(
+                envs[env_key],
+                policy,
+                settings,
+                clip_ids=np.arange(len(joint.names)),
+                key_ids=joint.index_in_set,
+            )
             evaluator["key"] = ev_key
-        say(f"[{suite.name}] {row.label} ({set_name}): evaluating {policy.source} ...")
+        sets = ", ".join(joint.set_names)
+        say(f"[{suite.name}] {row.label} ({sets}): evaluating {policy.source} ...")
         record = evaluator["ev"].run(
             time_index_rate=row.time_index_rate, update_rate_hz=row.update_rate_hz
         )
     except (PolicyLoadError, ConfigError) as e:
-        res.reason = str(e)
-        say(f"[{suite.name}] {row.label} ({set_name}): not available: {e}")
-        return res
-    res.record = record
-    res.per_rollout, res.aggregate, res.per_clip = summarize_record(record)
-    res.available = True
-    res.seconds = time.perf_counter() - t0
-    a = res.aggregate
-    say(
-        f"[{suite.name}] {row.label} ({set_name}): success {100 * a['success_rate']:.1f}%"
-        f", Pos_1s {a['pos_1s_cm']:.2f} cm, Rot_1s {a['rot_1s_deg']:.2f} deg "
-        f"({res.seconds:.1f} s)"
-    )
-    return res
+        return unavailable(str(e), policy.source)
+    seconds = time.perf_counter() - t0
+    out = []
+    for k, name in enumerate(joint.set_names):
+        sel = np.flatnonzero(joint.set_of == k)
+        res = RowResult(
+            row=row, motion_set=name, available=True, env_name=row.env, policy=policy.source
+        )
+        res.record = record.subset(sel, joint.index_in_set[sel], tuple(joint.names[i] for i in sel))
+        res.per_rollout, res.aggregate, res.per_clip = summarize_record(res.record)
+        res.seconds = seconds
+        a = res.aggregate
+        say(
+            f"[{suite.name}] {row.label} ({name}): success {100 * a['success_rate']:.1f}%"
+            f", Pos_1s {a['pos_1s_cm']:.2f} cm, Rot_1s {a['rot_1s_deg']:.2f} deg "
+            f"({seconds:.1f} s for all sets)"
+        )
+        out.append(res)
+    return out
 
 
 def release_compiled() -> None:

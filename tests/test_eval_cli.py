@@ -105,10 +105,10 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
 def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     tmp_path: Path, monkeypatch, capsys
 ) -> None:
-    """The ood suite on two motion sets, where the second evaluation dies: the first set's
-    rows (one evaluated, two not available) and the second's first row are on disk as a
-    partial report, with the evaluated row's per-clip CSV and MCAP logs, and the compiled
-    code was released after the evaluated row."""
+    """The ood suite on two motion sets, where the second row's evaluation (both sets at
+    once) works and the third's dies: the first two rows of each set (one not available,
+    one evaluated) are on disk as a partial report, with the evaluated row's per-clip CSVs
+    and MCAP logs, and its compiled code was released before the next evaluation."""
     import json
 
     import jax
@@ -135,7 +135,8 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     monkeypatch.setattr(rollout.Evaluator, "run", dies_the_second_time)
     monkeypatch.setattr(jax, "clear_caches", counted_clear)
     out = tmp_path / "report"
-    argv = ["eval", "--policy", "async3pt=hold", "--suite", "ood", "--out", str(out)]
+    argv = ["eval", "--policy", "async3pt=hold", "--policy", "sync=hold", "--suite", "ood"]
+    argv += ["--out", str(out)]
     argv += ["--motions", f"first={clips}", "--motions", f"second={clips}", "--mcap"]
     argv += ["--num-envs", str(NUM_ENVS), "--max-clips", "2"]
     for s in ENV_SETS:
@@ -149,18 +150,27 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     assert rows == [
         ("first", "ASYNC-CA", "not available"),
         ("first", "ASYNC-3PT", "ok"),
-        ("first", "Baseline (Sync W.ASC)", "not available"),
         ("second", "ASYNC-CA", "not available"),
+        ("second", "ASYNC-3PT", "ok"),
     ]
     index = (out / "index.md").read_text()
     assert "Partial report: 4 of 6 rows finished." in index
     results = json.loads((out / "results.json").read_text())
     assert (results["complete"], results["rows_done"], results["rows_total"]) == (False, 4, 6)
     assert results["rows"][1]["num_rollouts"] == 2.0
+    assert results["rows"][3]["num_rollouts"] == 2.0
+    for name in ("first", "second"):
+        with (out / "per_clip" / f"{name}__async_3pt.csv").open() as f:
+            clips_rows = list(csv.DictReader(f))
+        assert [r["clip"] for r in clips_rows] == ["reach_000", "walk_straight_001"]
+        assert [r["clip_idx"] for r in clips_rows] == ["0", "1"]  # indices in its own set
+        assert (out / "mcap" / f"{name}__async_3pt" / "reach_000.mcap").is_file()
+    # the same clips, keyed alike: the two sets' rollouts are the same
     with (out / "per_clip" / "first__async_3pt.csv").open() as f:
-        assert [r["clip"] for r in csv.DictReader(f)] == ["reach_000", "walk_straight_001"]
-    assert (out / "mcap" / "first__async_3pt" / "reach_000.mcap").is_file()
-    assert not (out / "per_clip" / "second__async_3pt.csv").exists()
+        first = list(csv.DictReader(f))
+    with (out / "per_clip" / "second__async_3pt.csv").open() as f:
+        assert list(csv.DictReader(f)) == first
+    assert not (out / "per_clip" / "first__baseline_sync_w_asc.csv").exists()
 
 
 def test_the_replan_sweep_compiles_one_evaluation_per_motion_set(
