@@ -448,15 +448,12 @@ def _run_row(
     from mjx_async.envs.registry import make_env
     from mjx_async.eval.rollout import Evaluator
 
-    def results(**kw: Any) -> list[RowResult]:
-        return [
-            RowResult(row=row, motion_set=name, env_name=row.env, **kw) for name in joint.set_names
-        ]
-
     def unavailable(reason: str, policy: str = "") -> list[RowResult]:
+        out = []
         for name in joint.set_names:
             say(f"[{suite.name}] {row.label} ({name}): not available: {reason}")
-        return results(available=False, reason=reason, policy=policy)
+            out.append(RowResult(row, name, False, reason=reason, policy=policy, env_name=row.env))
+        return out
 
     registry = _env_entries()
     if row.env not in registry:
