@@ -52,6 +52,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-envs", type=int, default=16, help="rollouts per batch")
     p.add_argument("--mcap", action="store_true", help="write an MCAP log per episode")
     p.add_argument(
+        "--mcap-clips",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --mcap: log only the first N episodes of each row (default: every one; "
+        "a 10 s episode is about 0.5 MB)",
+    )
+    p.add_argument(
         "--video", action="store_true", help="render mp4s (needs offscreen OpenGL: EGL/OSMesa)"
     )
     p.add_argument("--video-clips", type=int, default=1, help="episodes rendered per row")
@@ -96,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.video_clips < 1:
         raise ConfigError(f"--video-clips must be >= 1, got {args.video_clips}")
+    if args.mcap_clips is not None and args.mcap_clips < 1:
+        raise ConfigError(f"--mcap-clips must be >= 1, got {args.mcap_clips}")
+    if args.mcap_clips is not None and not args.mcap:
+        raise ConfigError("--mcap-clips needs --mcap (it limits the MCAP logs of each row)")
     if args.motions:
         motion_sets = parse_motion_args(args.motions)
     else:
@@ -110,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     writer = ReportWriter(
         args.out,
         mcap=args.mcap,
+        mcap_clips=args.mcap_clips,
         video=args.video,
         video_clips=args.video_clips,
         command=command,

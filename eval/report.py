@@ -11,7 +11,8 @@ suite that stops part-way keeps its finished rows, marked as a partial report::
     per_clip/<set>__<row>.csv per-clip metrics of each evaluated row
     plots/*.png               interval error vs time since the update, per-clip success,
                               the sweep (replan / speed) or the per-set bars (ood)
-    mcap/<set>__<row>/<clip>.mcap   one Foxglove-ready log per episode (with --mcap)
+    mcap/<set>__<row>/<clip>.mcap   one Foxglove-ready log per episode (with --mcap; the
+                              first N of each row with --mcap-clips N)
     videos/<set>__<row>/<clip>.mp4  rendered episodes (with --video, where EGL/OSMesa work)
 
 Units in the tables follow the paper: success in percent, positions in centimetres,
@@ -267,15 +268,21 @@ def episode_of(record: Any, i: int, name: str) -> Any:
 
 
 def write_episode_logs(
-    record: Any, out_dir: str | os.PathLike[str], prefix: str = ""
+    record: Any,
+    out_dir: str | os.PathLike[str],
+    prefix: str = "",
+    max_episodes: int | None = None,
 ) -> list[Path]:
-    """One MCAP per rollout of ``record`` in ``out_dir`` (``<clip>.mcap``)."""
+    """One MCAP per rollout of ``record`` in ``out_dir`` (``<clip>.mcap``): every rollout,
+    or the first ``max_episodes``."""
     from mjx_async.mcap_io import write_episode_mcap
 
+    if max_episodes is not None and max_episodes < 1:
+        raise ValueError(f"max_episodes must be >= 1 or None, got {max_episodes}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for i, clip in enumerate(record.clip_names):
+    for i, clip in enumerate(record.clip_names[:max_episodes]):
         ep = episode_of(record, i, f"{prefix}{clip}")
         if ep.num_steps == 0:
             continue
@@ -397,12 +404,14 @@ class ReportWriter:
         out_dir: str | os.PathLike[str],
         *,
         mcap: bool = False,
+        mcap_clips: int | None = None,
         video: bool = False,
         video_clips: int = 1,
         command: str = "",
     ) -> None:
         self.out = Path(out_dir)
-        self.mcap, self.video, self.video_clips = mcap, video, video_clips
+        self.mcap, self.mcap_clips = mcap, mcap_clips
+        self.video, self.video_clips = video, video_clips
         self.command = command
         self._files: dict[tuple[str, str], _RowFiles] = {}  # (motion set, row label)
 
@@ -413,7 +422,9 @@ class ReportWriter:
         s = row_slug(r)
         files.per_clip = _write_csv(self.out / "per_clip" / f"{s}.csv", r.per_clip)
         if self.mcap:
-            files.mcap = write_episode_logs(r.record, self.out / "mcap" / s, prefix=f"{r.label} / ")
+            files.mcap = write_episode_logs(
+                r.record, self.out / "mcap" / s, f"{r.label} / ", self.mcap_clips
+            )
         if self.video:
             from mjx_async.render import RenderUnavailableError
 
@@ -560,10 +571,18 @@ def write_report(
     out_dir: str | os.PathLike[str],
     *,
     mcap: bool = False,
+    mcap_clips: int | None = None,
     video: bool = False,
     video_clips: int = 1,
     command: str = "",
 ) -> Path:
     """Write the report folder (see the module docstring) in one go; returns ``index.md``."""
-    writer = ReportWriter(out_dir, mcap=mcap, video=video, video_clips=video_clips, command=command)
+    writer = ReportWriter(
+        out_dir,
+        mcap=mcap,
+        mcap_clips=mcap_clips,
+        video=video,
+        video_clips=video_clips,
+        command=command,
+    )
     return writer.update(result)

@@ -40,6 +40,8 @@ def test_eval_help_imports_neither_jax_nor_mujoco() -> None:
         (["--policy", "hold", "--set", "num_envs=2"], "env.FIELD=VALUE"),
         (["--policy", "a", "--policy", "b"], "two policies"),
         (["--policy", "bogus_slot=hold"], "unknown slot"),
+        (["--policy", "hold", "--mcap", "--mcap-clips", "0"], "--mcap-clips must be >= 1"),
+        (["--policy", "hold", "--mcap-clips", "2"], "--mcap-clips needs --mcap"),
     ],
 )
 def test_bad_arguments_exit_2(extra, needle, tmp_path: Path, capsys) -> None:
@@ -108,7 +110,8 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     """The ood suite on two motion sets, where the second row's evaluation (both sets at
     once) works and the third's dies: the first two rows of each set (one not available,
     one evaluated) are on disk as a partial report, with the evaluated row's per-clip CSVs
-    and MCAP logs, and its compiled code was released before the next evaluation."""
+    and MCAP logs (``--mcap-clips 1``: the first episode of each row), and its compiled code
+    was released before the next evaluation."""
     import json
 
     import jax
@@ -138,7 +141,7 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     argv = ["eval", "--policy", "async3pt=hold", "--policy", "sync=hold", "--suite", "ood"]
     argv += ["--out", str(out)]
     argv += ["--motions", f"first={clips}", "--motions", f"second={clips}", "--mcap"]
-    argv += ["--num-envs", str(NUM_ENVS), "--max-clips", "2"]
+    argv += ["--mcap-clips", "1", "--num-envs", str(NUM_ENVS), "--max-clips", "2"]
     for s in ENV_SETS:
         argv += ["--set", s]
     with pytest.raises(RuntimeError, match="simulated"):
@@ -164,7 +167,8 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
             clips_rows = list(csv.DictReader(f))
         assert [r["clip"] for r in clips_rows] == ["reach_000", "walk_straight_001"]
         assert [r["clip_idx"] for r in clips_rows] == ["0", "1"]  # indices in its own set
-        assert (out / "mcap" / f"{name}__async_3pt" / "reach_000.mcap").is_file()
+        logs = sorted(p.name for p in (out / "mcap" / f"{name}__async_3pt").iterdir())
+        assert logs == ["reach_000.mcap"]  # the first of the row's two episodes
     # the same clips, keyed alike: the two sets' rollouts are the same
     with (out / "per_clip" / "first__async_3pt.csv").open() as f:
         first = list(csv.DictReader(f))

@@ -15,6 +15,7 @@ from mjx_async import mcap_io
 from mjx_async.errors import McapError
 from mjx_async.eval import episode_log
 from mjx_async.eval import metrics as mt
+from mjx_async.mcap_io import EpisodeLogError
 from mjx_async.robot import JOINT_NAMES, KEYPOINT_NAMES
 
 # Foxglove's well-known message schemas (docs.foxglove.dev, "Message schemas").
@@ -97,11 +98,44 @@ def _episode(t: int = T, **kw: object) -> mcap_io.McapEpisode:
     return mcap_io.McapEpisode(**args)  # type: ignore[arg-type]
 
 
-@pytest.fixture(scope="module")
-def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, mcap_io.McapEpisode]:
+@pytest.fixture(scope="module", params=["zstd", "lz4", "none"])
+def written(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, mcap_io.McapEpisode]:
+    """The unit episode written with each chunk compression: every reader test (contents,
+    truncation, flipped bytes) runs on all three."""
     ep = _episode()
-    path = mcap_io.write_episode_mcap(tmp_path_factory.mktemp("mcap") / "ep.mcap", ep)
-    return path, ep
+    path = tmp_path_factory.mktemp(f"mcap_{request.param}") / "ep.mcap"
+    return mcap_io.write_episode_mcap(path, ep, compression=request.param), ep
+
+
+def test_compression_is_zstd_by_default_and_changes_only_the_size(tmp_path):
+    ep = _episode(t=200)
+    assert mcap_io.default_compression() == "zstd"  # zstandard is a dependency of mcap
+    default = mcap_io.write_episode_mcap(tmp_path / "default.mcap", ep)
+    plain = mcap_io.write_episode_mcap(tmp_path / "plain.mcap", ep, compression="none")
+    assert default.stat().st_size < 0.5 * plain.stat().st_size
+    with open(default, "rb") as f:
+        chunks = {c.compression for c in make_reader(f).get_summary().chunk_indexes}
+    assert chunks == {"zstd"}
+    assert mcap_io.read_mcap(default) == mcap_io.read_mcap(plain)
+
+
+def test_bad_or_unavailable_compression(tmp_path, monkeypatch):
+    with pytest.raises(EpisodeLogError, match="'brotli' is not one of"):
+        mcap_io.write_episode_mcap(tmp_path / "a.mcap", _episode(), compression="brotli")
+    real = mcap_io.importlib.util.find_spec
+    monkeypatch.setattr(
+        mcap_io.importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "zstandard" else real(name, *a),
+    )
+    with pytest.raises(EpisodeLogError, match="needs the 'zstandard' package"):
+        mcap_io.write_episode_mcap(tmp_path / "b.mcap", _episode(), compression="zstd")
+    assert not (tmp_path / "b.mcap").exists() and not list(tmp_path.iterdir())
+    assert mcap_io.default_compression() == "none"  # a --no-deps install writes plain chunks
+    path = mcap_io.write_episode_mcap(tmp_path / "c.mcap", _episode())
+    assert mcap_io.read_mcap(path).summary.channels["/plan"]["count"] == len(UPDATES)
 
 
 def test_roundtrip_counts_and_schemas(written):
