@@ -2,7 +2,7 @@
 
 One episode is a ``McapEpisode`` of per-step NumPy arrays ``[T, ...]`` at the control
 rate (50 Hz). ``write_episode_mcap`` writes it atomically (temp file + ``os.replace``),
-its chunks zstd-compressed by default (about 4.6x smaller than uncompressed for a 10 s
+its chunks zstd-compressed by default (4.3-4.6x smaller than uncompressed for a 10 s
 episode; ``compression="none"`` or ``"lz4"`` on request). ``read_mcap`` /
 ``read_episode_mcap`` read any JSON-encoded MCAP back, compressed or not, and reject a
 malformed or truncated file with a ``McapError`` that names the file and the problem.
