@@ -72,12 +72,11 @@ ROOT_FRAME = "pelvis"
 PLAN_FRAME = "plan"
 
 CONTROL_DT_S = 0.02
-#: Chunk compressions ``write_episode_mcap`` accepts, and the module each one needs.
-COMPRESSIONS: dict[str, str | None] = {"zstd": "zstandard", "lz4": "lz4", "none": None}
-_COMPRESSION_TYPES = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
+#: Chunk compressions ``write_episode_mcap`` accepts: name -> (mcap type, module it needs).
+COMPRESSIONS: dict[str, tuple[CompressionType, str | None]] = {
+    "zstd": (CompressionType.ZSTD, "zstandard"),
+    "lz4": (CompressionType.LZ4, "lz4"),
+    "none": (CompressionType.NONE, None),
 }
 _MAGIC = b"\x89MCAP0\r\n"
 _KEYPOINT_COLORS = (
@@ -454,13 +453,13 @@ def default_compression() -> str:
 def _compression_type(compression: str) -> CompressionType:
     if compression not in COMPRESSIONS:
         raise EpisodeLogError(f"compression: {compression!r} is not one of {sorted(COMPRESSIONS)}")
-    module = COMPRESSIONS[compression]
+    kind, module = COMPRESSIONS[compression]
     if module is not None and importlib.util.find_spec(module) is None:
         raise EpisodeLogError(
             f"compression {compression!r} needs the {module!r} package, which is not "
             "installed (pip install it, or write with compression='none')"
         )
-    return _COMPRESSION_TYPES[compression]
+    return kind
 
 
 def write_episode_mcap(
