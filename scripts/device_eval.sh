@@ -4,9 +4,13 @@
 # over the training clips (the built-in procedural set, seed 0, regenerated here, plus the
 # carried real clips), each report packed into $OUT/REPORT.tgz as soon as it ends.
 #
-#   bash scripts/device_eval.sh MINUTES SUITE:REPORT[,SUITE:REPORT...] [eval args ...]
-#   e.g. bash scripts/device_eval.sh 8.5 table2:table2,replan:replan \
+#   bash scripts/device_eval.sh MINUTES SUITE:REPORT[:heldout][,...] [eval args ...]
+#   e.g. bash scripts/device_eval.sh 8.5 table2:table2:heldout,replan:replan \
 #          --policy async3pt=docs/results/policies/student.npz --max-seconds 10
+#
+# A job marked `:heldout` also runs on 120 procedural clips that no policy trained on
+# (`motions generate --seed 1`, generated here once, the motion set `procedural_seed1`):
+# the paper evaluates table II on held-out trajectories.
 #
 # MINUTES is the wall-clock budget of the whole script. A suite still running when it is
 # spent gets SIGINT: `mjx-async eval` writes its report row by row, so the finished rows
@@ -29,7 +33,15 @@ mkdir -p .device_reports
 rc=0
 IFS=, read -ra pairs <<< "$jobs"
 for pair in "${pairs[@]}"; do
-  suite=${pair%%:*}; report=${pair#*:}
+  suite=${pair%%:*}; report=${pair#*:}; extra=()
+  case "$report" in
+    *:heldout)
+      report=${report%:heldout}
+      python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural_seed1 \
+        --num 120 --seed 1 2>&1 | tr '\r' '\n' | tail -1 || exit 1
+      extra=(--motions procedural_seed1=/tmp/motions/procedural_seed1);;
+    *:*) echo "device_eval: unknown job option in '$pair' (only ':heldout')"; exit 2;;
+  esac
   left_s=$(( budget_s - ($(date +%s) - t0) - 10 ))  # 10 s to pack
   if [ "$left_s" -lt 30 ]; then
     echo "device_eval: no time left for $suite ($report); not started"
@@ -40,7 +52,7 @@ for pair in "${pairs[@]}"; do
   timeout -k 10 -s INT "$left_s" python3 -P -m mjx_async.cli eval --suite "$suite" \
     --out .device_reports/"$report" --motions procedural=/tmp/motions/procedural \
     --motions g1_moves=.train_motions/g1_moves --motions twist2_walk=.train_motions/twist2_walk \
-    "$@"
+    "${extra[@]}" "$@"
   one=$?
   echo "device_eval: $suite exited with $one after $(( $(date +%s) - s0 )) s"
   if [ -d .device_reports/"$report" ]; then

@@ -408,7 +408,8 @@ _FAKE_EVAL_PYTHON = r"""#!/usr/bin/env bash
 # python3 of the device_eval.sh test: `-c` goes to the real Python; `-m mjx_async.cli
 # eval` writes a one-row report and then sleeps for the suite named in $SLOW_SUITE.
 if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
-if [ "$4" = "motions" ]; then echo "motions ok"; exit 0; fi
+if [ "$4" = "motions" ]; then echo "motions $*" >> "$OUT/calls.txt"; exit 0; fi
+echo "eval $*" >> "$OUT/calls.txt"
 suite=""; out=""
 while [ $# -gt 0 ]; do
   case "$1" in --suite) suite=$2; shift;; --out) out=$2; shift;; esac; shift
@@ -424,10 +425,11 @@ exit 0
 """
 
 
-def test_device_eval_packs_each_suite_and_a_partial_one_at_the_budget(tmp_path: Path) -> None:
-    """device_eval.sh runs the suites in order and packs each report as it ends (without
-    its motions/ copy); the suite still running when MINUTES are spent gets SIGINT, its
-    partial report is packed, the script fails, and the suites after it do not start."""
+def _run_device_eval(
+    tmp_path: Path, minutes: str, jobs: str, slow_suite: str = ""
+) -> tuple[subprocess.CompletedProcess[str], Path]:
+    """device_eval.sh in a bare repo with a fake python3 (``_FAKE_EVAL_PYTHON``); returns
+    the finished process and its $OUT folder."""
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
     shutil.copy(SCRIPTS / "device_eval.sh", repo / "scripts")
@@ -443,18 +445,26 @@ def test_device_eval_packs_each_suite_and_a_partial_one_at_the_budget(tmp_path: 
         **os.environ,
         "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
         "REAL_PYTHON": sys.executable,
-        "SLOW_SUITE": "replan",
+        "SLOW_SUITE": slow_suite,
         "OUT": str(out),
     }
-    jobs = "table2:table2,replan:replan,table1:table1"
     res = subprocess.run(
-        ["bash", "scripts/device_eval.sh", "0.7", jobs, "--policy", "p.npz"],
+        ["bash", "scripts/device_eval.sh", minutes, jobs, "--policy", "p.npz"],
         cwd=repo,
         env=env,
         capture_output=True,
         text=True,
         timeout=120,
     )
+    return res, out
+
+
+def test_device_eval_packs_each_suite_and_a_partial_one_at_the_budget(tmp_path: Path) -> None:
+    """device_eval.sh runs the suites in order and packs each report as it ends (without
+    its motions/ copy); the suite still running when MINUTES are spent gets SIGINT, its
+    partial report is packed, the script fails, and the suites after it do not start."""
+    jobs = "table2:table2,replan:replan,table1:table1"
+    res, out = _run_device_eval(tmp_path, "0.7", jobs, slow_suite="replan")
     assert res.returncode != 0
     log = (out / "eval.log").read_text()
     assert "device_eval: table2 exited with 0" in log
@@ -468,3 +478,28 @@ def test_device_eval_packs_each_suite_and_a_partial_one_at_the_budget(tmp_path: 
         text = index.read().decode()
     assert not any("motions" in n for n in names)
     assert text == "row 1 of replan\npartial: 1 of 2 rows\n"
+
+
+def test_device_eval_heldout_job_adds_the_seed1_procedural_set_to_that_suite_only(
+    tmp_path: Path,
+) -> None:
+    """`SUITE:REPORT:heldout` generates 120 procedural clips with seed 1 and evaluates that
+    suite on them as well (motion set `procedural_seed1`); other jobs keep the training
+    sets; an unknown job option stops the script before it evaluates anything."""
+    res, out = _run_device_eval(tmp_path, "1", "table2:table2_gpu:heldout,replan:replan")
+    assert res.returncode == 0, res.stdout + res.stderr
+    calls = (out / "calls.txt").read_text().splitlines()
+    evals = [c for c in calls if c.startswith("eval ")]
+    assert len(evals) == 2
+    heldout = "--motions procedural_seed1=/tmp/motions/procedural_seed1"
+    assert "--suite table2" in evals[0] and heldout in evals[0]
+    assert "--out .device_reports/table2_gpu " in evals[0]
+    assert "--suite replan" in evals[1] and heldout not in evals[1]
+    gens = [c for c in calls if c.startswith("motions ")]
+    assert any("--out /tmp/motions/procedural_seed1 --num 120 --seed 1" in g for g in gens)
+    assert sorted(p.name for p in out.glob("*.tgz")) == ["replan.tgz", "table2_gpu.tgz"]
+
+    res, out = _run_device_eval(tmp_path / "bad", "1", "table2:table2:held")
+    assert res.returncode == 2
+    assert "unknown job option in 'table2:table2:held'" in res.stdout
+    assert not any(c.startswith("eval ") for c in (out / "calls.txt").read_text().splitlines())
