@@ -10,7 +10,7 @@
 set -uo pipefail
 start=$1
 cache=${JAX_COMPILATION_CACHE_DIR:?}
-limit=$((15 * 1024 * 1024))
+limit=${DEVICE_CACHE_MAX_BYTES:-$((15 * 1024 * 1024))}  # the tests set it smaller
 out="$OUT/jax_cache.tgz"
 rm -f "$out"
 used=$(find "$OUT" -maxdepth 1 -type f -printf '%s\n' | awk '{s += $1} END {print s + 0}')
@@ -21,14 +21,30 @@ if [ "$room" -lt "$limit" ]; then limit=$room; fi
 if [ "$(find "$OUT" -maxdepth 1 -type f | wc -l)" -ge 8 ]; then
   echo "device_pack_cache: \$OUT already holds 8 files; cache left out"; exit 0
 fi
-tar czf "$out" -C "$cache" . 2>/dev/null
-size=$(stat -c %s "$out")
+# XLA's cache entries hardly compress (a student's 263 MB packed to 263 MB): whatever
+# holds more than twice the limit is not packed at all, which saves the call the ~20 s
+# that gzip took over 527 MB only to leave it out (session 38).
+raw_limit=$((2 * limit))
+whole_raw=$(du -sb "$cache" | cut -f1)
+size=$whole_raw
+if [ "$whole_raw" -le "$raw_limit" ]; then
+  tar czf "$out" -C "$cache" . 2>/dev/null
+  size=$(stat -c %s "$out")
+fi
 if [ "$size" -gt "$limit" ]; then
+  rm -f "$out"
   list=$(mktemp)
   (cd "$cache" && find . -type f -newermt "@$start" -print) > "$list"
-  tar czf "$out" -C "$cache" -T "$list" 2>/dev/null
-  new=$(stat -c %s "$out"); rm -f "$list"
-  echo "device_pack_cache: the whole cache packs to $size bytes; this call's entries to $new"
+  new_raw=$(cd "$cache" && tr '\n' '\0' < "$list" | xargs -0 -r stat -c %s | \
+    awk '{s += $1} END {print s + 0}')
+  new=$new_raw
+  if [ "$new_raw" -le "$raw_limit" ]; then
+    tar czf "$out" -C "$cache" -T "$list" 2>/dev/null
+    new=$(stat -c %s "$out")
+  fi
+  rm -f "$list"
+  echo "device_pack_cache: whole cache $size bytes, this call's entries $new bytes" \
+    "(packed; raw sizes above $raw_limit are not packed)"
   if [ "$new" -gt "$limit" ]; then rm -f "$out"; echo "device_pack_cache: too large, left out"; fi
 fi
 [ -e "$out" ] && echo "device_pack_cache: $(stat -c %s "$out") bytes, $(tar tzf "$out" | grep -vc '/$') entries"

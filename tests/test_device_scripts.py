@@ -503,3 +503,55 @@ def test_device_eval_heldout_job_adds_the_seed1_procedural_set_to_that_suite_onl
     assert res.returncode == 2
     assert "unknown job option in 'table2:table2:held'" in res.stdout
     assert not any(c.startswith("eval ") for c in (out / "calls.txt").read_text().splitlines())
+
+
+def _pack_cache(cache: Path, out: Path, start: int, max_bytes: int) -> tuple[str, Path]:
+    out.mkdir(parents=True)
+    env = {
+        **os.environ,
+        "OUT": str(out),
+        "JAX_COMPILATION_CACHE_DIR": str(cache),
+        "DEVICE_CACHE_MAX_BYTES": str(max_bytes),
+    }
+    done = subprocess.run(
+        ["bash", str(SCRIPTS / "device_pack_cache.sh"), str(start)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return done.stdout, out / "jax_cache.tgz"
+
+
+def test_pack_cache_brings_back_what_fits_and_skips_raw_entries_far_over_the_limit(
+    tmp_path: Path,
+) -> None:
+    """The whole XLA cache comes back when it packs under the limit; otherwise only the
+    entries written since START; entries whose raw size is over twice the limit are never
+    packed (they do not compress), and nothing comes back when even the new ones are too
+    large."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    old = cache / "old_entry"
+    old.write_bytes(bytes(300_000))  # packs to ~300 bytes: only its raw size is large
+    os.utime(old, (1_000_000_000, 1_000_000_000))
+    start = 1_500_000_000
+    (cache / "new_entry").write_bytes(rng.bytes(20_000))
+
+    printed, tgz = _pack_cache(cache, tmp_path / "a", start, max_bytes=1_000_000)
+    with tarfile.open(tgz) as tar:
+        assert {m.name for m in tar.getmembers() if m.isfile()} == {"./old_entry", "./new_entry"}
+    assert "left out" not in printed
+
+    # the whole cache would pack to ~20 kB, under the limit, but its raw size is over
+    # twice the limit, so it is not packed: only this call's entry comes back
+    printed, tgz = _pack_cache(cache, tmp_path / "b", start, max_bytes=100_000)
+    with tarfile.open(tgz) as tar:
+        assert {m.name for m in tar.getmembers() if m.isfile()} == {"./new_entry"}
+
+    printed, tgz = _pack_cache(cache, tmp_path / "c", start, max_bytes=8_000)
+    assert "entries 20000 bytes" in printed and "too large, left out" in printed, printed
+    assert not tgz.exists()
