@@ -35,7 +35,7 @@ if [ "$size" -gt "$limit" ]; then
   rm -f "$out"
   list=$(mktemp)
   (cd "$cache" && find . -type f -newermt "@$start" -print) > "$list"
-  new_raw=$(cd "$cache" && tr '\n' '\0' < "$list" | xargs -0 -r stat -c %s | \
+  new_raw=$(find "$cache" -type f -newermt "@$start" -printf '%s\n' | \
     awk '{s += $1} END {print s + 0}')
   new=$new_raw
   if [ "$new_raw" -le "$raw_limit" ]; then
