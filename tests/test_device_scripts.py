@@ -219,6 +219,93 @@ def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path
     assert (repo / "runs/teacher/metrics.csv").is_file()
 
 
+def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size(
+    tmp_path: Path,
+) -> None:
+    """device_stage_resume.sh puts a run's checkpoints/ back from `checkpoint_commit` into
+    the working tree (untracked, so a call sends it), deletes every export but the kept
+    ones, counts what the call would send against the limit, undoes itself when that is
+    over, and --undo leaves the tree as committed."""
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "device_stage_resume.sh", repo / "scripts")
+    run = repo / "docs/results/checkpoints/student_sync"
+    (run / "checkpoints").mkdir(parents=True)
+    weights = bytes(range(256)) * 40  # 10240 bytes
+    (run / "checkpoints/ckpt_00000322.npz").write_bytes(weights)
+    (run / "metrics.csv").write_text("iteration\n322\n")
+    policies = repo / "docs/results/policies"
+    policies.mkdir(parents=True)
+    for name in ("teacher.npz", "student.npz", "teacher_2571.npz"):
+        (policies / name).write_bytes(name.encode() * 100)
+    (repo / ".gitignore").write_text(".whl/\n")
+    (repo / ".whl").mkdir()
+    (repo / ".whl/big.whl").write_bytes(b"w" * 5000)
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "student at 322")
+    holder = git("rev-parse", "HEAD")
+    git("rm", "-rq", "docs/results/checkpoints/student_sync/checkpoints")
+    (run / "checkpoint_commit").write_text(holder + "\n")
+    git("add", "-A")
+    git("commit", "-qm", "checkpoint out of the tree")
+    script = repo / "scripts/device_stage_resume.sh"
+
+    def stage(*args: str, limit: int) -> subprocess.CompletedProcess[str]:
+        env = {**os.environ, "DEVICE_CALL_MAX_BYTES": str(limit)}
+        return subprocess.run(
+            ["bash", str(script), *args], capture_output=True, text=True, env=env, cwd=repo
+        )
+
+    tracked = sum(
+        (repo / f).stat().st_size for f in git("ls-files").splitlines() if (repo / f).is_file()
+    )
+    sent = tracked + len(weights) + 5000
+    sent -= len(b"student.npz" * 100) + len(b"teacher_2571.npz" * 100)
+    done = stage("student_sync", ".whl", limit=sent)
+    assert done.returncode == 0, done.stderr
+    assert f"the call sends {sent} bytes of {sent}" in done.stdout
+    assert (run / "checkpoints/ckpt_00000322.npz").read_bytes() == weights
+    assert sorted(p.name for p in policies.iterdir()) == ["teacher.npz"]
+    assert "?? docs/results/checkpoints/student_sync/checkpoints/" in git("status", "--short")
+    # staged twice: the same result, not a second copy
+    assert stage("student_sync", ".whl", limit=sent).returncode == 0
+    assert stage("--undo", "student_sync", limit=sent).returncode == 0
+    assert git("status", "--porcelain") == ""
+    assert not (run / "checkpoints").exists()
+    # one byte over: refused, and the tree is as committed again
+    over = stage("student_sync", ".whl", limit=sent - 1)
+    assert over.returncode == 1
+    assert "over the limit; staging undone" in over.stderr
+    assert git("status", "--porcelain") == ""
+    # STAGE_KEEP keeps the named exports
+    env = {**os.environ, "STAGE_KEEP": "teacher.npz student.npz"}
+    subprocess.run(["bash", str(script), "student_sync"], env=env, cwd=repo, check=True)
+    assert sorted(p.name for p in policies.iterdir()) == ["student.npz", "teacher.npz"]
+    assert stage("--undo", "student_sync", limit=sent).returncode == 0
+    # a run without checkpoint_commit, or one whose checkpoints are committed: exit 2
+    (repo / "docs/results/checkpoints/teacher/checkpoints").mkdir(parents=True)
+    (repo / "docs/results/checkpoints/teacher/checkpoints/c.npz").write_bytes(b"c")
+    (repo / "docs/results/checkpoints/teacher/checkpoint_commit").write_text(holder)
+    git("add", "-A")
+    git("commit", "-qm", "teacher committed")
+    assert stage("teacher", limit=sent).returncode == 2
+    assert stage("nosuchrun", limit=sent).returncode == 2
+    assert git("status", "--porcelain") == ""
+
+
 _FAKE_MUJOCO_OK = b"""
 __version__ = "0.0.2"
 class MjModel:
