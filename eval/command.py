@@ -9,11 +9,61 @@ partial report of its finished rows).
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
 
 from mjx_async.errors import ConfigError
+
+#: The XLA flag behind ``--gpu-deterministic`` (it implies
+#: ``--xla_gpu_exclude_nondeterministic_ops`` and turns autotuning off).
+GPU_DETERMINISM_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def _backends_started() -> bool:
+    """Whether JAX has already created its backends (XLA_FLAGS is read then, once)."""
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover - JAX always has it in the pinned versions
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started()) if callable(started) else False
+
+
+def enable_gpu_determinism() -> str:
+    """Put ``GPU_DETERMINISM_FLAG`` into ``os.environ["XLA_FLAGS"]`` (kept if already
+    there) and return the new value. Raises ``ConfigError`` when JAX's backends already
+    exist without it (an in-process caller that ran JAX first): the flag would be ignored."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if GPU_DETERMINISM_FLAG in flags.split():
+        return flags
+    if _backends_started():
+        raise ConfigError(
+            "--gpu-deterministic: JAX has already started its backends, so XLA_FLAGS can no "
+            f"longer change; set XLA_FLAGS='{GPU_DETERMINISM_FLAG}' before JAX starts"
+        )
+    os.environ["XLA_FLAGS"] = f"{flags} {GPU_DETERMINISM_FLAG}".strip()
+    return os.environ["XLA_FLAGS"]
+
+
+def platform_description() -> str:
+    """The device, JAX / jaxlib / MuJoCo versions and ``XLA_FLAGS`` the report comes from
+    (numbers differ between processors, docs/results/README.md)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import jax
+
+    dev = jax.devices()[0]
+    parts = [f"{dev.device_kind} ({dev.platform}, {jax.device_count()} device(s))"]
+    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx"):
+        try:
+            parts.append(f"{pkg} {version(pkg)}")
+        except PackageNotFoundError:
+            parts.append(f"{pkg} ?")
+    flags = os.environ.get("XLA_FLAGS", "").strip()
+    parts.append(f"XLA_FLAGS `{flags}`" if flags else "no XLA_FLAGS")
+    return ", ".join(parts)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,10 +120,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="env.FIELD=VALUE",
         help="override an env config field of every row (repeatable)",
     )
+    p.add_argument(
+        "--gpu-deterministic",
+        action="store_true",
+        help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS before JAX starts: on a GPU, XLA then "
+        "uses no atomics-based (run-to-run varying) reductions or scatters and does not "
+        "autotune, so a rerun gives the same numbers; slower. No effect on CPU, which is "
+        "deterministic anyway",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Handle ``mjx-async eval``."""
+    if getattr(args, "gpu_deterministic", False):
+        enable_gpu_determinism()  # before anything below starts JAX
     from mjx_async.eval.policies import parse_policy_args
     from mjx_async.eval.report import ReportWriter
     from mjx_async.eval.rollout import EvalSettings
@@ -126,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
         video=args.video,
         video_clips=args.video_clips,
         command=command,
+        platform=platform_description(),
     )
     done: list[int] = []
 

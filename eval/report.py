@@ -408,11 +408,12 @@ class ReportWriter:
         video: bool = False,
         video_clips: int = 1,
         command: str = "",
+        platform: str = "",
     ) -> None:
         self.out = Path(out_dir)
         self.mcap, self.mcap_clips = mcap, mcap_clips
         self.video, self.video_clips = video, video_clips
-        self.command = command
+        self.command, self.platform = command, platform
         self._files: dict[tuple[str, str], _RowFiles] = {}  # (motion set, row label)
 
     def _row_files(self, r: Any) -> _RowFiles:
@@ -480,6 +481,7 @@ class ReportWriter:
                     if hasattr(result.settings, "__dict__")
                     else str(result.settings),
                     "command": self.command,
+                    "platform": self.platform,
                     "rows": json_rows,
                 },
                 indent=1,
@@ -496,6 +498,8 @@ class ReportWriter:
             ]
         if self.command:
             lines += [f"Command: `{self.command}`", ""]
+        if self.platform:
+            lines += [f"Platform: {self.platform}", ""]
         lines += [
             "Motion sets: " + ", ".join(f"`{k}` ({v})" for k, v in result.motion_sets.items())
         ]
@@ -575,6 +579,7 @@ def write_report(
     video: bool = False,
     video_clips: int = 1,
     command: str = "",
+    platform: str = "",
 ) -> Path:
     """Write the report folder (see the module docstring) in one go; returns ``index.md``."""
     writer = ReportWriter(
@@ -584,5 +589,6 @@ def write_report(
         video=video,
         video_clips=video_clips,
         command=command,
+        platform=platform,
     )
     return writer.update(result)

@@ -9,17 +9,21 @@ evaluation is a persistent compilation-cache hit when that module ran first.
 from __future__ import annotations
 
 import csv
+import json
+import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from eval_common import ENV_SETS, NUM_ENVS, write_clips
 
 from mjx_async import mcap_io
 from mjx_async.cli import main
+from mjx_async.errors import ConfigError
 
 
 def test_eval_help_imports_neither_jax_nor_mujoco() -> None:
@@ -53,6 +57,28 @@ def test_bad_arguments_exit_2(extra, needle, tmp_path: Path, capsys) -> None:
     assert needle in err and err.count("\n") == 1
 
 
+def test_gpu_deterministic_sets_the_xla_flag_only_before_jax_starts(monkeypatch) -> None:
+    """--gpu-deterministic adds XLA's flag to XLA_FLAGS (once, beside the user's flags)
+    while JAX has no backend yet, and refuses with a clear error once it has one."""
+    from mjx_async.eval import command
+
+    monkeypatch.setattr(command, "_backends_started", lambda: False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    flags = command.enable_gpu_determinism()
+    assert flags.split() == ["--xla_cpu_enable_fast_math=false", command.GPU_DETERMINISM_FLAG]
+    assert command.enable_gpu_determinism() == flags  # not added twice
+    monkeypatch.delenv("XLA_FLAGS")
+    assert command.enable_gpu_determinism() == command.GPU_DETERMINISM_FLAG
+    # this test process has run JAX: the flag could no longer take effect
+    monkeypatch.undo()
+    jax.numpy.zeros(1).block_until_ready()
+    assert command._backends_started()
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    with pytest.raises(ConfigError, match="already started its backends"):
+        command.enable_gpu_determinism()
+    assert "XLA_FLAGS" not in os.environ
+
+
 def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys) -> None:
     clips = write_clips(tmp_path / "clips")
     asked: list[int] = []
@@ -82,6 +108,9 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
     index = (out / "index.md").read_text()
     assert "Command: `mjx-async eval --policy async3pt=hold --suite table2" in index
     assert "Partial report" not in index  # every row ran
+    platform = next(line for line in index.splitlines() if line.startswith("Platform: "))
+    assert "(cpu, " in platform and f"jax {jax.__version__}" in platform, platform
+    assert json.loads((out / "results.json").read_text())["platform"] == platform[10:]
     for rel in (
         "aggregate.csv",
         "results.json",
