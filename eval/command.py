@@ -124,8 +124,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--gpu-deterministic",
         action="store_true",
         help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS before JAX starts: on a GPU, XLA then "
-        "uses no atomics-based (run-to-run varying) reductions or scatters and does not "
-        "autotune, so a rerun gives the same numbers; slower. No effect on CPU, which is "
+        "avoids atomics-based (run-to-run varying) reductions and scatters and does not "
+        "autotune, to make a rerun give the same numbers (its effect and cost on the G1 "
+        "evaluation are not measured yet; docs/evaluation.md). No effect on CPU, which is "
         "deterministic anyway",
     )
 
