@@ -9,10 +9,13 @@ partial report of its finished rows).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import os
 import shlex
 import sys
 from pathlib import Path
+from typing import Any
 
 from mjx_async.errors import ConfigError
 
@@ -64,6 +67,45 @@ def platform_description() -> str:
     flags = os.environ.get("XLA_FLAGS", "").strip()
     parts.append(f"XLA_FLAGS `{flags}`" if flags else "no XLA_FLAGS")
     return ", ".join(parts)
+
+
+def resume_key(
+    args: argparse.Namespace, suite_name: str, motion_sets: dict[str, str], settings: Any
+) -> dict[str, Any]:
+    """What must match for ``--resume`` to keep a report's finished rows (as JSON values)."""
+    return json.loads(
+        json.dumps(
+            {
+                "suite": suite_name,
+                "policies": sorted(args.policy),
+                "motion_sets": {k: str(v) for k, v in motion_sets.items()},
+                "settings": dataclasses.asdict(settings),
+                "env_sets": list(args.set),
+            }
+        )
+    )
+
+
+def _check_resumable(out: Path, key: dict[str, Any]) -> None:
+    """Raise ``ConfigError`` unless ``out`` holds a report of the evaluation ``key``."""
+    try:
+        old = json.loads((out / "results.json").read_text()).get("resume_key")
+    except FileNotFoundError:
+        raise ConfigError(f"--resume: {out} holds no report (no results.json)") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--resume: cannot read {out / 'results.json'}: {e}") from e
+    if old is None:
+        raise ConfigError(
+            f"--resume: the report in {out} has no resume_key (written before --resume "
+            "existed); evaluate again without --resume"
+        )
+    changed = [k for k in key if old.get(k) != key[k]]
+    if changed:
+        k = changed[0]
+        raise ConfigError(
+            f"--resume: the report in {out} is of another evaluation: {', '.join(changed)} "
+            f"differ ({k}: {old.get(k)!r} there, {key[k]!r} now)"
+        )
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -119,6 +161,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="env.FIELD=VALUE",
         help="override an env config field of every row (repeatable)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the report in OUT that an earlier run of the same evaluation (suite, "
+        "policies, motion sets, settings, --set) left part-way: its finished rows are kept "
+        "and only the others run",
     )
     p.add_argument(
         "--gpu-deterministic",
@@ -189,6 +238,13 @@ def run(args: argparse.Namespace) -> int:
         command=command,
         platform=platform_description(),
     )
+    writer.resume_key = resume_key(args, suite.name, motion_sets, settings)
+    finished = None
+    if getattr(args, "resume", False):
+        _check_resumable(Path(args.out), writer.resume_key)
+        finished = writer.load_finished(suite)
+        kept = sum(len(v) for v in finished.values())
+        print(f"eval: resuming {args.out}: {kept} finished row result(s) found")
     done: list[int] = []
 
     def on_row(partial: SuiteResult) -> None:
@@ -205,6 +261,7 @@ def run(args: argparse.Namespace) -> int:
             env_sets=args.set,
             progress=print,
             on_row=on_row,
+            finished=finished,
         )
     except BaseException:
         if done:

@@ -14,6 +14,8 @@ suite that stops part-way keeps its finished rows, marked as a partial report::
     mcap/<set>__<row>/<clip>.mcap   one Foxglove-ready log per episode (with --mcap; the
                               first N of each row with --mcap-clips N)
     videos/<set>__<row>/<clip>.mp4  rendered episodes (with --video, where EGL/OSMesa work)
+    rows/<set>__<row>.json    each finished row's results, written after its files, from
+                              which ``eval --resume`` reports it again without rerunning it
 
 Units in the tables follow the paper: success in percent, positions in centimetres,
 rotations in degrees, linear velocities in m/s, angular velocities in rad/s, the joint-limit
@@ -36,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mjx_async.errors import ConfigError
 from mjx_async.eval import plots
 from mjx_async.eval.rollout import METRIC_KEYS
 
@@ -315,6 +318,61 @@ def render_episode(record: Any, i: int, path: str | os.PathLike[str], fps: float
 # --------------------------------------------------------------------------- report
 
 
+def _success(r: Any) -> np.ndarray:
+    return np.asarray(r.per_rollout.success if r.success is None else r.success, bool)
+
+
+def _clip_names(r: Any) -> tuple[str, ...]:
+    return tuple(r.clip_names) if r.clip_names else tuple(r.record.clip_names)
+
+
+def _interval_curve(r: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if r.interval_curve is not None:
+        return tuple(np.asarray(a, np.float64) for a in r.interval_curve)  # type: ignore[return-value]
+    return plots.interval_error_curve(r.record, _success(r))
+
+
+# --------------------------------------------------------------------------- resuming
+
+#: Folder of a report that holds one JSON file per finished row and motion set.
+ROWS_DIR = "rows"
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if hasattr(o, "item"):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    return str(o)
+
+
+def row_record(r: Any, files: _RowFiles, out: Path) -> dict[str, Any]:
+    """What ``load_finished`` needs to report the finished row ``r`` again: its results,
+    its clips' names and outcomes, its interval-error curve and the files written for it
+    (relative to the report folder ``out``)."""
+    rel = lambda p: Path(p).relative_to(out).as_posix()  # noqa: E731
+    return {
+        "label": r.label,
+        "motion_set": r.motion_set,
+        "policy": r.policy,
+        "env_name": r.env_name,
+        "seconds": r.seconds,
+        "aggregate": r.aggregate,
+        "per_clip": r.per_clip,
+        "clip_names": list(_clip_names(r)),
+        "success": _success(r).tolist(),
+        "interval_curve": [np.asarray(a).tolist() for a in _interval_curve(r)],
+        "files": {
+            "per_clip": rel(files.per_clip) if files.per_clip is not None else None,
+            "mcap": None if files.mcap is None else [rel(p) for p in files.mcap],
+            "videos": None if files.videos is None else [rel(p) for p in files.videos],
+            "video_note": files.video_note,
+        },
+    }
+
+
 def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
     done = [r for r in result.rows if r.available]
     if not done:
@@ -322,7 +380,7 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
     multi = len(result.motion_sets) > 1
     name = (lambda r: f"{r.label} [{r.motion_set}]") if multi else (lambda r: r.label)
     made: list[tuple[str, Path]] = []
-    curves = [(name(r), *plots.interval_error_curve(r.record, r.per_rollout.success)) for r in done]
+    curves = [(name(r), *_interval_curve(r)) for r in done]
     made.append(
         (
             "Planning-frame error vs time since the plan update",
@@ -333,7 +391,7 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
         (
             "Per-clip success",
             plots.plot_per_clip_success(
-                [(name(r), r.record.clip_names, r.per_rollout.success) for r in done],
+                [(name(r), _clip_names(r), _success(r)) for r in done],
                 out / "plots" / "per_clip_success.png",
             ),
         )
@@ -414,7 +472,54 @@ class ReportWriter:
         self.mcap, self.mcap_clips = mcap, mcap_clips
         self.video, self.video_clips = video, video_clips
         self.command, self.platform = command, platform
+        self.resume_key: dict[str, Any] | None = None
         self._files: dict[tuple[str, str], _RowFiles] = {}  # (motion set, row label)
+
+    def load_finished(self, suite: Any) -> dict[str, list[Any]]:
+        """The rows of ``suite`` that an earlier run of the same evaluation (the same
+        ``resume_key``) finished in this report folder (``rows/*.json``), as
+        ``suites.RowResult`` without a record, by row label; their files are kept, not
+        written again. Rows of another evaluation, or whose files are gone, are left out
+        (they run again). Raises ``ConfigError`` naming the file when one cannot be read."""
+        from mjx_async.eval.suites import RowResult
+
+        by_label = {row.label: row for row in suite.rows}
+        found: dict[str, list[Any]] = {}
+        folder = self.out / ROWS_DIR
+        for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+            try:
+                d = json.loads(path.read_text())
+                row = by_label.get(d["label"])
+                if row is None or d.get("resume_key") != self.resume_key:
+                    continue
+                f = d["files"]
+                files = _RowFiles(
+                    per_clip=None if f["per_clip"] is None else self.out / f["per_clip"],
+                    mcap=None if f["mcap"] is None else [self.out / p for p in f["mcap"]],
+                    videos=None if f["videos"] is None else [self.out / p for p in f["videos"]],
+                    video_note=f["video_note"],
+                )
+                res = RowResult(
+                    row=row,
+                    motion_set=d["motion_set"],
+                    available=True,
+                    policy=d["policy"],
+                    env_name=d["env_name"],
+                    aggregate=dict(d["aggregate"]),
+                    per_clip=list(d["per_clip"]),
+                    seconds=float(d["seconds"]),
+                    clip_names=tuple(d["clip_names"]),
+                    success=np.asarray(d["success"], bool),
+                    interval_curve=tuple(np.asarray(a, np.float64) for a in d["interval_curve"]),
+                )
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise ConfigError(f"--resume: cannot read the finished row {path}: {e}") from e
+            wanted = [files.per_clip, *(files.mcap or []), *(files.videos or [])]
+            if any(p is not None and not Path(p).is_file() for p in wanted):
+                continue
+            self._files[(res.motion_set, res.label)] = files
+            found.setdefault(res.label, []).append(res)
+        return found
 
     def _row_files(self, r: Any) -> _RowFiles:
         files = _RowFiles()
@@ -437,6 +542,13 @@ class ReportWriter:
                 except RenderUnavailableError as e:
                     files.video_note = f"{r.label}: {e}"
                     break
+        # last: its presence says the row's files are all written (``load_finished``)
+        (self.out / ROWS_DIR).mkdir(parents=True, exist_ok=True)
+        saved = {**row_record(r, files, self.out), "resume_key": self.resume_key}
+        _write_text(
+            self.out / ROWS_DIR / f"{s}.json",
+            json.dumps(saved, indent=1, default=_json_default),
+        )
         return files
 
     def update(self, result: Any) -> Path:
@@ -482,6 +594,7 @@ class ReportWriter:
                     else str(result.settings),
                     "command": self.command,
                     "platform": self.platform,
+                    "resume_key": self.resume_key,
                     "rows": json_rows,
                 },
                 indent=1,

@@ -49,6 +49,7 @@ import numpy as np
 from mjx_async.errors import ConfigError, MotionError
 from mjx_async.eval import gait
 from mjx_async.eval import metrics as mt
+from mjx_async.eval.plots import interval_error_curve
 from mjx_async.eval.policies import EvalPolicy, PolicyLoadError, load_policy_spec
 
 
@@ -191,6 +192,10 @@ class RowResult:
         ``speed_mps`` / ``stride_m`` / ``ref_*`` / ``*_ratio`` extras.
       per_clip: ``metrics.per_clip_table`` rows (plus ``fail_step``).
       seconds: wall time of the evaluation.
+      clip_names / success: each rollout's clip and whether it succeeded; interval_curve:
+        ``plots.interval_error_curve`` of the record. They are what the report needs
+        beside ``aggregate`` and ``per_clip``, so a row restored from a report folder
+        (``eval --resume``, ``record`` None) is reported like one just evaluated.
     """
 
     row: SuiteRow
@@ -204,6 +209,9 @@ class RowResult:
     aggregate: dict[str, float] = dataclasses.field(default_factory=dict)
     per_clip: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     seconds: float = 0.0
+    clip_names: tuple[str, ...] = ()
+    success: Any = None
+    interval_curve: Any = None
 
     @property
     def label(self) -> str:
@@ -320,6 +328,7 @@ def run_suite(
     env_sets: Sequence[str] = (),
     progress: Callable[[str], None] | None = print,
     on_row: Callable[[SuiteResult], None] | None = None,
+    finished: Mapping[str, Sequence[RowResult]] | None = None,
 ) -> SuiteResult:
     """Evaluate every row of ``suite`` on every motion set.
 
@@ -340,6 +349,9 @@ def run_suite(
       on_row: called after each row, available or not, with the ``SuiteResult`` of the
         rows so far (``rows_total`` says how many there will be), e.g. a
         ``report.ReportWriter.update`` that writes finished rows as they come.
+      finished: row label -> its results from an earlier run of the same evaluation
+        (``report.ReportWriter.load_finished``); a row whose results cover every motion
+        set is taken from there instead of being evaluated again.
 
     Returns:
       a ``SuiteResult`` (unavailable rows included, with their reason), one result per
@@ -371,12 +383,27 @@ def run_suite(
         rows = {id(r): i for i, r in enumerate(suite.rows)}
         return sorted(done, key=lambda r: (order[r.motion_set], rows[id(r.row)]))
 
+    kept = dict(finished or {})
     for row in suite.rows:
-        done.extend(
-            _run_row(
-                suite, row, joint, loaded, default_policy, settings, env_sets, envs, evaluator, say
+        old = {r.motion_set: r for r in kept.get(row.label, ())}
+        if set(motion_sets) <= set(old):
+            say(f"[{suite.name}] {row.label}: kept from the report being resumed")
+            done.extend(dataclasses.replace(old[name], row=row) for name in motion_sets)
+        else:
+            done.extend(
+                _run_row(
+                    suite,
+                    row,
+                    joint,
+                    loaded,
+                    default_policy,
+                    settings,
+                    env_sets,
+                    envs,
+                    evaluator,
+                    say,
+                )
             )
-        )
         if on_row is not None:
             results = in_set_order()
             _add_drift_ratios(results)
@@ -498,6 +525,9 @@ def _run_row(
         res.record = record.subset(sel, joint.index_in_set[sel], tuple(joint.names[i] for i in sel))
         res.per_rollout, res.aggregate, res.per_clip = summarize_record(res.record)
         res.seconds = seconds
+        res.clip_names = tuple(res.record.clip_names)
+        res.success = np.asarray(res.per_rollout.success, bool)
+        res.interval_curve = interval_error_curve(res.record, res.success)
         a = res.aggregate
         say(
             f"[{suite.name}] {row.label} ({name}): success {100 * a['success_rate']:.1f}%"

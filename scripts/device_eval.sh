@@ -4,13 +4,17 @@
 # over the training clips (the built-in procedural set, seed 0, regenerated here, plus the
 # carried real clips), each report packed into $OUT/REPORT.tgz as soon as it ends.
 #
-#   bash scripts/device_eval.sh MINUTES SUITE:REPORT[:heldout][,...] [eval args ...]
+#   bash scripts/device_eval.sh MINUTES SUITE:REPORT[:heldout][:resume][,...] [eval args ...]
 #   e.g. bash scripts/device_eval.sh 8.5 table2:table2:heldout,replan:replan \
 #          --policy async3pt=docs/results/policies/student.npz --max-seconds 10
 #
 # A job marked `:heldout` also runs on 120 procedural clips that no policy trained on
 # (`motions generate --seed 1`, generated here once, the motion set `procedural_seed1`):
-# the paper evaluates table II on held-out trajectories.
+# the paper evaluates table II on held-out trajectories. A job marked `:resume` continues
+# the partial report of an earlier call (`mjx-async eval --resume`: its finished rows are
+# kept, only the others run): the one still in .device_reports/REPORT on a warm machine,
+# else docs/results/REPORT of the tree (unpack the partial report there and commit it).
+# Options combine: `table1:table1:heldout:resume`.
 #
 # MINUTES is the wall-clock budget of the whole script. A suite still running when it is
 # spent gets SIGINT: `mjx-async eval` writes its report row by row, so the finished rows
@@ -33,15 +37,31 @@ mkdir -p .device_reports
 rc=0
 IFS=, read -ra pairs <<< "$jobs"
 for pair in "${pairs[@]}"; do
-  suite=${pair%%:*}; report=${pair#*:}; extra=()
-  case "$report" in
-    *:heldout)
-      report=${report%:heldout}
-      python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural_seed1 \
-        --num 120 --seed 1 2>&1 | tr '\r' '\n' | tail -1 || exit 1
-      extra=(--motions procedural_seed1=/tmp/motions/procedural_seed1);;
-    *:*) echo "device_eval: unknown job option in '$pair' (only ':heldout')"; exit 2;;
-  esac
+  IFS=: read -ra parts <<< "$pair"
+  suite=${parts[0]}; report=${parts[1]:-}; extra=()
+  for opt in "${parts[@]:2}"; do
+    case "$opt" in
+      heldout)
+        python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural_seed1 \
+          --num 120 --seed 1 2>&1 | tr '\r' '\n' | tail -1 || exit 1
+        extra+=(--motions procedural_seed1=/tmp/motions/procedural_seed1);;
+      resume)
+        # a partial report unpacked into docs/results/REPORT and committed seeds a fresh
+        # machine; a warm one still has its own
+        if [ ! -e .device_reports/"$report"/results.json ] && [ -d docs/results/"$report" ]; then
+          cp -r docs/results/"$report" .device_reports/"$report"
+        fi
+        if grep -qs '"resume_key": {' .device_reports/"$report"/results.json; then
+          extra+=(--resume)
+        else  # none, or one written before --resume existed: start afresh
+          echo "device_eval: no resumable report $report; it starts afresh"
+          rm -rf .device_reports/"$report"
+        fi;;
+      *) echo "device_eval: unknown job option '$opt' in '$pair' (':heldout', ':resume')"
+        exit 2;;
+    esac
+  done
+  if [ -z "$report" ]; then echo "device_eval: job '$pair' names no REPORT"; exit 2; fi
   left_s=$(( budget_s - ($(date +%s) - t0) - 10 ))  # 10 s to pack
   if [ "$left_s" -lt 30 ]; then
     echo "device_eval: no time left for $suite ($report); not started"

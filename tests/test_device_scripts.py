@@ -512,13 +512,25 @@ exit 0
 """
 
 
+_RESUMABLE = '{"complete": false,\n "resume_key": {"suite": "table1"}}'
+
+
 def _run_device_eval(
-    tmp_path: Path, minutes: str, jobs: str, slow_suite: str = ""
+    tmp_path: Path,
+    minutes: str,
+    jobs: str,
+    slow_suite: str = "",
+    committed_report: str = "",
+    committed_json: str = _RESUMABLE,
 ) -> tuple[subprocess.CompletedProcess[str], Path]:
     """device_eval.sh in a bare repo with a fake python3 (``_FAKE_EVAL_PYTHON``); returns
-    the finished process and its $OUT folder."""
+    the finished process and its $OUT folder. ``committed_report`` names a partial report
+    put in the repo's docs/results/ first."""
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
+    if committed_report:
+        (repo / "docs/results" / committed_report).mkdir(parents=True)
+        (repo / "docs/results" / committed_report / "results.json").write_text(committed_json)
     shutil.copy(SCRIPTS / "device_eval.sh", repo / "scripts")
     (repo / "scripts" / "device_env.sh").write_text("echo device_env: stub\n")
     bin_dir = tmp_path / "bin"
@@ -588,8 +600,31 @@ def test_device_eval_heldout_job_adds_the_seed1_procedural_set_to_that_suite_onl
 
     res, out = _run_device_eval(tmp_path / "bad", "1", "table2:table2:held")
     assert res.returncode == 2
-    assert "unknown job option in 'table2:table2:held'" in res.stdout
+    assert "unknown job option 'held' in 'table2:table2:held'" in res.stdout
     assert not any(c.startswith("eval ") for c in (out / "calls.txt").read_text().splitlines())
+
+
+def test_device_eval_resume_job_continues_a_committed_partial_report(tmp_path: Path) -> None:
+    """`SUITE:REPORT:resume` copies docs/results/REPORT (a partial report unpacked and
+    committed after an earlier call) into .device_reports/ and passes --resume; without
+    such a report it starts afresh; options combine with `:heldout`."""
+    jobs = "table1:table1:heldout:resume,replan:replan:resume"
+    res, out = _run_device_eval(tmp_path, "1", jobs, committed_report="table1")
+    assert res.returncode == 0, res.stdout + res.stderr
+    evals = [c for c in (out / "calls.txt").read_text().splitlines() if c.startswith("eval ")]
+    assert len(evals) == 2
+    assert "--suite table1" in evals[0] and evals[0].endswith("--resume --policy p.npz")
+    assert "--motions procedural_seed1=/tmp/motions/procedural_seed1" in evals[0]
+    assert '"resume_key"' in (tmp_path / "repo/.device_reports/table1/results.json").read_text()
+    assert "--suite replan" in evals[1] and "--resume" not in evals[1]  # nothing to resume
+    # a committed report without a resume_key (made before --resume): started afresh
+    res, out = _run_device_eval(
+        tmp_path / "old", "1", "table1:table1:resume", "", "table1", '{"complete": false}'
+    )
+    assert res.returncode == 0 and "--resume" not in (out / "calls.txt").read_text()
+    assert "no resumable report table1; it starts afresh" in res.stdout
+    res, _ = _run_device_eval(tmp_path / "noreport", "1", "table1")
+    assert res.returncode == 2 and "names no REPORT" in res.stdout
 
 
 def _pack_cache(cache: Path, out: Path, start: int, max_bytes: int) -> tuple[str, Path]:

@@ -205,6 +205,43 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
         assert list(csv.DictReader(f)) == first
     assert not (out / "per_clip" / "first__baseline_sync_w_asc.csv").exists()
 
+    # --resume with another evaluation, or where no report is: one line, exit 2
+    assert main([*argv, "--max-clips", "1", "--resume"]) == 2  # the last --max-clips wins
+    err = capsys.readouterr().err
+    assert "is of another evaluation: settings differ" in err and err.count("\n") == 1
+    elsewhere = list(argv)
+    elsewhere[argv.index("--out") + 1] = str(tmp_path / "none")
+    assert main([*elsewhere, "--resume"]) == 2
+    assert "holds no report (no results.json)" in capsys.readouterr().err
+    # --resume continues it: the evaluated row is kept, only the last one runs
+    calls.clear()
+    monkeypatch.setattr(
+        rollout.Evaluator, "run", lambda self, **r: (calls.append(1), real_run(self, **r))[1]
+    )
+    kept_csv = (out / "per_clip" / "first__async_3pt.csv").read_text()
+    assert main([*argv, "--resume"]) == 0
+    stdout = capsys.readouterr().out
+    assert "resuming" in stdout and "2 finished row result(s) found" in stdout
+    assert "[ood] ASYNC-3PT: kept from the report being resumed" in stdout
+    assert len(calls) == 1  # Baseline (Sync W.ASC) only
+    with (out / "aggregate.csv").open() as f:
+        rows = [(r["motion_set"], r["method"], r["status"]) for r in csv.DictReader(f)]
+    assert rows == [
+        (name, method, status)
+        for name in ("first", "second")
+        for method, status in (
+            ("ASYNC-CA", "not available"),
+            ("ASYNC-3PT", "ok"),
+            ("Baseline (Sync W.ASC)", "ok"),
+        )
+    ]
+    results = json.loads((out / "results.json").read_text())
+    assert (results["complete"], results["rows_done"]) == (True, 6)
+    assert "Partial report" not in (out / "index.md").read_text()
+    assert (out / "per_clip" / "first__async_3pt.csv").read_text() == kept_csv
+    assert (out / "mcap" / "first__async_3pt" / "reach_000.mcap").is_file()
+    assert (out / "per_clip" / "second__baseline_sync_w_asc.csv").is_file()
+
 
 def test_the_replan_sweep_compiles_one_evaluation_per_motion_set(
     tmp_path: Path, monkeypatch

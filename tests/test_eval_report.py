@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_async.errors import ConfigError, MotionError
-from mjx_async.eval import gait, report
+from mjx_async.eval import gait, plots, report
 from mjx_async.eval import metrics as mt
 from mjx_async.eval.policies import EvalPolicy, hold_policy, parse_policy_args
 from mjx_async.eval.rollout import METRIC_KEYS, EvalRecord, EvalSettings
@@ -266,6 +266,54 @@ def test_locomotion_check_flags_a_policy_that_stands(tmp_path: Path) -> None:
     assert "stays upright without following the motion" in text
     only_still = SuiteResult(suite, [rows[2]], {"m": "/x"}, EvalSettings())
     assert report.locomotion_table(only_still) == ""
+
+
+def test_finished_rows_reload_for_a_resume_of_the_same_evaluation_only(tmp_path: Path) -> None:
+    """Each finished row leaves rows/<set>__<row>.json after its files; a ReportWriter with
+    the same resume_key reloads it (no record, the same aggregate, per-clip rows, outcomes
+    and interval curve, its files kept) and reports it like the original; another key, a
+    missing per-clip file or a foreign row label is skipped; a corrupt file is an error."""
+    rec = _record()
+    per, agg, rows = summarize_record(rec)
+    suite = get_suite("table1")
+    ok = RowResult(
+        suite.rows[4], "m", True, policy="p", env_name="async3pt", record=rec,
+        per_rollout=per, aggregate=agg, per_clip=rows, seconds=1.5,
+    )  # fmt: skip
+    missing = RowResult(suite.rows[1], "m", False, reason="no policy")
+    key = {"suite": "table1", "policies": ["async3pt=p"]}
+    first = report.ReportWriter(tmp_path / "rep")
+    first.resume_key = key
+    first.update(SuiteResult(suite, [missing, ok], {"m": "/x"}, EvalSettings()))
+    saved = tmp_path / "rep" / "rows" / "m__async_3pt.json"
+    assert saved.is_file() and sorted(p.name for p in saved.parent.iterdir()) == [saved.name]
+    index_before = (tmp_path / "rep" / "index.md").read_text()
+
+    again = report.ReportWriter(tmp_path / "rep")
+    again.resume_key = key
+    found = again.load_finished(suite)
+    assert list(found) == ["ASYNC-3PT"]
+    (back,) = found["ASYNC-3PT"]
+    assert back.record is None and back.row is suite.rows[4] and back.seconds == 1.5
+    assert back.aggregate["success_rate"] == agg["success_rate"]
+    np.testing.assert_allclose(back.aggregate["pos_1s_cm"], agg["pos_1s_cm"])
+    assert [r["fail_step"] for r in back.per_clip] == [r["fail_step"] for r in rows]
+    assert back.clip_names == tuple(rec.clip_names)
+    np.testing.assert_array_equal(back.success, per.success)
+    for a, b in zip(back.interval_curve, plots.interval_error_curve(rec, per.success), strict=True):
+        np.testing.assert_allclose(a, b)
+    again.update(SuiteResult(suite, [missing, back], {"m": "/x"}, EvalSettings()))
+    assert (tmp_path / "rep" / "index.md").read_text() == index_before
+
+    other = report.ReportWriter(tmp_path / "rep")
+    other.resume_key = {**key, "policies": ["async3pt=q"]}
+    assert other.load_finished(suite) == {}
+    assert again.load_finished(get_suite("table2")) == {}  # no row of that label there
+    (tmp_path / "rep" / "per_clip" / "m__async_3pt.csv").unlink()
+    assert again.load_finished(suite) == {}  # its files are gone: it runs again
+    saved.write_text('{"label": "ASYNC-3PT", "resume_key"')
+    with pytest.raises(ConfigError, match=r"cannot read the finished row .*m__async_3pt\.json"):
+        again.load_finished(suite)
 
 
 def test_report_has_the_locomotion_check_when_clips_move(tmp_path: Path) -> None:
