@@ -108,6 +108,15 @@ def _check_resumable(out: Path, key: dict[str, Any]) -> None:
         )
 
 
+def max_steps_of(max_seconds: float | None) -> int | None:
+    """``--max-seconds`` as 50 Hz control steps (``None``: the whole clip)."""
+    if max_seconds is None:
+        return None
+    if not max_seconds > 0:
+        raise ConfigError(f"--max-seconds must be > 0, got {max_seconds}")
+    return max(1, round(max_seconds / 0.02))
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``eval`` sub-command's arguments (no heavy imports)."""
     p.add_argument(
@@ -200,11 +209,7 @@ def run(args: argparse.Namespace) -> int:
     suite = get_suite(args.suite)
     named, default = parse_policy_args(args.policy)
     check_env_sets(args.set)
-    max_steps = None
-    if args.max_seconds is not None:
-        if not args.max_seconds > 0:
-            raise ConfigError(f"--max-seconds must be > 0, got {args.max_seconds}")
-        max_steps = max(1, round(args.max_seconds / 0.02))
+    max_steps = max_steps_of(args.max_seconds)
     settings = EvalSettings(
         seed=args.seed,
         num_envs=args.num_envs,

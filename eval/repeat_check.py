@@ -109,7 +109,11 @@ def _parser() -> argparse.ArgumentParser:
 def run(argv: Sequence[str] | None = None) -> int:
     """The command line (see the module docstring); returns the exit status."""
     args = _parser().parse_args(argv)
-    from mjx_async.eval.command import enable_gpu_determinism, platform_description
+    from mjx_async.eval.command import (
+        enable_gpu_determinism,
+        max_steps_of,
+        platform_description,
+    )
 
     if args.gpu_deterministic:
         enable_gpu_determinism()
@@ -126,9 +130,11 @@ def run(argv: Sequence[str] | None = None) -> int:
             f"--row {args.row!r} is not a row of {suite.name} "
             f"(rows: {[r.label for r in suite.rows]})"
         )
-    max_steps = None if args.max_seconds is None else max(1, round(args.max_seconds / 0.02))
     settings = EvalSettings(
-        seed=args.seed, num_envs=args.num_envs, max_clips=args.max_clips, max_steps=max_steps
+        seed=args.seed,
+        num_envs=args.num_envs,
+        max_clips=args.max_clips,
+        max_steps=max_steps_of(args.max_seconds),
     )
     named, default = parse_policy_args(args.policy)
     repeated = Suite(suite.name, suite.title, tuple(rows) * args.runs, suite.columns)

@@ -339,13 +339,10 @@ ROWS_DIR = "rows"
 
 
 def _json_default(o: Any) -> Any:
+    """JSON for NumPy arrays and scalars; anything else as its ``str``."""
     if isinstance(o, np.ndarray):
         return o.tolist()
-    if hasattr(o, "item"):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    return str(o)
+    return o.item() if hasattr(o, "item") else str(o)
 
 
 def row_record(r: Any, files: _RowFiles, out: Path) -> dict[str, Any]:
@@ -598,7 +595,7 @@ class ReportWriter:
                     "rows": json_rows,
                 },
                 indent=1,
-                default=lambda o: o.item() if hasattr(o, "item") else str(o),
+                default=_json_default,
             ),
         )
         rel = lambda p: Path(p).relative_to(out).as_posix()  # noqa: E731

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import functools
 import importlib.util
 import os
 import shutil
@@ -168,6 +169,31 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     assert (committed / "checkpoints/ckpt_00000020.npz").read_bytes() == compact_bytes
 
 
+def _git(repo: Path, *args: str) -> str:
+    return subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+
+
+def _commit_then_move_checkpoint_out(repo: Path, run: Path) -> str:
+    """A new git repo of ``repo`` whose first commit holds ``run``/checkpoints and whose
+    second moves them out of the tree, naming the first in ``run``/checkpoint_commit (as
+    a session does after training); returns the first commit."""
+    _git(repo, "init", "-q")
+    _git(repo, "add", "-A")
+    _git(repo, "commit", "-qm", "run with its checkpoint")
+    holder = _git(repo, "rev-parse", "HEAD")
+    _git(repo, "rm", "-rq", str((run / "checkpoints").relative_to(repo)))
+    (run / "checkpoint_commit").write_text(holder + "\n")
+    _git(repo, "add", "-A")
+    _git(repo, "commit", "-qm", "checkpoint out of the tree")
+    return holder
+
+
 def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path: Path) -> None:
     """A run whose checkpoints/ left the tree names the commit that holds them in
     `checkpoint_commit`: restore_runs.sh puts them back into runs/RUN (resumable here) and
@@ -181,24 +207,8 @@ def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path
     (committed / "checkpoints").mkdir(parents=True)
     (committed / "checkpoints/ckpt_00002431.npz").write_bytes(b"weights 2431")
     (committed / "metrics.csv").write_text("iteration\n2431\n")
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
-            cwd=repo,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-
-    git("init", "-q")
-    git("add", "-A")
-    git("commit", "-qm", "teacher with its checkpoint")
-    holder = git("rev-parse", "HEAD")
-    git("rm", "-rq", "docs/results/checkpoints/teacher/checkpoints")
-    (committed / "checkpoint_commit").write_text(holder + "\n")
-    git("add", "-A")
-    git("commit", "-qm", "teacher checkpoint out of the tree")
+    git = functools.partial(_git, repo)
+    holder = _commit_then_move_checkpoint_out(repo, committed)
     assert not (committed / "checkpoints").exists()
 
     out = _bash(repo / "scripts/restore_runs.sh")
@@ -243,24 +253,8 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     (repo / ".gitignore").write_text(".whl/\n")
     (repo / ".whl").mkdir()
     (repo / ".whl/big.whl").write_bytes(b"w" * 5000)
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
-            cwd=repo,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-
-    git("init", "-q")
-    git("add", "-A")
-    git("commit", "-qm", "student at 322")
-    holder = git("rev-parse", "HEAD")
-    git("rm", "-rq", "docs/results/checkpoints/student_sync/checkpoints")
-    (run / "checkpoint_commit").write_text(holder + "\n")
-    git("add", "-A")
-    git("commit", "-qm", "checkpoint out of the tree")
+    git = functools.partial(_git, repo)
+    holder = _commit_then_move_checkpoint_out(repo, run)
     script = repo / "scripts/device_stage_resume.sh"
 
     def stage(*args: str, limit: int) -> subprocess.CompletedProcess[str]:
@@ -512,6 +506,31 @@ exit 0
 """
 
 
+def _fake_device_repo(
+    tmp_path: Path, script: str, fake_python: str
+) -> tuple[Path, dict[str, str], Path]:
+    """A bare repo holding scripts/``script`` and a stub device_env.sh, with ``fake_python``
+    as python3 and a fake nvidia-smi first on PATH; returns ``(repo, env, $OUT)``."""
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    shutil.copy(SCRIPTS / script, repo / "scripts")
+    (repo / "scripts" / "device_env.sh").write_text("echo device_env: stub\n")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name, text in {"python3": fake_python, "nvidia-smi": "#!/bin/sh\necho GPU\n"}.items():
+        (bin_dir / name).write_text(text)
+        (bin_dir / name).chmod(0o755)
+    out = tmp_path / "out"
+    out.mkdir()
+    env = {
+        **os.environ,
+        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
+        "REAL_PYTHON": sys.executable,
+        "OUT": str(out),
+    }
+    return repo, env, out
+
+
 _RESUMABLE = '{"complete": false,\n "resume_key": {"suite": "table1"}}'
 
 
@@ -526,27 +545,11 @@ def _run_device_eval(
     """device_eval.sh in a bare repo with a fake python3 (``_FAKE_EVAL_PYTHON``); returns
     the finished process and its $OUT folder. ``committed_report`` names a partial report
     put in the repo's docs/results/ first."""
-    repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
+    repo, env, out = _fake_device_repo(tmp_path, "device_eval.sh", _FAKE_EVAL_PYTHON)
+    env["SLOW_SUITE"] = slow_suite
     if committed_report:
         (repo / "docs/results" / committed_report).mkdir(parents=True)
         (repo / "docs/results" / committed_report / "results.json").write_text(committed_json)
-    shutil.copy(SCRIPTS / "device_eval.sh", repo / "scripts")
-    (repo / "scripts" / "device_env.sh").write_text("echo device_env: stub\n")
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    for name, text in {"python3": _FAKE_EVAL_PYTHON, "nvidia-smi": "#!/bin/sh\necho GPU\n"}.items():
-        (bin_dir / name).write_text(text)
-        (bin_dir / name).chmod(0o755)
-    out = tmp_path / "out"
-    out.mkdir()
-    env = {
-        **os.environ,
-        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
-        "REAL_PYTHON": sys.executable,
-        "SLOW_SUITE": slow_suite,
-        "OUT": str(out),
-    }
     res = subprocess.run(
         ["bash", "scripts/device_eval.sh", minutes, jobs, "--policy", "p.npz"],
         cwd=repo,
@@ -698,27 +701,8 @@ echo "{\"identical\": $([ $det = 1 ] && echo true || echo false)}" > "$out"
 
 
 def _run_repeat_check(tmp_path: Path, crash: bool = False) -> tuple[int, Path]:
-    repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
-    shutil.copy(SCRIPTS / "device_repeat_check.sh", repo / "scripts")
-    (repo / "scripts" / "device_env.sh").write_text("echo device_env: stub\n")
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    for name, text in {
-        "python3": _FAKE_REPEAT_PYTHON,
-        "nvidia-smi": "#!/bin/sh\necho GPU\n",
-    }.items():
-        (bin_dir / name).write_text(text)
-        (bin_dir / name).chmod(0o755)
-    out = tmp_path / "out"
-    out.mkdir()
-    env = {
-        **os.environ,
-        "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
-        "REAL_PYTHON": sys.executable,
-        "OUT": str(out),
-        "CRASH": "1" if crash else "",
-    }
+    repo, env, out = _fake_device_repo(tmp_path, "device_repeat_check.sh", _FAKE_REPEAT_PYTHON)
+    env["CRASH"] = "1" if crash else ""
     res = subprocess.run(
         ["bash", "scripts/device_repeat_check.sh", "0.5", "--policy", "async3pt=p.npz"],
         cwd=repo,
