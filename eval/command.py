@@ -19,7 +19,7 @@ from typing import Any
 
 from mjx_async.errors import ConfigError
 
-#: The XLA flag behind ``--gpu-deterministic`` (it implies
+#: The XLA flag behind ``--gpu-deterministic``, on by default (it implies
 #: ``--xla_gpu_exclude_nondeterministic_ops`` and turns autotuning off).
 GPU_DETERMINISM_FLAG = "--xla_gpu_deterministic_ops=true"
 
@@ -36,18 +36,39 @@ def _backends_started() -> bool:
 
 def enable_gpu_determinism() -> str:
     """Put ``GPU_DETERMINISM_FLAG`` into ``os.environ["XLA_FLAGS"]`` (kept if already
-    there) and return the new value. Raises ``ConfigError`` when JAX's backends already
-    exist without it (an in-process caller that ran JAX first): the flag would be ignored."""
+    there) and return the new value.
+
+    Raises ``ConfigError`` when ``XLA_FLAGS`` already sets ``--xla_gpu_deterministic_ops``
+    to another value, or when JAX's backends already exist without the flag on a GPU (an
+    in-process caller that ran JAX first: the flag would be ignored). JAX already running
+    on CPU alone is no error: XLA:CPU gives the same numbers with or without the flag."""
     flags = os.environ.get("XLA_FLAGS", "")
     if GPU_DETERMINISM_FLAG in flags.split():
         return flags
-    if _backends_started():
+    name = GPU_DETERMINISM_FLAG.split("=")[0]
+    other = [f for f in flags.split() if f.split("=")[0] == name]
+    if other:
         raise ConfigError(
-            "--gpu-deterministic: JAX has already started its backends, so XLA_FLAGS can no "
-            f"longer change; set XLA_FLAGS='{GPU_DETERMINISM_FLAG}' before JAX starts"
+            f"XLA_FLAGS sets {other[0]}, which contradicts the default "
+            f"{GPU_DETERMINISM_FLAG}; drop it from XLA_FLAGS, or pass --no-gpu-deterministic"
+        )
+    if _backends_started():
+        if not _gpu_present():
+            return flags
+        raise ConfigError(
+            "--gpu-deterministic: JAX has already started its GPU backend, so XLA_FLAGS can "
+            f"no longer change; set XLA_FLAGS='{GPU_DETERMINISM_FLAG}' before JAX starts, or "
+            "pass --no-gpu-deterministic to accept run-to-run differences"
         )
     os.environ["XLA_FLAGS"] = f"{flags} {GPU_DETERMINISM_FLAG}".strip()
     return os.environ["XLA_FLAGS"]
+
+
+def _gpu_present() -> bool:
+    """Whether the started JAX has a GPU device (only called once its backends exist)."""
+    import jax
+
+    return any(d.platform == "gpu" for d in jax.devices())
 
 
 def platform_description() -> str:
@@ -180,18 +201,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--gpu-deterministic",
-        action="store_true",
-        help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS before JAX starts: on a GPU, XLA then "
-        "avoids atomics-based (run-to-run varying) reductions and scatters and does not "
-        "autotune, to make a rerun give the same numbers (its effect and cost on the G1 "
-        "evaluation are not measured yet; docs/evaluation.md). No effect on CPU, which is "
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS before JAX starts (the default): on a "
+        "GPU, XLA then avoids atomics-based reductions and scatters and does not autotune, "
+        "so a rerun gives the same numbers bit for bit (without it, two runs of one row on "
+        "an H100 differed from the first step and 6 of 75 clips changed outcome; it costs "
+        "about 1.4x the rollout time and 13%% more compile, docs/evaluation.md). "
+        "--no-gpu-deterministic leaves XLA_FLAGS alone. No effect on CPU, which is "
         "deterministic anyway",
     )
 
 
 def run(args: argparse.Namespace) -> int:
     """Handle ``mjx-async eval``."""
-    if getattr(args, "gpu_deterministic", False):
+    if getattr(args, "gpu_deterministic", True):
         enable_gpu_determinism()  # before anything below starts JAX
     from mjx_async.eval.policies import parse_policy_args
     from mjx_async.eval.report import ReportWriter

@@ -8,7 +8,7 @@ compile: the suite's evaluator is reused) and compares every recorded field bit 
 
     python -m mjx_async.eval.repeat_check --suite table2 --row "w/ time index" \\
         --policy async3pt=docs/results/policies/student.npz --motions procedural=DIR \\
-        --max-clips 60 --max-seconds 10 --num-envs 60 [--gpu-deterministic] [--out F.json]
+        --max-clips 60 --max-seconds 10 --num-envs 60 [--no-gpu-deterministic] [--out F.json]
 
 It prints one line per run (time, successes) and a verdict: identical, or which fields
 differ, by how much, from which step, and which clips changed outcome. Exit status 0 when
@@ -99,8 +99,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="env.FIELD=VALUE")
     p.add_argument(
         "--gpu-deterministic",
-        action="store_true",
-        help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS first (as mjx-async eval does)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS first, as mjx-async eval does by "
+        "default; --no-gpu-deterministic runs as XLA does without it",
     )
     p.add_argument("--out", type=Path, default=None, help="write the verdict as JSON here")
     return p

@@ -685,15 +685,17 @@ def test_pack_cache_brings_back_what_fits_and_skips_raw_entries_far_over_the_lim
 _FAKE_REPEAT_PYTHON = r"""#!/usr/bin/env bash
 # python3 of the device_repeat_check.sh test: `-c` goes to the real Python; motion
 # generation is logged; repeat_check logs its arguments, writes its --out, and finds the
-# default mode DIFFERENT (exit 1), the deterministic one IDENTICAL (exit 0), or, with
-# $CRASH set, fails with exit 3.
+# run with --no-gpu-deterministic DIFFERENT (exit 1), the one with --gpu-deterministic
+# IDENTICAL (exit 0), or, with $CRASH set, fails with exit 3.
 if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
 if [ "$4" = "motions" ]; then echo "motions $*" >> "$OUT/calls.txt"; exit 0; fi
 echo "repeat $*" >> "$OUT/calls.txt"
 [ -n "${CRASH:-}" ] && exit 3
 out=""; det=0
 while [ $# -gt 0 ]; do
-  case "$1" in --out) out=$2; shift;; --gpu-deterministic) det=1;; esac; shift
+  case "$1" in
+    --out) out=$2; shift;; --gpu-deterministic) det=1;; --no-gpu-deterministic) det=0;;
+  esac; shift
 done
 echo "{\"identical\": $([ $det = 1 ] && echo true || echo false)}" > "$out"
 [ $det = 1 ]
@@ -715,21 +717,23 @@ def _run_repeat_check(tmp_path: Path, crash: bool = False) -> tuple[int, Path]:
 
 
 def test_device_repeat_check_runs_both_modes_and_keeps_each_verdict(tmp_path: Path) -> None:
-    """device_repeat_check.sh runs repeat_check as eval runs by default and then with
-    --gpu-deterministic, on the procedural set made there and the carried g1_moves; a
-    DIFFERENT verdict (exit 1) is a result, not a failure; a crash fails the script."""
+    """device_repeat_check.sh runs repeat_check with --no-gpu-deterministic and then with
+    --gpu-deterministic (eval's default), on the procedural set made there and the carried
+    g1_moves; a DIFFERENT verdict (exit 1) is a result, not a failure; a crash fails the
+    script."""
     rc, out = _run_repeat_check(tmp_path)
     assert rc == 0
     calls = (out / "calls.txt").read_text().splitlines()
     assert calls[0].startswith("motions ") and "--seed 0" in calls[0]
     repeats = [c for c in calls if c.startswith("repeat ")]
-    assert len(repeats) == 2 and "--gpu-deterministic" not in repeats[0]
-    assert repeats[1].endswith("--gpu-deterministic --policy async3pt=p.npz")
+    assert len(repeats) == 2
+    assert repeats[0].endswith(" --no-gpu-deterministic --policy async3pt=p.npz")
+    assert repeats[1].endswith(" --gpu-deterministic --policy async3pt=p.npz")
     for c in repeats:
         assert "procedural=/tmp/motions/procedural" in c and "g1_moves=.train_motions" in c
-    assert '"identical": false' in (out / "repeat_default.json").read_text()
-    assert '"identical": true' in (out / "repeat_deterministic.json").read_text()
+    assert '"identical": false' in (out / "repeat_off.json").read_text()
+    assert '"identical": true' in (out / "repeat_on.json").read_text()
     log = (out / "repeat_check.log").read_text()
-    assert "default exited with 1" in log and "deterministic exited with 0" in log
+    assert "off exited with 1" in log and "on exited with 0" in log
     crashed, _ = _run_repeat_check(tmp_path / "crash", crash=True)
     assert crashed == 3

@@ -58,8 +58,10 @@ def test_bad_arguments_exit_2(extra, needle, tmp_path: Path, capsys) -> None:
 
 
 def test_gpu_deterministic_sets_the_xla_flag_only_before_jax_starts(monkeypatch) -> None:
-    """--gpu-deterministic adds XLA's flag to XLA_FLAGS (once, beside the user's flags)
-    while JAX has no backend yet, and refuses with a clear error once it has one."""
+    """--gpu-deterministic (eval's default) adds XLA's flag to XLA_FLAGS (once, beside the
+    user's flags) while JAX has no backend yet; once JAX runs on a GPU it refuses with a
+    clear error, once JAX runs on CPU alone it leaves XLA_FLAGS be; a contradicting
+    --xla_gpu_deterministic_ops in XLA_FLAGS is refused."""
     from mjx_async.eval import command
 
     monkeypatch.setattr(command, "_backends_started", lambda: False)
@@ -69,14 +71,36 @@ def test_gpu_deterministic_sets_the_xla_flag_only_before_jax_starts(monkeypatch)
     assert command.enable_gpu_determinism() == flags  # not added twice
     monkeypatch.delenv("XLA_FLAGS")
     assert command.enable_gpu_determinism() == command.GPU_DETERMINISM_FLAG
-    # this test process has run JAX: the flag could no longer take effect
+    monkeypatch.setenv("XLA_FLAGS", "--xla_gpu_deterministic_ops=false")
+    with pytest.raises(ConfigError, match="--xla_gpu_deterministic_ops=false, which contra"):
+        command.enable_gpu_determinism()
+    assert os.environ["XLA_FLAGS"] == "--xla_gpu_deterministic_ops=false"
+    # this test process has run JAX (on CPU): the flag could no longer take effect, and
+    # need not, since XLA:CPU is deterministic; on a GPU that would be an error
     monkeypatch.undo()
     jax.numpy.zeros(1).block_until_ready()
-    assert command._backends_started()
+    assert command._backends_started() and not command._gpu_present()
     monkeypatch.delenv("XLA_FLAGS", raising=False)
-    with pytest.raises(ConfigError, match="already started its backends"):
+    assert command.enable_gpu_determinism() == ""
+    assert "XLA_FLAGS" not in os.environ
+    monkeypatch.setattr(command, "_gpu_present", lambda: True)
+    with pytest.raises(ConfigError, match="already started its GPU backend"):
         command.enable_gpu_determinism()
     assert "XLA_FLAGS" not in os.environ
+
+
+def test_eval_gpu_deterministic_is_the_default_and_can_be_turned_off() -> None:
+    """The parsed eval and repeat_check commands ask for deterministic GPU ops unless told
+    --no-gpu-deterministic."""
+    from mjx_async.cli import build_parser
+    from mjx_async.eval.repeat_check import _parser
+
+    base = ["eval", "--policy", "hold", "--suite", "table2", "--out", "r"]
+    assert build_parser().parse_args(base).gpu_deterministic is True
+    assert build_parser().parse_args([*base, "--no-gpu-deterministic"]).gpu_deterministic is False
+    rc = ["--policy", "hold", "--motions", "m"]
+    assert _parser().parse_args(rc).gpu_deterministic is True
+    assert _parser().parse_args([*rc, "--no-gpu-deterministic"]).gpu_deterministic is False
 
 
 def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys) -> None:
