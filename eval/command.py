@@ -107,8 +107,62 @@ def resume_key(
     )
 
 
+#: Fields of the report's ``resume_key`` that every kept row must share with the resume.
+#: (``policies`` may differ: each row carries its own policy in its row key.)
+SHARED_KEY_FIELDS: tuple[str, ...] = ("suite", "motion_sets", "settings", "env_sets")
+
+
+def policy_digest(spec: str) -> str | None:
+    """SHA-256 of the file behind a ``--policy`` path (a run folder: its latest checkpoint),
+    so that a resume notices a policy that changed under the same name; ``None`` for a
+    scripted policy or a path that does not exist (loading it then fails with its own
+    error)."""
+    import hashlib
+
+    from mjx_async.eval.policies import SCRIPTED
+
+    if spec in SCRIPTED:
+        return None
+    path = Path(spec)
+    if path.is_dir():
+        from mjx_async.train import checkpoint as ckpt
+
+        latest = ckpt.latest_checkpoint(path)
+        if latest is None:
+            return None
+        path = Path(latest)
+    if not path.is_file():
+        return None
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def row_resume_keys(
+    key: dict[str, Any], suite: Any, named: dict[str, str], default: str | None
+) -> dict[str, dict[str, Any]]:
+    """Row label -> what must match for ``--resume`` to keep that row: the report's shared
+    fields, the row's policy spec and its file's digest. So a resume may add or drop
+    ``--policy`` slots (table1's students arrive one by one): rows whose policy is the same
+    are kept, the others run. Rows with no policy get no key (they are not evaluated)."""
+    shared = {k: key[k] for k in SHARED_KEY_FIELDS}
+    digests: dict[str, str | None] = {}
+    keys: dict[str, dict[str, Any]] = {}
+    for row in suite.rows:
+        spec = named.get(row.slot, default)
+        if spec is None:
+            continue
+        if spec not in digests:
+            digests[spec] = policy_digest(spec)
+        keys[row.label] = {**shared, "policy": spec, "policy_sha256": digests[spec]}
+    return keys
+
+
 def _check_resumable(out: Path, key: dict[str, Any]) -> None:
-    """Raise ``ConfigError`` unless ``out`` holds a report of the evaluation ``key``."""
+    """Raise ``ConfigError`` unless ``out`` holds a report whose ``SHARED_KEY_FIELDS``
+    match ``key`` (its policies may differ; each row's own key decides whether it is kept)."""
     try:
         old = json.loads((out / "results.json").read_text()).get("resume_key")
     except FileNotFoundError:
@@ -120,7 +174,7 @@ def _check_resumable(out: Path, key: dict[str, Any]) -> None:
             f"--resume: the report in {out} has no resume_key (written before --resume "
             "existed); evaluate again without --resume"
         )
-    changed = [k for k in key if old.get(k) != key[k]]
+    changed = [k for k in SHARED_KEY_FIELDS if old.get(k) != key[k]]
     if changed:
         k = changed[0]
         raise ConfigError(
@@ -196,8 +250,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--resume",
         action="store_true",
         help="continue the report in OUT that an earlier run of the same evaluation (suite, "
-        "policies, motion sets, settings, --set) left part-way: its finished rows are kept "
-        "and only the others run",
+        "motion sets, settings, --set) left part-way: a finished row is kept when its policy "
+        "is the same (spec and file content), and the other rows run; --policy slots may be "
+        "added or dropped",
     )
     p.add_argument(
         "--gpu-deterministic",
@@ -268,6 +323,7 @@ def run(args: argparse.Namespace) -> int:
         platform=platform_description(),
     )
     writer.resume_key = resume_key(args, suite.name, motion_sets, settings)
+    writer.row_keys = row_resume_keys(writer.resume_key, suite, named, default)
     finished = None
     if getattr(args, "resume", False):
         _check_resumable(Path(args.out), writer.resume_key)

@@ -470,14 +470,19 @@ class ReportWriter:
         self.video, self.video_clips = video, video_clips
         self.command, self.platform = command, platform
         self.resume_key: dict[str, Any] | None = None
+        #: row label -> the key a finished row is saved and kept under (``eval.command.
+        #: row_resume_keys``); a label without one uses ``resume_key``.
+        self.row_keys: dict[str, dict[str, Any]] = {}
         self._files: dict[tuple[str, str], _RowFiles] = {}  # (motion set, row label)
 
     def load_finished(self, suite: Any) -> dict[str, list[Any]]:
-        """The rows of ``suite`` that an earlier run of the same evaluation (the same
-        ``resume_key``) finished in this report folder (``rows/*.json``), as
-        ``suites.RowResult`` without a record, by row label; their files are kept, not
-        written again. Rows of another evaluation, or whose files are gone, are left out
-        (they run again). Raises ``ConfigError`` naming the file when one cannot be read."""
+        """The rows of ``suite`` that an earlier run finished in this report folder
+        (``rows/*.json``) under the key this run gives their label (``row_keys``, else
+        ``resume_key``; a row saved before row keys existed, under the whole evaluation's
+        ``resume_key``, is kept when that matches), as ``suites.RowResult`` without a
+        record, by row label; their files are kept, not written again. Rows of another
+        evaluation or policy, or whose files are gone, are left out (they run again).
+        Raises ``ConfigError`` naming the file when one cannot be read."""
         from mjx_async.eval.suites import RowResult
 
         by_label = {row.label: row for row in suite.rows}
@@ -487,7 +492,11 @@ class ReportWriter:
             try:
                 d = json.loads(path.read_text())
                 row = by_label.get(d["label"])
-                if row is None or d.get("resume_key") != self.resume_key:
+                if row is None:
+                    continue
+                saved_key = d.get("resume_key")
+                wanted_key = self.row_keys.get(row.label, self.resume_key)
+                if saved_key != wanted_key and saved_key != self.resume_key:
                     continue
                 f = d["files"]
                 files = _RowFiles(
@@ -541,7 +550,8 @@ class ReportWriter:
                     break
         # last: its presence says the row's files are all written (``load_finished``)
         (self.out / ROWS_DIR).mkdir(parents=True, exist_ok=True)
-        saved = {**row_record(r, files, self.out), "resume_key": self.resume_key}
+        key = self.row_keys.get(r.label, self.resume_key)
+        saved = {**row_record(r, files, self.out), "resume_key": key}
         _write_text(
             self.out / ROWS_DIR / f"{s}.json",
             json.dumps(saved, indent=1, default=_json_default),

@@ -12,8 +12,10 @@
 # (`motions generate --seed 1`, generated here once, the motion set `procedural_seed1`):
 # the paper evaluates table II on held-out trajectories. A job marked `:resume` continues
 # the partial report of an earlier call (`mjx-async eval --resume`: its finished rows are
-# kept, only the others run): the one still in .device_reports/REPORT on a warm machine,
-# else docs/results/REPORT of the tree (unpack the partial report there and commit it).
+# kept, only the others run; the --policy slots may differ from that call's, e.g. table1
+# with a student that has arrived since): the one still in .device_reports/REPORT on a
+# warm machine, else docs/results/REPORT of the tree (unpack the partial report there and
+# commit it).
 # Options combine: `table1:table1:heldout:resume`.
 #
 # MINUTES is the wall-clock budget of the whole script. A suite still running when it is

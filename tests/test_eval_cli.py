@@ -89,6 +89,43 @@ def test_gpu_deterministic_sets_the_xla_flag_only_before_jax_starts(monkeypatch)
     assert "XLA_FLAGS" not in os.environ
 
 
+def test_row_resume_keys_carry_each_rows_policy_and_its_file_digest(tmp_path: Path) -> None:
+    """A row's resume key is the report's shared fields plus its own policy spec and the
+    SHA-256 of the file behind it (a run folder: its latest checkpoint), which changes when
+    the file does; rows with no policy have no key; a bare policy fills every slot."""
+    import hashlib
+
+    from mjx_async.eval import command
+    from mjx_async.eval.suites import get_suite
+
+    npz = tmp_path / "p.npz"
+    npz.write_bytes(b"one")
+    assert command.policy_digest(str(npz)) == hashlib.sha256(b"one").hexdigest()
+    assert command.policy_digest("hold") is None
+    assert command.policy_digest(str(tmp_path / "gone.npz")) is None
+    run = tmp_path / "run" / "checkpoints"
+    run.mkdir(parents=True)
+    (run / "ckpt_00000002.npz").write_bytes(b"two")
+    (run / "ckpt_00000001.npz").write_bytes(b"first")
+    assert command.policy_digest(str(tmp_path / "run")) == hashlib.sha256(b"two").hexdigest()
+    key = {"suite": "table2", "policies": ["x"], "motion_sets": {}, "settings": {}}
+    key["env_sets"] = []
+    suite = get_suite("table2")
+    keys = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None)
+    (label,) = [r.label for r in suite.rows if r.slot == "async3pt"]
+    assert list(keys) == [label]
+    assert keys[label] == {
+        "suite": "table2", "motion_sets": {}, "settings": {}, "env_sets": [],
+        "policy": str(npz), "policy_sha256": hashlib.sha256(b"one").hexdigest(),
+    }  # fmt: skip
+    npz.write_bytes(b"changed")
+    again = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None)
+    assert again[label]["policy_sha256"] != keys[label]["policy_sha256"]
+    every = command.row_resume_keys(key, suite, {}, "hold")
+    assert sorted(every) == sorted(r.label for r in suite.rows)
+    assert all(k["policy"] == "hold" and k["policy_sha256"] is None for k in every.values())
+
+
 def test_eval_gpu_deterministic_is_the_default_and_can_be_turned_off() -> None:
     """The parsed eval and repeat_check commands ask for deterministic GPU ops unless told
     --no-gpu-deterministic."""
@@ -265,6 +302,29 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     assert (out / "per_clip" / "first__async_3pt.csv").read_text() == kept_csv
     assert (out / "mcap" / "first__async_3pt" / "reach_000.mcap").is_file()
     assert (out / "per_clip" / "second__baseline_sync_w_asc.csv").is_file()
+    # a resume may add a policy slot: only the new slot's row runs, the others are kept;
+    # dropping a slot keeps the rest and runs nothing
+    calls.clear()
+    assert main([*argv, "--policy", "async_ca=hold", "--resume"]) == 0
+    stdout = capsys.readouterr().out
+    assert len(calls) == 1 and "3 finished row result(s) found" not in stdout
+    assert "[ood] ASYNC-3PT: kept" in stdout and "[ood] Baseline (Sync W.ASC): kept" in stdout
+    assert "[ood] ASYNC-CA: kept" not in stdout
+    with (out / "aggregate.csv").open() as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["ok"] * 6
+    assert (out / "per_clip" / "first__async_3pt.csv").read_text() == kept_csv
+    calls.clear()
+    at = argv.index("sync=hold")
+    fewer = argv[: at - 1] + argv[at + 1 :]  # without "--policy sync=hold"
+    assert main([*fewer, "--policy", "async_ca=hold", "--resume"]) == 0
+    assert calls == []
+    with (out / "aggregate.csv").open() as f:
+        got = [(r["method"], r["status"]) for r in csv.DictReader(f)][:3]
+    assert got == [
+        ("ASYNC-CA", "ok"),
+        ("ASYNC-3PT", "ok"),
+        ("Baseline (Sync W.ASC)", "not available"),
+    ]
 
 
 def test_the_replan_sweep_compiles_one_evaluation_per_motion_set(

@@ -5,6 +5,7 @@ against hand-computed values."""
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -311,6 +312,25 @@ def test_finished_rows_reload_for_a_resume_of_the_same_evaluation_only(tmp_path:
     assert again.load_finished(get_suite("table2")) == {}  # no row of that label there
     (tmp_path / "rep" / "per_clip" / "m__async_3pt.csv").unlink()
     assert again.load_finished(suite) == {}  # its files are gone: it runs again
+    # with row keys (eval.command.row_resume_keys) a row is saved and kept under its own
+    # key: another report-level key (other policies) keeps it, another row key does not;
+    # a row saved under the whole evaluation's key (before row keys) is still kept
+    (tmp_path / "rep" / "per_clip" / "m__async_3pt.csv").write_text("clip\n")
+    row_key = {"suite": "table1", "policy": "p", "policy_sha256": "aa"}
+    legacy = report.ReportWriter(tmp_path / "rep")
+    legacy.resume_key, legacy.row_keys = key, {"ASYNC-3PT": row_key}
+    assert list(legacy.load_finished(suite)) == ["ASYNC-3PT"]
+    third = report.ReportWriter(tmp_path / "rep3")
+    third.resume_key, third.row_keys = key, {"ASYNC-3PT": row_key}
+    third.update(SuiteResult(suite, [missing, ok], {"m": "/x"}, EvalSettings()))
+    row_file = json.loads((tmp_path / "rep3" / "rows" / "m__async_3pt.json").read_text())
+    assert row_file["resume_key"] == row_key
+    more = report.ReportWriter(tmp_path / "rep3")
+    more.resume_key = {**key, "policies": ["async3pt=p", "teacher=t"]}
+    more.row_keys = {"ASYNC-3PT": row_key, "TEACHER": {**row_key, "policy": "t"}}
+    assert list(more.load_finished(suite)) == ["ASYNC-3PT"]
+    more.row_keys = {"ASYNC-3PT": {**row_key, "policy_sha256": "bb"}}  # the file changed
+    assert more.load_finished(suite) == {}
     saved.write_text('{"label": "ASYNC-3PT", "resume_key"')
     with pytest.raises(ConfigError, match=r"cannot read the finished row .*m__async_3pt\.json"):
         again.load_finished(suite)
