@@ -141,13 +141,21 @@ def policy_digest(spec: str) -> str | None:
 
 
 def row_resume_keys(
-    key: dict[str, Any], suite: Any, named: dict[str, str], default: str | None
+    key: dict[str, Any],
+    suite: Any,
+    named: dict[str, str],
+    default: str | None,
+    platform: str = "",
 ) -> dict[str, dict[str, Any]]:
     """Row label -> what must match for ``--resume`` to keep that row: the report's shared
-    fields, the row's policy spec and its file's digest. So a resume may add or drop
-    ``--policy`` slots (table1's students arrive one by one): rows whose policy is the same
-    are kept, the others run. Rows with no policy get no key (they are not evaluated)."""
+    fields, the platform (device, versions, XLA_FLAGS: ``platform_description``), the
+    row's policy spec and its file's digest. So a resume may add or drop ``--policy``
+    slots (table1's students arrive one by one): rows whose policy is the same are kept,
+    the others run; rows made on another platform run again, so that a report's
+    ``Platform:`` line holds for all its rows. Rows with no policy get no key (they are
+    not evaluated)."""
     shared = {k: key[k] for k in SHARED_KEY_FIELDS}
+    shared["platform"] = platform
     digests: dict[str, str | None] = {}
     keys: dict[str, dict[str, Any]] = {}
     for row in suite.rows:
@@ -323,7 +331,9 @@ def run(args: argparse.Namespace) -> int:
         platform=platform_description(),
     )
     writer.resume_key = resume_key(args, suite.name, motion_sets, settings)
-    writer.row_keys = row_resume_keys(writer.resume_key, suite, named, default)
+    writer.row_keys = row_resume_keys(
+        writer.resume_key, suite, named, default, platform=writer.platform
+    )
     finished = None
     if getattr(args, "resume", False):
         _check_resumable(Path(args.out), writer.resume_key)

@@ -90,9 +90,10 @@ def test_gpu_deterministic_sets_the_xla_flag_only_before_jax_starts(monkeypatch)
 
 
 def test_row_resume_keys_carry_each_rows_policy_and_its_file_digest(tmp_path: Path) -> None:
-    """A row's resume key is the report's shared fields plus its own policy spec and the
-    SHA-256 of the file behind it (a run folder: its latest checkpoint), which changes when
-    the file does; rows with no policy have no key; a bare policy fills every slot."""
+    """A row's resume key is the report's shared fields and the platform plus its own
+    policy spec and the SHA-256 of the file behind it (a run folder: its latest
+    checkpoint), which changes when the file does; rows with no policy have no key; a bare
+    policy fills every slot."""
     import hashlib
 
     from mjx_async.eval import command
@@ -111,15 +112,18 @@ def test_row_resume_keys_carry_each_rows_policy_and_its_file_digest(tmp_path: Pa
     key = {"suite": "table2", "policies": ["x"], "motion_sets": {}, "settings": {}}
     key["env_sets"] = []
     suite = get_suite("table2")
-    keys = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None)
+    keys = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None, platform="H100")
     (label,) = [r.label for r in suite.rows if r.slot == "async3pt"]
     assert list(keys) == [label]
     assert keys[label] == {
         "suite": "table2", "motion_sets": {}, "settings": {}, "env_sets": [],
-        "policy": str(npz), "policy_sha256": hashlib.sha256(b"one").hexdigest(),
+        "platform": "H100", "policy": str(npz),
+        "policy_sha256": hashlib.sha256(b"one").hexdigest(),
     }  # fmt: skip
+    elsewhere = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None, platform="cpu")
+    assert elsewhere[label] != keys[label]  # another platform: the row runs again
     npz.write_bytes(b"changed")
-    again = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None)
+    again = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None, platform="H100")
     assert again[label]["policy_sha256"] != keys[label]["policy_sha256"]
     every = command.row_resume_keys(key, suite, {}, "hold")
     assert sorted(every) == sorted(r.label for r in suite.rows)
