@@ -280,6 +280,10 @@ def run(args: argparse.Namespace) -> int:
     """Handle ``mjx-async eval``."""
     if getattr(args, "gpu_deterministic", True):
         enable_gpu_determinism()  # before anything below starts JAX
+    if getattr(args, "video", False):
+        from mjx_async.render import select_gl_backend
+
+        select_gl_backend()  # before anything below imports mujoco (it reads MUJOCO_GL once)
     from mjx_async.eval.policies import parse_policy_args
     from mjx_async.eval.report import ReportWriter
     from mjx_async.eval.rollout import EvalSettings

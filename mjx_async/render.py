@@ -28,6 +28,21 @@ def select_gl_backend() -> str:
     return backend
 
 
+def check_gl_backend(mujoco: object) -> None:
+    """Raise ``RenderUnavailableError`` when the imported ``mujoco`` settled on GLFW (it
+    reads ``MUJOCO_GL`` once, at import) and there is no display: GLFW would then abort
+    the whole process instead of failing. Call ``select_gl_backend`` before anything
+    imports mujoco to get EGL."""
+    context = getattr(mujoco, "GLContext", None)
+    module = getattr(context, "__module__", "")
+    if module.endswith(".glfw") and not os.environ.get("DISPLAY"):
+        raise RenderUnavailableError(
+            "offscreen rendering is not available: mujoco was imported with MUJOCO_GL="
+            f"{os.environ.get('MUJOCO_GL', '') or '(unset)'} at that time, so it uses GLFW, "
+            "which needs a display; set MUJOCO_GL=egl (or osmesa) before starting Python"
+        )
+
+
 def render_qpos_frames(
     qpos: np.ndarray,
     *,
@@ -50,6 +65,7 @@ def render_qpos_frames(
 
     from mjx_async.robot import load_render_model
 
+    check_gl_backend(mujoco)
     model = load_render_model()
     data = mujoco.MjData(model)
     try:

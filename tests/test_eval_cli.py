@@ -369,3 +369,43 @@ def test_the_replan_sweep_compiles_one_evaluation_per_motion_set(
             assert counter[first_update - 1] == period and counter[first_update] == 1
         else:
             np.testing.assert_array_equal(counter[:20], range(1, 21))
+
+
+def test_eval_video_picks_egl_before_mujoco_loads(tmp_path: Path, egl) -> None:
+    """`eval --video` with MUJOCO_GL unset renders through EGL: the backend is chosen before
+    the evaluation imports mujoco (which reads MUJOCO_GL once; GLFW without a display
+    would abort the process). Needs offscreen OpenGL (skipped without it)."""
+    clips = write_clips(tmp_path / "clips")
+    out = tmp_path / "report"
+    cmd = [sys.executable, "-m", "mjx_async.cli", "eval", "--policy", "async3pt=hold"]
+    cmd += ["--suite", "table2", "--motions", str(clips), "--out", str(out), "--video"]
+    cmd += ["--max-clips", "1", "--max-seconds", "0.5", "--num-envs", "1"]
+    for s in ENV_SETS:
+        cmd += ["--set", s]
+    env = {k: v for k, v in egl.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    videos = sorted((out / "videos").rglob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+    assert "videos/" in (out / "index.md").read_text()
+
+
+def test_render_refuses_glfw_without_a_display(monkeypatch) -> None:
+    """A mujoco that settled on GLFW (MUJOCO_GL unset when it was imported) with no display
+    gets a RenderUnavailableError that says what to set, not a process abort; EGL, OSMesa
+    or a display pass."""
+    import types
+
+    from mjx_async import render
+
+    def fake_mujoco(module: str) -> object:
+        return types.SimpleNamespace(GLContext=type("GLContext", (), {"__module__": module}))
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    with pytest.raises(render.RenderUnavailableError, match=r"MUJOCO_GL=\(unset\).*GLFW"):
+        render.check_gl_backend(fake_mujoco("mujoco.glfw"))
+    render.check_gl_backend(fake_mujoco("mujoco.egl"))
+    render.check_gl_backend(fake_mujoco("mujoco.osmesa"))
+    monkeypatch.setenv("DISPLAY", ":0")
+    render.check_gl_backend(fake_mujoco("mujoco.glfw"))
