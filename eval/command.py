@@ -102,14 +102,32 @@ def resume_key(
                 "motion_sets": {k: str(v) for k, v in motion_sets.items()},
                 "settings": dataclasses.asdict(settings),
                 "env_sets": list(args.set),
+                # only when not the default, so that keys written before the option hold
+                **({} if _npz_forward(args) == "numpy" else {"npz_forward": _npz_forward(args)}),
             }
         )
     )
 
 
+def _npz_forward(args: argparse.Namespace) -> str:
+    return str(getattr(args, "npz_forward", "numpy") or "numpy")
+
+
 #: Fields of the report's ``resume_key`` that every kept row must share with the resume.
 #: (``policies`` may differ: each row carries its own policy in its row key.)
-SHARED_KEY_FIELDS: tuple[str, ...] = ("suite", "motion_sets", "settings", "env_sets")
+SHARED_KEY_FIELDS: tuple[str, ...] = (
+    "suite",
+    "motion_sets",
+    "settings",
+    "env_sets",
+    "npz_forward",
+)
+#: The value of a shared field that a key leaves out.
+_KEY_DEFAULTS: dict[str, Any] = {"npz_forward": "numpy"}
+
+
+def _shared(key: dict[str, Any]) -> dict[str, Any]:
+    return {k: key.get(k, _KEY_DEFAULTS.get(k)) for k in SHARED_KEY_FIELDS}
 
 
 def policy_digest(spec: str) -> str | None:
@@ -154,7 +172,7 @@ def row_resume_keys(
     the others run; rows made on another platform run again, so that a report's
     ``Platform:`` line holds for all its rows. Rows with no policy get no key (they are
     not evaluated)."""
-    shared = {k: key[k] for k in SHARED_KEY_FIELDS}
+    shared = _shared(key)
     shared["platform"] = platform
     digests: dict[str, str | None] = {}
     keys: dict[str, dict[str, Any]] = {}
@@ -182,12 +200,13 @@ def _check_resumable(out: Path, key: dict[str, Any]) -> None:
             f"--resume: the report in {out} has no resume_key (written before --resume "
             "existed); evaluate again without --resume"
         )
-    changed = [k for k in SHARED_KEY_FIELDS if old.get(k) != key[k]]
+    then, now = _shared(old), _shared(key)
+    changed = [k for k in SHARED_KEY_FIELDS if then[k] != now[k]]
     if changed:
         k = changed[0]
         raise ConfigError(
             f"--resume: the report in {out} is of another evaluation: {', '.join(changed)} "
-            f"differ ({k}: {old.get(k)!r} there, {key[k]!r} now)"
+            f"differ ({k}: {then[k]!r} there, {now[k]!r} now)"
         )
 
 
@@ -261,6 +280,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "motion sets, settings, --set) left part-way: a finished row is kept when its policy "
         "is the same (spec and file content), and the other rows run; --policy slots may be "
         "added or dropped",
+    )
+    p.add_argument(
+        "--npz-forward",
+        choices=("numpy", "jax"),
+        default="numpy",
+        help="how exported .npz policies run: 'numpy' (default) calls the NumPy deployment "
+        "code on the host every control step (jax.pure_callback), 'jax' traces the same "
+        "arithmetic with jax.numpy into the rollout (full-precision float32 matmuls; no "
+        "host round trip, and the persistent compilation cache can serve it; results "
+        "differ from 'numpy' by float rounding)",
     )
     p.add_argument(
         "--gpu-deterministic",
@@ -361,6 +390,7 @@ def run(args: argparse.Namespace) -> int:
             progress=print,
             on_row=on_row,
             finished=finished,
+            npz_forward=_npz_forward(args),
         )
     except BaseException:
         if done:

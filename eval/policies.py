@@ -11,7 +11,11 @@ An ``EvalPolicy`` is bound to an env (``policy.bind(env)``) to give a JAX-tracea
   ``train.distill.student_forward`` (history encoder + estimator + policy). The run's
   ``train.json`` / ``config.json`` give its env name, env config and task;
 * an exported ``.npz`` policy, loaded with ``mjx_async.numpy_policy.load_policy`` and run
-  on the host through ``jax.pure_callback`` (exactly the NumPy deployment code; slower);
+  on the host through ``jax.pure_callback`` (exactly the NumPy deployment code; slower),
+  or with ``npz_forward="jax"`` the same arithmetic traced with ``jax.numpy`` into the
+  jitted rollout (float32 matmuls at full precision; no host round trip per step, and
+  the program can come from JAX's persistent compilation cache; rounding differs from
+  NumPy's in the last bits);
 * ``hold``: a scripted policy that outputs zero actions, i.e. PD targets at the default
   pose (a standing robot that ignores the reference);
 * ``replay``: not a policy but an evaluator mode: the robot is put on the reference every
@@ -111,9 +115,17 @@ def replay_policy() -> EvalPolicy:
 # ----------------------------------------------------------------------------- npz
 
 
-def npz_policy(path: str | os.PathLike[str]) -> EvalPolicy:
-    """An exported npz policy run by ``mjx_async.numpy_policy`` on the host."""
+#: How an exported npz policy runs in the evaluation (``npz_policy``).
+NPZ_FORWARDS: tuple[str, ...] = ("numpy", "jax")
+
+
+def npz_policy(path: str | os.PathLike[str], forward: str = "numpy") -> EvalPolicy:
+    """An exported npz policy: ``forward="numpy"`` runs ``mjx_async.numpy_policy`` on the
+    host (the deployment code itself), ``"jax"`` traces its forward with ``jax.numpy``."""
     from mjx_async.numpy_policy import load_policy
+
+    if forward not in NPZ_FORWARDS:
+        raise ConfigError(f"npz forward must be one of {NPZ_FORWARDS}, got {forward!r}")
 
     path = Path(path)
     try:
@@ -140,6 +152,14 @@ def npz_policy(path: str | os.PathLike[str]) -> EvalPolicy:
                 f"policy {path} gives {pol.action_size} actions, the env takes {env.action_size}"
             )
         size = int(pol.action_size)
+
+        if forward == "jax":
+
+            def traced(obs: Any) -> Any:
+                with jax.default_matmul_precision("highest"):  # NumPy's float32, not TF32
+                    return pol.forward(obs, xp=jnp).action.astype(jnp.float32)
+
+            return traced
 
         def host(obs: Any) -> Any:
             return np.asarray(pol.action(np.asarray(obs, np.float32)), np.float32)
@@ -302,8 +322,9 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
 # ----------------------------------------------------------------------------- specs
 
 
-def load_policy_spec(spec: str) -> EvalPolicy:
-    """``hold`` / ``replay`` / an ``.npz`` export / a run folder or checkpoint file."""
+def load_policy_spec(spec: str, npz_forward: str = "numpy") -> EvalPolicy:
+    """``hold`` / ``replay`` / an ``.npz`` export (run as ``npz_forward`` says,
+    ``npz_policy``) / a run folder or checkpoint file."""
     if spec in SCRIPTED:
         return hold_policy() if spec == "hold" else replay_policy()
     path = Path(spec)
@@ -316,7 +337,7 @@ def load_policy_spec(spec: str) -> EvalPolicy:
 
         # A checkpoint file lives in checkpoints/; anything else is an exported policy.
         if path.parent.name != CHECKPOINT_DIR:
-            return npz_policy(path)
+            return npz_policy(path, forward=npz_forward)
     return run_policy(path)
 
 

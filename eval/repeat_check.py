@@ -104,6 +104,12 @@ def _parser() -> argparse.ArgumentParser:
         help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS first, as mjx-async eval does by "
         "default; --no-gpu-deterministic runs as XLA does without it",
     )
+    p.add_argument(
+        "--npz-forward",
+        choices=("numpy", "jax"),
+        default="numpy",
+        help="how an exported .npz policy runs, as in mjx-async eval",
+    )
     p.add_argument("--out", type=Path, default=None, help="write the verdict as JSON here")
     return p
 
@@ -152,6 +158,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         env_sets=args.set,
         progress=None,
         on_row=lambda _: stamps.append(time.perf_counter()),
+        npz_forward=args.npz_forward,
     )
     sets = list(dict.fromkeys(r.motion_set for r in result.rows))
     by_run: list[list[Any]] = [[] for _ in range(args.runs)]

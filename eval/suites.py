@@ -329,6 +329,7 @@ def run_suite(
     progress: Callable[[str], None] | None = print,
     on_row: Callable[[SuiteResult], None] | None = None,
     finished: Mapping[str, Sequence[RowResult]] | None = None,
+    npz_forward: str = "numpy",
 ) -> SuiteResult:
     """Evaluate every row of ``suite`` on every motion set.
 
@@ -352,6 +353,8 @@ def run_suite(
       finished: row label -> its results from an earlier run of the same evaluation
         (``report.ReportWriter.load_finished``); a row whose results cover every motion
         set is taken from there instead of being evaluated again.
+      npz_forward: how exported npz policies run (``policies.npz_policy``): ``"numpy"``
+        on the host, ``"jax"`` traced into the rollout.
 
     Returns:
       a ``SuiteResult`` (unavailable rows included, with their reason), one result per
@@ -363,14 +366,14 @@ def run_suite(
     """
     check_env_sets(env_sets)
     say = progress or (lambda _: None)
-    loaded = {slot: load_policy_spec(spec) for slot, spec in named.items()}
+    loaded = {slot: load_policy_spec(spec, npz_forward) for slot, spec in named.items()}
     unknown = sorted(set(loaded) - {r.slot for s in SUITES.values() for r in s.rows})
     if unknown:
         raise ConfigError(
             f"--policy: unknown slot(s) {unknown}; slots of suite {suite.name}: "
             f"{sorted({r.slot for r in suite.rows})}"
         )
-    default_policy = load_policy_spec(default) if default is not None else None
+    default_policy = load_policy_spec(default, npz_forward) if default is not None else None
     joint = _JointSets.load(motion_sets, settings.max_clips)
     envs: dict[tuple[str, str], Any] = {}
     evaluator: dict[str, Any] = {}  # the one compiled evaluation kept: "key", "ev"

@@ -137,34 +137,41 @@ class PolicyFormatError(MjxAsyncError, ValueError):
     """An exported policy file that is missing keys, has a wrong version or bad shapes."""
 
 
-def _activation(name: str, x: np.ndarray) -> np.ndarray:
+def _activation(name: str, x: np.ndarray, xp: Any = np) -> np.ndarray:
     if name == "elu":
-        return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
+        return xp.where(x > 0, x, xp.expm1(xp.minimum(x, 0.0)))
     if name == "tanh":
-        return np.tanh(x)
-    return np.maximum(x, 0.0)
+        return xp.tanh(x)
+    return xp.maximum(x, 0.0)
 
 
 def _mlp(
-    weights: tuple[np.ndarray, ...], biases: tuple[np.ndarray, ...], act: str, x: np.ndarray
+    weights: tuple[np.ndarray, ...],
+    biases: tuple[np.ndarray, ...],
+    act: str,
+    x: np.ndarray,
+    xp: Any = np,
 ) -> np.ndarray:
     last = len(weights) - 1
     for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
         x = x @ w + b
         if i < last:
-            x = _activation(act, x)
+            x = _activation(act, x, xp)
     return x
 
 
-def conv1d_valid(x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int) -> np.ndarray:
+def conv1d_valid(
+    x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int, xp: Any = np
+) -> np.ndarray:
     """'Valid' 1-D cross-correlation over time (``lax.conv_general_dilated`` with
     ``NWC`` / ``WIO``): ``x [..., T, C_in]``, ``w [K, C_in, C_out]``, ``b [C_out]`` ->
-    ``[..., (T - K) // stride + 1, C_out]``."""
+    ``[..., (T - K) // stride + 1, C_out]``. ``xp`` is the array module (NumPy, or
+    ``jax.numpy`` to trace it)."""
     k = w.shape[0]
     steps = (x.shape[-2] - k) // stride + 1
     idx = stride * np.arange(steps)[:, None] + np.arange(k)[None, :]  # [T', K]
     windows = x[..., idx, :]  # [..., T', K, C_in]
-    return (np.einsum("...tkc,kco->...to", windows, w) + b).astype(np.float32)
+    return (xp.einsum("...tkc,kco->...to", windows, w) + b).astype(xp.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,7 +212,7 @@ class StudentObsLayout:
         """Flat observation size ``O``."""
         return self.current_size + self.history_size
 
-    def split(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def split(self, obs: np.ndarray, xp: Any = np) -> tuple[np.ndarray, np.ndarray]:
         """``obs [..., O] -> (current [..., head + tail], history [..., T, F])``."""
         lead, t = obs.shape[:-1], self.history_len
         start = self.head_size
@@ -213,8 +220,8 @@ class StudentObsLayout:
         for w in self.block_sizes:
             blocks.append(obs[..., start : start + t * w].reshape((*lead, t, w)))
             start += t * w
-        current = np.concatenate([obs[..., : self.head_size], obs[..., start:]], axis=-1)
-        return current, np.concatenate(blocks, axis=-1)
+        current = xp.concatenate([obs[..., : self.head_size], obs[..., start:]], axis=-1)
+        return current, xp.concatenate(blocks, axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,13 +264,13 @@ class StudentNetwork:
         """Estimate features ``E``."""
         return int(self.estimator_weights[-1].shape[1])
 
-    def encode(self, history: np.ndarray, activation: str) -> np.ndarray:
+    def encode(self, history: np.ndarray, activation: str, xp: Any = np) -> np.ndarray:
         """``history [..., T, F] -> latent [..., Z]``."""
         h = history
         for w, b in zip(self.conv_weights, self.conv_biases, strict=True):
-            h = _activation(activation, conv1d_valid(h, w, b, self.conv_stride))
+            h = _activation(activation, conv1d_valid(h, w, b, self.conv_stride, xp), xp)
         flat = h.reshape((*h.shape[:-2], h.shape[-2] * h.shape[-1]))
-        return _mlp(self.encoder_weights, self.encoder_biases, activation, flat)
+        return _mlp(self.encoder_weights, self.encoder_biases, activation, flat, xp)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -602,31 +609,35 @@ class NumpyPolicy:
             format_version=version,
         )
 
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
+    def normalize(self, obs: np.ndarray, xp: Any = np) -> np.ndarray:
         """``obs [..., O]`` -> the network input: ``clip((obs - mean) / sqrt(var + eps))``
         (float32), or ``obs`` unchanged when the policy does not normalise."""
-        x = np.asarray(obs, np.float32)
-        if x.shape[-1:] != (self.obs_size,):
+        x = xp.asarray(obs, xp.float32)
+        if tuple(x.shape[-1:]) != (self.obs_size,):
             raise PolicyFormatError(
                 f"observation has shape {x.shape}, the policy expects [..., {self.obs_size}]"
             )
         if not self.obs_normalize:
             return x
-        z = (x - self.obs_mean) / np.sqrt(self.obs_var + np.float32(self.obs_eps))
-        return np.clip(z, -self.obs_clip, self.obs_clip).astype(np.float32)
+        z = (x - self.obs_mean) / xp.sqrt(self.obs_var + np.float32(self.obs_eps))
+        return xp.clip(z, -self.obs_clip, self.obs_clip).astype(xp.float32)
 
-    def forward(self, obs: np.ndarray) -> PolicyOutput:
+    def forward(self, obs: np.ndarray, xp: Any = np) -> PolicyOutput:
         """The network on the raw flat ``obs [..., O]`` (as the env builds it): the mean
-        action ``[..., A]``, and for a student its latent and estimate (diagnostics)."""
-        x = self.normalize(obs)
+        action ``[..., A]``, and for a student its latent and estimate (diagnostics).
+
+        ``xp`` is the array module: NumPy (the deployment path), or ``jax.numpy`` to trace
+        the same arithmetic into a jitted program (``mjx-async eval --npz-forward jax``);
+        the weights then enter it as constants."""
+        x = self.normalize(obs, xp)
         if self.student is None:
-            return PolicyOutput(action=_mlp(self.weights, self.biases, self.activation, x))
-        current, history = self.student.layout.split(x)
-        latent = self.student.encode(history, self.activation)
+            return PolicyOutput(action=_mlp(self.weights, self.biases, self.activation, x, xp))
+        current, history = self.student.layout.split(x, xp)
+        latent = self.student.encode(history, self.activation, xp)
         est = self.student
-        estimate = _mlp(est.estimator_weights, est.estimator_biases, self.activation, latent)
-        policy_in = np.concatenate([current, latent, estimate], axis=-1)
-        action = _mlp(self.weights, self.biases, self.activation, policy_in)
+        estimate = _mlp(est.estimator_weights, est.estimator_biases, self.activation, latent, xp)
+        policy_in = xp.concatenate([current, latent, estimate], axis=-1)
+        action = _mlp(self.weights, self.biases, self.activation, policy_in, xp)
         return PolicyOutput(action=action, latent=latent, estimate=estimate)
 
     def action(self, obs: np.ndarray) -> np.ndarray:

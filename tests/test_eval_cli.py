@@ -117,7 +117,7 @@ def test_row_resume_keys_carry_each_rows_policy_and_its_file_digest(tmp_path: Pa
     assert list(keys) == [label]
     assert keys[label] == {
         "suite": "table2", "motion_sets": {}, "settings": {}, "env_sets": [],
-        "platform": "H100", "policy": str(npz),
+        "npz_forward": "numpy", "platform": "H100", "policy": str(npz),
         "policy_sha256": hashlib.sha256(b"one").hexdigest(),
     }  # fmt: skip
     elsewhere = command.row_resume_keys(key, suite, {"async3pt": str(npz)}, None, platform="cpu")
@@ -128,6 +128,30 @@ def test_row_resume_keys_carry_each_rows_policy_and_its_file_digest(tmp_path: Pa
     every = command.row_resume_keys(key, suite, {}, "hold")
     assert sorted(every) == sorted(r.label for r in suite.rows)
     assert all(k["policy"] == "hold" and k["policy_sha256"] is None for k in every.values())
+
+
+def test_npz_forward_enters_the_resume_key_only_when_not_the_default(tmp_path: Path) -> None:
+    """--npz-forward jax changes the evaluation (its rounding), so a report made with the
+    host forward is not resumed with it (and back); the default leaves the key as it was
+    before the option, so older reports stay resumable."""
+    from mjx_async.cli import build_parser
+    from mjx_async.eval import command
+    from mjx_async.eval.rollout import EvalSettings
+
+    base = ["eval", "--policy", "p.npz", "--suite", "table2", "--out", str(tmp_path)]
+    host = build_parser().parse_args(base)
+    traced = build_parser().parse_args([*base, "--npz-forward", "jax"])
+    assert (host.npz_forward, traced.npz_forward) == ("numpy", "jax")
+    key_host = command.resume_key(host, "table2", {"m": "/m"}, EvalSettings())
+    key_traced = command.resume_key(traced, "table2", {"m": "/m"}, EvalSettings())
+    assert "npz_forward" not in key_host and key_traced["npz_forward"] == "jax"
+    (tmp_path / "results.json").write_text(json.dumps({"resume_key": key_host}))
+    command._check_resumable(tmp_path, key_host)
+    differ = r"npz_forward differ \(npz_forward: 'numpy' there, 'jax' now\)"
+    with pytest.raises(ConfigError, match=differ):
+        command._check_resumable(tmp_path, key_traced)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([*base, "--npz-forward", "torch"])
 
 
 def test_eval_gpu_deterministic_is_the_default_and_can_be_turned_off() -> None:

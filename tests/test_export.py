@@ -98,6 +98,14 @@ def test_numpy_policy_matches_jax(tmp_path: Path, activation: str, normalize_obs
         z = policy.normalize(raw)
         assert np.any(np.abs(z) == cfg.obs_clip)  # the clip is exercised
     np.testing.assert_allclose(policy(raw[0]), want[0], atol=1e-5, rtol=0)  # unbatched
+    # eval --npz-forward jax: the same arithmetic traced with jax.numpy inside jit
+    from types import SimpleNamespace
+
+    from mjx_async.eval.policies import npz_policy
+
+    env = SimpleNamespace(observation_size=raw.shape[-1], action_size=2)
+    act = npz_policy(tmp_path / "p.npz", forward="jax").bind(env)
+    np.testing.assert_allclose(np.asarray(jax.jit(act)(jnp.asarray(raw))), got, atol=1e-5)
 
 
 def test_exported_fields(exported: tuple[Path, np.ndarray, np.ndarray]) -> None:

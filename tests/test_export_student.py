@@ -148,6 +148,24 @@ def test_numpy_student_matches_jax(
     np.testing.assert_allclose(batched.reshape(N_OBS, -1), want.mean, **tol)
     if normalize_obs:
         assert np.any(np.abs(policy.normalize(raw)) == cfg.ppo.obs_clip)  # clip exercised
+    # the same arithmetic traced with jax.numpy (eval --npz-forward jax), through eval's
+    # adapter, inside jit: as close to the NumPy forward as two float32 sums can be
+    from types import SimpleNamespace
+
+    from mjx_async.eval.policies import npz_policy
+
+    env = SimpleNamespace(observation_size=LAYOUT.size, action_size=ACTIONS)
+    act = npz_policy(tmp_path / "p.npz", forward="jax").bind(env)
+    traced = np.asarray(jax.jit(act)(jnp.asarray(raw)))
+    assert traced.dtype == np.float32
+    np.testing.assert_allclose(traced, out.action, **tol)
+    with jax.default_matmul_precision("highest"):
+        fwd = jax.jit(lambda o: (lambda r: (r.latent, r.estimate))(policy.forward(o, xp=jnp)))
+        latent, estimate = fwd(jnp.asarray(raw))
+    np.testing.assert_allclose(np.asarray(latent), out.latent, **tol)
+    np.testing.assert_allclose(np.asarray(estimate), out.estimate, **tol)
+    host = npz_policy(tmp_path / "p.npz").bind(env)  # the host callback: NumPy's own bits
+    np.testing.assert_array_equal(np.asarray(jax.jit(host)(jnp.asarray(raw))), out.action)
 
 
 def test_export_from_a_checkpoint_equals_export_from_the_state(tmp_path: Path) -> None:
