@@ -10,11 +10,13 @@
 # Staging writes the run's checkpoints/ back into docs/results/checkpoints/RUN (untracked,
 # so the call sends it and scripts/device_snapshot_run.sh seeds .device_runs/RUN from it)
 # and deletes from the working tree every docs/results/policies/*.npz but the ones named in
-# STAGE_KEEP (default: teacher.npz, the students' teacher). Nothing is committed; all of it
+# STAGE_KEEP (default: teacher.npz, the students' teacher), and the reports' videos
+# (docs/results/*/videos/, which no device job reads). Nothing is committed; all of it
 # is in git. It then adds up what the call would send (tracked and untracked files that git
 # does not ignore, and the CARRY paths) and, when that is over DEVICE_CALL_MAX_BYTES
-# (default 64 MiB), undoes the staging and exits 1. --undo restores the exports from HEAD
-# and removes the staged checkpoints/ when HEAD has none there.
+# (default 64 MiB), undoes the staging and exits 1. --undo restores the deleted tracked
+# files under docs/results from HEAD (only those: other changes there are left alone) and
+# removes the staged checkpoints/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 undo=0
@@ -30,12 +32,12 @@ if git ls-files --error-unmatch "$dir/checkpoints" >/dev/null 2>&1; then
 fi
 
 restore() {
-  git checkout -q HEAD -- docs/results/policies
+  git ls-files -z --deleted -- docs/results | xargs -0 -r git checkout -q HEAD --
   rm -rf "$dir/checkpoints"
 }
 if [ "$undo" = 1 ]; then
   restore
-  echo "device_stage_resume: exports restored, $dir/checkpoints removed"
+  echo "device_stage_resume: exports and videos restored, $dir/checkpoints removed"
   exit 0
 fi
 
@@ -53,6 +55,7 @@ for export in docs/results/policies/*.npz; do
   name=$(basename "$export")
   case "$keep" in *" $name "*) ;; *) rm -f "$export";; esac
 done
+git ls-files -z -- 'docs/results/*/videos/*' | xargs -0 -r rm -f
 
 # What the call sends: the working tree's files that git tracks or does not ignore (the
 # deleted exports are gone from disk) and the carried paths.

@@ -234,8 +234,9 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
 ) -> None:
     """device_stage_resume.sh puts a run's checkpoints/ back from `checkpoint_commit` into
     the working tree (untracked, so a call sends it), deletes every export but the kept
-    ones, counts what the call would send against the limit, undoes itself when that is
-    over, and --undo leaves the tree as committed."""
+    ones and the reports' videos, counts what the call would send against the limit,
+    undoes itself when that is over, and --undo restores what it deleted and nothing
+    else (an uncommitted edit under docs/results stays)."""
     if shutil.which("git") is None:
         pytest.skip("no git")
     repo = tmp_path / "repo"
@@ -250,6 +251,10 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     policies.mkdir(parents=True)
     for name in ("teacher.npz", "student.npz", "teacher_2571.npz"):
         (policies / name).write_bytes(name.encode() * 100)
+    video = repo / "docs/results/videos_student/videos/procedural__w/walk.mp4"
+    video.parent.mkdir(parents=True)
+    video.write_bytes(b"v" * 700)
+    (repo / "docs/results/videos_student/index.md").write_text("# videos\n")
     (repo / ".gitignore").write_text(".whl/\n")
     (repo / ".whl").mkdir()
     (repo / ".whl/big.whl").write_bytes(b"w" * 5000)
@@ -267,17 +272,21 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
         (repo / f).stat().st_size for f in git("ls-files").splitlines() if (repo / f).is_file()
     )
     sent = tracked + len(weights) + 5000
-    sent -= len(b"student.npz" * 100) + len(b"teacher_2571.npz" * 100)
+    sent -= len(b"student.npz" * 100) + len(b"teacher_2571.npz" * 100) + 700
     done = stage("student_sync", ".whl", limit=sent)
     assert done.returncode == 0, done.stderr
     assert f"the call sends {sent} bytes of {sent}" in done.stdout
     assert (run / "checkpoints/ckpt_00000322.npz").read_bytes() == weights
     assert sorted(p.name for p in policies.iterdir()) == ["teacher.npz"]
+    assert not video.exists() and (repo / "docs/results/videos_student/index.md").is_file()
     assert "?? docs/results/checkpoints/student_sync/checkpoints/" in git("status", "--short")
     # staged twice: the same result, not a second copy
     assert stage("student_sync", ".whl", limit=sent).returncode == 0
+    (repo / "docs/results/videos_student/index.md").write_text("# edited, not committed\n")
     assert stage("--undo", "student_sync", limit=sent).returncode == 0
-    assert git("status", "--porcelain") == ""
+    assert git("status", "--porcelain") == "M docs/results/videos_student/index.md"  # stripped
+    assert video.read_bytes() == b"v" * 700
+    git("checkout", "-q", "HEAD", "--", "docs/results/videos_student/index.md")
     assert not (run / "checkpoints").exists()
     # one byte over: refused, and the tree is as committed again
     over = stage("student_sync", ".whl", limit=sent - 1)
