@@ -10,8 +10,9 @@
 # Staging writes the run's checkpoints/ back into docs/results/checkpoints/RUN (untracked,
 # so the call sends it and scripts/device_snapshot_run.sh seeds .device_runs/RUN from it)
 # and deletes from the working tree every docs/results/policies/*.npz but the ones named in
-# STAGE_KEEP (default: teacher.npz, the students' teacher), and the reports' videos
-# (docs/results/*/videos/, which no device job reads). Nothing is committed; all of it
+# STAGE_KEEP (default: teacher.npz, the students' teacher), and every other file under
+# docs/results but checkpoints/ (the reports, which no training call reads; 8.7 MB in
+# session 40). Nothing is committed; all of it
 # is in git. It then adds up what the call would send (tracked and untracked files that git
 # does not ignore, and the CARRY paths) and, when that is over DEVICE_CALL_MAX_BYTES
 # (default 64 MiB), undoes the staging and exits 1. --undo restores the deleted tracked
@@ -37,7 +38,7 @@ restore() {
 }
 if [ "$undo" = 1 ]; then
   restore
-  echo "device_stage_resume: exports and videos restored, $dir/checkpoints removed"
+  echo "device_stage_resume: exports and reports restored, $dir/checkpoints removed"
   exit 0
 fi
 
@@ -55,7 +56,9 @@ for export in docs/results/policies/*.npz; do
   name=$(basename "$export")
   case "$keep" in *" $name "*) ;; *) rm -f "$export";; esac
 done
-git ls-files -z -- 'docs/results/*/videos/*' | xargs -0 -r rm -f
+git ls-files -z -- docs/results | while IFS= read -r -d '' f; do
+  case "$f" in docs/results/policies/* | docs/results/checkpoints/*) ;; *) rm -f "$f";; esac
+done
 
 # What the call sends: the working tree's files that git tracks or does not ignore (the
 # deleted exports are gone from disk) and the carried paths.

@@ -234,9 +234,9 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
 ) -> None:
     """device_stage_resume.sh puts a run's checkpoints/ back from `checkpoint_commit` into
     the working tree (untracked, so a call sends it), deletes every export but the kept
-    ones and the reports' videos, counts what the call would send against the limit,
-    undoes itself when that is over, and --undo restores what it deleted and nothing
-    else (an uncommitted edit under docs/results stays)."""
+    ones and the reports (all of docs/results but checkpoints/), counts what the call would
+    send against the limit, undoes itself when that is over, and --undo restores what it
+    deleted and nothing else (an uncommitted edit under docs/results stays)."""
     if shutil.which("git") is None:
         pytest.skip("no git")
     repo = tmp_path / "repo"
@@ -272,13 +272,14 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
         (repo / f).stat().st_size for f in git("ls-files").splitlines() if (repo / f).is_file()
     )
     sent = tracked + len(weights) + 5000
-    sent -= len(b"student.npz" * 100) + len(b"teacher_2571.npz" * 100) + 700
+    sent -= len(b"student.npz" * 100) + len(b"teacher_2571.npz" * 100) + 700 + len("# videos\n")
     done = stage("student_sync", ".whl", limit=sent)
     assert done.returncode == 0, done.stderr
     assert f"the call sends {sent} bytes of {sent}" in done.stdout
     assert (run / "checkpoints/ckpt_00000322.npz").read_bytes() == weights
     assert sorted(p.name for p in policies.iterdir()) == ["teacher.npz"]
-    assert not video.exists() and (repo / "docs/results/videos_student/index.md").is_file()
+    assert not video.exists() and not (repo / "docs/results/videos_student/index.md").exists()
+    assert (run / "metrics.csv").is_file()  # the checkpoints folder stays whole
     assert "?? docs/results/checkpoints/student_sync/checkpoints/" in git("status", "--short")
     # staged twice: the same result, not a second copy
     assert stage("student_sync", ".whl", limit=sent).returncode == 0
