@@ -281,10 +281,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "is the same (spec and file content), and the other rows run; --policy slots may be "
         "added or dropped",
     )
+    add_run_arguments(p)
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """``--npz-forward`` and ``--gpu-deterministic``: how policies and XLA run, shared by
+    ``eval`` and ``eval.repeat_check`` (no heavy imports)."""
+    from mjx_async.eval.policies import NPZ_FORWARDS
+
     p.add_argument(
         "--npz-forward",
-        choices=("numpy", "jax"),
-        default="numpy",
+        choices=NPZ_FORWARDS,
+        default=NPZ_FORWARDS[0],
         help="how exported .npz policies run: 'numpy' (default) calls the NumPy deployment "
         "code on the host every control step (jax.pure_callback), 'jax' traces the same "
         "arithmetic with jax.numpy into the rollout (full-precision float32 matmuls; no "

@@ -80,7 +80,7 @@ def compare_records(first: Any, other: Any) -> RecordDiff:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from mjx_async.eval.command import GPU_DETERMINISM_FLAG
+    from mjx_async.eval.command import add_run_arguments
 
     p = argparse.ArgumentParser(
         prog="python -m mjx_async.eval.repeat_check",
@@ -97,19 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-seconds", type=float, default=None)
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--set", action="append", default=[], metavar="env.FIELD=VALUE")
-    p.add_argument(
-        "--gpu-deterministic",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help=f"add {GPU_DETERMINISM_FLAG} to XLA_FLAGS first, as mjx-async eval does by "
-        "default; --no-gpu-deterministic runs as XLA does without it",
-    )
-    p.add_argument(
-        "--npz-forward",
-        choices=("numpy", "jax"),
-        default="numpy",
-        help="how an exported .npz policy runs, as in mjx-async eval",
-    )
+    add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, help="write the verdict as JSON here")
     return p
 
