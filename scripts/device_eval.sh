@@ -51,7 +51,8 @@ for pair in "${pairs[@]}"; do
         # a partial report unpacked into docs/results/REPORT and committed seeds a fresh
         # machine; a warm one still has its own
         if [ ! -e .device_reports/"$report"/results.json ] && [ -d docs/results/"$report" ]; then
-          cp -r docs/results/"$report" .device_reports/"$report"
+          # through /. : docs/results/REPORT is a link into the tree in a snapshot run
+          mkdir -p .device_reports/"$report" && cp -r docs/results/"$report"/. .device_reports/"$report"/
         fi
         if grep -qs '"resume_key": {' .device_reports/"$report"/results.json; then
           extra+=(--resume)

@@ -9,7 +9,7 @@ set -uo pipefail
 root=$PWD
 src=${DEVICE_SNAPSHOT_DIR:-/tmp/src}  # the tests point it at a temporary folder
 rm -rf "$src" && mkdir -p "$src" && tar xf .device_src.tar -C "$src" || exit 1
-mkdir -p "$root/.device_runs" "$root/.device_jax_cache"
+mkdir -p "$root/.device_runs" "$root/.device_jax_cache" "$root/.device_reports"
 # A run committed under docs/results/checkpoints/ (tracked, so it is in the device's copy
 # of the tree; .gitattributes keeps it out of .device_src.tar) seeds .device_runs/ when
 # the call does not carry that run: the resume then costs no carry room. This is the
@@ -28,12 +28,19 @@ done
 # whose compile is cached skips the training iteration's ~60 s compile.
 export JAX_COMPILATION_CACHE_DIR="$root/.device_jax_cache"
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
-for d in .whl .whl_train .whl_brax .device_assets .train_motions .device_runs; do
+# .device_reports (device_eval.sh's reports) lives in the root as well, so that a later
+# call on the same warm machine finds its partial reports: the snapshot is new each call.
+for d in .whl .whl_train .whl_brax .device_assets .train_motions .device_runs .device_reports; do
   if [ -e "$root/$d" ]; then ln -sfn "$root/$d" "$src/$d"; fi
 done
-# The committed policy exports are in the tree, not in the snapshot (.gitattributes): link
-# them in, so that `--teacher docs/results/policies/teacher.npz` works from the snapshot.
-if [ -d "$root/docs/results/policies" ]; then
-  mkdir -p "$src/docs/results" && ln -sfn "$root/docs/results/policies" "$src/docs/results/policies"
-fi
+# The committed results (policy exports, reports, slim runs) are in the tree, not in the
+# snapshot (.gitattributes): link each one in, so that `--teacher
+# docs/results/policies/teacher.npz` works from the snapshot and `device_eval.sh`'s
+# `:resume` finds a committed partial report in docs/results/REPORT.
+for committed in "$root"/docs/results/*; do
+  [ -e "$committed" ] || continue
+  mkdir -p "$src/docs/results" || exit 1
+  name=$(basename "$committed")
+  [ -e "$src/docs/results/$name" ] || ln -sfn "$committed" "$src/docs/results/$name"
+done
 cd "$src" && exec bash -c "$*"

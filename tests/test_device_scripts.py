@@ -617,6 +617,49 @@ def test_device_eval_heldout_job_adds_the_seed1_procedural_set_to_that_suite_onl
     assert not any(c.startswith("eval ") for c in (out / "calls.txt").read_text().splitlines())
 
 
+def test_device_eval_resume_works_through_the_snapshot_run(tmp_path: Path) -> None:
+    """Run as on the GPU machine, inside device_snapshot_run.sh's snapshot (which holds
+    no docs/results: .gitattributes), `:resume` still finds the committed partial report
+    and leaves it unchanged; the report goes to the tree's .device_reports, so a later
+    call on the same warm machine (a new snapshot) resumes it even with no committed
+    copy. Session 41 found both missing: each resume call started afresh."""
+    repo, env, out = _fake_device_repo(tmp_path, "device_eval.sh", _FAKE_EVAL_PYTHON)
+    shutil.copy(SCRIPTS / "device_snapshot_run.sh", repo / "scripts")
+    with tarfile.open(repo / ".device_src.tar", "w") as tar:
+        tar.add(repo / "scripts", arcname="scripts")
+    committed = repo / "docs/results/table1/results.json"
+    committed.parent.mkdir(parents=True)
+    committed.write_text(_RESUMABLE)
+    env["DEVICE_SNAPSHOT_DIR"] = str(tmp_path / "snapshot")
+    command = "bash scripts/device_eval.sh 1 table1:table1:resume --policy p.npz"
+
+    def call() -> list[str]:
+        (out / "calls.txt").unlink(missing_ok=True)
+        res = subprocess.run(
+            ["bash", "scripts/device_snapshot_run.sh", command],
+            cwd=repo,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "starts afresh" not in res.stdout
+        return [c for c in (out / "calls.txt").read_text().splitlines() if c.startswith("eval")]
+
+    evals = call()
+    assert len(evals) == 1 and evals[0].endswith("--resume --policy p.npz")
+    kept = repo / ".device_reports/table1"
+    assert not kept.is_symlink() and (kept / "results.json").read_text() == _RESUMABLE
+    assert (kept / "index.md").read_text() == "row 1 of table1\n"
+    assert committed.read_text() == _RESUMABLE and sorted(os.listdir(committed.parent)) == [
+        "results.json"
+    ]
+    shutil.rmtree(repo / "docs/results")  # the warm machine's own copy is enough
+    evals = call()
+    assert len(evals) == 1 and evals[0].endswith("--resume --policy p.npz")
+
+
 def test_device_eval_resume_job_continues_a_committed_partial_report(tmp_path: Path) -> None:
     """`SUITE:REPORT:resume` copies docs/results/REPORT (a partial report unpacked and
     committed after an earlier call) into .device_reports/ and passes --resume; without
