@@ -20,6 +20,7 @@
 # removes the staged checkpoints/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/device_stage_lib.sh
 undo=0
 if [ "${1:-}" = "--undo" ]; then undo=1; shift; fi
 run=${1:?usage: device_stage_resume.sh [--undo] RUN [CARRY ...]}; shift
@@ -33,7 +34,7 @@ if git ls-files --error-unmatch "$dir/checkpoints" >/dev/null 2>&1; then
 fi
 
 restore() {
-  git ls-files -z --deleted -- docs/results | xargs -0 -r git checkout -q HEAD --
+  stage_restore_results
   rm -rf "$dir/checkpoints"
 }
 if [ "$undo" = 1 ]; then
@@ -51,20 +52,10 @@ rm -rf "$dir/checkpoints.part" && mkdir -p "$dir/checkpoints.part"
 for f in $files; do git show "$commit:$f" > "$dir/checkpoints.part/$(basename "$f")"; done
 rm -rf "$dir/checkpoints" && mv "$dir/checkpoints.part" "$dir/checkpoints"
 keep=" ${STAGE_KEEP:-teacher.npz} "
-for export in docs/results/policies/*.npz; do
-  [ -e "$export" ] || continue
-  name=$(basename "$export")
-  case "$keep" in *" $name "*) ;; *) rm -f "$export";; esac
-done
-git ls-files -z -- docs/results | while IFS= read -r -d '' f; do
-  case "$f" in docs/results/policies/* | docs/results/checkpoints/*) ;; *) rm -f "$f";; esac
-done
-
-# What the call sends: the working tree's files that git tracks or does not ignore (the
-# deleted exports are gone from disk) and the carried paths.
-sent=$( (git ls-files -z --cached --others --exclude-standard | while IFS= read -r -d '' f; do
-  [ -f "$f" ] && printf '%s\0' "$f"; done; for c in "$@"; do
-  find "$c" -type f -print0; done) | xargs -0 -r stat -c %s | awk '{s += $1} END {print s + 0}')
+kept=()
+for name in $keep; do kept+=("policies/$name"); done
+stage_shed_results checkpoints "${kept[@]}"
+sent=$(stage_sent_bytes "$@")
 limit=${DEVICE_CALL_MAX_BYTES:-67108864}
 echo "device_stage_resume: $dir/checkpoints from commit $commit; exports kept:$keep"
 echo "device_stage_resume: the call sends $sent bytes of $limit"

@@ -241,7 +241,8 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
         pytest.skip("no git")
     repo = tmp_path / "repo"
     (repo / "scripts").mkdir(parents=True)
-    shutil.copy(SCRIPTS / "device_stage_resume.sh", repo / "scripts")
+    for script in ("device_stage_resume.sh", "device_stage_lib.sh"):
+        shutil.copy(SCRIPTS / script, repo / "scripts")
     run = repo / "docs/results/checkpoints/student_sync"
     (run / "checkpoints").mkdir(parents=True)
     weights = bytes(range(256)) * 40  # 10240 bytes
@@ -373,6 +374,79 @@ def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Pa
     assert "mujoco 0.0.2 imports and steps" in ok.stdout
     assert f"READY {tmp_path / 'pkg'}:{tmp_path / 'site'}" in ok.stdout
     assert (tmp_path / "pkg/mjx_async/envs").is_symlink()
+
+
+def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
+    tmp_path: Path,
+) -> None:
+    """device_stage_eval.sh deletes every committed file under docs/results but the KEEP
+    paths (exports, a report to resume), counts what the call would send against the limit
+    (undoing itself when that is over), refuses a KEEP or carry path that does not exist,
+    and --undo restores what it deleted and nothing else."""
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    repo = tmp_path / "repo"
+    (repo / "scripts").mkdir(parents=True)
+    for script in ("device_stage_eval.sh", "device_stage_lib.sh"):
+        shutil.copy(SCRIPTS / script, repo / "scripts")
+    results = repo / "docs/results"
+    files = {
+        "policies/teacher_2571.npz": 300,
+        "policies/student.npz": 500,
+        "policies/student_no_time_index.npz": 700,
+        "table1/rows/procedural__teacher.json": 40,
+        "table1/index.md": 20,
+        "table2/index.md": 30,
+        "checkpoints/student/metrics.csv": 90,
+    }
+    for name, size in files.items():
+        (results / name).parent.mkdir(parents=True, exist_ok=True)
+        (results / name).write_bytes(b"x" * size)
+    (repo / ".gitignore").write_text(".whl/\n")
+    (repo / ".whl").mkdir()
+    (repo / ".whl/big.whl").write_bytes(b"w" * 5000)
+    git = functools.partial(_git, repo)
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "results")
+    script = repo / "scripts/device_stage_eval.sh"
+
+    def stage(*args: str, limit: int = 1 << 26) -> subprocess.CompletedProcess[str]:
+        env = {**os.environ, "DEVICE_CALL_MAX_BYTES": str(limit)}
+        return subprocess.run(
+            ["bash", str(script), *args], capture_output=True, text=True, env=env, cwd=repo
+        )
+
+    tracked = sum((repo / f).stat().st_size for f in git("ls-files").splitlines())
+    shed = 700 + 30 + 90
+    sent = tracked - shed + 5000
+    keep = ("policies/teacher_2571.npz", "policies/student.npz", "table1/")
+    done = stage(*keep, "--", ".whl", limit=sent)
+    assert done.returncode == 0, done.stderr
+    assert f"the call sends {sent} bytes of {sent}" in done.stdout
+    left = sorted(str(p.relative_to(results)) for p in results.rglob("*") if p.is_file())
+    assert left == [
+        "policies/student.npz",
+        "policies/teacher_2571.npz",
+        "table1/index.md",
+        "table1/rows/procedural__teacher.json",
+    ]
+    (results / "table1/index.md").write_text("edited, not committed\n")
+    assert stage("--undo").returncode == 0
+    assert git("status", "--porcelain") == "M docs/results/table1/index.md"
+    assert (results / "checkpoints/student/metrics.csv").read_bytes() == b"x" * 90
+    git("checkout", "-q", "HEAD", "--", "docs/results/table1/index.md")
+    # one byte over: refused, and the tree is as committed again
+    over = stage(*keep, "--", ".whl", limit=sent - 1)
+    assert over.returncode == 1 and "over the limit; staging undone" in over.stderr
+    assert git("status", "--porcelain") == ""
+    # a mistyped KEEP or carry path is named, and nothing is deleted
+    bad = stage("policies/studnet.npz", "--", ".whl")
+    assert bad.returncode == 2 and "docs/results/policies/studnet.npz does not exist" in bad.stderr
+    bad = stage("table1", "--", ".whl_train")
+    assert bad.returncode == 2 and "carry path .whl_train does not exist" in bad.stderr
+    assert stage().returncode == 2
+    assert git("status", "--porcelain") == ""
 
 
 def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(

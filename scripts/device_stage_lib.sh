@@ -1,0 +1,29 @@
+# Sourced from the repository root by device_stage_resume.sh and device_stage_eval.sh: the
+# parts both use to shrink what a device call sends (the working tree plus the carry,
+# 64 MiB in all) by deleting committed results that the call does not read.
+
+# Restore every tracked file under docs/results that is deleted from the working tree
+# (only those: other uncommitted changes there are left alone).
+stage_restore_results() {
+  git ls-files -z --deleted -- docs/results | xargs -0 -r git checkout -q HEAD --
+}
+
+# Delete every tracked file under docs/results but those at or below one of the given
+# paths (relative to docs/results, e.g. `checkpoints` or `policies/teacher.npz`).
+stage_shed_results() {
+  git ls-files -z -- docs/results | while IFS= read -r -d '' f; do
+    local keep=0 p
+    for p in "$@"; do
+      case "$f" in "docs/results/$p" | "docs/results/$p"/*) keep=1;; esac
+    done
+    [ "$keep" = 1 ] || rm -f "$f"
+  done
+}
+
+# Bytes a call would send: the working tree's files that git tracks or does not ignore
+# (deleted ones are gone from disk) and every file under the given carry paths.
+stage_sent_bytes() {
+  (git ls-files -z --cached --others --exclude-standard | while IFS= read -r -d '' f; do
+    [ -f "$f" ] && printf '%s\0' "$f"; done; for c in "$@"; do
+    find "$c" -type f -print0; done) | xargs -0 -r stat -c %s | awk '{s += $1} END {print s + 0}'
+}
