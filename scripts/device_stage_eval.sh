@@ -17,7 +17,8 @@
 # call would send (tracked and untracked files that git does not ignore, and the CARRY
 # paths) and, when that is over DEVICE_CALL_MAX_BYTES (default 64 MiB), undoes the staging
 # and exits 1. --undo restores the deleted tracked files under docs/results from HEAD
-# (only those: other changes there are left alone).
+# (only those: other changes there are left alone). It refuses (exit 3), deleting nothing,
+# while a committed file under docs/results has uncommitted changes: commit them first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/device_stage_lib.sh
@@ -41,6 +42,7 @@ done
 for c in "$@"; do
   if [ ! -e "$c" ]; then echo "device_stage_eval: carry path $c does not exist" >&2; exit 2; fi
 done
+stage_require_clean_results || exit 3
 stage_shed_results "${keep[@]}"
 sent=$(stage_sent_bytes "$@")
 limit=${DEVICE_CALL_MAX_BYTES:-67108864}

@@ -8,6 +8,19 @@ stage_restore_results() {
   git ls-files -z --deleted -- docs/results | xargs -0 -r git checkout -q HEAD --
 }
 
+# Refuse (status 3) while a tracked file under docs/results differs from HEAD: shedding it
+# and restoring from HEAD afterwards would lose that change (e.g. a report unpacked but
+# not committed yet).
+stage_require_clean_results() {
+  local changed
+  changed=$(git diff --name-only --diff-filter=M HEAD -- docs/results)
+  if [ -n "$changed" ]; then
+    echo "device_stage: uncommitted changes under docs/results; commit them first:" >&2
+    echo "$changed" >&2
+    return 3
+  fi
+}
+
 # Delete every tracked file under docs/results but those at or below one of the given
 # paths (relative to docs/results, e.g. `checkpoints` or `policies/teacher.npz`).
 stage_shed_results() {

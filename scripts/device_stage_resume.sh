@@ -17,7 +17,8 @@
 # does not ignore, and the CARRY paths) and, when that is over DEVICE_CALL_MAX_BYTES
 # (default 64 MiB), undoes the staging and exits 1. --undo restores the deleted tracked
 # files under docs/results from HEAD (only those: other changes there are left alone) and
-# removes the staged checkpoints/.
+# removes the staged checkpoints/. It refuses (exit 3), writing nothing, while a committed
+# file under docs/results has uncommitted changes: commit them first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/device_stage_lib.sh
@@ -43,6 +44,7 @@ if [ "$undo" = 1 ]; then
   exit 0
 fi
 
+stage_require_clean_results || exit 3
 commit=$(tr -d '[:space:]' < "$dir/checkpoint_commit")
 files=$(git ls-tree -r --name-only "$commit" -- "$dir/checkpoints" 2>/dev/null || true)
 if [ -z "$files" ]; then

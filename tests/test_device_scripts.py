@@ -295,6 +295,12 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     assert over.returncode == 1
     assert "over the limit; staging undone" in over.stderr
     assert git("status", "--porcelain") == ""
+    # an uncommitted change under docs/results: refused before anything is written
+    (repo / "docs/results/videos_student/index.md").write_text("# unpacked, not committed\n")
+    dirty = stage("student_sync", ".whl", limit=sent)
+    assert dirty.returncode == 3 and "docs/results/videos_student/index.md" in dirty.stderr
+    assert git("status", "--porcelain") == "M docs/results/videos_student/index.md"
+    git("checkout", "-q", "HEAD", "--", "docs/results/videos_student/index.md")
     # STAGE_KEEP keeps the named exports
     env = {**os.environ, "STAGE_KEEP": "teacher.npz student.npz"}
     subprocess.run(["bash", str(script), "student_sync"], env=env, cwd=repo, check=True)
@@ -440,6 +446,13 @@ def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
     over = stage(*keep, "--", ".whl", limit=sent - 1)
     assert over.returncode == 1 and "over the limit; staging undone" in over.stderr
     assert git("status", "--porcelain") == ""
+    # an uncommitted change under docs/results is not shed (--undo could not bring it
+    # back): refused, nothing deleted
+    (results / "table2/index.md").write_text("unpacked, not committed\n")
+    dirty = stage(*keep, "--", ".whl")
+    assert dirty.returncode == 3 and "docs/results/table2/index.md" in dirty.stderr
+    assert git("status", "--porcelain") == "M docs/results/table2/index.md"
+    git("checkout", "-q", "HEAD", "--", "docs/results/table2/index.md")
     # a mistyped KEEP or carry path is named, and nothing is deleted
     bad = stage("policies/studnet.npz", "--", ".whl")
     assert bad.returncode == 2 and "docs/results/policies/studnet.npz does not exist" in bad.stderr
