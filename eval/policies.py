@@ -38,6 +38,12 @@ from typing import Any
 from mjx_async.errors import ConfigError
 
 ActFn = Callable[[Any], Any]
+#: ``apply(params, obs [N, O]) -> action [N, A]``: a policy whose arrays enter the compiled
+#: evaluation as an argument, so that policies of one architecture share one compile.
+ApplyFn = Callable[[Any, Any], Any]
+#: ``(apply, params, program)`` of ``EvalPolicy.bind_apply``: ``program`` names everything
+#: of the compiled forward but the values in ``params`` (``None``: no sharing).
+BoundApply = tuple[ApplyFn | None, Any, str | None]
 
 #: Names of the scripted policies / modes.
 SCRIPTED: tuple[str, ...] = ("hold", "replay")
@@ -69,7 +75,12 @@ class EvalPolicy:
       env_name: the registry env it was trained on (``None`` if unknown / scripted).
       env_config: that env's saved ``EnvConfig`` (``None`` if unknown).
       mode: ``"act"`` (actions through physics) or ``"replay"`` (kinematic replay).
-      make_act: ``env -> act``; ``act(obs [N, O]) -> [N, A]`` is JAX-traceable.
+      make_act: ``env -> act``; ``act(obs [N, O]) -> [N, A]`` is JAX-traceable (its
+        arrays, if any, are constants of the compiled program).
+      make_apply: instead of ``make_act``, ``env -> (apply, params, program)``: the
+        policy's arrays ``params`` are an argument of the compiled program, and two
+        policies with the same ``program`` string share one compile (``Evaluator.run``
+        takes the other policy).
     """
 
     name: str
@@ -79,6 +90,7 @@ class EvalPolicy:
     env_config: Any = None
     mode: str = "act"
     make_act: Callable[[Any], ActFn] | None = None
+    make_apply: Callable[[Any], BoundApply] | None = None
 
     def bind(self, env: Any) -> ActFn | None:
         """The ``act`` function for ``env`` (``None`` in replay mode).
@@ -88,8 +100,28 @@ class EvalPolicy:
         """
         if self.mode == "replay":
             return None
+        if self.make_apply is not None:
+            apply, params, _ = self.make_apply(env)
+            assert apply is not None
+            return lambda obs: apply(params, obs)
         assert self.make_act is not None
         return self.make_act(env)
+
+    def bind_apply(self, env: Any) -> BoundApply:
+        """``(apply, params, program)`` for ``env``: ``(None, None, None)`` in replay mode;
+        for a policy with only ``make_act``, its ``act`` taking no params, and ``program``
+        ``None`` (it shares no compile).
+
+        Raises:
+          PolicyLoadError: the policy's observation or action size does not match ``env``.
+        """
+        if self.mode == "replay":
+            return None, None, None
+        if self.make_apply is not None:
+            return self.make_apply(env)
+        act = self.bind(env)
+        assert act is not None
+        return (lambda _params, obs: act(obs)), None, None
 
 
 # ----------------------------------------------------------------------------- scripted
@@ -137,11 +169,7 @@ def npz_policy(path: str | os.PathLike[str], forward: str = "numpy") -> EvalPoli
     kind = TASK_KINDS.get(str(task)) if task is not None else None
     env_name = meta.get("env")
 
-    def make_act(env: Any) -> ActFn:
-        import jax
-        import jax.numpy as jnp
-        import numpy as np
-
+    def check(env: Any) -> None:
         if int(pol.obs_size) != int(env.observation_size):
             raise PolicyLoadError(
                 f"policy {path} takes {pol.obs_size} observation features, env "
@@ -151,15 +179,27 @@ def npz_policy(path: str | os.PathLike[str], forward: str = "numpy") -> EvalPoli
             raise PolicyLoadError(
                 f"policy {path} gives {pol.action_size} actions, the env takes {env.action_size}"
             )
+
+    def make_apply(env: Any) -> BoundApply:
+        import jax
+        import jax.numpy as jnp
+
+        check(env)
+
+        def apply(params: Any, obs: Any) -> Any:
+            with jax.default_matmul_precision("highest"):  # NumPy's float32, not TF32
+                return _with_arrays(pol, params).forward(obs, xp=jnp).action.astype(jnp.float32)
+
+        params = _policy_arrays(pol)
+        return apply, params, _npz_program(pol, params)
+
+    def make_act(env: Any) -> ActFn:
+        import jax
+        import jax.numpy as jnp
+        import numpy as np
+
+        check(env)
         size = int(pol.action_size)
-
-        if forward == "jax":
-
-            def traced(obs: Any) -> Any:
-                with jax.default_matmul_precision("highest"):  # NumPy's float32, not TF32
-                    return pol.forward(obs, xp=jnp).action.astype(jnp.float32)
-
-            return traced
 
         def host(obs: Any) -> Any:
             return np.asarray(pol.action(np.asarray(obs, np.float32)), np.float32)
@@ -175,8 +215,61 @@ def npz_policy(path: str | os.PathLike[str], forward: str = "numpy") -> EvalPoli
         source=str(path),
         kind=kind,
         env_name=str(env_name) if env_name is not None else None,
-        make_act=make_act,
+        make_act=make_act if forward == "numpy" else None,
+        make_apply=make_apply if forward == "jax" else None,
     )
+
+
+#: The NumpyPolicy fields that the traced forward takes as arrays (``_policy_arrays``).
+_POLICY_ARRAYS = ("weights", "biases", "obs_mean", "obs_var")
+_STUDENT_ARRAYS = (
+    "conv_weights",
+    "conv_biases",
+    "encoder_weights",
+    "encoder_biases",
+    "estimator_weights",
+    "estimator_biases",
+)
+
+
+def _policy_arrays(pol: Any) -> dict[str, Any]:
+    """The arrays of a ``NumpyPolicy`` that its forward reads, as a pytree."""
+    arrays: dict[str, Any] = {k: getattr(pol, k) for k in _POLICY_ARRAYS}
+    if pol.student is not None:
+        arrays["student"] = {k: getattr(pol.student, k) for k in _STUDENT_ARRAYS}
+    return arrays
+
+
+def _with_arrays(pol: Any, arrays: Mapping[str, Any]) -> Any:
+    """``pol`` with the arrays of ``_policy_arrays`` replaced (tracers, under jit)."""
+    student = pol.student
+    if student is not None:
+        student = dataclasses.replace(student, **arrays["student"])
+    return dataclasses.replace(pol, **{k: arrays[k] for k in _POLICY_ARRAYS}, student=student)
+
+
+def _npz_program(pol: Any, arrays: Mapping[str, Any]) -> str:
+    """What the traced forward of ``pol`` compiles to, apart from the array values: its
+    static fields and the structure, shapes and dtypes of ``arrays``."""
+    import jax
+    import numpy as np
+
+    leaves, treedef = jax.tree_util.tree_flatten(dict(arrays))
+    student = pol.student
+    static = (
+        "npz-forward-jax",
+        pol.kind,
+        pol.activation,
+        bool(pol.obs_normalize),
+        float(pol.obs_clip),
+        float(pol.obs_eps),
+        None
+        if student is None
+        else (repr(student.layout), student.encoder_kind, int(student.conv_stride)),
+        str(treedef),
+        tuple((tuple(np.shape(x)), str(np.asarray(x).dtype)) for x in leaves),
+    )
+    return repr(static)
 
 
 # ----------------------------------------------------------------------------- runs

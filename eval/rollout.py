@@ -458,7 +458,8 @@ class Evaluator:
             and hasattr(env, "with_update_period")
         )
         self._check_rates(settings.time_index_rate, settings.update_rate_hz)
-        act = policy.bind(env)
+        apply, params, self.program = policy.bind_apply(env)
+        self._params = jax.device_put(params)
         replay = policy.mode == "replay"
         record_plans = settings.record_plans
         offset, dynamic = self._offset, self._dynamic_period
@@ -466,20 +467,20 @@ class Evaluator:
         def env_at(period: Any) -> Any:
             return env.with_update_period(period) if dynamic else env
 
-        def body(carry: tuple[Any, Any, Any], _: Any) -> tuple[tuple[Any, Any, Any], Any]:
-            state, rate, period = carry
-            e = env_at(period)
-            if replay:
-                nxt = jax.vmap(functools.partial(replay_step, e))(state)
-            else:
-                obs = state.obs
-                if offset is not None:
-                    ti = scaled_time_index(e, state.cache.steps_since_update, rate)
-                    obs = obs.at[:, offset].set(ti)
-                nxt = jax.vmap(e.step_no_reset)(state, act(obs))
-            return (nxt, rate, period), record_step(e, state, nxt, record_plans)
+        def chunk(state: Any, rate: Any, period: Any, params: Any) -> tuple[Any, dict[str, Any]]:
+            def body(carry: tuple[Any, Any, Any], _: Any) -> tuple[tuple[Any, Any, Any], Any]:
+                state, rate, period = carry
+                e = env_at(period)
+                if replay:
+                    nxt = jax.vmap(functools.partial(replay_step, e))(state)
+                else:
+                    obs = state.obs
+                    if offset is not None:
+                        ti = scaled_time_index(e, state.cache.steps_since_update, rate)
+                        obs = obs.at[:, offset].set(ti)
+                    nxt = jax.vmap(e.step_no_reset)(state, apply(params, obs))
+                return (nxt, rate, period), record_step(e, state, nxt, record_plans)
 
-        def chunk(state: Any, rate: Any, period: Any) -> tuple[Any, dict[str, Any]]:
             (state, _, _), rec = jax.lax.scan(
                 body, (state, rate, period), None, length=settings.chunk_steps
             )
@@ -532,22 +533,52 @@ class Evaluator:
         base = jax.random.PRNGKey(self.settings.seed)
         return jax.numpy.stack([jax.random.fold_in(base, int(c)) for c in ids])
 
+    def shares_program(self, policy: EvalPolicy) -> bool:
+        """Whether ``run(policy=policy)`` can reuse this evaluation's compile: ``policy``
+        binds to the same ``program`` (its arrays are the program's argument), or it is
+        the evaluator's own policy.
+
+        Raises:
+          PolicyLoadError: ``policy`` does not fit the env.
+        """
+        if policy is self.policy:
+            return True
+        return self.program is not None and policy.bind_apply(self.env)[2] == self.program
+
     def run(
-        self, *, time_index_rate: float | None = None, update_rate_hz: float | None = None
+        self,
+        *,
+        time_index_rate: float | None = None,
+        update_rate_hz: float | None = None,
+        policy: EvalPolicy | None = None,
     ) -> EvalRecord:
         """Evaluate every clip; returns the host ``EvalRecord``.
 
         ``time_index_rate`` / ``update_rate_hz`` replace the settings' values for this run
-        without a new compile (``None``: the settings' own).
+        without a new compile (``None``: the settings' own). ``policy`` evaluates another
+        policy of the same compiled program (``shares_program``) in the same way: its
+        arrays replace the evaluator's own (``None``: the evaluator's policy).
 
         Raises:
           ConfigError: a rate out of range, a time-index rate for an env without the time
-            index, or an update rate that the env cannot take (synchronous planner,
-            precomputed MPC guidance).
+            index, an update rate that the env cannot take (synchronous planner,
+            precomputed MPC guidance), or a ``policy`` of another program.
+          PolicyLoadError: ``policy`` does not fit the env.
         """
         import jax
         import jax.numpy as jnp
 
+        params = self._params
+        if policy is None or policy is self.policy:
+            policy = self.policy
+        else:
+            _, other, program = policy.bind_apply(self.env)
+            if self.program is None or program != self.program:
+                raise ConfigError(
+                    f"policy {policy.source} does not share the compiled evaluation of "
+                    f"{self.policy.source}; make an Evaluator for it"
+                )
+            params = jax.device_put(other)
         s = self.settings
         rate = s.time_index_rate if time_index_rate is None else float(time_index_rate)
         update = s.update_rate_hz if update_rate_hz is None else float(update_rate_hz)
@@ -575,7 +606,7 @@ class Evaluator:
             fell = np.zeros(B, bool)
             t = 0
             while t < int(steps[:real].max()):
-                state, rec = self._chunk_fn(state, rate_arg, period)
+                state, rec = self._chunk_fn(state, rate_arg, period, params)
                 rec = jax.device_get(rec)
                 chunks.append(rec)
                 k = min(self.settings.chunk_steps, total - t)
@@ -614,7 +645,7 @@ class Evaluator:
             joint_range_rad=np.asarray(robot.joint_range_rad, np.float64),
             joint_names=tuple(robot.joint_names),
             keypoint_names=_keypoint_names(),
-            policy=self.policy.name,
+            policy=policy.name,
             settings=settings,
         )
 

@@ -472,8 +472,11 @@ def _run_row(
     ``envs`` caches the envs of the suite; ``evaluator`` holds the last compiled
     evaluation, reused by the next row when only the row's rates differ (the time-index
     rate and the plan update rate are arguments of the compiled program, so a ``replan``
-    or ``speed`` sweep compiles once), and released (``release_compiled``) when a row
-    needs another one.
+    or ``speed`` sweep compiles once) or when the row's policy shares its program
+    (``Evaluator.shares_program``: exports of one architecture traced with
+    ``--npz-forward jax`` take their arrays as an argument, so table I's ASYNC-3PT, from
+    scratch and Sync W.ASC rows compile once), and released (``release_compiled``) when a
+    row needs another one.
     """
     from mjx_async.envs.registry import make_env
     from mjx_async.eval.rollout import Evaluator
@@ -498,12 +501,13 @@ def _run_row(
         env_key = (row.env, repr(cfg))
         if env_key not in envs:
             envs[env_key] = make_env(row.env, joint.bank, cfg)
-        ev_key = (env_key, policy.source, settings)
-        if evaluator.get("key") != ev_key:
+        ev_key = (env_key, settings)
+        ev = evaluator.get("ev") if evaluator.get("key") == ev_key else None
+        if ev is None or not ev.shares_program(policy):
             if evaluator:
                 evaluator.clear()
                 release_compiled()
-            evaluator["ev"] = Evaluator(
+            ev = evaluator["ev"] = Evaluator(
                 envs[env_key],
                 policy,
                 settings,
@@ -513,8 +517,10 @@ def _run_row(
             evaluator["key"] = ev_key
         sets = ", ".join(joint.set_names)
         say(f"[{suite.name}] {row.label} ({sets}): evaluating {policy.source} ...")
-        record = evaluator["ev"].run(
-            time_index_rate=row.time_index_rate, update_rate_hz=row.update_rate_hz
+        record = ev.run(
+            time_index_rate=row.time_index_rate,
+            update_rate_hz=row.update_rate_hz,
+            policy=policy,
         )
     except (PolicyLoadError, ConfigError) as e:
         return unavailable(str(e), policy.source)

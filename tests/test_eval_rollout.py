@@ -249,3 +249,67 @@ def test_logs_need_recorded_plans(hold) -> None:
 
     with pytest.raises(ValueError, match="record_plans"):
         episode_of(dataclasses.replace(rec, fields=fields), 0, "x")
+
+
+def _mlp_export(env, path: Path, seed: int, hidden: tuple[int, ...] = (16,)) -> Path:
+    """An exported MLP policy (random weights, a normaliser off the identity) that fits
+    ``env``: what ``mjx-async export`` writes for a PPO run of that env."""
+    import jax
+
+    from mjx_async.export import ExportMetadata, export_policy
+    from mjx_async.train import networks as nets
+    from mjx_async.train import ppo
+    from mjx_async.train.normalizer import normalizer_init
+
+    obs, act = int(env.observation_size), int(env.action_size)
+    cfg = ppo.PPOConfig(policy_hidden=hidden, normalize_obs=True)
+    net = ppo.network_config(cfg, obs, act)
+    norm = normalizer_init(obs)
+    norm = norm.replace(mean=norm.mean + 0.01 * seed, count=norm.count + 10.0)
+    state = SimpleNamespace(
+        params=SimpleNamespace(policy=nets.policy_init(jax.random.PRNGKey(seed), net.policy)),
+        normalizer=norm,
+    )
+    meta = ExportMetadata(
+        joint_names=tuple(env.robot.joint_names),
+        default_pose=np.zeros(act),
+        action_scale=0.25,
+        kp=40.0,
+        kd=1.0,
+        obs_segments=(("obs", obs),),
+        control_dt_s=float(env.config.control_dt_s),
+        extra={"env": "async3pt"},
+    )
+    return export_policy(state, cfg, path, metadata=meta)
+
+
+def test_exports_of_one_architecture_share_one_compile(env, tmp_path: Path) -> None:
+    """With --npz-forward jax an export's arrays are an argument of the compiled
+    evaluation: a second export of the same architecture runs on the first one's compile
+    and gives what its own Evaluator gives, bit for bit; an export of another architecture,
+    or one run through the host callback, is refused that compile."""
+    from mjx_async.eval.policies import npz_policy
+
+    settings = EvalSettings(num_envs=NUM_ENVS, max_steps=40)
+    a = npz_policy(_mlp_export(env, tmp_path / "a.npz", 1), forward="jax")
+    b = npz_policy(_mlp_export(env, tmp_path / "b.npz", 2), forward="jax")
+    ev = Evaluator(env, a, settings)
+    rec_a = ev.run()
+    assert ev.shares_program(b)
+    rec_b = ev.run(policy=b)
+    assert ev._chunk_fn._cache_size() == 1  # one compile for both
+    assert rec_b.policy == "b" and rec_a.policy == "a"
+    own = Evaluator(env, b, settings).run()
+    for key, want in own.fields.items():
+        np.testing.assert_array_equal(rec_b.fields[key], want, err_msg=key)
+    moved = np.abs(rec_a.fields["robot.joint_pos"] - rec_b.fields["robot.joint_pos"]).max()
+    assert moved > 1e-4  # b's arrays, not a's, were used
+    np.testing.assert_array_equal(
+        ev.run().fields["robot.joint_pos"], rec_a.fields["robot.joint_pos"]
+    )  # a again
+    wider = npz_policy(_mlp_export(env, tmp_path / "c.npz", 3, hidden=(8, 8)), forward="jax")
+    host = npz_policy(tmp_path / "b.npz")
+    for other in (wider, host):
+        assert not ev.shares_program(other)
+        with pytest.raises(ConfigError, match="does not share the compiled evaluation"):
+            ev.run(policy=other)
