@@ -13,9 +13,10 @@ An ``EvalPolicy`` is bound to an env (``policy.bind(env)``) to give a JAX-tracea
 * an exported ``.npz`` policy, loaded with ``mjx_async.numpy_policy.load_policy`` and run
   on the host through ``jax.pure_callback`` (exactly the NumPy deployment code; slower),
   or with ``npz_forward="jax"`` the same arithmetic traced with ``jax.numpy`` into the
-  jitted rollout (float32 matmuls at full precision; no host round trip per step, and
-  the program can come from JAX's persistent compilation cache; rounding differs from
-  NumPy's in the last bits);
+  jitted rollout (float32 matmuls at full precision; no host round trip per step; the
+  export's arrays are an argument of the compiled program, ``EvalPolicy.bind_apply``, so
+  exports of one architecture share a compile, also through JAX's persistent
+  compilation cache; rounding differs from NumPy's in the last bits);
 * ``hold``: a scripted policy that outputs zero actions, i.e. PD targets at the default
   pose (a standing robot that ignores the reference);
 * ``replay``: not a policy but an evaluator mode: the robot is put on the reference every
