@@ -31,6 +31,7 @@ stage_shed_results() {
     done
     [ "$keep" = 1 ] || rm -f "$f"
   done
+  find docs/results -mindepth 1 -type d -empty -delete  # git recreates them on restore
 }
 
 # Bytes a call would send: the working tree's files that git tracks or does not ignore

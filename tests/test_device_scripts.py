@@ -284,6 +284,8 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     assert "?? docs/results/checkpoints/student_sync/checkpoints/" in git("status", "--short")
     # staged twice: the same result, not a second copy
     assert stage("student_sync", ".whl", limit=sent).returncode == 0
+    assert not video.parent.exists()  # emptied folders go too (git recreates them)
+    (repo / "docs/results/videos_student").mkdir()
     (repo / "docs/results/videos_student/index.md").write_text("# edited, not committed\n")
     assert stage("--undo", "student_sync", limit=sent).returncode == 0
     assert git("status", "--porcelain") == "M docs/results/videos_student/index.md"  # stripped
@@ -437,6 +439,7 @@ def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
         "table1/index.md",
         "table1/rows/procedural__teacher.json",
     ]
+    assert sorted(p.name for p in results.iterdir()) == ["policies", "table1"]  # no husks
     (results / "table1/index.md").write_text("edited, not committed\n")
     assert stage("--undo").returncode == 0
     assert git("status", "--porcelain") == "M docs/results/table1/index.md"
