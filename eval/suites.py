@@ -474,9 +474,9 @@ def _run_row(
     rate and the plan update rate are arguments of the compiled program, so a ``replan``
     or ``speed`` sweep compiles once) or when the row's policy shares its program
     (``Evaluator.shares_program``: exports of one architecture traced with
-    ``--npz-forward jax`` take their arrays as an argument, so table I's ASYNC-3PT, from
-    scratch and Sync W.ASC rows compile once), and released (``release_compiled``) when a
-    row needs another one.
+    ``--npz-forward jax`` take their arrays as an argument, so table I's from-scratch and
+    ASYNC-3PT rows compile once; the Sync student has no time index, another
+    architecture), and released (``release_compiled``) when a row needs another one.
     """
     from mjx_async.envs.registry import make_env
     from mjx_async.eval.rollout import Evaluator

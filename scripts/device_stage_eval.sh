@@ -44,11 +44,8 @@ for c in "$@"; do
 done
 stage_require_clean_results || exit 3
 stage_shed_results "${keep[@]}"
-sent=$(stage_sent_bytes "$@")
-limit=${DEVICE_CALL_MAX_BYTES:-67108864}
 echo "device_stage_eval: kept ${keep[*]} under docs/results"
-echo "device_stage_eval: the call sends $sent bytes of $limit"
-if [ "$sent" -gt "$limit" ]; then
+if ! stage_within_limit device_stage_eval "$@"; then
   stage_restore_results
   echo "device_stage_eval: over the limit; staging undone" >&2
   exit 1

@@ -41,3 +41,14 @@ stage_sent_bytes() {
     [ -f "$f" ] && printf '%s\0' "$f"; done; for c in "$@"; do
     find "$c" -type f -print0; done) | xargs -0 -r stat -c %s | awk '{s += $1} END {print s + 0}'
 }
+
+# Say what the call would send (``stage_sent_bytes`` of the carry paths) against
+# DEVICE_CALL_MAX_BYTES (default 64 MiB), as NAME; status 1 when it is over.
+stage_within_limit() {
+  local name=$1 sent limit
+  shift
+  sent=$(stage_sent_bytes "$@")
+  limit=${DEVICE_CALL_MAX_BYTES:-67108864}
+  echo "$name: the call sends $sent bytes of $limit"
+  [ "$sent" -le "$limit" ]
+}

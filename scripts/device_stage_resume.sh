@@ -57,11 +57,8 @@ keep=" ${STAGE_KEEP:-teacher.npz} "
 kept=()
 for name in $keep; do kept+=("policies/$name"); done
 stage_shed_results checkpoints "${kept[@]}"
-sent=$(stage_sent_bytes "$@")
-limit=${DEVICE_CALL_MAX_BYTES:-67108864}
 echo "device_stage_resume: $dir/checkpoints from commit $commit; exports kept:$keep"
-echo "device_stage_resume: the call sends $sent bytes of $limit"
-if [ "$sent" -gt "$limit" ]; then
+if ! stage_within_limit device_stage_resume "$@"; then
   restore
   echo "device_stage_resume: over the limit; staging undone" >&2
   exit 1
