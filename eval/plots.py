@@ -2,7 +2,8 @@
 
 * ``interval_error_curve`` / ``plot_interval_errors``: the planning-frame error within the
   asynchronous interval against the time since the last plan update (mean over the valid
-  steps of successful rollouts with that counter), one line per row;
+  steps of successful rollouts with that counter), one line per row, one column per
+  motion set;
 * ``plot_per_clip_success``: a rows x clips map of success (green) / fall (red);
 * ``plot_sweep``: metrics against a swept value (plan update rate, time-index rate);
 * ``plot_bars``: grouped bars per motion set (the ``ood`` suite).
@@ -56,27 +57,70 @@ def interval_error_curve(
     return t, 100.0 * pos_m, np.degrees(rot_m)
 
 
+def label_colors(labels: Sequence[str]) -> dict[str, Any]:
+    """One colour per distinct label, in order of first appearance (tab10, or tab20 past
+    ten labels), so that a label keeps its colour in every panel of a figure."""
+    plt = _pyplot()
+    names = list(dict.fromkeys(labels))
+    cmap = plt.get_cmap("tab10" if len(names) <= 10 else "tab20")
+    return {name: cmap(i % cmap.N) for i, name in enumerate(names)}
+
+
 def plot_interval_errors(
     curves: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
     path: str | os.PathLike[str],
     title: str = "",
+    panels: Sequence[str] | None = None,
 ) -> Path:
-    """One line per ``(label, t_s, pos_cm, rot_deg)``."""
+    """One line per ``(label, t_s, pos_cm, rot_deg)``: position error on top, rotation
+    error below. With ``panels`` (one name per curve, such as its motion set) each panel
+    name gets its own column and a label the same colour in every column; the legend is
+    drawn once. An empty curve (no successful rollout) draws no line and its legend entry
+    says so."""
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for label, t, pos, rot in curves:
-        axes[0].plot(t, pos, label=label)
-        axes[1].plot(t, rot, label=label)
-    axes[0].set_ylabel("planning-frame position error (cm)")
-    axes[1].set_ylabel("planning-frame rotation error (deg)")
-    for ax in axes:
-        ax.set_xlabel("time since the plan update (s)")
-        ax.grid(alpha=0.3)
-    if curves:
-        axes[0].legend(fontsize=8)
+    if panels is not None and len(panels) != len(curves):
+        raise ValueError(f"{len(panels)} panel names for {len(curves)} curves")
+    groups = [""] * len(curves) if panels is None else [str(p) for p in panels]
+    columns = list(dict.fromkeys(groups)) or [""]
+    colors = label_colors([c[0] for c in curves])
+    fig, axes = plt.subplots(
+        2, len(columns), figsize=(4.2 * len(columns) + 2.6, 6.2), squeeze=False, sharex=True
+    )
+    drawn: dict[str, Any] = {}
+    empty: list[str] = []
+    for (label, t, pos, rot), group in zip(curves, groups, strict=True):
+        col = columns.index(group)
+        if len(t) == 0:
+            empty.append(label)
+            continue
+        (line,) = axes[0, col].plot(t, pos, color=colors[label], label=label)
+        axes[1, col].plot(t, rot, color=colors[label], label=label)
+        drawn.setdefault(label, line)
+    for col, name in enumerate(columns):
+        if name:
+            axes[0, col].set_title(name)
+        axes[1, col].set_xlabel("time since the plan update (s)")
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("planning-frame position error (cm)")
+    axes[1, 0].set_ylabel("planning-frame rotation error (deg)")
+    handles = list(drawn.values())
+    names = list(drawn)
+    for label in dict.fromkeys(empty):
+        if label not in drawn:
+            (h,) = axes[0, 0].plot([], [], color=colors[label], ls=":")
+            handles.append(h)
+            names.append(f"{label} (no successful rollout)")
+    if handles:
+        fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.995, 0.5), fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
 
 
 def plot_per_clip_success(

@@ -32,7 +32,7 @@ import json
 import math
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -377,13 +377,20 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
     multi = len(result.motion_sets) > 1
     name = (lambda r: f"{r.label} [{r.motion_set}]") if multi else (lambda r: r.label)
     made: list[tuple[str, Path]] = []
-    curves = [(name(r), *_interval_curve(r)) for r in done]
-    made.append(
-        (
-            "Planning-frame error vs time since the plan update",
-            plots.plot_interval_errors(curves, out / "plots" / "interval_error.png"),
+    # Rows whose interval columns the table shows as "/" (they see the dense reference)
+    # have no interval error to plot either.
+    interval_rows = [r for r in done if not r.row.reference_only]
+    if interval_rows:
+        made.append(
+            (
+                "Planning-frame error vs time since the plan update",
+                plots.plot_interval_errors(
+                    [(r.label, *_interval_curve(r)) for r in interval_rows],
+                    out / "plots" / "interval_error.png",
+                    panels=[r.motion_set for r in interval_rows] if multi else None,
+                ),
+            )
         )
-    )
     made.append(
         (
             "Per-clip success",
@@ -444,6 +451,35 @@ class _RowFiles:
     video_note: str = ""
 
 
+def _saved_row(d: Mapping[str, Any], row: Any, out: Path) -> tuple[Any, _RowFiles]:
+    """The finished row saved as ``d`` (a ``rows/*.json`` of the report folder ``out``,
+    as ``row_record`` writes it) for the suite row ``row``: a ``suites.RowResult``
+    without a record, and the files written for it."""
+    from mjx_async.eval.suites import RowResult
+
+    f = d["files"]
+    files = _RowFiles(
+        per_clip=None if f["per_clip"] is None else out / f["per_clip"],
+        mcap=None if f["mcap"] is None else [out / p for p in f["mcap"]],
+        videos=None if f["videos"] is None else [out / p for p in f["videos"]],
+        video_note=f["video_note"],
+    )
+    res = RowResult(
+        row=row,
+        motion_set=d["motion_set"],
+        available=True,
+        policy=d["policy"],
+        env_name=d["env_name"],
+        aggregate=dict(d["aggregate"]),
+        per_clip=list(d["per_clip"]),
+        seconds=float(d["seconds"]),
+        clip_names=tuple(d["clip_names"]),
+        success=np.asarray(d["success"], bool),
+        interval_curve=tuple(np.asarray(a, np.float64) for a in d["interval_curve"]),
+    )
+    return res, files
+
+
 class ReportWriter:
     """Writes the report folder row by row, so that a suite that stops part-way (an
     error, a kill, a device's time limit) leaves the rows it finished.
@@ -483,8 +519,6 @@ class ReportWriter:
         record, by row label; their files are kept, not written again. Rows of another
         evaluation or policy, or whose files are gone, are left out (they run again).
         Raises ``ConfigError`` naming the file when one cannot be read."""
-        from mjx_async.eval.suites import RowResult
-
         by_label = {row.label: row for row in suite.rows}
         found: dict[str, list[Any]] = {}
         folder = self.out / ROWS_DIR
@@ -498,26 +532,7 @@ class ReportWriter:
                 wanted_key = self.row_keys.get(row.label, self.resume_key)
                 if saved_key != wanted_key and saved_key != self.resume_key:
                     continue
-                f = d["files"]
-                files = _RowFiles(
-                    per_clip=None if f["per_clip"] is None else self.out / f["per_clip"],
-                    mcap=None if f["mcap"] is None else [self.out / p for p in f["mcap"]],
-                    videos=None if f["videos"] is None else [self.out / p for p in f["videos"]],
-                    video_note=f["video_note"],
-                )
-                res = RowResult(
-                    row=row,
-                    motion_set=d["motion_set"],
-                    available=True,
-                    policy=d["policy"],
-                    env_name=d["env_name"],
-                    aggregate=dict(d["aggregate"]),
-                    per_clip=list(d["per_clip"]),
-                    seconds=float(d["seconds"]),
-                    clip_names=tuple(d["clip_names"]),
-                    success=np.asarray(d["success"], bool),
-                    interval_curve=tuple(np.asarray(a, np.float64) for a in d["interval_curve"]),
-                )
+                res, files = _saved_row(d, row, self.out)
             except (OSError, ValueError, KeyError, TypeError) as e:
                 raise ConfigError(f"--resume: cannot read the finished row {path}: {e}") from e
             wanted = [files.per_clip, *(files.mcap or []), *(files.videos or [])]
@@ -712,3 +727,72 @@ def write_report(
         platform=platform,
     )
     return writer.update(result)
+
+
+def rewrite_report(report_dir: str | os.PathLike[str]) -> Path:
+    """Write a report folder's summary again (``index.md``, ``table.md``,
+    ``aggregate.csv``, ``results.json`` and the plots) from what it saved: its
+    ``results.json`` and ``rows/*.json``, with no evaluation. Used when the plots or
+    tables are drawn differently (``mjx-async replot``); the per-clip CSVs, MCAP logs and
+    videos are left as they are, and a report rewritten under unchanged code is unchanged
+    except for its PNG files. Returns ``index.md``.
+
+    Raises ``ConfigError`` naming the file when the folder has no readable report, or an
+    evaluated row's saved file is missing or cannot be read."""
+    from mjx_async.eval.rollout import EvalSettings
+    from mjx_async.eval.suites import RowResult, SuiteResult, get_suite
+
+    out = Path(report_dir)
+    summary = out / "results.json"
+    try:
+        d = json.loads(summary.read_text())
+        suite = get_suite(d["suite"])
+        settings = EvalSettings(**d["settings"])
+        saved_rows = list(d["rows"])
+        motion_sets = dict(d["motion_sets"])
+        rows_total = int(d.get("rows_total", len(saved_rows)))
+    except (OSError, ValueError, KeyError, TypeError, ConfigError) as e:
+        raise ConfigError(f"replot: {summary} is not a readable report summary: {e}") from e
+    if any(e.get("status") == "ok" for e in saved_rows) and not (out / ROWS_DIR).is_dir():
+        raise ConfigError(
+            f"replot: {out} has no {ROWS_DIR}/ folder (a report written before rows were "
+            "saved one by one): it can only be made again by evaluating"
+        )
+    by_label = {row.label: row for row in suite.rows}
+    rows: list[Any] = []
+    files: dict[tuple[str, str], _RowFiles] = {}
+    for entry in saved_rows:
+        label, motion_set = entry.get("method"), entry.get("motion_set")
+        row = by_label.get(label)
+        if row is None:
+            raise ConfigError(
+                f"replot: {summary} names a row {label!r} that suite {suite.name!r} does not have"
+            )
+        if entry.get("status") != "ok":
+            rows.append(
+                RowResult(
+                    row=row,
+                    motion_set=motion_set,
+                    available=False,
+                    reason=str(entry.get("reason", "")),
+                    policy=str(entry.get("policy", "")),
+                    env_name=str(entry.get("env", "")),
+                )
+            )
+            files[(motion_set, label)] = _RowFiles()
+            continue
+        path = out / ROWS_DIR / f"{slug(motion_set)}__{slug(label)}.json"
+        try:
+            res, row_files = _saved_row(json.loads(path.read_text()), row, out)
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ConfigError(f"replot: cannot read the finished row {path}: {e}") from e
+        rows.append(res)
+        files[(motion_set, label)] = row_files
+    writer = ReportWriter(
+        out, command=str(d.get("command", "")), platform=str(d.get("platform", ""))
+    )
+    writer.resume_key = d.get("resume_key")
+    writer.video = any(f.videos is not None or f.video_note for f in files.values())
+    writer._files = files
+    result = SuiteResult(suite, rows, motion_sets, settings, rows_total=rows_total)
+    return writer._write_summary(result)

@@ -541,6 +541,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_replot(args: argparse.Namespace) -> int:
+    from mjx_async.eval.report import rewrite_report
+
+    for folder in args.reports:
+        print(rewrite_report(folder))
+    return 0
+
+
 # --------------------------------------------------------------------------- quickstart
 
 
@@ -870,6 +878,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_eval_arguments(ev)
     ev.set_defaults(func=_cmd_eval)
+
+    replot = sub.add_parser(
+        "replot",
+        help="redraw evaluation reports' tables and plots from their saved rows",
+        description="Rewrite REPORT/index.md, table.md, aggregate.csv, results.json and "
+        "plots/ from the report's results.json and rows/*.json, evaluating nothing (for "
+        "reports made before a change to how they are drawn, such as those committed under "
+        "docs/results).",
+    )
+    replot.add_argument(
+        "reports",
+        nargs="+",
+        type=Path,
+        metavar="REPORT",
+        help="report folder written by 'mjx-async eval'",
+    )
+    replot.set_defaults(func=_cmd_replot)
 
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)

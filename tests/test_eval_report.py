@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -348,3 +349,108 @@ def test_report_has_the_locomotion_check_when_clips_move(tmp_path: Path) -> None
     index = report.write_report(SuiteResult(suite, [row], {"m": "/x"}, EvalSettings()), tmp_path)
     text = index.read_text()
     assert "## Locomotion check" in text and "**behind**" in text
+
+
+def _two_set_result() -> SuiteResult:
+    """table1 with TEACHER (reference only), a row that could not run and ASYNC-3PT, on
+    two motion sets, from the hand-made record."""
+    rec = _record()
+    per, agg, rows = summarize_record(rec)
+    suite = get_suite("table1")
+    out: list[RowResult] = []
+    for m in ("a", "b"):
+        for row in (suite.rows[0], suite.rows[4]):
+            out.append(
+                RowResult(
+                    row,
+                    m,
+                    True,
+                    policy="p",
+                    env_name=row.env,
+                    record=rec,
+                    per_rollout=per,
+                    aggregate=agg,
+                    per_clip=rows,
+                    seconds=2.0,
+                )
+            )
+        out.append(RowResult(suite.rows[1], m, False, reason="no policy for slot 'sync'"))
+    return SuiteResult(suite, out, {"a": "/a", "b": "/b"}, EvalSettings(num_envs=2))
+
+
+def test_interval_plot_has_a_column_per_set_and_leaves_out_reference_rows(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The interval-error plot draws only rows with interval columns (not TEACHER's "/"),
+    one column per motion set, each label one colour in every column."""
+    from matplotlib.figure import Figure
+
+    drawn: list[tuple[list[str], list[Any]]] = []
+    real_savefig = Figure.savefig
+
+    def spy(fig: Any, path: Any, **kw: Any) -> None:
+        if str(path).endswith("interval_error.png"):
+            for ax in fig.axes:
+                drawn.append(([ln.get_label() for ln in ax.lines],
+                              [ln.get_color() for ln in ax.lines]))  # fmt: skip
+        real_savefig(fig, path, **kw)
+
+    monkeypatch.setattr(Figure, "savefig", spy)
+    index = report.write_report(_two_set_result(), tmp_path / "rep")
+    monkeypatch.undo()
+    assert "plots/interval_error.png" in index.read_text()
+    assert len(drawn) == 4  # 2 rows (position, rotation) x 2 motion sets
+    for labels, colors in drawn:
+        assert labels == ["ASYNC-3PT"]  # TEACHER is reference-only: no interval curve
+        assert colors == drawn[0][1]
+    with pytest.raises(ValueError, match="1 panel names for 2 curves"):
+        t = np.array([0.02])
+        plots.plot_interval_errors([("x", t, t, t)] * 2, tmp_path / "p.png", panels=["a"])
+    c = plots.label_colors(["x", "y", "x"])
+    assert list(c) == ["x", "y"] and c["x"] != c["y"]
+    # a report of reference-only rows alone has no interval plot
+    only_ref = _two_set_result()
+    only_ref.rows[:] = [r for r in only_ref.rows if r.label == "TEACHER"]
+    text = report.write_report(only_ref, tmp_path / "ref").read_text()
+    assert "interval_error.png" not in text
+    assert not (tmp_path / "ref" / "plots" / "interval_error.png").exists()
+
+
+def test_rewrite_report_redraws_from_saved_rows_only(tmp_path: Path) -> None:
+    """rewrite_report (mjx-async replot) rebuilds a folder's summary from results.json and
+    rows/*.json: every file but the PNGs comes out byte for byte the same, the plots come
+    back, partial reports stay partial, and a broken folder is an error naming the file."""
+    from mjx_async.cli import main
+
+    result = _two_set_result()
+    result.rows_total = len(result.rows) + 3  # partial: three rows still to run
+    out = tmp_path / "rep"
+    writer = report.ReportWriter(out, command="mjx-async eval ...", platform="cpu")
+    writer.resume_key = {"suite": "table1"}
+    writer.update(result)
+    summary = ("index.md", "table.md", "aggregate.csv", "results.json")
+    before = {p: (out / p).read_bytes() for p in summary}
+    assert b"Partial report: 6 of 9 rows" in before["index.md"]
+    assert b"per_clip/b__async_3pt.csv" in before["index.md"]
+    for png in (out / "plots").glob("*.png"):
+        png.unlink()
+    for p in summary[:3]:
+        (out / p).unlink()
+    assert main(["replot", str(out)]) == 0
+    for p in summary:
+        assert (out / p).read_bytes() == before[p], p
+    assert (out / "plots" / "interval_error.png").is_file()
+    assert (out / "plots" / "per_clip_success.png").is_file()
+
+    (out / "rows" / "b__async_3pt.json").unlink()
+    with pytest.raises(ConfigError, match=r"cannot read the finished row .*b__async_3pt\.json"):
+        report.rewrite_report(out)
+    import shutil
+
+    shutil.rmtree(out / "rows")
+    with pytest.raises(ConfigError, match=r"has no rows/ folder"):
+        report.rewrite_report(out)
+    (out / "results.json").write_text('{"suite": "table1", "rows"')
+    with pytest.raises(ConfigError, match=r"results\.json is not a readable report summary"):
+        report.rewrite_report(out)
+    assert main(["replot", str(tmp_path / "nothing")]) == 2
