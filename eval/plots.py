@@ -28,12 +28,12 @@ def _pyplot() -> Any:
     return plt
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+def _save(fig: Any, path: str | os.PathLike[str], **savefig_kw: Any) -> Path:
     plt = _pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, **savefig_kw)
     plt.close(fig)
     return path
 
@@ -115,12 +115,7 @@ def plot_interval_errors(
         fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.995, 0.5), fontsize=8)
     if title:
         fig.suptitle(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return _save(fig, path, bbox_inches="tight")  # the legend is outside the axes
 
 
 def plot_per_clip_success(
