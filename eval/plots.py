@@ -106,10 +106,11 @@ def plot_interval_errors(
     axes[1, 0].set_ylabel("planning-frame rotation error (deg)")
     handles = list(drawn.values())
     names = list(drawn)
+    from matplotlib.lines import Line2D
+
     for label in dict.fromkeys(empty):
-        if label not in drawn:
-            (h,) = axes[0, 0].plot([], [], color=colors[label], ls=":")
-            handles.append(h)
+        if label not in drawn:  # a legend entry only, drawn on no axes
+            handles.append(Line2D([], [], color=colors[label], ls=":"))
             names.append(f"{label} (no successful rollout)")
     if handles:
         fig.legend(handles, names, loc="center left", bbox_to_anchor=(0.995, 0.5), fontsize=8)

@@ -98,7 +98,12 @@ def slug(text: str) -> str:
 
 
 def row_slug(r: Any) -> str:
-    return f"{slug(r.motion_set)}__{slug(r.label)}"
+    return set_row_slug(r.motion_set, r.label)
+
+
+def set_row_slug(motion_set: str, label: str) -> str:
+    """``<set>__<row>``: how a row's per-clip CSV, logs and saved row are named."""
+    return f"{slug(motion_set)}__{slug(label)}"
 
 
 def format_value(key: str, value: Any) -> str:
@@ -781,7 +786,7 @@ def rewrite_report(report_dir: str | os.PathLike[str]) -> Path:
             )
             files[(motion_set, label)] = _RowFiles()
             continue
-        path = out / ROWS_DIR / f"{slug(motion_set)}__{slug(label)}.json"
+        path = out / ROWS_DIR / f"{set_row_slug(motion_set, label)}.json"
         try:
             res, row_files = _saved_row(json.loads(path.read_text()), row, out)
         except (OSError, ValueError, KeyError, TypeError) as e:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -445,8 +446,6 @@ def test_rewrite_report_redraws_from_saved_rows_only(tmp_path: Path) -> None:
     (out / "rows" / "b__async_3pt.json").unlink()
     with pytest.raises(ConfigError, match=r"cannot read the finished row .*b__async_3pt\.json"):
         report.rewrite_report(out)
-    import shutil
-
     shutil.rmtree(out / "rows")
     with pytest.raises(ConfigError, match=r"has no rows/ folder"):
         report.rewrite_report(out)
