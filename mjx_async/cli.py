@@ -248,9 +248,16 @@ DEFAULT_TRAIN_CLIPS = 8
 TRAIN_RECORD = "train.json"
 
 
-def _build_env(env_name: str, env_cfg: object, motions: object) -> object:
+def _build_env(
+    env_name: str,
+    env_cfg: object,
+    motions: object,
+    guidance: Sequence[Path] | None = None,
+) -> object:
     """The named env on the clips of ``motions``: a folder of internal npz clips, or a
-    list of such folders (clip names must be unique across them)."""
+    list of such folders (clip names must be unique across them). ``guidance``: folders of
+    ``mpc complete`` files for an env that reads guidance (``envs.guidance``)."""
+    from mjx_async.envs.guidance import load_guidance_for
     from mjx_async.envs.registry import make_env
     from mjx_async.errors import ConfigError
     from mjx_async.motion.bank import MotionBank
@@ -267,7 +274,8 @@ def _build_env(env_name: str, env_cfg: object, motions: object) -> object:
             seen[clip.name] = folder
             clips.append(clip)
     bank = MotionBank.from_clips(clips)
-    return make_env(env_name, bank, env_cfg)  # type: ignore[arg-type]
+    guide = None if not guidance else load_guidance_for(list(guidance), bank, env_cfg)
+    return make_env(env_name, bank, env_cfg, guidance=guide)  # type: ignore[arg-type]
 
 
 def _load_teacher(run: Path, env: object) -> tuple[object, Path]:
@@ -341,6 +349,26 @@ def _load_teacher(run: Path, env: object) -> tuple[object, Path]:
     return teacher, path
 
 
+def _check_guidance_source(env: object, args: argparse.Namespace) -> None:
+    """Refuse to train an env that reads guidance on the clips' own (privileged) base and
+    joints unless ``--reference-guidance`` asks for it, and guidance for an env without."""
+    from mjx_async.envs.guidance import SOURCE_REFERENCE
+    from mjx_async.errors import ConfigError
+
+    source = getattr(env, "guidance_source", None)
+    if args.guidance and source is None:
+        raise ConfigError(f"train {args.task}: its env reads no guidance; drop --guidance")
+    if source == SOURCE_REFERENCE and not args.reference_guidance:
+        raise ConfigError(
+            f"train {args.task}: the env reads MPC guidance and none was given; pass "
+            "--guidance DIR (folders of `mjx-async mpc complete --plan-rate R` files for "
+            "every training clip, R the env planner's update_rate_hz), or "
+            "--reference-guidance to train on the clips' own base and joints (privileged)"
+        )
+    if args.reference_guidance and args.guidance:
+        raise ConfigError("--reference-guidance and --guidance exclude each other")
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
     import time
@@ -379,7 +407,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         motions = [run / "motions"]
         print(f"train: {DEFAULT_TRAIN_CLIPS} built-in procedural clips -> {motions[0]}")
         generate_default_set(motions[0], num_clips=DEFAULT_TRAIN_CLIPS, seed=0, progress=True)
-    env = _build_env(task.env_name, env_cfg, motions)
+    env = _build_env(task.env_name, env_cfg, motions, args.guidance)
+    _check_guidance_source(env, args)
     teacher, teacher_ckpt = None, None
     if args.teacher is not None:
         teacher, teacher_ckpt = _load_teacher(Path(args.teacher), env)
@@ -392,6 +421,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         # As given (relative paths stay relative: a run folder moved between machines
         # with its motions keeps working from the same working directory).
         "motions": [str(m) for m in motions],
+        "guidance": [str(g) for g in args.guidance or ()],
+        "reference_guidance": bool(args.reference_guidance),
         "teacher_run": None if args.teacher is None else str(Path(args.teacher).resolve()),
         "teacher_checkpoint": None if teacher_ckpt is None else str(teacher_ckpt.resolve()),
     }
@@ -453,6 +484,11 @@ _OBS_DESCRIPTIONS: dict[str, str] = {
     "two rotation-matrix columns), row-major",
     "task_error": "Delta T_k at t_k: [3, 6] se(3) log (v 3, w 3) of inv(T_ref) T_robot per "
     "keypoint (head / left_hand / right_hand)",
+    "guidance_base": "completed floating-base trajectory of the cached plan in b_{t_k}: "
+    "[H, 9] (waypoint; position 3 (m) + rot6d 6), waypoint 1 the identity, row-major "
+    "(MPC guidance, mjx_async.mpc)",
+    "guidance_joints": "completed upper-body joint reference of the cached plan: [H, 17] "
+    "(rad, robot.UPPER_BODY_JOINT_NAMES order), row-major",
     "future_bodies": "reference body poses relative to the pelvis at the teacher's future "
     "frames: [F, B, 9] (position 3 + rot6d 6), row-major",
     "privileged": "[root linear velocity in the pelvis frame (3), root height (1), frame "
@@ -811,6 +847,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop after this many iterations of the run in all (counted from 0, so a "
         "resumed run runs the rest); the config's num_iterations (lr schedules, anneals) "
         "is unchanged (default: it)",
+    )
+    train.add_argument(
+        "--guidance",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="student-ca: folder(s) of `mjx-async mpc complete` guidance files, one per "
+        "training clip, at the env planner's update rate, horizon and waypoint spacing "
+        "(checked clip by clip before anything is compiled)",
+    )
+    train.add_argument(
+        "--reference-guidance",
+        action="store_true",
+        help="student-ca without --guidance: observe and reward the clips' own base and "
+        "upper-body joints instead of MPC completions (privileged; refused otherwise)",
     )
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(

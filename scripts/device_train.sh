@@ -4,7 +4,8 @@
 #
 #   bash scripts/device_train.sh TASK RUN MINUTES [train args...]
 #
-# TASK: teacher | student | student-scratch. RUN: run name under .device_runs/ (resumed
+# TASK: a `mjx-async train` task (student-ca* also completes, on all cores, the MPC
+# guidance it trains on). RUN: run name under .device_runs/ (resumed
 # when it holds checkpoints). MINUTES: wall-clock budget of this whole script, from its
 # start to the packed run: set-up, motion generation, compile and training count
 # (`train --time-limit` gets what is left, and a hard `timeout` backs it up so that the
@@ -29,6 +30,21 @@ mkdir -p .device_runs
 # the same CLI as scripts/device_eval.sh: all cores, and clips already written are kept
 python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
   2>&1 | tr '\r' '\n' | tail -3 || exit 1
+# Tasks whose env reads MPC guidance: complete every training clip's plans on all cores
+# at the env planner's rate (GUIDANCE_RATE, default 1 Hz; finished clips are kept on a
+# warm machine) and train on them.
+guidance=()
+case "$task" in
+  student-ca*)
+    g0=$(date +%s)
+    gdir=/tmp/guidance/${GUIDANCE_RATE:-1}hz
+    python3 -P -m mjx_async.cli mpc complete --plan-rate "${GUIDANCE_RATE:-1}" --out "$gdir" \
+      --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
+      2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -4 || exit 1
+    echo "device_train: guidance at ${GUIDANCE_RATE:-1} Hz in $(( $(date +%s) - g0 )) s on $(nproc) cores"
+    guidance=(--guidance "$gdir")
+    ;;
+esac
 resume=()
 if ls .device_runs/"$run"/checkpoints/ckpt_*.npz >/dev/null 2>&1; then resume=(--resume); fi
 left_s=$(( budget_s - ($(date +%s) - t0) - 15 ))  # 15 s for packing
@@ -37,7 +53,7 @@ if [ "$left_s" -lt 60 ]; then echo "device_train: no time left to train"; exit 1
 timeout -k 10 -s INT $(( left_s + 20 )) python3 -P -m mjx_async.cli train "$task" \
   --preset paper --out .device_runs/"$run" \
   --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
-  --time-limit "$(python3 -c "print($left_s / 60)")" --keep-last 1 "${resume[@]}" "$@" 2>&1 \
+  --time-limit "$(python3 -c "print($left_s / 60)")" --keep-last 1 "${guidance[@]}" "${resume[@]}" "$@" 2>&1 \
   | stdbuf -oL tr "\r" "\n" | grep --line-buffered -v "it/s\]$"
 rc=${PIPESTATUS[0]}
 echo "device_train: train exited with $rc after $(( $(date +%s) - t0 )) s"
