@@ -56,6 +56,7 @@ TASK_KINDS: dict[str, str] = {
     "student-no-time-index": "async3pt_no_time_index",
     "student-sync": "sync",
     "student-ca": "async_ca",
+    "student-ca-no-estimator": "async_ca_no_estimator",
 }
 TRAIN_RECORD = "train.json"
 CONFIG_NAME = "config.json"

@@ -798,6 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
             "student-no-time-index",
             "student-sync",
             "student-ca",
+            "student-ca-no-estimator",
         ),
         help="what to train (train/presets.py TASKS)",
     )

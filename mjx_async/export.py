@@ -233,7 +233,7 @@ def _student_from_checkpoint(path: Path) -> tuple[dict[str, Layers], dict]:
     rest = _leaf_rest(
         arrays, "params.student.policy.log_std", path, "distillation (DistillState) checkpoint"
     )
-    for p in _STUDENT_PARTS[1:]:
+    for p in ("encoder", "policy.mean"):  # conv and estimator may be absent
         if not parts[p]:
             raise ExportError(f"checkpoint {path}: no 'params.student.{p}[i].w' leaves")
     return parts, rest
@@ -494,9 +494,14 @@ def student_policy_arrays(
             raise ExportError(f"conv layer {j}: w has shape {np.shape(w)}, the config says {want}")
         in_ch = int(out_ch)
     _expect_layers("encoder", parts["encoder"], s.encoder_hidden, s.latent_size, "encoder_hidden")
-    _expect_layers(
-        "estimator", parts["estimator"], s.estimator_hidden, s.estimate_size, "estimator_hidden"
-    )
+    if s.estimate_size:
+        _expect_layers(
+            "estimator", parts["estimator"], s.estimator_hidden, s.estimate_size, "estimator_hidden"
+        )
+    elif parts["estimator"]:
+        raise ExportError(
+            f"the student has {len(parts['estimator'])} estimator layers, its config none"
+        )
     _expect_layers("policy", parts["policy.mean"], s.policy_hidden, s.action_size, "policy_hidden")
     obs_size = int(layout.head_size) + int(layout.tail_size)
     obs_size += int(layout.history_len) * sum(int(w) for w in layout.history_blocks)
@@ -510,6 +515,8 @@ def student_policy_arrays(
             f"the layout has {len(layout.history_blocks)} history blocks"
         )
     est_segments = metadata.estimate_segments or (("estimate", int(s.estimate_size)),)
+    if not s.estimate_size:
+        est_segments = ()  # no estimator head
     if sum(int(n) for _, n in est_segments) != s.estimate_size:
         raise ExportError(
             f"ExportMetadata.estimate_segments {est_segments} must sum to the estimate size "

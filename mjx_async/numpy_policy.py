@@ -57,7 +57,8 @@ flat observation (``mjx_async.train.distill.student_forward``):
 * ``encoder_num_layers []``, ``encoder_<i>_w`` / ``encoder_<i>_b``: the encoder MLP to the
   latent ``[Z]``;
 * ``estimator_num_layers []``, ``estimator_<i>_w`` / ``estimator_<i>_b``: the estimator
-  head latent ``[Z]`` -> estimate ``[E]`` (frame drift + base height);
+  head latent ``[Z]`` -> estimate ``[E]`` (frame drift + base height; 0 layers and
+  ``E = 0`` for a student trained without the head);
   ``estimate_segment_names [k]`` str, ``estimate_segment_sizes [k]`` int (sum = ``E``);
   ``estimate_diagnostics_only`` bool ``[]``: the estimate is an INPUT of the policy MLP
   (the head is needed to compute actions), but its value is a training signal only: it
@@ -261,8 +262,8 @@ class StudentNetwork:
 
     @property
     def estimate_size(self) -> int:
-        """Estimate features ``E``."""
-        return int(self.estimator_weights[-1].shape[1])
+        """Estimate features ``E`` (0 without an estimator head)."""
+        return int(self.estimator_weights[-1].shape[1]) if self.estimator_weights else 0
 
     def encode(self, history: np.ndarray, activation: str, xp: Any = np) -> np.ndarray:
         """``history [..., T, F] -> latent [..., Z]``."""
@@ -390,10 +391,13 @@ def _read_student(
         arrays, "encoder", "encoder_num_layers", "encoder layer", steps * channels, fail
     )
     latent = int(enc_w[-1].shape[1])
-    est_w, est_b = _read_mlp(
-        arrays, "estimator", "estimator_num_layers", "estimator layer", latent, fail
-    )
-    estimate = int(est_w[-1].shape[1])
+    if _scalar_int(arrays, "estimator_num_layers", 0, fail) == 0:
+        est_w, est_b = (), ()  # a student without the estimator head
+    else:
+        est_w, est_b = _read_mlp(
+            arrays, "estimator", "estimator_num_layers", "estimator layer", latent, fail
+        )
+    estimate = int(est_w[-1].shape[1]) if est_w else 0
     est_segments = _names_sizes(arrays, "estimate_segment_names", "estimate_segment_sizes", fail)
     if sum(s for _, s in est_segments) != estimate:
         raise fail(
@@ -635,7 +639,12 @@ class NumpyPolicy:
         current, history = self.student.layout.split(x, xp)
         latent = self.student.encode(history, self.activation, xp)
         est = self.student
-        estimate = _mlp(est.estimator_weights, est.estimator_biases, self.activation, latent, xp)
+        if est.estimator_weights:
+            estimate = _mlp(
+                est.estimator_weights, est.estimator_biases, self.activation, latent, xp
+            )
+        else:  # no estimator head: the policy sees [current, latent]
+            estimate = xp.zeros((*latent.shape[:-1], 0), latent.dtype)
         policy_in = xp.concatenate([current, latent, estimate], axis=-1)
         action = _mlp(self.weights, self.biases, self.activation, policy_in, xp)
         return PolicyOutput(action=action, latent=latent, estimate=estimate)

@@ -330,8 +330,13 @@ class StudentArch:
     activation: nets.Activation = "elu"
     init: nets.InitKind = "orthogonal"
     init_log_std: float = 0.0
+    #: The frame-drift / height estimator head (off: the "w.o. estimator" ablation, no
+    #: head, no estimate in the policy input and no ``L_se``).
+    estimator: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.estimator, bool):
+            raise ConfigError(f"StudentArch.estimator must be a bool, got {self.estimator!r}")
         # Validate everything but the sizes through a dummy StudentConfig.
         try:
             self.network(ObsLayout(1, 1024, (1,), 0), 1)
@@ -345,7 +350,7 @@ class StudentArch:
             history_len=layout.history_len,
             frame_size=layout.frame_size,
             action_size=action_size,
-            estimate_size=ESTIMATE_SIZE,
+            estimate_size=ESTIMATE_SIZE if self.estimator else 0,
             encoder=self.encoder,
             encoder_hidden=self.encoder_hidden,
             conv_channels=self.conv_channels,
@@ -520,7 +525,7 @@ def student_forward(
     cfg = net.student
     current, history = split_obs(net.layout, obs)
     latent = nets.student_encode(cfg, params, history)
-    estimate = nets.mlp_apply(cfg.estimator_mlp, params.estimator, latent)
+    estimate = nets.student_estimate(cfg, params, latent)
     policy_in = jnp.concatenate([current, latent, jax.lax.stop_gradient(estimate)], axis=-1)
     mean, log_std = nets.policy_apply(cfg.policy, params.policy, policy_in)
     return nets.StudentOutput(mean=mean, log_std=log_std, latent=latent, estimate=estimate)
@@ -815,7 +820,10 @@ def rollout(
         act_err = jnp.sum(jnp.square(out.mean - tea), axis=-1)
         if teacher is None:
             act_err = jnp.zeros_like(act_err)
-        est_err = jnp.sum(jnp.square(out.estimate - est_target), axis=-1)
+        if out.estimate.shape[-1]:
+            est_err = jnp.sum(jnp.square(out.estimate - est_target), axis=-1)
+        else:  # no estimator head
+            est_err = jnp.zeros_like(act_err)
         return action, (obs, raw_obs, log_prob, value, tea, est_target, act_err, est_err)
 
     new_state, extras, steps, base = rollout_common.collect(
@@ -873,13 +881,17 @@ def distill_loss(
     vl = ppo.value_loss(values, mb.value, mb.target, p.value_clip_eps)
     ent = ppo.entropy_bonus(out.log_std)
     act = action_loss(out.mean, mb.teacher_action)
-    se = estimator_loss(
-        out.estimate,
-        mb.estimator_target,
-        cfg.frame_pos_weight,
-        cfg.frame_rot_weight,
-        cfg.height_weight,
-    )
+    if out.estimate.shape[-1]:
+        se = estimator_loss(
+            out.estimate,
+            mb.estimator_target,
+            cfg.frame_pos_weight,
+            cfg.frame_rot_weight,
+            cfg.height_weight,
+        )
+    else:  # a student without the estimator head has no L_se
+        zero = jnp.zeros((), jnp.float32)
+        se = EstimatorLoss(total=zero, frame_pos=zero, frame_rot=zero, height=zero)
     total = (
         cfg.rl_coef * (pg - p.ent_coef * ent)
         + p.vf_coef * vl

@@ -284,7 +284,8 @@ class StudentConfig:
       history_len: history steps (e.g. 25).
       frame_size: features per history step.
       action_size: action dimensions.
-      estimate_size: estimator output size.
+      estimate_size: estimator output size; 0: no estimator head (the ablation), the
+        policy mean sees ``concat(current, latent)``.
       encoder: ``mlp`` (over the flattened history) or ``conv`` (1-D over time).
       encoder_hidden: hidden widths of the MLP encoder (``mlp``) or of the dense layers
         after the convolutions (``conv``).
@@ -320,8 +321,11 @@ class StudentConfig:
         name = "StudentConfig"
         for field in ("current_size", "history_len", "frame_size", "action_size"):
             _check_pos_int(name, field, getattr(self, field))
-        for field in ("estimate_size", "latent_size", "conv_kernel", "conv_stride"):
+        for field in ("latent_size", "conv_kernel", "conv_stride"):
             _check_pos_int(name, field, getattr(self, field))
+        e = self.estimate_size
+        if not isinstance(e, int) or isinstance(e, bool) or e < 0:
+            raise ConfigError(f"{name}.estimate_size must be an integer >= 0, got {e!r}")
         for field in ("encoder_hidden", "conv_channels", "estimator_hidden", "policy_hidden"):
             _check_sizes(name, field, getattr(self, field))
         _check_choice(name, "encoder", self.encoder, ENCODER_KINDS)
@@ -428,7 +432,7 @@ def student_init(key: jax.Array, cfg: StudentConfig) -> StudentParams:
     return StudentParams(
         conv=tuple(conv),
         encoder=mlp_init(k_enc, cfg.encoder_mlp),
-        estimator=mlp_init(k_est, cfg.estimator_mlp),
+        estimator=mlp_init(k_est, cfg.estimator_mlp) if cfg.estimate_size else (),
         policy=policy_init(k_pol, cfg.policy),
     )
 
@@ -457,6 +461,14 @@ def student_encode(cfg: StudentConfig, params: StudentParams, history: jax.Array
     return latent.reshape((*batch_shape, cfg.latent_size))
 
 
+def student_estimate(cfg: StudentConfig, params: StudentParams, latent: jax.Array) -> jax.Array:
+    """The estimator head: ``latent [..., Z] -> [..., estimate_size]`` (an empty
+    ``[..., 0]`` for a student without the head)."""
+    if not cfg.estimate_size:
+        return jnp.zeros((*latent.shape[:-1], 0), latent.dtype)
+    return mlp_apply(cfg.estimator_mlp, params.estimator, latent)
+
+
 def student_apply(
     cfg: StudentConfig, params: StudentParams, current: jax.Array, history: jax.Array
 ) -> StudentOutput:
@@ -471,7 +483,7 @@ def student_apply(
       ``estimate [..., estimate_size]``.
     """
     latent = student_encode(cfg, params, history)
-    estimate = mlp_apply(cfg.estimator_mlp, params.estimator, latent)
+    estimate = student_estimate(cfg, params, latent)
     mean, log_std = policy_apply(
         cfg.policy, params.policy, jnp.concatenate([current, latent, estimate], axis=-1)
     )

@@ -8,7 +8,9 @@ A task names what is trained and on which env (``TASKS``):
   on ``async3pt``, no teacher (Table I's "ASYNC-3PT from scratch");
 * ``student-no-time-index``, ``student-sync``, ``student-ca``: distillation as ``student``
   on ``async3pt_no_time_index`` (Table II), ``sync_wsc`` (the synchronous tracker of
-  Table I's Sync W.SC / W.ASC rows) and ``async_ca`` (ASYNC-CA pre-training).
+  Table I's Sync W.SC / W.ASC rows) and ``async_ca`` (ASYNC-CA pre-training);
+* ``student-ca-no-estimator``: ``student-ca`` without the estimator head and its loss
+  (``StudentArch.estimator = False``; Table I's "ASYNC-CA w.o. estimator").
 
 A preset (``PRESETS``) sizes the run: ``quick`` (a CPU smoke run of about a minute) or
 ``paper`` (one H100). ``preset(task, name)`` returns a fresh algorithm config;
@@ -50,6 +52,7 @@ TASKS: dict[str, Task] = {
     "student-no-time-index": Task("async3pt_no_time_index", True, "distill"),
     "student-sync": Task("sync_wsc", True, "distill"),
     "student-ca": Task("async_ca", True, "distill"),
+    "student-ca-no-estimator": Task("async_ca", True, "distill"),
 }
 PRESETS: tuple[str, ...] = ("quick", "paper")
 #: The prefix of overrides that go to the env config rather than the algorithm config.
@@ -176,6 +179,8 @@ def preset(task: str, name: str) -> TrainConfig:
     if name == "paper" and imitates:
         ppo_cfg = _paper_distill_ppo()
     student = _quick_student() if name == "quick" else _paper_student()
+    if task == "student-ca-no-estimator":
+        student = dataclasses.replace(student, estimator=False)
     factory = (
         distill.student_scratch_config if task == "student-scratch" else distill.distill_config
     )
