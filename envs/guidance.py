@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import jax
@@ -132,7 +132,10 @@ def _need(data: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
 
 
 def load_guidance_bank(
-    folders: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    folders: str
+    | os.PathLike[str]
+    | Sequence[str | os.PathLike[str]]
+    | Mapping[str, Sequence[str | os.PathLike[str]]],
     bank: MotionBank,
     *,
     plan_rate_hz: float,
@@ -147,7 +150,11 @@ def load_guidance_bank(
     and ``q_up``.
 
     Args:
-      folders: one folder or several (searched together; a clip in two is an error).
+      folders: one folder or several (searched together; a clip in two is an error), or a
+        mapping ``{prefix: folders}`` for a bank whose clips are named ``prefix/clip``
+        (an evaluation's joint bank of several motion sets): the files of those folders
+        then match ``prefix/<clip_name>``. Files of other plan rates are skipped, so one
+        folder may hold the completions of several rates.
       bank: the env's motion bank.
       plan_rate_hz, horizon, tau_s: the env planner's (``PlannerConfig.update_rate_hz``,
         ``horizon``, ``tau_s``).
@@ -158,21 +165,34 @@ def load_guidance_bank(
     """
     if isinstance(folders, str | os.PathLike):
         folders = [folders]
-    dirs = [Path(f) for f in folders]
+    if isinstance(folders, Mapping):
+        groups = [(f"{prefix}/", [Path(f) for f in fs]) for prefix, fs in folders.items()]
+    else:
+        groups = [("", [Path(f) for f in folders])]
+    dirs = [d for _, ds in groups for d in ds]
     if not dirs:
         raise GuidanceError("load_guidance_bank: no guidance folder given")
     by_name: dict[str, tuple[Path, dict[str, np.ndarray]]] = {}
-    for d in dirs:
+    other_rate: dict[str, tuple[Path, dict[str, np.ndarray]]] = {}
+    for prefix, d in ((p, d) for p, ds in groups for d in ds):
         if not d.is_dir():
             raise GuidanceError(f"{d}: guidance folder does not exist")
         for path in sorted(d.glob("*.npz")):
             data = _read(path)
-            name = str(_need(data, "clip_name", path))
+            name = prefix + str(_need(data, "clip_name", path))
+            rate = float(_need(data, "plan_rate_hz", path))
+            if abs(rate - float(plan_rate_hz)) > 1e-6 * max(1.0, abs(float(plan_rate_hz))):
+                other_rate.setdefault(name, (path, data))  # another rate's completion
+                continue
             if name in by_name:
                 raise GuidanceError(
                     f"clip '{name}' has two guidance files: {by_name[name][0]} and {path}"
                 )
             by_name[name] = (path, data)
+    # A clip completed only at other rates is checked (and refused, naming the file and
+    # both rates) below instead of being reported missing.
+    for name, entry in other_rate.items():
+        by_name.setdefault(name, entry)
     if not by_name:
         raise GuidanceError(f"no guidance files (*.npz) in {[str(d) for d in dirs]}")
     if not bank.names:
@@ -261,7 +281,10 @@ def load_guidance_bank(
 
 
 def load_guidance_for(
-    folders: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    folders: str
+    | os.PathLike[str]
+    | Sequence[str | os.PathLike[str]]
+    | Mapping[str, Sequence[str | os.PathLike[str]]],
     bank: MotionBank,
     config: object,
 ) -> GuidanceBank:
@@ -272,6 +295,19 @@ def load_guidance_for(
     return load_guidance_bank(
         folders, bank, plan_rate_hz=p.update_rate_hz, horizon=p.horizon, tau_s=p.tau_s
     )
+
+
+def config_uses_guidance(config: object) -> bool:
+    """Whether an ``EnvConfig``'s observation or reward reads guidance (``TrackingEnv.
+    uses_guidance`` before the env is built)."""
+    from mjx_async.envs.observations import GUIDANCE_TERMS as OBS_TERMS
+    from mjx_async.envs.observations import observation_terms
+    from mjx_async.envs.rewards import GUIDANCE_TERMS as REWARD_TERMS
+
+    c = config  # an EnvConfig
+    obs = set(observation_terms(c.observation_set, c.use_time_index))  # type: ignore[attr-defined]
+    rewards = {t.name for t in c.reward.terms}  # type: ignore[attr-defined]
+    return bool(obs & OBS_TERMS or rewards & REWARD_TERMS)
 
 
 def warn_reference_guidance(env_name: str = "") -> None:

@@ -14,6 +14,7 @@ import json
 import os
 import shlex
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,8 @@ def resume_key(
                 "motion_sets": {k: str(v) for k, v in motion_sets.items()},
                 "settings": dataclasses.asdict(settings),
                 "env_sets": list(args.set),
+                # only when given, so that keys written before the option hold
+                **({"guidance": sorted(args.guidance)} if getattr(args, "guidance", None) else {}),
                 # only when not the default, so that keys written before the option hold
                 **({} if _npz_forward(args) == "numpy" else {"npz_forward": _npz_forward(args)}),
             }
@@ -219,6 +222,35 @@ def max_steps_of(max_seconds: float | None) -> int | None:
     return max(1, round(max_seconds / 0.02))
 
 
+def parse_guidance_args(
+    specs: Sequence[str], motion_sets: Mapping[str, Any]
+) -> dict[str, list[str]]:
+    """``--guidance [NAME=]DIR`` values as ``{set name: [folders]}``.
+
+    Raises:
+      ConfigError: a NAME that is not a motion set, a bare DIR with several sets, or a
+        folder that does not exist.
+    """
+    out: dict[str, list[str]] = {}
+    for spec in specs:
+        name, sep, folder = spec.partition("=")
+        if not sep:
+            if len(motion_sets) != 1:
+                raise ConfigError(
+                    f"--guidance {spec}: name the motion set (NAME=DIR), the sets are "
+                    f"{sorted(motion_sets)}"
+                )
+            name, folder = next(iter(motion_sets)), spec
+        if name not in motion_sets:
+            raise ConfigError(
+                f"--guidance {spec}: {name!r} is not a motion set ({sorted(motion_sets)})"
+            )
+        if not Path(folder).is_dir():
+            raise ConfigError(f"--guidance {spec}: {folder} is not a folder")
+        out.setdefault(name, []).append(folder)
+    return out
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``eval`` sub-command's arguments (no heavy imports)."""
     p.add_argument(
@@ -239,6 +271,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="[NAME=]DIR",
         help="folder of internal npz clips, repeatable (NAME=DIR names the set, e.g. for the "
         "ood suite); default: the built-in procedural set written into REPORT/motions",
+    )
+    p.add_argument(
+        "--guidance",
+        action="append",
+        default=[],
+        metavar="[NAME=]DIR",
+        help="MPC guidance for the rows whose env reads it (ASYNC-CA): a folder of `mjx-async "
+        "mpc complete` files of motion set NAME (a bare DIR: the only set), repeatable; a "
+        "folder may hold several plan rates, each row reads its own. Without it those rows "
+        "are 'not available' (they never fall back to the clips' own base and joints)",
     )
     p.add_argument(
         "--suite",
@@ -399,6 +441,7 @@ def run(args: argparse.Namespace) -> int:
             on_row=on_row,
             finished=finished,
             npz_forward=_npz_forward(args),
+            guidance=parse_guidance_args(args.guidance, motion_sets),
         )
     except BaseException:
         if done:

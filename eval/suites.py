@@ -330,6 +330,7 @@ def run_suite(
     on_row: Callable[[SuiteResult], None] | None = None,
     finished: Mapping[str, Sequence[RowResult]] | None = None,
     npz_forward: str = "numpy",
+    guidance: Mapping[str, Sequence[str | os.PathLike[str]]] | None = None,
 ) -> SuiteResult:
     """Evaluate every row of ``suite`` on every motion set.
 
@@ -355,6 +356,9 @@ def run_suite(
         set is taken from there instead of being evaluated again.
       npz_forward: how exported npz policies run (``policies.npz_policy``): ``"numpy"``
         on the host, ``"jax"`` traced into the rollout.
+      guidance: motion set -> folders of ``mpc complete`` files, for the rows whose env
+        reads guidance (ASYNC-CA, Decoupled): each such row reads the files of its plan
+        rate for every set; without guidance for every set the row is not available.
 
     Returns:
       a ``SuiteResult`` (unavailable rows included, with their reason), one result per
@@ -405,6 +409,7 @@ def run_suite(
                     envs,
                     evaluator,
                     say,
+                    guidance or {},
                 )
             )
         if on_row is not None:
@@ -466,8 +471,12 @@ def _run_row(
     envs: dict[tuple[str, str], Any],
     evaluator: dict[str, Any],
     say: Callable[[str], None],
+    guidance: Mapping[str, Sequence[str | os.PathLike[str]]] = {},
 ) -> list[RowResult]:
     """Evaluate one row on every motion set at once; one ``RowResult`` per set.
+
+    A row whose env reads guidance gets the ``guidance`` files of its plan rate for every
+    motion set (its env is built at that rate), or is not available.
 
     ``envs`` caches the envs of the suite; ``evaluator`` holds the last compiled
     evaluation, reused by the next row when only the row's rates differ (the time-index
@@ -478,6 +487,7 @@ def _run_row(
     ASYNC-3PT rows compile once; the Sync student has no time index, another
     architecture), and released (``release_compiled``) when a row needs another one.
     """
+    from mjx_async.envs.guidance import config_uses_guidance
     from mjx_async.envs.registry import make_env
     from mjx_async.eval.rollout import Evaluator
 
@@ -498,9 +508,32 @@ def _run_row(
     try:
         # The env without the row's update rate: the evaluation takes the rate itself.
         cfg = row_env_config(dataclasses.replace(row, update_rate_hz=None), policy, env_sets)
-        env_key = (row.env, repr(cfg))
+        guide = None
+        if config_uses_guidance(cfg):
+            missing = [s for s in joint.set_names if s not in guidance]
+            if missing:
+                return unavailable(
+                    f"its env reads MPC guidance: pass --guidance NAME=DIR for motion set(s) "
+                    f"{missing} (`mjx-async mpc complete --motions SET --plan-rate R --out "
+                    "DIR`)",
+                    policy.source,
+                )
+            if row.update_rate_hz is not None:  # the guidance was completed at one rate
+                cfg = dataclasses.replace(
+                    cfg,
+                    planner=dataclasses.replace(cfg.planner, update_rate_hz=row.update_rate_hz),
+                )
+            guide = (repr(sorted(guidance.items())), cfg.planner.update_rate_hz)
+        env_key = (row.env, repr(cfg), guide)
         if env_key not in envs:
-            envs[env_key] = make_env(row.env, joint.bank, cfg)
+            bank_guidance = None
+            if guide is not None:
+                from mjx_async.envs.guidance import load_guidance_for
+
+                bank_guidance = load_guidance_for(
+                    {s: list(guidance[s]) for s in joint.set_names}, joint.bank, cfg
+                )
+            envs[env_key] = make_env(row.env, joint.bank, cfg, guidance=bank_guidance)
         ev_key = (env_key, settings)
         ev = evaluator.get("ev") if evaluator.get("key") == ev_key else None
         if ev is None or not ev.shares_program(policy):

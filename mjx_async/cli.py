@@ -257,12 +257,14 @@ def _build_env(
     """The named env on the clips of ``motions``: a folder of internal npz clips, or a
     list of such folders (clip names must be unique across them). ``guidance``: folders of
     ``mpc complete`` files for an env that reads guidance (``envs.guidance``)."""
-    from mjx_async.envs.guidance import load_guidance_for
+    from mjx_async.envs.guidance import config_uses_guidance, load_guidance_for
     from mjx_async.envs.registry import make_env
     from mjx_async.errors import ConfigError
     from mjx_async.motion.bank import MotionBank
     from mjx_async.motion.io import load_motion_dir
 
+    if guidance and not config_uses_guidance(env_cfg):
+        raise ConfigError(f"env {env_name!r} reads no guidance; drop --guidance")
     folders = [motions] if isinstance(motions, str | Path) else list(motions)  # type: ignore[call-overload]
     clips, seen = [], {}
     for folder in folders:

@@ -375,3 +375,26 @@ def test_train_task_choices_are_the_preset_tasks() -> None:
     task = next(a for a in train._actions if a.dest == "task")
     assert tuple(task.choices) == tuple(presets.TASKS)
     assert set(TASK_KINDS) == set(presets.TASKS)
+
+
+def test_student_ca_needs_mpc_guidance(tmp_path: Path, capsys) -> None:
+    """An env that reads guidance never trains on the clips' own base and joints by
+    accident: without --guidance (or --reference-guidance) it is refused before anything is
+    written, and --guidance on an env without guidance terms is refused too."""
+    from mjx_async.motion.clip import save_clip
+    from mjx_async.motion.procedural import generate_clip
+
+    motions = tmp_path / "motions"
+    motions.mkdir()
+    save_clip(generate_clip("reach", 0, 1.5), motions / "reach.npz")
+    teacher = str(Path(__file__).parents[1] / "docs/results/policies/teacher.npz")
+    run = tmp_path / "run"
+    common = ["--preset", "quick", "--out", str(run), "--motions", str(motions)]
+    assert main(["train", "student-ca", *common, "--teacher", teacher]) == 2
+    err = capsys.readouterr().err
+    assert "pass --guidance DIR" in err and "--reference-guidance" in err
+    assert not run.exists()
+    argv = ["train", "student", *common, "--teacher", teacher, "--guidance", str(motions)]
+    assert main(argv) == 2
+    assert "reads no guidance" in capsys.readouterr().err
+    assert not run.exists()

@@ -408,3 +408,30 @@ def test_async_ca_env_contract(env, fns, gbank) -> None:
     assert OBS_TERMS["guidance_joints"].size(env) == H * 17
     positive = np.stack([np.asarray(st.reward_terms["track_base"]) for st in states[1:]])
     assert (positive > 0).all()
+
+
+def test_loader_maps_prefixed_sets_and_picks_the_rate(folder, clips, tmp_path) -> None:
+    """An evaluation's joint bank names clips ``set/clip``: ``{set: folders}`` matches
+    them; a folder holding two plan rates serves each rate its own files, and a clip
+    completed only at another rate is refused naming the file and both rates."""
+    import dataclasses
+
+    both = tmp_path / "both"
+    for p in folder.glob("*.npz"):
+        _rewrite(p, both)
+    _write_folder(clips, tmp_path / "two_hz", rate_hz=2.0)
+    for p in (tmp_path / "two_hz").glob("*.npz"):
+        (both / f"{p.stem}_2hz.npz").write_bytes(p.read_bytes())
+    joint = MotionBank.from_clips(
+        [dataclasses.replace(c, name=f"procedural/{c.name}") for c in clips]
+    )
+    one = _load({"procedural": [both]}, joint)
+    two = _load({"procedural": [both]}, joint, plan_rate_hz=2.0)
+    assert one.names == joint.names and two.names == joint.names
+    np.testing.assert_array_equal(one.num_plans, [2, 3])  # 1.5 s, 2.0 s at 1 Hz
+    np.testing.assert_array_equal(two.num_plans, [3, 4])  # at 2 Hz
+    assert two.plan_rate_hz == 2.0
+    with pytest.raises(gd.GuidanceError, match=r"missing \['procedural/"):
+        _load([both], joint)  # unprefixed files do not match set-qualified names
+    with pytest.raises(gd.GuidanceError, match=r"plan_rate_hz = 1 does not match.*\(5\)"):
+        _load({"procedural": [folder]}, joint, plan_rate_hz=5.0)

@@ -405,3 +405,44 @@ def test_cli_exports_a_student_run(tmp_path: Path, capsys, encoder: str) -> None
     with pytest.raises(SystemExit):
         main(["export", "--help"])
     assert "student" in capsys.readouterr().out
+
+
+def test_student_without_estimator_head_exports_and_matches_jax(tmp_path: Path) -> None:
+    """The ASYNC-CA w.o. estimator student (``StudentArch.estimator = False``): no head
+    parameters, the policy MLP takes ``[current, latent]``, the file has 0 estimator
+    layers, and NumpyPolicy reproduces the JAX forward."""
+    cfg, net = _cfg("mlp")
+    arch = dataclasses.replace(cfg.student, estimator=False)
+    cfg = dataclasses.replace(cfg, student=arch)
+    net = dataclasses.replace(net, student=arch.network(LAYOUT, ACTIONS))
+    assert net.student.estimate_size == 0
+    assert net.student.policy.obs_size == LAYOUT.current_size + arch.latent_size
+    state, raw = _state(net, seed=5)
+    assert state.params.student.estimator == ()
+    want = _jax_forward(cfg, net, state, raw)
+    assert want.estimate.shape == (N_OBS, 0)
+    path = export_student_policy(
+        state, cfg, net, tmp_path / "p.npz", metadata=_metadata(estimate_segments=())
+    )
+    with np.load(path) as z:
+        assert int(z["estimator_num_layers"]) == 0
+        assert not [k for k in z.files if k.startswith("estimator_0")]
+    policy = load_policy(path)
+    assert policy.student.estimate_size == 0
+    out = policy.forward(raw)
+    assert out.estimate.shape == (N_OBS, 0)
+    np.testing.assert_allclose(out.action, want.mean, atol=1e-5, rtol=1e-6)
+    # The distillation loss has no L_se (zero) and stays finite.
+    mb = distill.DistillMinibatch(
+        obs=jnp.asarray(raw[:8]),
+        action=jnp.zeros((8, ACTIONS)),
+        log_prob=jnp.zeros(8),
+        value=jnp.zeros(8),
+        advantage=jnp.linspace(-1.0, 1.0, 8),
+        target=jnp.zeros(8),
+        teacher_action=jnp.ones((8, ACTIONS)),
+        estimator_target=jnp.ones((8, distill.ESTIMATE_SIZE)),
+    )
+    total, parts = distill.distill_loss(cfg, net, state.params, mb, 1.0, 1.0)
+    assert np.isfinite(float(total))
+    assert float(parts.estimator_loss) == 0.0 and float(parts.action_loss) > 0.0
