@@ -26,19 +26,18 @@ everything has been validated: ``import_motions`` loads every source first and o
 writes the internal npz files, each atomically.
 
 Pickles can run arbitrary code when loaded. ``load_gmr_pickle`` never calls
-``pickle.load``: its unpickler resolves only the globals that rebuild numpy arrays, dtypes
-and scalars, plus the built-in container types; any other global (``os.system``,
-``builtins.eval``, ...) raises ``MotionFormatError`` naming it, before anything runs.
+``pickle.load``: ``motion.pickle_reader`` interprets the opcodes itself and builds only
+dicts, lists, tuples, strings, numbers and numpy arrays, checking every declared array size
+against the bytes the file holds and capping nesting depth, element count and bytes before
+anything is allocated; any other global (``os.system``, ``builtins.eval``, ...) raises
+``MotionFormatError`` naming it, and nothing named in the file is ever called.
 """
 
 from __future__ import annotations
 
-import importlib
-import io as _io
 import os
-import pickle
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -318,81 +317,12 @@ def save_mjlab_npz(clip: MotionClip, path: str | os.PathLike[str]) -> Path:
 # --------------------------------------------------------------------------- GMR pickle
 
 
-def _first_module(*names: str) -> Any:
-    for name in names:
-        try:
-            return importlib.import_module(name)
-        except ImportError:
-            continue
-    raise ImportError(f"none of {names} can be imported")
-
-
-def _multiarray() -> Any:
-    return _first_module("numpy._core.multiarray", "numpy.core.multiarray")
-
-
-def _numeric_module() -> Any:
-    return _first_module("numpy._core.numeric", "numpy.core.numeric")
-
-
-#: The only globals a motion pickle may name, and how each is resolved (lazily, so the
-#: deprecated ``numpy.core`` alias is never imported). ``_codecs.encode`` turns the latin-1
-#: strings of protocol-2 pickles back into the bytes of an array buffer.
-_PICKLE_GLOBALS: dict[tuple[str, str], Callable[[], Any]] = {
-    **{
-        (mod, name): (lambda name=name: getattr(_multiarray(), name))
-        for mod in ("numpy.core.multiarray", "numpy._core.multiarray")
-        for name in ("_reconstruct", "scalar")
-    },
-    **{
-        (mod, "_frombuffer"): (lambda: _numeric_module()._frombuffer)
-        for mod in ("numpy.core.numeric", "numpy._core.numeric")
-    },
-    ("numpy", "ndarray"): lambda: np.ndarray,
-    ("numpy", "dtype"): lambda: np.dtype,
-    ("_codecs", "encode"): lambda: importlib.import_module("_codecs").encode,
-    ("collections", "OrderedDict"): lambda: importlib.import_module("collections").OrderedDict,
-    **{
-        ("builtins", name): (lambda name=name: getattr(importlib.import_module("builtins"), name))
-        for name in ("dict", "list", "tuple", "set", "frozenset")
-    },
-}
-
-
-class RestrictedUnpickler(pickle.Unpickler):
-    """An unpickler that rebuilds numpy arrays and plain containers, nothing else.
-
-    ``find_class`` admits only the globals in ``_PICKLE_GLOBALS``; any other raises
-    ``MotionFormatError`` naming the global and the file before it could be called.
-    """
-
-    def __init__(self, file: Any, *, where: str) -> None:
-        super().__init__(file)
-        self._where = where
-
-    def find_class(self, module: str, name: str) -> Any:
-        resolve = _PICKLE_GLOBALS.get((module, name))
-        if resolve is None:
-            raise MotionFormatError(
-                f"{self._where}: refusing to unpickle the global '{module}.{name}' (motion "
-                "pickles may hold only numpy arrays and plain containers)"
-            )
-        return resolve()
-
-    def persistent_load(self, pid: Any) -> Any:
-        raise MotionFormatError(f"{self._where}: persistent ids are not allowed in motion pickles")
-
-
 def safe_unpickle(data: bytes, where: str) -> Any:
-    """Unpickle ``data`` with ``RestrictedUnpickler``; errors are ``MotionFormatError``."""
-    try:
-        return RestrictedUnpickler(_io.BytesIO(data), where=where).load()
-    except MotionFormatError:
-        raise
-    except Exception as exc:  # corrupt streams raise many types (EOFError, ValueError, ...)
-        raise MotionFormatError(
-            f"{where}: not a readable pickle ({type(exc).__name__}: {exc})"
-        ) from exc
+    """The value of a motion pickle, read by the bounded reader of ``motion.pickle_reader``
+    (never ``pickle.load``); every refusal or corruption is a ``MotionFormatError``."""
+    from mjx_async.motion.pickle_reader import read_motion_pickle
+
+    return read_motion_pickle(data, where)
 
 
 def load_gmr_pickle(path: str | os.PathLike[str]) -> MotionClip:
@@ -405,7 +335,15 @@ def load_gmr_pickle(path: str | os.PathLike[str]) -> MotionClip:
     path = Path(path)
     _require_file(path)
     where = str(path)
+    from mjx_async.motion.pickle_reader import MAX_PICKLE_FILE_BYTES
+
     try:
+        size = path.stat().st_size
+        if size > MAX_PICKLE_FILE_BYTES:
+            raise MotionFormatError(
+                f"{path}: a {size}-byte pickle is larger than the {MAX_PICKLE_FILE_BYTES}-byte "
+                "cap of motion pickles"
+            )
         raw = path.read_bytes()
     except OSError as exc:
         raise MotionFormatError(f"{path}: cannot read the pickle ({exc})") from exc
