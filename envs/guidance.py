@@ -112,11 +112,14 @@ class GuidanceBank:
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise GuidanceError(f"{path}: not a readable guidance file ({exc})") from exc
+    from mjx_async.readers import read_npz
+
+    data = read_npz(
+        path,
+        error=GuidanceError,
+        what="guidance file",
+        hint="run `mjx-async mpc complete` again to recompute it",
+    )
     if str(data.get("format", "")) != GUIDANCE_FORMAT:
         raise GuidanceError(
             f"{path}: not an MPC guidance file (format {str(data.get('format', '?'))!r}, "

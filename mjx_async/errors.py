@@ -24,11 +24,17 @@ class VersionMismatchError(MjxAsyncError):
     """Installed mujoco / mujoco-mjx versions do not match the pins."""
 
 
+class FileFormatError(MjxAsyncError, ValueError):
+    """A file that cannot be read: missing, truncated, corrupt, over a size cap, or holding
+    what the project refuses (object arrays, unsafe pickles). The message names the file
+    and, inside an archive, the member (``mjx_async.readers``)."""
+
+
 class MotionError(MjxAsyncError, ValueError):
     """Invalid motion data (names the clip or file, the field and what is wrong)."""
 
 
-class MotionFormatError(MotionError):
+class MotionFormatError(MotionError, FileFormatError):
     """A motion file that cannot be parsed (wrong columns, wrong keys, unsafe pickle, ...)."""
 
 

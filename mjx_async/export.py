@@ -27,7 +27,6 @@ import dataclasses
 import json
 import math
 import os
-import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -155,13 +154,9 @@ def _per_joint(name: str, value: Any, size: int) -> np.ndarray:
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except FileNotFoundError as e:
-        raise ExportError(f"checkpoint {path} does not exist") from e
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
-        raise ExportError(f"checkpoint {path} is corrupt or not an npz ({e})") from e
+    from mjx_async.readers import read_npz
+
+    return read_npz(path, error=ExportError, what="checkpoint")
 
 
 def _leaf_layers(arrays: Mapping[str, np.ndarray], prefix: str, path: Path) -> Layers:

@@ -73,7 +73,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -497,14 +496,10 @@ class NumpyPolicy:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> NumpyPolicy:
         """Load and validate an exported npz (raises ``PolicyFormatError`` naming the key)."""
+        from mjx_async.readers import read_npz
+
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError as e:
-            raise PolicyFormatError(f"policy file {path} does not exist") from e
-        except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
-            raise PolicyFormatError(f"policy file {path} is not a readable npz ({e})") from e
+        arrays = read_npz(path, error=PolicyFormatError, what="policy file")
         return cls.from_arrays(arrays, source=str(path))
 
     @classmethod

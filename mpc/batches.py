@@ -83,7 +83,7 @@ from mjx_async import geometry_np as se3np
 from mjx_async.fileio import atomic_savez
 from mjx_async.robot import KEYPOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
-from .config import MpcConfig, MpcError
+from .config import GuidanceReadError, MpcConfig, MpcError
 
 #: Format tag of the guidance files.
 FORMAT = "mjx_async.mpc_guidance/1"
@@ -387,13 +387,15 @@ def write_clip(
 
 
 def load_guidance(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
-    """Read a guidance file (all keys), checking its format tag."""
+    """Read a guidance file (all keys), checking its format tag.
+
+    Raises ``GuidanceReadError`` (an ``MpcError``) when the file cannot be read at all
+    (missing, truncated, corrupt) and plain ``MpcError`` for a readable npz of another kind.
+    """
+    from mjx_async.readers import read_npz
+
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise MpcError(f"{path}: not a readable guidance file ({exc})") from exc
+    data = read_npz(path, error=GuidanceReadError, what="guidance file")
     if str(data.get("format", "")) != FORMAT:
         raise MpcError(f"{path}: not an MPC guidance file (format {FORMAT!r})")
     return data

@@ -14,7 +14,7 @@ import json
 import math
 from typing import Any
 
-from mjx_async.errors import ConfigError, MjxAsyncError
+from mjx_async.errors import ConfigError, FileFormatError, MjxAsyncError
 
 #: Posture targets of the regularization ``|q_up - q_up_nom|^2_{Q_q}``.
 POSTURE_REFERENCES: tuple[str, ...] = ("initial", "home")
@@ -22,6 +22,12 @@ POSTURE_REFERENCES: tuple[str, ...] = ("initial", "home")
 
 class MpcError(MjxAsyncError, ValueError):
     """A malformed plan or initial state given to the MPC (names the field and value)."""
+
+
+class GuidanceReadError(MpcError, FileFormatError):
+    """A guidance file that cannot be read at all (missing, truncated, corrupt): one that
+    ``mpc complete`` may compute again. A readable npz that is not a guidance file raises
+    plain ``MpcError`` instead."""
 
 
 @dataclasses.dataclass(frozen=True)

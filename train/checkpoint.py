@@ -34,7 +34,6 @@ import math
 import os
 import re
 import shutil
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
@@ -339,8 +338,7 @@ def _read_for_copy(
     if not _CKPT_RE.match(src.name):
         raise CheckpointError(f"checkpoint {src}: {what} copies ckpt_<iteration>.npz files")
     arrays, info = read_checkpoint(src)
-    with np.load(src, allow_pickle=False) as data:
-        meta = _parse_meta(src, data[_META_KEY])
+    meta = _parse_meta(src, _read_ckpt_npz(src, keys=(_META_KEY,))[_META_KEY])
     meta.pop("bf16_leaves", None)
     arrays = {k: v for k, v in arrays.items() if not k.startswith("__prng__")}
     return src, arrays, info, meta
@@ -426,9 +424,13 @@ def compact_copy(
 
 def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
     try:
-        meta = json.loads(bytes(np.asarray(raw, np.uint8)).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        if raw.dtype != np.uint8 or raw.ndim != 1:
+            raise ValueError(f"stored as {raw.dtype} {list(raw.shape)}, not 1-D uint8")
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except (ValueError, RecursionError) as e:  # UnicodeDecodeError, JSONDecodeError
         raise CheckpointError(f"checkpoint {path}: metadata is not valid JSON ({e})") from e
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"checkpoint {path}: metadata is a {type(meta).__name__}")
     version = meta.get("format_version")
     if version != CHECKPOINT_FORMAT_VERSION:
         raise CheckpointError(
@@ -438,6 +440,18 @@ def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
     return meta
 
 
+def _read_ckpt_npz(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    from mjx_async.readers import read_npz
+
+    return read_npz(
+        path,
+        error=CheckpointError,
+        what="checkpoint",
+        hint="corrupt or truncated; an earlier checkpoint of the run may still be good",
+        keys=keys,
+    )
+
+
 def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], CheckpointInfo]:
     """Every stored leaf (``{tree path: array}``, PRNG keys as key data) and the metadata,
     without a template. Raises ``CheckpointError`` on a missing, truncated or foreign file.
@@ -445,14 +459,7 @@ def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray]
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
-        raise CheckpointError(
-            f"checkpoint {path} is corrupt or truncated ({type(e).__name__}: {e}); "
-            "an earlier checkpoint of the run may still be good"
-        ) from e
+    arrays = _read_ckpt_npz(path)
     if _META_KEY not in arrays:
         raise CheckpointError(f"checkpoint {path} has no {_META_KEY!r} entry: not a checkpoint")
     meta = _parse_meta(path, arrays.pop(_META_KEY))
@@ -464,18 +471,24 @@ def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray]
                 f"{'missing' if stored is None else 'stored as ' + stored.dtype.name}"
             )
         arrays[key] = bf16_bits_to_float32(stored)
-    metrics = {k: float(v) for k, v in meta.get("metrics", {}).items()}
-    info = CheckpointInfo(
-        path=path,
-        iteration=int(meta["iteration"]),
-        env_steps=int(meta["env_steps"]),
-        wall_time_s=float(meta.get("wall_time_s", 0.0)),
-        metrics=metrics,
-        config=meta.get("config", {}),
-        format_version=int(meta["format_version"]),
-    )
-    if meta.get("prng_keys"):
-        arrays = {**arrays, **{f"__prng__{k}": np.array(v) for k, v in meta["prng_keys"].items()}}
+    try:
+        metrics = {k: float(v) for k, v in meta.get("metrics", {}).items()}
+        info = CheckpointInfo(
+            path=path,
+            iteration=int(meta["iteration"]),
+            env_steps=int(meta["env_steps"]),
+            wall_time_s=float(meta.get("wall_time_s", 0.0)),
+            metrics=metrics,
+            config=meta.get("config", {}),
+            format_version=int(meta["format_version"]),
+        )
+        if meta.get("prng_keys"):
+            prng = {f"__prng__{k}": np.array(v) for k, v in meta["prng_keys"].items()}
+            arrays = {**arrays, **prng}
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise CheckpointError(
+            f"checkpoint {path}: metadata field {e} is missing or malformed"
+        ) from e
     return arrays, info
 
 
@@ -493,12 +506,9 @@ def stored_leaf_names(path: str | os.PathLike[str]) -> list[str]:
 
     Raises ``CheckpointError`` on a missing or unreadable file.
     """
-    path = Path(path)
-    try:
-        with zipfile.ZipFile(path) as z:
-            names = [n[: -len(".npy")] if n.endswith(".npy") else n for n in z.namelist()]
-    except (zipfile.BadZipFile, OSError) as e:
-        raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from e
+    from mjx_async.readers import npz_keys
+
+    names = npz_keys(Path(path), error=CheckpointError, what="checkpoint")
     return [n for n in names if n != _META_KEY]
 
 

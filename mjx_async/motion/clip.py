@@ -178,12 +178,10 @@ def save_clip(clip: MotionClip, path: str | os.PathLike[str]) -> Path:
 
 def load_clip(path: str | os.PathLike[str]) -> MotionClip:
     """Read a clip written by ``save_clip`` (validated again on load)."""
+    from mjx_async.readers import read_npz
+
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise MotionFormatError(f"{path}: not a readable npz file ({exc})") from exc
+    data = read_npz(path, error=MotionFormatError, what="motion clip")
     if str(data.get("format", "")) != NPZ_FORMAT:
         raise MotionFormatError(f"{path}: not an mjx_async motion clip (format {NPZ_FORMAT!r})")
     missing = [

@@ -202,12 +202,10 @@ def load_g1_csv(path: str | os.PathLike[str], fps: float) -> MotionClip:
 
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    from mjx_async.readers import read_npz
+
     _require_file(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise MotionFormatError(f"{path}: not a readable npz file ({exc})") from exc
+    return read_npz(path, error=MotionFormatError, what="motion file")
 
 
 def _model_body_names() -> tuple[str, ...]:
@@ -397,12 +395,10 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         )
     if fmt != "npz":
         return fmt
+    from mjx_async.readers import npz_keys
+
     _require_file(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            keys = set(z.files)
-    except (OSError, ValueError, EOFError) as exc:
-        raise MotionFormatError(f"{path}: not a readable npz file ({exc})") from exc
+    keys = set(npz_keys(path, error=MotionFormatError, what="motion file"))
     if "format" in keys:
         return "npz"
     if set(MJLAB_REQUIRED_KEYS) <= keys:
