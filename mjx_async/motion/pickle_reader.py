@@ -230,6 +230,11 @@ class _Reader:
         self.meta[id(t)] = _Meta(t, depth + 1, elements, nbytes, sealed=True, internal=internal)
         return t
 
+    @staticmethod
+    def _not_itself(container: Any, values: list[Any]) -> None:
+        if any(v is container for v in values):
+            raise _RefusedError("a container is stored inside itself")
+
     def _grow(self, container: Any, values: list[Any]) -> _Meta:
         m = self.meta[id(container)]
         if m.sealed:
@@ -239,8 +244,6 @@ class _Reader:
             )
         depth, elements, nbytes = m.depth, m.elements, m.nbytes
         for v in values:
-            if v is container:
-                raise _RefusedError("a container is stored inside itself")
             d, e, b = self.size(v)
             depth, elements, nbytes = max(depth, d + 1), elements + e, nbytes + b
         self.check(depth, elements, nbytes)
@@ -250,6 +253,7 @@ class _Reader:
     def append(self, target: Any, values: list[Any]) -> None:
         if not isinstance(target, list):
             raise _RefusedError(f"APPEND to a {_describe(target)} (only lists are admitted)")
+        self._not_itself(target, values)
         values = [self.data_value(v, "list item") for v in values]
         self._grow(target, values)
         target.extend(values)
@@ -259,6 +263,7 @@ class _Reader:
             raise _RefusedError(f"SETITEM on a {_describe(target)} (only dicts are admitted)")
         if len(flat) % 2:
             raise _RefusedError("SETITEMS with an odd number of keys and values")
+        self._not_itself(target, flat)
         keys, values = flat[0::2], flat[1::2]
         for k in keys:
             if type(k) not in (str, int, bool):
@@ -279,8 +284,18 @@ class _Reader:
             raise _RefusedError(f"REDUCE of {func.kind} with a {_describe(args)}, not a tuple")
         kind = func.kind
         if kind == "_reconstruct":
-            if len(args) != 3 or not (isinstance(args[0], _Global) and args[0].kind == "ndarray"):
-                raise _RefusedError("_reconstruct must rebuild a plain numpy.ndarray")
+            ok = (
+                len(args) == 3
+                and isinstance(args[0], _Global)
+                and args[0].kind == "ndarray"
+                and args[1] == (0,)
+                and args[2] in (b"b", "b")
+            )
+            if not ok:  # numpy writes _reconstruct(ndarray, (0,), b'b'), then the state
+                raise _RefusedError(
+                    "_reconstruct must rebuild a plain numpy.ndarray of shape (0,), got "
+                    f"shape and typecode {_short(args[1:])}"
+                )
             return _ArrayBox()
         if kind == "dtype":
             if not 1 <= len(args) <= 3 or not isinstance(args[0], str):
