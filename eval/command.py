@@ -193,7 +193,7 @@ def _check_resumable(out: Path, key: dict[str, Any]) -> None:
         old = json.loads((out / "results.json").read_text()).get("resume_key")
     except FileNotFoundError:
         raise ConfigError(f"--resume: {out} holds no report (no results.json)") from None
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, AttributeError, RecursionError) as e:
         raise ConfigError(f"--resume: cannot read {out / 'results.json'}: {e}") from e
     if old is None:
         raise ConfigError(

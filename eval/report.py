@@ -41,6 +41,7 @@ import numpy as np
 from mjx_async.errors import ConfigError
 from mjx_async.eval import plots
 from mjx_async.eval.rollout import METRIC_KEYS
+from mjx_async.readers import read_json_object
 
 #: column key -> (header, scale, decimals).
 COLUMNS: dict[str, tuple[str, float, int]] = {
@@ -529,7 +530,7 @@ class ReportWriter:
         folder = self.out / ROWS_DIR
         for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
             try:
-                d = json.loads(path.read_text())
+                d = read_json_object(path, error=ConfigError, what="finished row")
                 row = by_label.get(d["label"])
                 if row is None:
                     continue
@@ -750,7 +751,7 @@ def rewrite_report(report_dir: str | os.PathLike[str]) -> Path:
     out = Path(report_dir)
     summary = out / "results.json"
     try:
-        d = json.loads(summary.read_text())
+        d = read_json_object(summary, error=ConfigError, what="report summary")
         suite = get_suite(d["suite"])
         settings = EvalSettings(**d["settings"])
         saved_rows = list(d["rows"])
@@ -788,7 +789,8 @@ def rewrite_report(report_dir: str | os.PathLike[str]) -> Path:
             continue
         path = out / ROWS_DIR / f"{set_row_slug(motion_set, label)}.json"
         try:
-            res, row_files = _saved_row(json.loads(path.read_text()), row, out)
+            d_row = read_json_object(path, error=ConfigError, what="finished row")
+            res, row_files = _saved_row(d_row, row, out)
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ConfigError(f"replot: cannot read the finished row {path}: {e}") from e
         rows.append(res)
