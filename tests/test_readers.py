@@ -201,3 +201,48 @@ def test_read_json_object(tmp_path):
     assert read_json_object(p) == {"a": 1}
     with pytest.raises(MjxAsyncError, match=r"nope\.json: .*does not exist"):
         read_json_object(tmp_path / "nope.json")
+
+
+def _folder_digest(folder: Path) -> dict[str, str]:
+    import hashlib
+
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_cli_commands_on_corrupt_files_exit_2_naming_the_file_and_change_nothing(tmp_path, capsys):
+    from mjx_async.cli import main
+    from mjx_async.motion.clip import MotionClip, save_clip
+    from mjx_async.mpc.batches import BatchSettings, complete_jobs
+    from mjx_async.mpc.config import MpcConfig
+    from mjx_async.mpc.synthetic import synthetic_clip_job
+
+    clip = MotionClip(
+        "c",
+        30.0,
+        np.tile([0.0, 0.0, 0.7], (30, 1)),
+        np.tile([1.0, 0, 0, 0], (30, 1)),
+        np.zeros((30, 29)),
+    )
+    motions = tmp_path / "motions"
+    raw = save_clip(clip, motions / "c.npz").read_bytes()
+    (motions / "c.npz").write_bytes(raw[: len(raw) - 40])  # the zip directory cut off
+    guidance = tmp_path / "guidance"
+    job = synthetic_clip_job(0, 1.0, guidance / "synthetic_000.npz")
+    complete_jobs([job], BatchSettings(MpcConfig(), 2.0), workers=1, progress=False)
+    flipped = bytearray(job.out_path.read_bytes())
+    flipped[len(flipped) // 3] ^= 0xFF  # inside an array: the CRC no longer matches
+    job.out_path.write_bytes(bytes(flipped))
+    before = _folder_digest(tmp_path)
+    for args, name in (
+        (["motions", "info", str(motions / "c.npz")], "c.npz"),
+        (["motions", "plot", str(motions / "c.npz"), "--out", str(tmp_path / "c.png")], "c.npz"),
+        (["mpc", "accuracy", str(guidance)], "synthetic_000.npz"),
+    ):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert f"{name}: not a readable npz" in err and "Traceback" not in err, (args, err)
+    assert _folder_digest(tmp_path) == before
