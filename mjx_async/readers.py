@@ -43,6 +43,8 @@ _NPY_MAGIC = b"\x93NUMPY"
 _DESCR_RE = re.compile(r"^[<>|=]?(b1|\?|[iu][1248]|f[248]|c(8|16)|[US][0-9]{1,9})$")
 _MAX_NDIM = 32
 _READ_CHUNK = 16 << 20
+#: deflate expands at most about 1032 times; a member declaring more is corrupt
+_MAX_DEFLATE_RATIO = 1100
 
 
 class _BadMemberError(Exception):
@@ -107,6 +109,11 @@ def _read_member(
         )
     if info.compress_type == zipfile.ZIP_STORED and info.compress_size != info.file_size:
         raise _BadMemberError("a stored member whose sizes disagree")
+    if info.file_size > _MAX_DEFLATE_RATIO * info.compress_size + 1024:
+        raise _BadMemberError(
+            f"declares {info.file_size} bytes uncompressed from {info.compress_size} "
+            "compressed, more than deflate can hold"
+        )
     with zf.open(info) as f:
         magic = _read_exact(f, 8, ".npy magic")
         if magic[:6] != _NPY_MAGIC:

@@ -246,3 +246,14 @@ def test_cli_commands_on_corrupt_files_exit_2_naming_the_file_and_change_nothing
         err = capsys.readouterr().err
         assert f"{name}: not a readable npz" in err and "Traceback" not in err, (args, err)
     assert _folder_digest(tmp_path) == before
+
+
+def test_a_member_declaring_more_than_deflate_can_hold_is_refused(tmp_path):
+    path = tmp_path / "bomb.npz"
+    np.savez_compressed(path, x=np.zeros(1000))
+    raw = bytearray(path.read_bytes())
+    central = raw.index(b"PK\x01\x02")
+    raw[central + 24 : central + 28] = struct.pack("<I", 4_000_000_000)  # uncompressed size
+    path.write_bytes(bytes(raw))
+    with pytest.raises(FileFormatError, match=r"bomb\.npz.*'x\.npy'.*more than deflate can hold"):
+        read_npz(path)
