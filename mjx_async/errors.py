@@ -34,3 +34,14 @@ class MotionFormatError(MotionError):
 
 class McapError(MjxAsyncError):
     """A malformed or truncated MCAP stream."""
+
+
+class OutputError(MjxAsyncError):
+    """An output path a command cannot write (names the folder or file and why), found
+    before the command starts its work, or an output that would replace files the command
+    did not write."""
+
+
+class RunFolderError(MjxAsyncError, ValueError):
+    """A file of a training run folder (``train.json``, ``metrics.csv``, ...) that cannot
+    be read (names the file and what to do)."""
