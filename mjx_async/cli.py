@@ -102,6 +102,8 @@ def _motion_files(paths: Sequence[Path]) -> list[Path]:
 
     files: list[Path] = []
     for p in paths:
+        if not p.exists():
+            raise MotionError(f"--motions {p}: no such file or folder")
         if p.is_dir():
             files.extend(
                 sorted(
@@ -119,9 +121,12 @@ def _cmd_mpc_complete(args: argparse.Namespace) -> int:
     from mjx_async.motion.io import detect_format, load_motion
     from mjx_async.mpc.batches import BatchSettings, complete_clips
     from mjx_async.mpc.config import MpcConfig
+    from mjx_async.mpc.guidance_dir import check_inputs_apart
 
+    files = _motion_files(args.motions)
+    check_inputs_apart(files, args.out)
     clips = []
-    for f in _motion_files(args.motions):
+    for f in files:
         fps = args.fps if detect_format(f) == "csv" else None
         clips.append(load_motion(f, fps=fps))
     settings = BatchSettings(MpcConfig(), args.plan_rate, args.horizon, args.tau)

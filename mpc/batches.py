@@ -20,8 +20,12 @@ frame at ``t_k``. Keypoints and root poses between 50 Hz frames are interpolated
 
 Resume: a clip whose file exists with the same format, config, plan rate, horizon and
 spacing is skipped; each file is written atomically (``<name>.npz.tmp`` then rename), so
-an interrupted run leaves only whole files (stale ``*.tmp`` files are removed). A file
-written with different settings is an error unless ``overwrite=True``.
+an interrupted run leaves only whole files (its stale ``*.tmp`` files are removed). A file
+written with different settings is an error unless ``overwrite=True``; one this command
+wrote that cannot be read any more is recomputed. Only files this command wrote are ever
+replaced (``guidance_dir``): an output folder holding other npz files (motion clips, ...)
+is refused before any work, and so is an unwritable one. Non-finite guidance is never
+written.
 
 Guidance file layout (``<out>/<clip file name>.npz``, format ``FORMAT``; ``K`` plans,
 ``H`` waypoints, float32 unless noted; frames: ``bk`` = the reference pelvis frame at
@@ -74,6 +78,7 @@ import functools
 import multiprocessing
 import os
 import time
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -371,7 +376,17 @@ def _file_arrays(
 def write_clip(
     job: ClipJob, settings: BatchSettings, arrays: dict[str, np.ndarray]
 ) -> dict[str, float | str | int]:
-    """Write one clip's guidance file atomically; a short summary for the log."""
+    """Write one clip's guidance file atomically; a short summary for the log.
+
+    Raises ``MpcError`` naming the clip, the array and the plan if a value is NaN or Inf
+    (nothing is written then)."""
+    for key, value in arrays.items():
+        if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+            k = int(np.argwhere(~np.isfinite(value))[0][0])
+            raise MpcError(
+                f"{job.name} ({job.source or 'no source'}): {key} of plan {k} is not finite; "
+                f"{job.out_path} is not written (check the clip: motions info)"
+            )
     atomic_savez(job.out_path, _file_arrays(job, settings, arrays))
     valid = arrays["waypoint_valid"]
     return {
@@ -399,11 +414,19 @@ def load_guidance(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     return data
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
 def _settings_match(path: Path, settings: BatchSettings, job: ClipJob) -> bool | None:
-    """True: same settings; False: different settings; None: unreadable (recompute)."""
+    """True: same settings; False: different settings; None: unreadable (recompute if
+    this command wrote it)."""
     try:
         data = load_guidance(path)
-    except MpcError:
+    except (MpcError, zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError):
         return None
     want = _file_arrays(job, settings, {})
     for key in _SETTINGS_KEYS:
@@ -457,8 +480,7 @@ def complete_clips(
     Workers are spawned processes: a script that calls this with ``workers > 1`` needs the
     usual ``if __name__ == "__main__":`` guard (the ``mjx-async`` command has it).
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir)  # created by complete_jobs once its checks pass
     return complete_jobs(
         [make_job(c, out) for c in clips],
         settings,
@@ -483,26 +505,51 @@ def complete_jobs(
     chunk warm-started within itself) so that long clips spread over all cores; a clip's
     file is written when its last chunk is done.
     """
-    for folder in {j.out_path.parent for j in jobs}:
-        folder.mkdir(parents=True, exist_ok=True)
-        for stale in folder.glob("*.npz.tmp"):
-            stale.unlink(missing_ok=True)
+    from mjx_async.outputs import check_output_dir
+
+    from . import guidance_dir
+
     names = [str(j.out_path) for j in jobs]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise MpcError(f"clips map to the same guidance file: {dupes}")
+    folders = sorted({j.out_path.parent for j in jobs})
+    for folder in folders:  # before any work, and nothing written if any is refused
+        check_output_dir(folder, "--out")
+        guidance_dir.check_guidance_folder(
+            folder, [j.out_path for j in jobs if j.out_path.parent == folder], FORMAT
+        )
+    for job in jobs:
+        if job.source and _same_file(Path(job.source), job.out_path):
+            raise MpcError(f"{job.out_path}: the guidance file would replace its own source clip")
+    owned = {folder: guidance_dir.read_manifest(folder) for folder in folders}
     todo: dict[str, ClipJob] = {}
     for job in jobs:
         if job.out_path.exists():
             match = _settings_match(job.out_path, settings, job)
             if match:
                 continue
+            if match is None and not guidance_dir.written_by_us(
+                job.out_path, owned[job.out_path.parent], FORMAT
+            ):
+                raise MpcError(
+                    f"{job.out_path}: not a guidance file that mpc complete wrote; refusing "
+                    "to replace it (move it away or choose another --out)"
+                )
             if match is False and not overwrite:
                 raise MpcError(
                     f"{job.out_path}: written with other settings (config, plan rate, horizon, "
                     "tau or clip length); use another --out folder or --overwrite"
                 )
         todo[job.name] = job
+    for job in jobs:  # a temp file of ours that a crash left
+        job.out_path.with_name(job.out_path.name + ".tmp").unlink(missing_ok=True)
+    for folder in folders:
+        folder.mkdir(parents=True, exist_ok=True)
+        # Known as ours before they are written: one a crash leaves unreadable is redone.
+        mine = [j.out_path.name for j in todo.values() if j.out_path.parent == folder]
+        if mine:
+            guidance_dir.record_written(folder, mine)
     chunk_plans = max(1, int(chunk_plans))
     tasks: list[tuple[ClipJob, int, int]] = []
     for job in sorted(todo.values(), key=lambda j: -j.num_frames):
