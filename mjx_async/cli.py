@@ -50,6 +50,8 @@ def _cmd_motions_import(args: argparse.Namespace) -> int:
         fps=args.fps,
         max_joint_speed_radps=args.max_joint_speed,
         trim_start_glitches=args.trim_start_glitches,
+        overwrite=args.overwrite,
+        on_replace=lambda p: print(f"replaced {p}"),
     )
     for p in paths:
         print(p)
@@ -698,7 +700,8 @@ def build_parser() -> argparse.ArgumentParser:
     imp = msub.add_parser(
         "import",
         help="convert CSV / mjlab NPZ / GMR pickle clips to the internal npz format",
-        description="Validate every source first; write nothing if any is bad.",
+        description="Validate every source first; write nothing if any is bad. All or "
+        "nothing: the clips are staged in OUT and renamed into place once all are written.",
     )
     imp.add_argument("sources", nargs="+", type=Path, help="motion files")
     imp.add_argument("--out", type=Path, required=True, help="output folder")
@@ -715,6 +718,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="drop each clip's leading frames that jump to the next one (a capture's "
         "first frames off the motion; 'motions info' counts them); default: keep them",
+    )
+    imp.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace clips of the same names in OUT (each is named); without it they are "
+        "refused and nothing is written",
     )
     _add_source_format(imp)
     imp.set_defaults(func=_cmd_motions_import)

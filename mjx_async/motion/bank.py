@@ -129,7 +129,9 @@ class MotionBank:
         """Resample every clip to ``fps``, run FK once, and pad to the longest clip.
 
         Raises:
-          MotionError: no clips, or two clips with the same name.
+          MotionError: no clips, two clips with the same name, or a clip whose frames or
+            kinematics are not finite in float32 (named, with the field and frame), found
+            here before anything is compiled.
         """
         clips = list(clips)
         if not clips:
@@ -162,6 +164,7 @@ class MotionBank:
                     "foot_pos_w": k.foot_pos_w,
                 }
             )
+            _check_finite(c, per_clip[-1])
         lengths = np.array([d["root_pos_w"].shape[0] for d in per_clip], dtype=np.int32)
         max_t = int(lengths.max())
 
@@ -179,6 +182,21 @@ class MotionBank:
             names=tuple(c.name for c in clips),
             **fields,
         )
+
+
+def _check_finite(clip: MotionClip, fields: dict[str, np.ndarray]) -> None:
+    """``MotionError`` naming the clip, field and frame of the first value that is not
+    finite in float32 (the bank's dtype)."""
+    for field, a in fields.items():
+        with np.errstate(over="ignore", invalid="ignore"):
+            bad = ~np.isfinite(np.asarray(a, np.float32))
+        if np.any(bad):
+            frame = int(np.argwhere(bad)[0][0])
+            raise MotionError(
+                f"clip '{clip.name}' ({clip.source or 'no source'}): {field} at frame {frame} "
+                f"(of the {clip.num_frames}-frame clip resampled to the bank's rate) is not "
+                "finite in float32; fix or drop the clip"
+            )
 
 
 def _clamp_frame(bank: MotionBank, clip_idx: Array, frame_idx: ArrayLike) -> Array:

@@ -7,9 +7,13 @@ Everything else (body and keypoint poses, velocities) is derived by forward kine
 
 Validation runs in the constructor, so a ``MotionClip`` that exists is valid:
 
-* ``fps`` finite and > 0; at least 2 frames;
+* ``fps`` a real number in ``[MIN_FPS_HZ, MAX_FPS_HZ]``; at least 2 frames; a duration
+  of at most ``MAX_DURATION_S``;
 * shapes ``root_pos_w [T, 3]``, ``root_quat_w [T, 4]`` (w, x, y, z), ``joint_pos [T, 29]``;
-* every value finite;
+* arrays of real numbers (floating point or integer: bool, complex, string and object
+  arrays are refused), every value finite;
+* root positions within physical range: ``|x|, |y| <= MAX_ROOT_HORIZONTAL_M``,
+  ``|z| <= MAX_ROOT_HEIGHT_M``;
 * root quaternions of unit norm within ``QUAT_NORM_TOL`` (then renormalized), else an error;
 * joint angles no more than ``JOINT_LIMIT_TOL_RAD`` outside the model's limits (values
   within that tolerance are kept as they are; ``info`` reports them).
@@ -33,6 +37,16 @@ from mjx_async.errors import MotionError, MotionFormatError
 QUAT_NORM_TOL = 1e-2
 #: Largest accepted excursion of a joint angle beyond its limit (rad).
 JOINT_LIMIT_TOL_RAD = 0.2
+#: Accepted frame rates (Hz): motion capture runs at 24-1000 Hz; a rate outside this range
+#: is a unit mistake (or a corrupt file), not a motion.
+MIN_FPS_HZ = 1.0
+MAX_FPS_HZ = 10_000.0
+#: Longest accepted clip (s): one hour.
+MAX_DURATION_S = 3600.0
+#: Largest accepted horizontal pelvis distance from the world origin (m).
+MAX_ROOT_HORIZONTAL_M = 10_000.0
+#: Largest accepted pelvis height above or below the world origin (m).
+MAX_ROOT_HEIGHT_M = 10.0
 #: The project's control rate (Hz): clips are resampled to it for the envs.
 CONTROL_FPS = 50.0
 
@@ -70,9 +84,7 @@ class MotionClip:
 
     def __post_init__(self) -> None:
         where = self.source or self.name
-        fps = _as_float(self.fps, where, "fps")
-        if not np.isfinite(fps) or fps <= 0.0:
-            raise MotionError(f"{where}: fps must be a positive finite number, got {self.fps!r}")
+        fps = check_fps_range(_as_float(self.fps, where, "fps"), where)
         object.__setattr__(self, "fps", fps)
         from mjx_async.robot import JOINT_NAMES
 
@@ -89,6 +101,12 @@ class MotionClip:
         n = lengths["root_pos_w"]
         if n < 2:
             raise MotionError(f"{where}: a clip needs at least 2 frames, got {n}")
+        if (n - 1) / fps > MAX_DURATION_S:
+            raise MotionError(
+                f"{where}: {n} frames at {fps:g} Hz last {(n - 1) / fps:.6g} s, more than "
+                f"the {MAX_DURATION_S:g} s a clip may last (a wrong fps?)"
+            )
+        _check_root_range(arrays["root_pos_w"], where)
         norms = np.linalg.norm(arrays["root_quat_w"], axis=1)
         bad = np.nonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)[0]
         if bad.size:
@@ -139,16 +157,54 @@ class MotionClip:
         return dataclasses.replace(self, **changes)
 
 
-def _as_float(value: Any, where: str, field: str) -> float:
+def check_fps_range(fps: float, where: str) -> float:
+    """``fps`` if it is finite and in ``[MIN_FPS_HZ, MAX_FPS_HZ]``, else ``MotionError``."""
+    if not np.isfinite(fps) or not MIN_FPS_HZ <= fps <= MAX_FPS_HZ:
+        raise MotionError(
+            f"{where}: fps must be a positive frame rate in [{MIN_FPS_HZ:g}, {MAX_FPS_HZ:g}] Hz, "
+            f"got {fps!r}"
+        )
+    return fps
+
+
+def check_real_dtype(
+    value: Any, where: str, field: str, error: type[MotionError] = MotionError
+) -> np.ndarray:
+    """``value`` as an array if it holds real numbers (floating point or integer), else
+    ``error`` naming the field and its dtype (bool, complex, string, object, ...)."""
     try:
-        return float(np.asarray(value).item())
+        a = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise error(f"{where}: {field} is not a numeric array ({exc})") from exc
+    if a.dtype.kind not in "fiu":
+        raise error(f"{where}: {field} must hold real floating-point numbers, got dtype {a.dtype}")
+    return a
+
+
+def _check_root_range(root_pos_w: np.ndarray, where: str) -> None:
+    limits = np.array([MAX_ROOT_HORIZONTAL_M, MAX_ROOT_HORIZONTAL_M, MAX_ROOT_HEIGHT_M])
+    out = np.abs(root_pos_w) > limits
+    if np.any(out):
+        frame, col = (int(i) for i in np.argwhere(out)[0])
+        raise MotionError(
+            f"{where}: root_pos_w[{frame}, {col}] = {root_pos_w[frame, col]:.6g} m is outside "
+            f"the physical range +-{limits[col]:g} m ({'xyz'[col]}; "
+            f"{int(np.count_nonzero(np.any(out, axis=1)))} frames out of range; a unit "
+            "mistake such as mm for m?)"
+        )
+
+
+def _as_float(value: Any, where: str, field: str) -> float:
+    a = check_real_dtype(value, where, field)
+    try:
+        return float(a.item())
     except (TypeError, ValueError) as exc:
         raise MotionError(f"{where}: {field} must be a number, got {value!r}") from exc
 
 
 def _as_matrix(value: Any, where: str, field: str, width: int) -> np.ndarray:
     try:
-        a = np.array(value, dtype=np.float64)
+        a = np.array(check_real_dtype(value, where, field), dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise MotionError(f"{where}: {field} is not numeric ({exc})") from exc
     if a.ndim != 2 or a.shape[1] != width:

@@ -44,9 +44,16 @@ from typing import Any
 
 import numpy as np
 
-from mjx_async.errors import MotionError, MotionFormatError
+from mjx_async.errors import MotionError, MotionFormatError, OutputError
 from mjx_async.fileio import atomic_savez
-from mjx_async.motion.clip import NPZ_FORMAT, MotionClip, load_clip, save_clip
+from mjx_async.motion.clip import (
+    NPZ_FORMAT,
+    MotionClip,
+    check_fps_range,
+    check_real_dtype,
+    load_clip,
+    save_clip,
+)
 
 #: Format names accepted by ``load_motion`` / ``import_motions``.
 MOTION_FORMATS: tuple[str, ...] = ("csv", "npz", "mjlab", "pkl")
@@ -103,18 +110,17 @@ def _check_fps(fps: Any, where: str) -> float:
     if fps is None:
         raise MotionError(f"{where}: fps is required (this format stores no frame rate)")
     try:
-        value = float(np.asarray(fps).item())
+        value = float(check_real_dtype(fps, where, "fps").item())
     except (TypeError, ValueError) as exc:
         raise MotionError(f"{where}: fps must be a number, got {fps!r}") from exc
-    if not np.isfinite(value) or value <= 0.0:
-        raise MotionError(f"{where}: fps must be a positive finite number, got {fps!r}")
-    return value
+    return check_fps_range(value, where)
 
 
 def _numeric(value: Any, where: str, field: str, shape: tuple[int | None, ...]) -> np.ndarray:
-    """``value`` as a float64 array of ``shape`` (None: any size), else MotionFormatError."""
+    """``value`` as a float64 array of ``shape`` (None: any size), else MotionFormatError
+    (also for arrays of bool, complex, strings or objects)."""
     try:
-        a = np.array(value, dtype=np.float64)
+        a = np.array(check_real_dtype(value, where, field, MotionFormatError), dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise MotionFormatError(f"{where}: {field} is not a numeric array ({exc})") from exc
     dims = [
@@ -549,13 +555,18 @@ def import_motions(
     fps: float | None = None,
     max_joint_speed_radps: float | None = None,
     trim_start_glitches: bool = False,
+    overwrite: bool = False,
+    on_replace: Callable[[Path], None] | None = None,
 ) -> list[Path]:
     """Convert motion files to internal npz clips in ``out_dir``; all or nothing.
 
-    Every source (a file, or a folder whose motion files are taken in name order) is
-    loaded and validated before the first file is written; clip names must be unique.
-    Each output is written atomically (``save_clip``); if a write fails, the outputs this
-    call created are removed again.
+    ``out_dir`` is checked first (writable, ``OutputError`` naming it). Every source (a
+    file, or a folder whose motion files are taken in name order) is loaded and validated
+    before the first file is written; clip names must be unique. The outputs are written
+    into a staging folder inside ``out_dir`` and renamed into place only when all of them
+    are written (``staged_write``): if anything fails, ``out_dir`` is left as it was, the
+    clips it already held included. A clip of the same name already in ``out_dir`` is an
+    ``OutputError`` naming it unless ``overwrite``; a source is never its own output.
 
     Args:
       sources: motion files and/or folders.
@@ -568,21 +579,25 @@ def import_motions(
       trim_start_glitches: drop each clip's leading frames that jump to the next one
         (``motion.repair.trim_start_glitches``, before the joint-speed limit; recorded in
         the clip metadata). A clip whose start never settles is an error.
+      overwrite: replace clips of the same names in ``out_dir`` (else refused).
+      on_replace: called with each existing clip that was replaced, once all are written.
     Returns:
       the written paths, in source order.
     """
     from mjx_async.motion.repair import check_max_joint_speed, repair_clip
     from mjx_async.motion.repair import trim_start_glitches as trim_start
+    from mjx_async.outputs import check_output_dir
+    from mjx_async.staged_write import existing_targets, write_files_all_or_nothing
 
     if max_joint_speed_radps is not None:
         check_max_joint_speed(max_joint_speed_radps)
+    out = check_output_dir(out_dir, "--out")
     files = _expand_sources(sources)
     clips = [load_motion(f, fmt=fmt, fps=fps) for f in files]
     if trim_start_glitches:
         clips = [trim_start(c) for c in clips]
     if max_joint_speed_radps is not None:
         clips = [repair_clip(c, max_joint_speed_radps) for c in clips]
-    out = Path(out_dir)
     targets: dict[str, Path] = {}
     for f, clip in zip(files, clips, strict=True):
         fname = clip_file_name(clip.name)
@@ -592,24 +607,21 @@ def import_motions(
                 f"(both would be written to {out / fname})"
             )
         targets[fname] = f
-    written: list[Path] = []
-    created: list[Path] = []
-    try:
-        for clip in clips:
-            target = out / clip_file_name(clip.name)
-            existed = target.exists()
-            save_clip(clip, target)
-            written.append(target)
-            if not existed:
-                created.append(target)
-    except BaseException:
-        for p in created:
-            p.unlink(missing_ok=True)
-        for clip in clips:
-            target = out / clip_file_name(clip.name)
-            target.with_name(target.name + ".tmp").unlink(missing_ok=True)
-        raise
-    return written
+    for target in existing_targets(out, list(targets)) if out.is_dir() else []:
+        src = targets[target.name]
+        if os.path.samefile(src, target):
+            raise OutputError(
+                f"{src}: importing it into {out} would replace the source itself; choose "
+                "another --out"
+            )
+    writers = {
+        clip_file_name(clip.name): (lambda path, clip=clip: save_clip(clip, path)) for clip in clips
+    }
+    result = write_files_all_or_nothing(out, writers, overwrite=overwrite)
+    for path in result.replaced:
+        if on_replace is not None:
+            on_replace(path)
+    return list(result.written)
 
 
 def load_motion_dir(directory: str | os.PathLike[str]) -> list[MotionClip]:
