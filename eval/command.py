@@ -333,10 +333,12 @@ def run(args: argparse.Namespace) -> int:
         parse_motion_args,
         run_suite,
     )
+    from mjx_async.outputs import check_output_dir
 
+    check_output_dir(args.out, "--out")  # before minutes of evaluation
     suite = get_suite(args.suite)
     named, default = parse_policy_args(args.policy)
-    check_env_sets(args.set)
+    check_env_sets(args.set, suite)
     max_steps = max_steps_of(args.max_seconds)
     settings = EvalSettings(
         seed=args.seed,

@@ -292,14 +292,33 @@ def row_env_config(row: SuiteRow, policy: EvalPolicy, env_sets: Sequence[str] = 
     return cfg
 
 
-def check_env_sets(env_sets: Sequence[str]) -> None:
-    """``--set`` values must be ``env.FIELD=VALUE`` (evaluation changes only the env)."""
+def check_env_sets(env_sets: Sequence[str], suite: Suite | None = None) -> None:
+    """``--set`` values must be ``env.FIELD=VALUE`` (evaluation changes only the env);
+    with ``suite``, they must also apply (a known field, a valid value) to the default
+    config of at least one registered env of its rows, else ``ConfigError`` naming the
+    field, before anything is evaluated (a value that fits some rows' envs but not
+    others' leaves those rows not available, with the reason)."""
     for s in env_sets:
         if not s.startswith("env.") or "=" not in s:
             raise ConfigError(
                 f"--set {s!r}: evaluation overrides env fields only, as env.FIELD=VALUE "
                 "(e.g. env.planner.drop_prob=0.1)"
             )
+    if suite is None or not env_sets:
+        return
+    from mjx_async.envs.registry import get_config
+    from mjx_async.train.presets import apply_overrides
+
+    registry = _env_entries()
+    errors: list[ConfigError] = []
+    for env in dict.fromkeys(r.env for r in suite.rows if r.env in registry):
+        try:
+            apply_overrides(None, get_config(env), list(env_sets))  # type: ignore[arg-type]
+            return
+        except ConfigError as e:
+            errors.append(e)
+    if errors:
+        raise errors[0]
 
 
 def select_policy(
@@ -364,7 +383,7 @@ def run_suite(
       PolicyLoadError: a policy spec that cannot be loaded at all.
       MotionError: a motion folder that cannot be loaded.
     """
-    check_env_sets(env_sets)
+    check_env_sets(env_sets, suite)
     say = progress or (lambda _: None)
     loaded = {slot: load_policy_spec(spec, npz_forward) for slot, spec in named.items()}
     unknown = sorted(set(loaded) - {r.slot for s in SUITES.values() for r in s.rows})

@@ -36,7 +36,9 @@ def _add_generate_args(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_motions_generate(args: argparse.Namespace) -> int:
-    _generate_motions(args.out, args)
+    from mjx_async.outputs import check_output_dir
+
+    _generate_motions(check_output_dir(args.out, "--out"), args)
     return 0
 
 
@@ -69,9 +71,10 @@ def _cmd_motions_info(args: argparse.Namespace) -> int:
 def _cmd_motions_plot(args: argparse.Namespace) -> int:
     from mjx_async.motion.io import load_motion
     from mjx_async.motion.plot import plot_clip
+    from mjx_async.outputs import check_output_file
 
+    out = check_output_file(args.out or Path(args.path).with_suffix(".png"), "PNG")
     clip = load_motion(args.path, fmt=args.format, fps=args.fps)
-    out = args.out or Path(args.path).with_suffix(".png")
     print(plot_clip(clip, out))
     return 0
 
@@ -82,7 +85,10 @@ def _cmd_motions_render(args: argparse.Namespace) -> int:
     select_gl_backend()
     from mjx_async.motion.io import load_motion
     from mjx_async.motion.resample import resample
+    from mjx_async.outputs import check_output_file
     from mjx_async.render import render_qpos_frames, write_video
+
+    check_output_file(args.out or Path(args.path).with_suffix(".mp4"), "mp4")
 
     clip = load_motion(args.path, fmt=args.format, fps=args.fps)
     clip = resample(clip, fps=args.video_fps)
@@ -156,8 +162,12 @@ def _cmd_mpc_plot(args: argparse.Namespace) -> int:
 
         select_gl_backend()  # before anything imports mujoco
     from mjx_async.mpc.plot import plot_guidance_file
+    from mjx_async.outputs import check_output_file
 
     out = args.out or Path(args.path).with_name(f"{Path(args.path).stem}_plan{args.plan}.png")
+    check_output_file(out, "PNG")
+    if args.video is not None:
+        check_output_file(args.video, "--video")
     print(plot_guidance_file(args.path, args.plan, out))
     if args.video is not None:
         from mjx_async.mpc.batches import load_guidance
@@ -192,6 +202,10 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
 
 def _cmd_bench_env(args: argparse.Namespace) -> int:
     from mjx_async.eval.bench_env import run_from_args
+    from mjx_async.outputs import check_output_file
+
+    if args.out is not None:
+        check_output_file(args.out, "--out")
 
     return run_from_args(args)
 
@@ -224,7 +238,11 @@ def _cmd_bench_ppo(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_scaling(args: argparse.Namespace) -> int:
+    from mjx_async.outputs import check_output_file
     from mjx_async.train.scaling import run_from_args
+
+    if args.json is not None:
+        check_output_file(args.json, "--json")
 
     return run_from_args(args)
 
@@ -398,10 +416,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
     if not task.needs_teacher and args.teacher is not None:
         raise ConfigError(f"train {args.task} takes no --teacher (got {args.teacher})")
-    run = Path(args.out)
+    from mjx_async.outputs import check_output_dir
+    from mjx_async.train.checkpoint import latest_checkpoint
+
+    run = check_output_dir(Path(args.out), "--out")
     record_path = run / TRAIN_RECORD
+    held = [p.name for p in (record_path, run / "metrics.csv") if p.is_file()]
+    latest = latest_checkpoint(run)
+    if not args.resume and (latest is not None or held):  # before anything is written
+        what = f"checkpoints (latest {latest.name})" if latest is not None else " and ".join(held)
+        raise ConfigError(
+            f"--out {run} already holds a run ({what}); pass --resume to continue it, or "
+            "choose a new --out"
+        )
     if record_path.is_file():
-        old = json.loads(record_path.read_text())
+        old = _read_train_record(record_path)
         if old.get("task") != args.task:
             raise ConfigError(
                 f"{record_path}: run {run} trains task {old.get('task')!r}, not {args.task!r}"
@@ -471,6 +500,24 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_train_record(path: Path) -> dict:
+    """A run's ``train.json`` (``RunFolderError`` naming it when it cannot be read)."""
+    import json
+
+    from mjx_async.errors import RunFolderError
+
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunFolderError(
+            f"{path} cannot be read ({type(e).__name__}: {e}); it records the run's task and "
+            "motions: restore it from a copy, or train into a new --out"
+        ) from e
+    if not isinstance(record, dict):
+        raise RunFolderError(f"{path} holds a {type(record).__name__}, not a JSON object")
+    return record
+
+
 # --------------------------------------------------------------------------- export
 
 
@@ -505,13 +552,14 @@ _OBS_DESCRIPTIONS: dict[str, str] = {
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    import json
 
-    from mjx_async.errors import ConfigError
+    from mjx_async.errors import ConfigError, RunFolderError
     from mjx_async.export import ExportError, ExportMetadata, export_policy, export_student_policy
+    from mjx_async.outputs import check_output_file
     from mjx_async.train import checkpoint as ckpt
     from mjx_async.train.presets import config_from_json
 
+    check_output_file(args.out, "--out")
     run = Path(args.run)
     path = Path(args.checkpoint) if args.checkpoint is not None else ckpt.latest_checkpoint(run)
     if path is None:
@@ -525,7 +573,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
     record_path = run / TRAIN_RECORD
     if not record_path.is_file():
         raise ConfigError(f"export: {record_path} is missing (a run of `mjx-async train`?)")
-    record = json.loads(record_path.read_text())
+    record = _read_train_record(record_path)
+    missing = [k for k in ("motions", "env_name", "task") if k not in record]
+    if missing:
+        raise RunFolderError(f"{record_path} lacks {missing} (a run of `mjx-async train`?)")
     cfg = config_from_json(info.config[part], f"{path}: {part}")
     env_cfg = config_from_json(info.config["env"], f"{path}: env")
     motions = record["motions"]  # one folder, or a list of folders
@@ -586,7 +637,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def _cmd_replot(args: argparse.Namespace) -> int:
     from mjx_async.eval.report import rewrite_report
+    from mjx_async.outputs import check_output_dir
 
+    for folder in args.reports:  # every one before the first is rewritten
+        check_output_dir(folder, "REPORT")
     for folder in args.reports:
         print(rewrite_report(folder))
     return 0
@@ -604,7 +658,9 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     motions -> teacher PPO (quick preset) -> NumPy export -> evaluation report."""
     import shutil
 
-    out = Path(args.out)
+    from mjx_async.outputs import check_output_dir
+
+    out = check_output_dir(Path(args.out), "--out")
     motions = out / "motions"
     stages = 1 if args.motions_only else 4
     print(f"[1/{stages}] built-in procedural motion set -> {motions}")

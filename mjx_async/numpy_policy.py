@@ -428,6 +428,39 @@ def _json_object(arrays: Mapping[str, np.ndarray], key: str, fail: Any) -> dict[
     return value
 
 
+def _check_values(arrays: Mapping[str, np.ndarray], fail: Any) -> None:
+    """Refuse values that load but cannot give a working policy: NaN / Inf in any float
+    array (weights, biases, normaliser, gains, ...), a negative observation variance, a
+    non-positive normaliser clip or control period, negative PD gains or timings."""
+    for key in sorted(arrays):
+        a = arrays[key]
+        if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+            idx = np.argwhere(~np.isfinite(np.atleast_1d(a)))[0]
+            at = "" if a.ndim == 0 else f" at {tuple(int(i) for i in idx)}"
+            bad = np.atleast_1d(a)[tuple(idx)]
+            raise fail(f"{key!r} holds {bad}{at} ({int(np.sum(~np.isfinite(a)))} non-finite)")
+
+    def below(key: str, lo: float, strict: bool) -> None:
+        a = np.atleast_1d(np.asarray(arrays[key], np.float64))
+        bad = a <= lo if strict else a < lo
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            where = "" if np.ndim(arrays[key]) == 0 else f"[{i}]"
+            need = f"> {lo:g}" if strict else f">= {lo:g}"
+            raise fail(f"{key}{where} is {a[i]:g}; it must be {need}")
+
+    below("obs_var", 0.0, strict=False)
+    below("obs_std", 0.0, strict=True)
+    below("obs_eps", 0.0, strict=False)
+    if bool(arrays["obs_normalize"]):
+        below("obs_clip", 0.0, strict=True)
+    below("control_dt_s", 0.0, strict=True)
+    below("waypoint_dt_s", 0.0, strict=False)  # 0: no planner
+    below("planner_horizon", 0.0, strict=False)
+    below("kp", 0.0, strict=False)
+    below("kd", 0.0, strict=False)
+
+
 @dataclasses.dataclass(frozen=True)
 class NumpyPolicy:
     """An exported policy (see the module docstring for the fields' meaning and shapes).
@@ -583,6 +616,7 @@ class NumpyPolicy:
                     )
         metadata = _json_object(arrays, "metadata_json", fail)
         obs_layout = _json_object(arrays, "obs_layout_json", fail) if version >= 2 else {}
+        _check_values(arrays, fail)
         return cls(
             weights=weights,
             biases=biases,

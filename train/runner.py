@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_async.errors import ConfigError, MjxAsyncError
+from mjx_async.errors import ConfigError, MjxAsyncError, RunFolderError
 from mjx_async.train import checkpoint as ckpt
 from mjx_async.train import distill, distributed, ppo, sharding
 
@@ -179,15 +179,42 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 def read_metrics_csv(path: str | os.PathLike[str]) -> list[dict[str, float]]:
-    """Rows of a ``metrics.csv`` as floats (``[]`` if the file does not exist)."""
+    """Rows of a ``metrics.csv`` as floats (``[]`` if the file does not exist).
+
+    Raises ``RunFolderError`` naming the file, the line and the column when it cannot be
+    read: not text, a cell that is not a number, a row longer than the header, or no
+    ``iteration`` column."""
     path = Path(path)
     if not path.is_file():
         return []
-    with open(path, newline="") as f:
-        return [
-            {k: float(v) if v not in ("", None) else math.nan for k, v in row.items()}
-            for row in csv.DictReader(f)
-        ]
+    rows: list[dict[str, float]] = []
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            for row in reader:
+                if None in row:
+                    raise RunFolderError(
+                        f"{path}: line {reader.line_num} has more cells than the header "
+                        f"({len(reader.fieldnames or [])} columns)"
+                    )
+                out = {}
+                for k, v in row.items():
+                    try:
+                        out[k] = float(v) if v not in ("", None) else math.nan
+                    except ValueError:
+                        raise RunFolderError(
+                            f"{path}: line {reader.line_num}, column {k!r} is not a number: "
+                            f"{v[:40]!r}"
+                        ) from None
+                if "iteration" not in out or not math.isfinite(out["iteration"]):
+                    raise RunFolderError(
+                        f"{path}: line {reader.line_num} has no iteration number "
+                        f"(columns {list(row)[:5]}...)"
+                    )
+                rows.append(out)
+    except (UnicodeDecodeError, csv.Error, OSError) as e:
+        raise RunFolderError(f"{path}: cannot read it ({type(e).__name__}: {e})") from e
+    return rows
 
 
 class _CsvLog:
@@ -502,41 +529,47 @@ def run_training(
     if latest is not None and not resume:
         raise ConfigError(
             f"run dir {run_dir} already holds checkpoints (latest {latest.name}); pass "
-            "resume=True to continue it or choose a new run dir"
+            "--resume (resume=True) to continue it, or choose a new run dir"
         )
     if resume and latest is not None:
+        latest, saved = newest_readable_checkpoint(run_dir, say=progress)
+        diff = [
+            d
+            for part in parts
+            for d in ckpt.config_diff(saved.config.get(part), config[part], part)
+        ]
+        if diff and not allow_config_change:
+            raise ConfigError(
+                f"cannot resume {latest}: the config differs from the checkpoint's in "
+                f"{', '.join(diff)}; pass --allow-config-change (allow_config_change=True) "
+                "to continue anyway, or resume with the checkpoint's config"
+            )
         has_env = any(
             k.startswith("env_state.") or k == "env_state" for k in ckpt.stored_leaf_names(latest)
         )
-        if checkpoint_env_state and has_env:
-            state, info = ckpt.load_checkpoint(latest, like=template)
+        # a changed batch cannot continue the stored envs: they restart (the learner stays)
+        batch_changed = any(d.rsplit(".", 1)[-1] == "num_envs" for d in diff)
+        if checkpoint_env_state and has_env and not batch_changed:
+            state, info = _load_naming_changes(latest, template, (), diff)
         else:
-            learner, info = ckpt.load_checkpoint(
-                latest, like=learner_part(template), ignore=sharding.ENV_BATCHED_FIELDS
+            learner, info = _load_naming_changes(
+                latest, learner_part(template), sharding.ENV_BATCHED_FIELDS, diff
             )
             # every env starts a fresh episode (keyed by the seed and the iteration)
             fresh = jax.jit(init_fn)(jax.random.fold_in(jax.random.PRNGKey(seed), info.iteration))
             state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
             if progress:
+                why = "the batch changed" if has_env else f"{latest.name} holds no env state"
                 print(
-                    f"run_training: {latest.name} holds no env state; every env restarts "
-                    "with a fresh reset",
+                    f"run_training: {why}; every env restarts with a fresh reset",
                     file=sys.stderr,
                 )
         if mesh is not None:
             state = sharding.put_state(state, mesh)
-        diff = [
-            d for part in parts for d in ckpt.config_diff(info.config.get(part), config[part], part)
-        ]
-        if diff and allow_config_change:
+        if diff:
             print(
                 f"run_training: resuming {latest.name} with changed {', '.join(diff)}",
                 file=sys.stderr,
-            )
-        elif diff:
-            raise ConfigError(
-                f"cannot resume {latest}: the config differs from the checkpoint's in "
-                f"{', '.join(diff)} (pass allow_config_change=True to continue anyway)"
             )
         wall_offset = info.wall_time_s
         env_steps_offset = int(info.env_steps) - int(info.iteration) * steps_per_iteration
@@ -680,6 +713,54 @@ def run_training(
         last_checkpoint=last_ckpt,
         stopped_early=stopped_early,
     )
+
+
+def newest_readable_checkpoint(
+    run_dir: str | os.PathLike[str], say: bool = True
+) -> tuple[Path, ckpt.CheckpointInfo]:
+    """The newest ``ckpt_*.npz`` of a run that can be read, and its info. Newer ones that
+    cannot be read (a crash or a full disk mid-write, a bad copy) are passed over, saying
+    so on stderr when ``say``; they are left as they are.
+
+    Raises:
+      CheckpointError: no checkpoint, or none of them readable (names each and why).
+    """
+    paths = ckpt.list_checkpoints(run_dir)
+    if not paths:
+        raise ckpt.CheckpointError(f"no checkpoint in {ckpt.checkpoint_dir(run_dir)}")
+    skipped: list[str] = []
+    for path in reversed(paths):
+        try:
+            info = ckpt.read_info(path)
+        except ckpt.CheckpointError as e:
+            skipped.append(f"{path.name} ({e})")
+            continue
+        if skipped and say:
+            print(
+                f"run_training: passing over {len(skipped)} unreadable newer checkpoint(s): "
+                f"{'; '.join(skipped)}; resuming from {path.name} (iteration {info.iteration})",
+                file=sys.stderr,
+            )
+        return path, info
+    raise ckpt.CheckpointError(
+        f"no readable checkpoint in {ckpt.checkpoint_dir(run_dir)}: {'; '.join(skipped)}"
+    )
+
+
+def _load_naming_changes(
+    path: Path, like: Any, ignore: tuple[str, ...], diff: list[str]
+) -> tuple[Any, ckpt.CheckpointInfo]:
+    """``ckpt.load_checkpoint``; a mismatch (a leaf of another shape) also names the
+    config fields that changed, which are what caused it."""
+    try:
+        return ckpt.load_checkpoint(path, like=like, ignore=ignore)
+    except ckpt.CheckpointError as e:
+        if not diff:
+            raise
+        raise ckpt.CheckpointError(
+            f"{e}; the config fields changed since the checkpoint ({', '.join(diff)}) change "
+            "the state's shapes, so it cannot continue with them"
+        ) from e
 
 
 def env_state_bytes(state: Any) -> int:
