@@ -130,7 +130,9 @@ def _cmd_mpc_complete(args: argparse.Namespace) -> int:
     from mjx_async.mpc.batches import BatchSettings, complete_clips
     from mjx_async.mpc.config import MpcConfig
     from mjx_async.mpc.guidance_dir import check_inputs_apart
+    from mjx_async.outputs import check_output_dir
 
+    check_output_dir(args.out, "--out")
     files = _motion_files(args.motions)
     check_inputs_apart(files, args.out)
     clips = []
