@@ -669,17 +669,25 @@ def test_a_failed_write_leaves_the_previous_checkpoint(
     ckpt.load_checkpoint(ckpt.latest_checkpoint(tmp_path), like=tree)
 
 
-def test_resume_from_a_corrupt_latest_checkpoint_is_a_clear_error(
+def test_resume_from_a_corrupt_latest_checkpoint_falls_back_or_is_a_clear_error(
     straight: runner.RunResult, tmp_path: Path
 ) -> None:
+    """A corrupt newest checkpoint is passed over (tests/test_reliability_train.py); with
+    no readable one left, the error names it."""
     runner.run_training(
         _cfg(), PointMass(), tmp_path, num_iterations=2, checkpoint_every=1, progress=False
     )
     latest = ckpt.latest_checkpoint(tmp_path)
     latest.write_bytes(latest.read_bytes()[:100])
+    out = runner.run_training(
+        _cfg(), PointMass(), tmp_path, resume=True, num_iterations=2, progress=False
+    )
+    assert int(out.state.iteration) == 2
+    ckpt.load_checkpoint(ckpt.checkpoint_path(tmp_path, 1), like=_template(_cfg()))
+    for path in ckpt.list_checkpoints(tmp_path):
+        path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ckpt.CheckpointError, match=r"ckpt_00000002\.npz"):
         runner.run_training(_cfg(), PointMass(), tmp_path, resume=True, progress=False)
-    ckpt.load_checkpoint(ckpt.checkpoint_path(tmp_path, 1), like=_template(_cfg()))
 
 
 # ----------------------------------------------------------------------------- NaN
