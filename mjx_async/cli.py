@@ -431,6 +431,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
             f"--out {run} already holds a run ({what}); pass --resume to continue it, or "
             "choose a new --out"
         )
+    if args.resume:  # the run's own files are read before anything is written
+        from mjx_async.train.runner import CSV_NAME, read_metrics_csv
+
+        read_metrics_csv(run / CSV_NAME)
     if record_path.is_file():
         old = _read_train_record(record_path)
         if old.get("task") != args.task:

@@ -213,3 +213,15 @@ def test_eval_unknown_set_field_is_exit_2(tmp_path: Path, capsys) -> None:
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1
         assert not out.exists()
+
+
+def test_train_resume_with_a_corrupt_metrics_csv_writes_nothing(tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    _fake_run(run)
+    (run / runner.CSV_NAME).write_text("iteration,env_steps\n1,16\nnan?,32\n")
+    before = tree_digest(tmp_path)
+    assert main(["train", "teacher", "--preset", "quick", "--out", str(run), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert f"{run / runner.CSV_NAME}: line 3, column 'iteration' is not a number" in err
+    assert not (run / "motions").exists()
+    assert tree_digest(tmp_path) == before
