@@ -558,7 +558,6 @@ _OBS_DESCRIPTIONS: dict[str, str] = {
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-
     from mjx_async.errors import ConfigError, RunFolderError
     from mjx_async.export import ExportError, ExportMetadata, export_policy, export_student_policy
     from mjx_async.outputs import check_output_file

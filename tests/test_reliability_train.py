@@ -48,8 +48,8 @@ def test_changed_num_envs_names_the_field_and_the_cli_flag(run2: Path) -> None:
     with pytest.raises(ConfigError) as e:
         runner.run_training(_cfg(num_envs=16), PointMass(), run2, resume=True, **KW)
     msg = str(e.value)
-    assert "ppo.num_envs" in msg and "--allow-config-change" in msg
-    assert "shape" not in msg
+    assert "ppo.num_envs" in msg and "pass --allow-config-change" in msg
+    assert "shape" not in msg and "allow_config_change=" not in msg
     assert tree_digest(run2) == before
 
 

@@ -313,7 +313,7 @@ def test_resume_with_a_different_config_is_refused(
 
 
 def test_existing_run_dir_without_resume_is_refused(straight: runner.RunResult) -> None:
-    with pytest.raises(ConfigError, match="resume=True"):
+    with pytest.raises(ConfigError, match="pass --resume"):
         runner.run_training(_cfg(), PointMass(), straight.run_dir, progress=False)
 
 

@@ -398,8 +398,9 @@ def run_training(
       teacher: the frozen teacher of a ``DistillConfig`` run (``None`` only when its
         ``lambda_act`` stays 0); must be ``None`` for a ``PPOConfig``.
       run_dir: the run folder (created).
-      resume: continue from the latest checkpoint in ``run_dir`` (a fresh start if there
-        is none). Without it, a ``run_dir`` that already holds checkpoints is refused.
+      resume: continue from the latest readable checkpoint in ``run_dir`` (a fresh start
+        if there is none). Without it, a ``run_dir`` that already holds checkpoints is
+        refused.
       num_iterations: total iterations of the run, counted from 0 (a resumed run runs
         the rest); default ``cfg.num_iterations`` (``cfg.ppo.num_iterations``).
       seed: PRNG seed of a fresh start (a resumed run continues its stored key).
@@ -452,7 +453,9 @@ def run_training(
         checkpoint's (names the differing fields).
       TrainingDivergedError: a NaN / Inf metric or parameter (names it and the
         iteration); the last good checkpoint is left as it was.
-      CheckpointError: the checkpoint to resume from is unreadable or does not match.
+      CheckpointError: no checkpoint of the run is readable (newer unreadable ones are
+        passed over, saying so: ``newest_readable_checkpoint``), or the one resumed does
+        not match the state.
     """
     is_distill = isinstance(cfg, distill.DistillConfig)
     if not is_distill and not isinstance(cfg, ppo.PPOConfig):
@@ -529,10 +532,10 @@ def run_training(
     if latest is not None and not resume:
         raise ConfigError(
             f"run dir {run_dir} already holds checkpoints (latest {latest.name}); pass "
-            "--resume (resume=True) to continue it, or choose a new run dir"
+            "--resume to continue it, or choose a new run dir"
         )
     if resume and latest is not None:
-        latest, saved = newest_readable_checkpoint(run_dir, say=progress)
+        latest, saved = newest_readable_checkpoint(run_dir, say=main_process)
         diff = [
             d
             for part in parts
@@ -541,8 +544,8 @@ def run_training(
         if diff and not allow_config_change:
             raise ConfigError(
                 f"cannot resume {latest}: the config differs from the checkpoint's in "
-                f"{', '.join(diff)}; pass --allow-config-change (allow_config_change=True) "
-                "to continue anyway, or resume with the checkpoint's config"
+                f"{', '.join(diff)}; pass --allow-config-change to continue "
+                "anyway, or resume with the checkpoint's config"
             )
         has_env = any(
             k.startswith("env_state.") or k == "env_state" for k in ckpt.stored_leaf_names(latest)
