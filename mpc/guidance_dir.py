@@ -9,10 +9,11 @@ naming the file:
   read that it did not write): a folder of motions is never used for guidance;
 * a folder (or other non-file) where a guidance file would go.
 
-A file this command wrote (its name is in the manifest, or it carries the guidance
-format tag) that cannot be read any more is recomputed; every other existing file is left
-as it is. ``record_written`` adds names to the manifest before their files are written, so
-a file that a crash or a full disk leaves unreadable is still known as this command's own.
+A file this command wrote (it carries the guidance format tag, or it is no readable npz
+and its name is in the manifest) that cannot be read any more is recomputed; every other
+existing file is left as it is. ``record_written`` adds names to the manifest before their
+files are written, so a file that a crash or a full disk leaves unreadable is still known
+as this command's own.
 """
 
 from __future__ import annotations
@@ -100,11 +101,11 @@ def check_guidance_folder(
                 "away or choose another --out"
             )
     for path in sorted(folder.iterdir()):
-        if path.suffix.lower() != ".npz" or not path.is_file() or path.name in owned:
+        if path.suffix.lower() != ".npz" or not path.is_file():
+            continue
+        if written_by_us(path, owned, guidance_format):
             continue
         tag = npz_format_tag(path)
-        if tag == guidance_format:
-            continue
         what = "an npz file it cannot read" if tag is None else "an npz file"
         if tag:
             what += f" of format {tag!r}"
@@ -116,9 +117,12 @@ def check_guidance_folder(
 
 
 def written_by_us(path: Path, folder_manifest: set[str], guidance_format: str) -> bool:
-    """Whether an existing file is one ``mpc complete`` wrote (by the manifest or by its
-    format tag), so that it may be recomputed when it cannot be read."""
-    return path.name in folder_manifest or npz_format_tag(path) == guidance_format
+    """Whether an existing file is one ``mpc complete`` wrote, so that it may be
+    recomputed when it cannot be read: it carries the guidance format tag, or it is no
+    readable npz at all and the manifest lists its name (a readable npz of another kind
+    under a listed name was put there since: not ours)."""
+    tag = npz_format_tag(path)
+    return tag == guidance_format or (tag is None and path.name in folder_manifest)
 
 
 def check_inputs_apart(

@@ -155,3 +155,17 @@ def test_non_finite_guidance_is_never_written(tmp_path, settings):
     with pytest.raises(MpcError, match=r"synthetic_000 .*q_up of plan 1 is not finite"):
         write_clip(job, settings, arrays)
     assert not job.out_path.exists()
+
+
+def test_a_clip_put_under_a_name_the_manifest_lists_is_not_ours(tmp_path, settings):
+    """The manifest vouches only for files that are no readable npz: a motion clip saved
+    since under a guidance file's name is refused, not replaced."""
+    out = tmp_path / "out"
+    job = synthetic_clip_job(0, 1.0, out / "synthetic_000.npz")
+    complete_jobs([job], settings, workers=1, progress=False)
+    clip = MotionClip("synthetic_000", 50.0, job.root_pos_w, job.root_quat_w, job.joint_pos)
+    save_clip(clip, job.out_path)
+    before = tree_digest(tmp_path)
+    with pytest.raises(OutputError, match=r"synthetic_000\.npz, an npz file of format"):
+        complete_jobs([job], settings, workers=1, progress=False, overwrite=True)
+    assert tree_digest(tmp_path) == before
