@@ -423,13 +423,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     run = check_output_dir(Path(args.out), "--out")
     record_path = run / TRAIN_RECORD
-    held = [p.name for p in (record_path, run / "metrics.csv") if p.is_file()]
     latest = latest_checkpoint(run)
-    if not args.resume and (latest is not None or held):  # before anything is written
-        what = f"checkpoints (latest {latest.name})" if latest is not None else " and ".join(held)
+    if not args.resume and latest is not None:  # before anything is written
         raise ConfigError(
-            f"--out {run} already holds a run ({what}); pass --resume to continue it, or "
-            "choose a new --out"
+            f"--out {run} already holds a run (checkpoints, latest {latest.name}); pass "
+            "--resume to continue it, or choose a new --out"
         )
     if args.resume:  # the run's own files are read before anything is written
         from mjx_async.train.runner import CSV_NAME, read_metrics_csv

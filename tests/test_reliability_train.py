@@ -138,7 +138,7 @@ def test_train_into_a_run_folder_without_resume_writes_nothing(tmp_path: Path, c
     before = tree_digest(tmp_path)
     assert main(["train", "teacher", "--preset", "quick", "--out", str(run)]) == 2
     err = capsys.readouterr().err
-    assert f"--out {run} already holds a run (checkpoints (latest ckpt_00000001.npz))" in err
+    assert f"--out {run} already holds a run (checkpoints, latest ckpt_00000001.npz)" in err
     assert "pass --resume" in err and "resume=True" not in err
     assert not (run / "motions").exists()
     assert tree_digest(tmp_path) == before
