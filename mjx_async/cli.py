@@ -36,7 +36,9 @@ def _add_generate_args(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_motions_generate(args: argparse.Namespace) -> int:
-    _generate_motions(args.out, args)
+    from mjx_async.outputs import check_output_dir
+
+    _generate_motions(check_output_dir(args.out, "--out"), args)
     return 0
 
 
@@ -50,6 +52,8 @@ def _cmd_motions_import(args: argparse.Namespace) -> int:
         fps=args.fps,
         max_joint_speed_radps=args.max_joint_speed,
         trim_start_glitches=args.trim_start_glitches,
+        overwrite=args.overwrite,
+        on_replace=lambda p: print(f"replaced {p}"),
     )
     for p in paths:
         print(p)
@@ -67,9 +71,10 @@ def _cmd_motions_info(args: argparse.Namespace) -> int:
 def _cmd_motions_plot(args: argparse.Namespace) -> int:
     from mjx_async.motion.io import load_motion
     from mjx_async.motion.plot import plot_clip
+    from mjx_async.outputs import check_output_file
 
+    out = check_output_file(args.out or Path(args.path).with_suffix(".png"), "PNG")
     clip = load_motion(args.path, fmt=args.format, fps=args.fps)
-    out = args.out or Path(args.path).with_suffix(".png")
     print(plot_clip(clip, out))
     return 0
 
@@ -80,7 +85,10 @@ def _cmd_motions_render(args: argparse.Namespace) -> int:
     select_gl_backend()
     from mjx_async.motion.io import load_motion
     from mjx_async.motion.resample import resample
+    from mjx_async.outputs import check_output_file
     from mjx_async.render import render_qpos_frames, write_video
+
+    check_output_file(args.out or Path(args.path).with_suffix(".mp4"), "mp4")
 
     clip = load_motion(args.path, fmt=args.format, fps=args.fps)
     clip = resample(clip, fps=args.video_fps)
@@ -102,6 +110,8 @@ def _motion_files(paths: Sequence[Path]) -> list[Path]:
 
     files: list[Path] = []
     for p in paths:
+        if not p.exists():
+            raise MotionError(f"--motions {p}: no such file or folder")
         if p.is_dir():
             files.extend(
                 sorted(
@@ -119,9 +129,14 @@ def _cmd_mpc_complete(args: argparse.Namespace) -> int:
     from mjx_async.motion.io import detect_format, load_motion
     from mjx_async.mpc.batches import BatchSettings, complete_clips
     from mjx_async.mpc.config import MpcConfig
+    from mjx_async.mpc.guidance_dir import check_inputs_apart
+    from mjx_async.outputs import check_output_dir
 
+    check_output_dir(args.out, "--out")
+    files = _motion_files(args.motions)
+    check_inputs_apart(files, args.out)
     clips = []
-    for f in _motion_files(args.motions):
+    for f in files:
         fps = args.fps if detect_format(f) == "csv" else None
         clips.append(load_motion(f, fps=fps))
     settings = BatchSettings(MpcConfig(), args.plan_rate, args.horizon, args.tau)
@@ -149,8 +164,12 @@ def _cmd_mpc_plot(args: argparse.Namespace) -> int:
 
         select_gl_backend()  # before anything imports mujoco
     from mjx_async.mpc.plot import plot_guidance_file
+    from mjx_async.outputs import check_output_file
 
     out = args.out or Path(args.path).with_name(f"{Path(args.path).stem}_plan{args.plan}.png")
+    check_output_file(out, "PNG")
+    if args.video is not None:
+        check_output_file(args.video, "--video")
     print(plot_guidance_file(args.path, args.plan, out))
     if args.video is not None:
         from mjx_async.mpc.batches import load_guidance
@@ -185,6 +204,10 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
 
 def _cmd_bench_env(args: argparse.Namespace) -> int:
     from mjx_async.eval.bench_env import run_from_args
+    from mjx_async.outputs import check_output_file
+
+    if args.out is not None:
+        check_output_file(args.out, "--out")
 
     return run_from_args(args)
 
@@ -217,7 +240,11 @@ def _cmd_bench_ppo(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_scaling(args: argparse.Namespace) -> int:
+    from mjx_async.outputs import check_output_file
     from mjx_async.train.scaling import run_from_args
+
+    if args.json is not None:
+        check_output_file(args.json, "--json")
 
     return run_from_args(args)
 
@@ -393,10 +420,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
     if not task.needs_teacher and args.teacher is not None:
         raise ConfigError(f"train {args.task} takes no --teacher (got {args.teacher})")
-    run = Path(args.out)
+    from mjx_async.outputs import check_output_dir
+    from mjx_async.train.checkpoint import latest_checkpoint
+
+    run = check_output_dir(Path(args.out), "--out")
     record_path = run / TRAIN_RECORD
+    latest = latest_checkpoint(run)
+    if not args.resume and latest is not None:  # before anything is written
+        raise ConfigError(
+            f"--out {run} already holds a run (checkpoints, latest {latest.name}); pass "
+            "--resume to continue it, or choose a new --out"
+        )
+    if args.resume:  # the run's own files are read before anything is written
+        from mjx_async.train.runner import CSV_NAME, read_metrics_csv
+
+        read_metrics_csv(run / CSV_NAME)
     if record_path.is_file():
-        old = json.loads(record_path.read_text())
+        old = _read_train_record(record_path)
         if old.get("task") != args.task:
             raise ConfigError(
                 f"{record_path}: run {run} trains task {old.get('task')!r}, not {args.task!r}"
@@ -466,6 +506,24 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_train_record(path: Path) -> dict:
+    """A run's ``train.json`` (``RunFolderError`` naming it when it cannot be read)."""
+    import json
+
+    from mjx_async.errors import RunFolderError
+
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise RunFolderError(
+            f"{path} cannot be read ({type(e).__name__}: {e}); it records the run's task and "
+            "motions: restore it from a copy, or train into a new --out"
+        ) from e
+    if not isinstance(record, dict):
+        raise RunFolderError(f"{path} holds a {type(record).__name__}, not a JSON object")
+    return record
+
+
 # --------------------------------------------------------------------------- export
 
 
@@ -500,13 +558,13 @@ _OBS_DESCRIPTIONS: dict[str, str] = {
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    import json
-
-    from mjx_async.errors import ConfigError
+    from mjx_async.errors import ConfigError, RunFolderError
     from mjx_async.export import ExportError, ExportMetadata, export_policy, export_student_policy
+    from mjx_async.outputs import check_output_file
     from mjx_async.train import checkpoint as ckpt
     from mjx_async.train.presets import config_from_json
 
+    check_output_file(args.out, "--out")
     run = Path(args.run)
     path = Path(args.checkpoint) if args.checkpoint is not None else ckpt.latest_checkpoint(run)
     if path is None:
@@ -520,7 +578,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
     record_path = run / TRAIN_RECORD
     if not record_path.is_file():
         raise ConfigError(f"export: {record_path} is missing (a run of `mjx-async train`?)")
-    record = json.loads(record_path.read_text())
+    record = _read_train_record(record_path)
+    missing = [k for k in ("motions", "env_name", "task") if k not in record]
+    if missing:
+        raise RunFolderError(f"{record_path} lacks {missing} (a run of `mjx-async train`?)")
     cfg = config_from_json(info.config[part], f"{path}: {part}")
     env_cfg = config_from_json(info.config["env"], f"{path}: env")
     motions = record["motions"]  # one folder, or a list of folders
@@ -581,7 +642,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def _cmd_replot(args: argparse.Namespace) -> int:
     from mjx_async.eval.report import rewrite_report
+    from mjx_async.outputs import check_output_dir
 
+    for folder in args.reports:  # every one before the first is rewritten
+        check_output_dir(folder, "REPORT")
     for folder in args.reports:
         print(rewrite_report(folder))
     return 0
@@ -599,7 +663,9 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     motions -> teacher PPO (quick preset) -> NumPy export -> evaluation report."""
     import shutil
 
-    out = Path(args.out)
+    from mjx_async.outputs import check_output_dir
+
+    out = check_output_dir(Path(args.out), "--out")
     motions = out / "motions"
     stages = 1 if args.motions_only else 4
     print(f"[1/{stages}] built-in procedural motion set -> {motions}")
@@ -695,7 +761,8 @@ def build_parser() -> argparse.ArgumentParser:
     imp = msub.add_parser(
         "import",
         help="convert CSV / mjlab NPZ / GMR pickle clips to the internal npz format",
-        description="Validate every source first; write nothing if any is bad.",
+        description="Validate every source first; write nothing if any is bad. All or "
+        "nothing: the clips are staged in OUT and renamed into place once all are written.",
     )
     imp.add_argument("sources", nargs="+", type=Path, help="motion files")
     imp.add_argument("--out", type=Path, required=True, help="output folder")
@@ -712,6 +779,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="drop each clip's leading frames that jump to the next one (a capture's "
         "first frames off the motion; 'motions info' counts them); default: keep them",
+    )
+    imp.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace clips of the same names in OUT (each is named); without it they are "
+        "refused and nothing is written",
     )
     _add_source_format(imp)
     imp.set_defaults(func=_cmd_motions_import)
