@@ -47,9 +47,10 @@ def _cmd_motions_import(args: argparse.Namespace) -> int:
         args.sources,
         args.out,
         fmt=args.format,
-        fps=args.fps,
         max_joint_speed_radps=args.max_joint_speed,
         trim_start_glitches=args.trim_start_glitches,
+        default_fps=args.fps,
+        dof=args.dof,
     )
     for p in paths:
         print(p)
@@ -60,7 +61,7 @@ def _cmd_motions_import(args: argparse.Namespace) -> int:
 def _cmd_motions_info(args: argparse.Namespace) -> int:
     from mjx_async.motion.summary import describe_paths
 
-    print(describe_paths(args.paths, fmt=args.format, fps=args.fps))
+    print(describe_paths(args.paths, fmt=args.format, default_fps=args.fps, dof=args.dof))
     return 0
 
 
@@ -68,7 +69,7 @@ def _cmd_motions_plot(args: argparse.Namespace) -> int:
     from mjx_async.motion.io import load_motion
     from mjx_async.motion.plot import plot_clip
 
-    clip = load_motion(args.path, fmt=args.format, fps=args.fps)
+    clip = load_motion(args.path, fmt=args.format, default_fps=args.fps, dof=args.dof)
     out = args.out or Path(args.path).with_suffix(".png")
     print(plot_clip(clip, out))
     return 0
@@ -82,7 +83,7 @@ def _cmd_motions_render(args: argparse.Namespace) -> int:
     from mjx_async.motion.resample import resample
     from mjx_async.render import render_qpos_frames, write_video
 
-    clip = load_motion(args.path, fmt=args.format, fps=args.fps)
+    clip = load_motion(args.path, fmt=args.format, default_fps=args.fps, dof=args.dof)
     clip = resample(clip, fps=args.video_fps)
     qpos = clip.qpos
     if args.seconds is not None:
@@ -116,14 +117,14 @@ def _motion_files(paths: Sequence[Path]) -> list[Path]:
 
 
 def _cmd_mpc_complete(args: argparse.Namespace) -> int:
-    from mjx_async.motion.io import detect_format, load_motion
+    from mjx_async.motion.io import load_motion
     from mjx_async.mpc.batches import BatchSettings, complete_clips
     from mjx_async.mpc.config import MpcConfig
 
-    clips = []
-    for f in _motion_files(args.motions):
-        fps = args.fps if detect_format(f) == "csv" else None
-        clips.append(load_motion(f, fps=fps))
+    clips = [
+        load_motion(f, fmt=args.format, default_fps=args.fps, dof=args.dof)
+        for f in _motion_files(args.motions)
+    ]
     settings = BatchSettings(MpcConfig(), args.plan_rate, args.horizon, args.tau)
     done = complete_clips(clips, args.out, settings, workers=args.workers, overwrite=args.overwrite)
     for row in sorted(done, key=lambda r: str(r["clip"])):
@@ -640,13 +641,26 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
 def _add_source_format(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--format",
-        choices=("csv", "npz", "mjlab", "pkl"),
+        choices=("csv", "npz", "mjlab", "pkl", "holosoma"),
         default=None,
         help="input format (default: from the file extension; npz files are told apart by "
-        "their keys)",
+        "their keys and shapes: internal, mjlab / BeyondMimic, holosoma)",
     )
     p.add_argument(
-        "--fps", type=float, default=None, help="frame rate, required for CSV (it has none)"
+        "--fps",
+        type=float,
+        default=None,
+        help="frame rate of the files that store none (CSV, where it is required); files "
+        "that store their own rate (npz, pickles) keep it, so one --fps serves a mix",
+    )
+    p.add_argument(
+        "--dof",
+        type=int,
+        choices=(23, 29),
+        default=None,
+        help="23: the pickles are 23-DoF G1 clips (dof_pos [T, 23]), imported with wrist "
+        "pitch/yaw and waist roll/pitch held at the default pose (README); default: 29, or "
+        "what the file's joint list says",
     )
 
 
@@ -756,7 +770,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     comp.add_argument("--plan-rate", type=float, required=True, help="planning rate (Hz)")
     comp.add_argument("--out", type=Path, required=True, help="output folder")
-    comp.add_argument("--fps", type=float, default=None, help="frame rate of CSV motions")
+    _add_source_format(comp)
     comp.add_argument("--horizon", type=int, default=20, help="waypoints per plan")
     comp.add_argument("--tau", type=float, default=0.05, help="waypoint spacing (s)")
     comp.add_argument("--workers", type=int, default=None, help="processes (default: all)")

@@ -17,6 +17,11 @@ Formats (the ``fmt`` names used by ``load_motion`` and the CLI's ``--format``):
 ``pkl``    GMR / TWIST pickle of a dict: ``fps``, ``root_pos`` [T, 3], ``root_rot``
            [T, 4] (x, y, z, w), ``dof_pos`` [T, 29], optional ``local_body_pos``
            [T, L, 3] and ``link_body_list`` [L]. Read by a restricted unpickler.
+           ``dof_pos`` [T, 23] of the 23-DoF G1 is imported with ``dof=23`` or when the
+           pickle's ``joint_names`` / ``dof_names`` list says so (``motion.dof23``).
+``holosoma`` holosoma's converted MuJoCo npz: ``joint_pos`` is the full qpos [T, 36],
+           bodies are those of holosoma's model, world first, mapped by name
+           (``motion.holosoma``). Told apart from mjlab files by ``joint_pos``'s width.
 =========  ==========================================================================
 
 Every loader rejects bad input with ``MotionFormatError`` (cannot be parsed) or
@@ -49,7 +54,7 @@ from mjx_async.fileio import atomic_savez
 from mjx_async.motion.clip import NPZ_FORMAT, MotionClip, load_clip, save_clip
 
 #: Format names accepted by ``load_motion`` / ``import_motions``.
-MOTION_FORMATS: tuple[str, ...] = ("csv", "npz", "mjlab", "pkl")
+MOTION_FORMATS: tuple[str, ...] = ("csv", "npz", "mjlab", "pkl", "holosoma")
 #: File extensions of each format (npz is shared by the internal and the mjlab format).
 FORMAT_SUFFIXES: dict[str, str] = {".csv": "csv", ".npz": "npz", ".pkl": "pkl", ".pickle": "pkl"}
 
@@ -250,8 +255,15 @@ def load_mjlab_npz(path: str | os.PathLike[str]) -> MotionClip:
             f"{path}: not an mjlab motion file: missing keys {missing} (found {sorted(data)})"
         )
     fps = _file_fps(data["fps"], where)
+    from mjx_async.motion.holosoma import qpos_width
     from mjx_async.robot import JOINT_NAMES
 
+    if np.ndim(data["joint_pos"]) == 2 and np.shape(data["joint_pos"])[1] == qpos_width():
+        raise MotionFormatError(
+            f"{path}: joint_pos has shape {list(np.shape(data['joint_pos']))}, the full MuJoCo "
+            "qpos of holosoma's layout, not mjlab's [T, 29]: read it with --format holosoma "
+            "(fmt='holosoma')"
+        )
     joint_pos = _numeric(data["joint_pos"], where, "joint_pos", (None, len(JOINT_NAMES)))
     num_frames = joint_pos.shape[0]
     model_names = _model_body_names()
@@ -395,12 +407,17 @@ def safe_unpickle(data: bytes, where: str) -> Any:
         ) from exc
 
 
-def load_gmr_pickle(path: str | os.PathLike[str]) -> MotionClip:
+def load_gmr_pickle(path: str | os.PathLike[str], dof: int | None = None) -> MotionClip:
     """Load a GMR / TWIST motion pickle through the restricted unpickler.
 
     Required keys: ``fps``, ``root_pos`` [T, 3], ``root_rot`` [T, 4] (x, y, z, w: converted
     to w, x, y, z), ``dof_pos`` [T, 29]. Optional ``local_body_pos`` [T, L, 3] and
-    ``link_body_list`` [L] are checked for consistency and otherwise unused.
+    ``link_body_list`` [L] are checked for consistency and otherwise unused. An optional
+    joint list (``joint_names`` or ``dof_names``) maps the ``dof_pos`` columns by name.
+
+    ``dof=23`` (or a joint list naming the 23 joints of the 23-DoF G1) reads ``dof_pos``
+    [T, 23] into the 29 joints, the missing six held at the default pose
+    (``motion.dof23``); without either, a 23-column ``dof_pos`` is refused.
     """
     path = Path(path)
     _require_file(path)
@@ -418,14 +435,22 @@ def load_gmr_pickle(path: str | os.PathLike[str]) -> MotionClip:
             f"{path}: not a GMR motion pickle: missing keys {missing} "
             f"(found {sorted(map(str, data))})"
         )
-    from mjx_async.robot import JOINT_NAMES
+    from mjx_async.motion.dof23 import joint_pos_29, pickle_joint_list
 
     fps = _file_fps(data["fps"], where)
-    dof_pos = _numeric(data["dof_pos"], where, "dof_pos", (None, len(JOINT_NAMES)))
+    joint_list, list_key = pickle_joint_list(data)
+    dof_pos, dof_metadata = joint_pos_29(
+        _numeric(data["dof_pos"], where, "dof_pos", (None, None)),
+        where,
+        "dof_pos",
+        joint_names=joint_list,
+        names_field=list_key,
+        dof=dof,
+    )
     num_frames = dof_pos.shape[0]
     root_pos = _numeric(data["root_pos"], where, "root_pos", (num_frames, 3))
     root_rot = _numeric(data["root_rot"], where, "root_rot", (num_frames, 4))
-    metadata = {"format": "pkl"}
+    metadata = {"format": "pkl", **dof_metadata}
     links = data.get("link_body_list")
     if links is not None:
         if not isinstance(links, list | tuple) or not all(isinstance(n, str) for n in links):
@@ -463,20 +488,31 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     try:
         with np.load(path, allow_pickle=False) as z:
             keys = set(z.files)
+            joint_pos_shape = z["joint_pos"].shape if "joint_pos" in keys else None
     except (OSError, ValueError, EOFError) as exc:
         raise MotionFormatError(f"{path}: not a readable npz file ({exc})") from exc
     if "format" in keys:
         return "npz"
+    from mjx_async.motion.holosoma import looks_like_holosoma
+
+    if looks_like_holosoma(keys, joint_pos_shape):
+        return "holosoma"
     if set(MJLAB_REQUIRED_KEYS) <= keys:
         return "mjlab"
     raise MotionFormatError(
         f"{path}: an npz file that is neither an internal clip (key 'format' = {NPZ_FORMAT!r}) "
-        f"nor an mjlab motion (keys {list(MJLAB_REQUIRED_KEYS)}); found keys {sorted(keys)}"
+        f"nor an mjlab or holosoma motion (keys {list(MJLAB_REQUIRED_KEYS)}); found keys "
+        f"{sorted(keys)}"
     )
 
 
 def load_motion(
-    path: str | os.PathLike[str], fmt: str | None = None, fps: float | None = None
+    path: str | os.PathLike[str],
+    fmt: str | None = None,
+    fps: float | None = None,
+    *,
+    default_fps: float | None = None,
+    dof: int | None = None,
 ) -> MotionClip:
     """Load one motion file of any supported format.
 
@@ -485,24 +521,42 @@ def load_motion(
       fmt: one of ``MOTION_FORMATS``; default from the extension (``detect_format``).
       fps: the frame rate; required for CSV. For formats that store their rate, a given
         ``fps`` must agree with it (else ``MotionError``).
+      default_fps: the frame rate of a file that stores none (CSV), used when ``fps`` is
+        None; a file that stores its own rate keeps it (this is what the CLI's ``--fps``
+        passes, so one value serves a mix of CSV and pickle / npz files).
+      dof: 23: the file is a 23-DoF G1 clip (GMR / TWIST pickles only; ``motion.dof23``);
+        29: it is a 29-DoF one; None: the file's joint list decides, else 29.
     """
+    from mjx_async.motion.dof23 import check_dof
+
     path = Path(path)
+    dof = check_dof(dof, str(path))
     fmt = detect_format(path) if fmt is None else fmt
     if fmt not in MOTION_FORMATS:
         raise MotionFormatError(
             f"{path}: unknown motion format {fmt!r} (expected one of {list(MOTION_FORMATS)})"
         )
+    if dof == 23 and fmt != "pkl":
+        raise MotionFormatError(
+            f"{path}: dof=23 (--dof 23) applies to GMR / TWIST pickles only, this file is "
+            f"read as {fmt!r}; drop --dof 23"
+        )
     if fmt == "csv":
+        fps = default_fps if fps is None else fps
         if fps is None:
-            raise MotionError(f"{path}: CSV motions store no frame rate: pass fps")
+            raise MotionError(f"{path}: CSV motions store no frame rate: pass fps (--fps)")
         return load_g1_csv(path, fps)
     if fmt == "npz":
         _require_file(path)
         clip = load_clip(path)
     elif fmt == "mjlab":
         clip = load_mjlab_npz(path)
+    elif fmt == "holosoma":
+        from mjx_async.motion.holosoma import load_holosoma_npz
+
+        clip = load_holosoma_npz(path)
     else:
-        clip = load_gmr_pickle(path)
+        clip = load_gmr_pickle(path, dof=dof)
     if fps is not None:
         given = _check_fps(fps, str(path))
         if abs(given - clip.fps) > _FPS_RTOL * max(given, clip.fps):
@@ -549,6 +603,9 @@ def import_motions(
     fps: float | None = None,
     max_joint_speed_radps: float | None = None,
     trim_start_glitches: bool = False,
+    *,
+    default_fps: float | None = None,
+    dof: int | None = None,
 ) -> list[Path]:
     """Convert motion files to internal npz clips in ``out_dir``; all or nothing.
 
@@ -562,6 +619,8 @@ def import_motions(
       out_dir: destination folder (created if needed).
       fmt: format of every source (default: per file, ``detect_format``).
       fps: frame rate for CSV sources (see ``load_motion``).
+      default_fps: frame rate of the sources that store none (``load_motion``).
+      dof: 23 for 23-DoF G1 pickles, 29, or None (``load_motion``).
       max_joint_speed_radps: if given, limit every joint's frame-to-frame speed to this
         (``motion.repair.repair_clip``: retargeting jumps become ramps; recorded in the
         clip metadata); ``None``: the joints are written as loaded.
@@ -577,7 +636,7 @@ def import_motions(
     if max_joint_speed_radps is not None:
         check_max_joint_speed(max_joint_speed_radps)
     files = _expand_sources(sources)
-    clips = [load_motion(f, fmt=fmt, fps=fps) for f in files]
+    clips = [load_motion(f, fmt=fmt, fps=fps, default_fps=default_fps, dof=dof) for f in files]
     if trim_start_glitches:
         clips = [trim_start(c) for c in clips]
     if max_joint_speed_radps is not None:

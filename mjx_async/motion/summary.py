@@ -70,9 +70,18 @@ def summarize_motion_dir(path: str | os.PathLike[str]) -> str:
 
 
 def describe_paths(
-    paths: Sequence[str | os.PathLike[str]], *, fmt: str | None = None, fps: float | None = None
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    fmt: str | None = None,
+    fps: float | None = None,
+    default_fps: float | None = None,
+    dof: int | None = None,
 ) -> str:
-    """``motions info``: full figures for one clip, a table for several or for a folder."""
+    """``motions info``: full figures for one clip, a table for several or for a folder.
+
+    ``fps`` must match every file's rate; ``default_fps`` is the rate of the files that
+    store none (CSV) and leaves the others alone; ``dof`` as in ``io.load_motion``.
+    """
     from mjx_async.motion.io import load_motion
     from mjx_async.motion.quality import clip_quality, format_quality
 
@@ -82,7 +91,7 @@ def describe_paths(
         if not p.exists():
             raise MotionError(f"{p}: no such file or folder")
         files.extend(_clip_paths(p))
-    clips = [load_motion(f, fmt=fmt, fps=fps) for f in files]
+    clips = [load_motion(f, fmt=fmt, fps=fps, default_fps=default_fps, dof=dof) for f in files]
     if len(clips) == 1:
         clip = clips[0]
         return f"{clip.name} ({clip.source})\n{format_quality(clip_quality(clip))}"
