@@ -323,9 +323,7 @@ def test_gmr_pickle_bad_content(tmp_path, clip):
         load_gmr_pickle(
             _write_pickle(tmp_path / "keys.pkl", {k: v for k, v in data.items() if k != "dof_pos"})
         )
-    with pytest.raises(
-        MotionFormatError, match=r"dof_pos must have shape \[T, 29\], got \[12, 23\]"
-    ):
+    with pytest.raises(MotionFormatError, match=r"dof\.pkl: dof_pos has 23 joints.*--dof 23"):
         load_gmr_pickle(_write_pickle(tmp_path / "dof.pkl", dict(data, dof_pos=np.zeros((T, 23)))))
     with pytest.raises(MotionFormatError, match=r"root_rot must have shape \[12, 4\]"):
         load_gmr_pickle(_write_pickle(tmp_path / "rot.pkl", dict(data, root_rot=np.zeros((T, 3)))))
