@@ -35,8 +35,9 @@ check: the pelvis orientation in ``body_quat_w`` must match the qpos root quater
 (``ROOT_QUAT_TOL_RAD``; catches a file whose quaternion is not w, x, y, z), and every model
 body's position in ``body_pos_w`` must match this project's forward kinematics of the clip
 within ``BODY_POS_TOL_M``. That tolerance is loose on purpose: holosoma's model places some
-body origins differently from MuJoCo Menagerie's (its ``torso_link`` origin is 1 cm above
-Menagerie's), while a joint or body that is not where its name says is off by decimetres.
+body origins differently from MuJoCo Menagerie's (its ``waist_roll_link`` origin is 9 mm
+below Menagerie's and its ``torso_link`` origin 1 cm above; the waist joints turn about
+those origins), while a joint or body that is not where its name says is off by decimetres.
 The largest deviation found is recorded in the metadata (``body_pos_max_dev_m``).
 """
 
