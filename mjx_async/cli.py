@@ -706,7 +706,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     imp = msub.add_parser(
         "import",
-        help="convert CSV / mjlab NPZ / GMR pickle clips to the internal npz format",
+        help="convert CSV / mjlab or holosoma NPZ / GMR pickle clips to the internal npz format",
         description="Validate every source first; write nothing if any is bad.",
     )
     imp.add_argument("sources", nargs="+", type=Path, help="motion files")

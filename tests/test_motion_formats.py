@@ -140,6 +140,10 @@ def test_holosoma_layout_loads_field_by_field(tmp_path, holosoma_arrays, clip):
     _assert_same_motion(load_holosoma_npz(path), clip)
     (written,) = import_motions([path], tmp_path / "out", fmt="holosoma")
     assert load_clip(written).metadata["ignored_bodies"] == loaded.metadata["ignored_bodies"]
+    assert (
+        "note: box_carry: 21 bodies of the file are not in the G1 model and were ignored "
+        "(world, pelvis_contour_link," in describe_paths([path])
+    )
 
 
 def test_holosoma_joints_and_bodies_are_mapped_by_name(tmp_path, holosoma_arrays, clip):
@@ -211,6 +215,9 @@ def test_holosoma_object_keys_are_noted_not_imported(tmp_path, holosoma_arrays, 
         "object_ang_vel_w,object_lin_vel_w,object_pos_w,object_quat_w"
     )
     assert "object" in loaded.metadata["note"]
+    assert "note: with_box: not imported: object_ang_vel_w," in describe_paths(
+        [tmp_path / "with_box.npz"]
+    )
 
 
 def test_holosoma_bad_files_are_refused(tmp_path, holosoma_arrays):
@@ -397,6 +404,11 @@ def test_cli_import_23dof(tmp_path, clip, g1, capsys):
     assert not out.exists()
     assert main(["motions", "import", str(src), "--dof", "23", "--out", str(out)]) == 0
     _assert_23dof_import(load_clip(out / "walk23.npz"), clip, g1)
+    capsys.readouterr()
+    assert main(["motions", "info", str(out / "walk23.npz")]) == 0
+    assert "note: walk23: a 23-DoF clip; held at the default pose: waist_roll_joint," in (
+        capsys.readouterr().out
+    )
 
 
 # --------------------------------------------------------------------------- --fps

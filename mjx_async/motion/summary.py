@@ -92,7 +92,30 @@ def describe_paths(
             raise MotionError(f"{p}: no such file or folder")
         files.extend(_clip_paths(p))
     clips = [load_motion(f, fmt=fmt, fps=fps, default_fps=default_fps, dof=dof) for f in files]
+    notes = [line for clip in clips for line in import_notes(clip)]
     if len(clips) == 1:
         clip = clips[0]
-        return f"{clip.name} ({clip.source})\n{format_quality(clip_quality(clip))}"
-    return summarize_clips(clips)
+        text = f"{clip.name} ({clip.source})\n{format_quality(clip_quality(clip))}"
+    else:
+        text = summarize_clips(clips)
+    return "\n".join([text, *notes])
+
+
+def import_notes(clip: MotionClip) -> list[str]:
+    """One line per thing a loader left out or filled in (from the clip's metadata)."""
+    meta = clip.metadata
+    notes = []
+    if "ignored_bodies" in meta:
+        names = meta["ignored_bodies"].split(",")
+        notes.append(
+            f"note: {clip.name}: {len(names)} bodies of the file are not in the G1 model and "
+            f"were ignored ({', '.join(names)})"
+        )
+    if "ignored_keys" in meta:
+        notes.append(f"note: {clip.name}: not imported: {meta['ignored_keys']}")
+    if "held_joints" in meta:
+        notes.append(
+            f"note: {clip.name}: a {meta.get('source_dof', '?')}-DoF clip; held at the default "
+            f"pose: {meta['held_joints']}"
+        )
+    return notes
