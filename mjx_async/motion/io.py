@@ -2,27 +2,27 @@
 
 Formats (the ``fmt`` names used by ``load_motion`` and the CLI's ``--format``):
 
-=========  ==========================================================================
-``csv``    LAFAN1-style G1 CSV: no header, 36 columns per row: root x, y, z (m), root
-           quaternion x, y, z, w, then the 29 joint angles (rad) in
-           ``robot.JOINT_NAMES`` order. The file stores no rate: ``fps`` is required.
-``npz``    this project's internal clip file (``motion.clip.save_clip``), told apart
-           from mjlab files by its ``format`` key.
-``mjlab``  the mjlab / BeyondMimic motion npz: ``fps`` ([1] or scalar), ``joint_pos``
-           [T, 29], ``joint_vel`` [T, 29], ``body_pos_w`` [T, B, 3], ``body_quat_w``
-           [T, B, 4] (w, x, y, z), ``body_lin_vel_w`` / ``body_ang_vel_w`` [T, B, 3],
-           bodies in model order without the world (body 0 is the pelvis). An optional
-           ``body_names`` [B] array is checked against the model when present (and
-           written by ``save_mjlab_npz``; mjlab itself ignores extra keys).
-``pkl``    GMR / TWIST pickle of a dict: ``fps``, ``root_pos`` [T, 3], ``root_rot``
-           [T, 4] (x, y, z, w), ``dof_pos`` [T, 29], optional ``local_body_pos``
-           [T, L, 3] and ``link_body_list`` [L]. Read by a restricted unpickler.
-           ``dof_pos`` [T, 23] of the 23-DoF G1 is imported with ``dof=23`` or when the
-           pickle's ``joint_names`` / ``dof_names`` list says so (``motion.dof23``).
-``holosoma`` holosoma's converted MuJoCo npz: ``joint_pos`` is the full qpos [T, 36],
-           bodies are those of holosoma's model, world first, mapped by name
-           (``motion.holosoma``). Told apart from mjlab files by ``joint_pos``'s width.
-=========  ==========================================================================
+============  ==========================================================================
+``csv``       LAFAN1-style G1 CSV: no header, 36 columns per row: root x, y, z (m), root
+              quaternion x, y, z, w, then the 29 joint angles (rad) in
+              ``robot.JOINT_NAMES`` order. The file stores no rate: ``fps`` is required.
+``npz``       this project's internal clip file (``motion.clip.save_clip``), told apart
+              from mjlab files by its ``format`` key.
+``mjlab``     the mjlab / BeyondMimic motion npz: ``fps`` ([1] or scalar), ``joint_pos``
+              [T, 29], ``joint_vel`` [T, 29], ``body_pos_w`` [T, B, 3], ``body_quat_w``
+              [T, B, 4] (w, x, y, z), ``body_lin_vel_w`` / ``body_ang_vel_w`` [T, B, 3],
+              bodies in model order without the world (body 0 is the pelvis). An optional
+              ``body_names`` [B] array is checked against the model when present (and
+              written by ``save_mjlab_npz``; mjlab itself ignores extra keys).
+``pkl``       GMR / TWIST pickle of a dict: ``fps``, ``root_pos`` [T, 3], ``root_rot``
+              [T, 4] (x, y, z, w), ``dof_pos`` [T, 29], optional ``local_body_pos``
+              [T, L, 3] and ``link_body_list`` [L]. Read by a restricted unpickler.
+              ``dof_pos`` [T, 23] of the 23-DoF G1 is imported with ``dof=23`` or when the
+              pickle's ``joint_names`` / ``dof_names`` list says so (``motion.dof23``).
+``holosoma``  holosoma's converted MuJoCo npz: ``joint_pos`` is the full qpos [T, 36],
+              bodies are those of holosoma's model, world first, mapped by name
+              (``motion.holosoma``). Told apart from mjlab files by ``joint_pos``'s width.
+============  ==========================================================================
 
 Every loader rejects bad input with ``MotionFormatError`` (cannot be parsed) or
 ``MotionError`` (parsed, but not a valid motion: rate, frame count, quaternion norm, joint
