@@ -34,3 +34,9 @@ class MotionFormatError(MotionError):
 
 class McapError(MjxAsyncError):
     """A malformed or truncated MCAP stream."""
+
+
+class DeployError(MjxAsyncError, ValueError):
+    """A robot-side runner problem: a policy file for another robot or observation layout,
+    a bad runner setting, a plan source or robot interface that cannot start (names the
+    file, field or value)."""

@@ -1,0 +1,131 @@
+"""The env's planner model over a motion clip, in NumPy (paper eqs. 1-3).
+
+``ClipReference`` holds a 50 Hz ``MotionClip``'s pelvis and keypoint poses (C MuJoCo
+forward kinematics, float64). ``make_plan`` builds the plan the env's ``new_cache``
+builds (``envs.plan_cache.update_cache`` with ``mjx_async.planner``):
+
+* ``plan_bk[i] = T_b_ee_robot(t_k) * inv(T_w_ee_ref(t_k)) * T_w_ee_ref(t_k + i tau)``;
+* ``plan_error = Log(inv(T_ref_b) T_robot_b)`` per keypoint at ``t_k``, each keypoint in
+  its own base frame;
+
+with reference keypoints between frames interpolated as ``motion.bank.frame_interval``
+does (lerp + slerp, times within ``FRAME_SNAP`` of a frame snap to it, clamped to the
+clip). Tests check the result against the env's cache to float32 precision.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mjx_async import geometry_np as gnp
+from mjx_async.deploy import geometry as dg
+from mjx_async.deploy.kinematics import KeypointKinematics
+from mjx_async.deploy.messages import Plan
+from mjx_async.errors import DeployError
+from mjx_async.motion.clip import MotionClip
+from mjx_async.robot import G1
+
+#: As ``mjx_async.motion.bank.FRAME_SNAP``.
+FRAME_SNAP = 1e-4
+
+
+class ClipReference:
+    """Reference poses of one clip at its frames.
+
+    Attributes:
+      clip: the clip (must be at ``fps``). root_pose_w: [T, 7]. keypoint_pose_w: [T, 3, 7].
+      joint_pos_rad: [T, J].
+    """
+
+    def __init__(self, clip: MotionClip, robot: G1, fps: float = 50.0) -> None:
+        if abs(float(clip.fps) - fps) > 1e-6:
+            raise DeployError(
+                f"clip {clip.name!r} is at {clip.fps} fps; the planner simulator needs {fps} "
+                "fps (resample it: mjx_async.motion.resample.resample)"
+            )
+        self.clip = clip
+        self.fps = float(fps)
+        kin = KeypointKinematics(robot)
+        root = np.concatenate([clip.root_pos_w, clip.root_quat_w], axis=-1).astype(np.float64)
+        self.root_pose_w = root
+        self.joint_pos_rad = np.asarray(clip.joint_pos, np.float64)
+        self.keypoint_pose_w = np.stack(
+            [kin.keypoints_w(root[i], self.joint_pos_rad[i]) for i in range(len(root))]
+        )
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.root_pose_w.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return (self.num_frames - 1) / self.fps
+
+    def frame_interval(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        last = self.num_frames - 1
+        u = np.clip(np.asarray(t_s, np.float64) * self.fps, 0.0, float(last))
+        nearest = np.round(u)
+        u = np.where(np.abs(u - nearest) < FRAME_SNAP, nearest, u)
+        i0 = np.minimum(np.floor(u).astype(np.int64), last)
+        i1 = np.minimum(i0 + 1, last)
+        return i0, i1, u - i0
+
+    def keypoints_at(self, t_s: np.ndarray) -> np.ndarray:
+        """Reference keypoints at clip times ``t_s [...]``: ``[..., 3, 7]``."""
+        i0, i1, a = self.frame_interval(t_s)
+        kp0, kp1 = self.keypoint_pose_w[i0], self.keypoint_pose_w[i1]
+        return gnp.se3_interpolate(kp0, kp1, np.broadcast_to(a[..., None], kp0.shape[:-1]))
+
+    def frame_at(self, t_s: float) -> int:
+        """Index of the frame at clip time ``t_s`` (rounded, clamped)."""
+        return int(np.clip(round(t_s * self.fps), 0, self.num_frames - 1))
+
+
+def make_plan(
+    ref: ClipReference,
+    frame_k: int,
+    robot_kp_b: np.ndarray,
+    *,
+    horizon: int,
+    tau_s: float,
+    t_k_s: float,
+    frame_time_s: float | None = None,
+    seq: int = 0,
+    source: str = "planner_sim",
+) -> Plan:
+    """The plan of reference frame ``frame_k`` for a robot whose keypoints in its base
+    frame are ``robot_kp_b [3, 7]`` (``Plan.t_k_s = t_k_s`` on the robot's clock)."""
+    frame_k = int(np.clip(frame_k, 0, ref.num_frames - 1))
+    t_ref = frame_k / ref.fps + tau_s * np.arange(horizon)
+    future = ref.keypoints_at(t_ref)  # [H, 3, 7]
+    kp_tk = ref.keypoint_pose_w[frame_k]
+    rel = gnp.se3_relative(kp_tk[None], future)
+    plan_bk = gnp.se3_compose(np.asarray(robot_kp_b)[None], rel)
+    ref_kp_b = gnp.se3_relative(ref.root_pose_w[frame_k][None], kp_tk)
+    err = dg.se3_error(ref_kp_b, robot_kp_b)
+    return Plan(
+        t_k_s=float(t_k_s),
+        plan_bk=plan_bk,
+        plan_error=err,
+        frame_time_s=frame_time_s,
+        seq=seq,
+        source=source,
+    )
+
+
+def initial_state(ref: ClipReference, frame: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``(qpos [7 + J], qvel [6 + J])`` of the reference at ``frame`` as ``env.reset_at``
+    sets them: pose and joints of the frame, velocities by finite differences (central
+    inside the clip, one-sided at its ends; pelvis angular velocity in the pelvis frame)."""
+    n = ref.num_frames
+    lo, hi = max(frame - 1, 0), min(frame + 1, n - 1)
+    span = (hi - lo) / ref.fps
+    root = ref.root_pose_w
+    linvel = (root[hi, :3] - root[lo, :3]) / span
+    dq = gnp.quat_mul(root[hi, 3:], gnp.quat_conj(root[lo, 3:]))
+    angvel_w = gnp.quat_log(dq) / span
+    angvel_b = gnp.quat_rotate(gnp.quat_conj(root[frame, 3:]), angvel_w)
+    jvel = (ref.joint_pos_rad[hi] - ref.joint_pos_rad[lo]) / span
+    qpos = np.concatenate([root[frame], ref.joint_pos_rad[frame]])
+    qvel = np.concatenate([linvel, angvel_b, jvel])
+    return qpos, qvel
