@@ -1059,6 +1059,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bscale.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
     bscale.set_defaults(func=_cmd_bench_scaling)
+    from mjx_async.deploy.cli import add_parsers as add_deploy_parsers
+
+    add_deploy_parsers(sub, bsub)  # deploy sim2sim / robot, bench deploy
     return parser
 
 
