@@ -152,6 +152,7 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
+    _one_blas_thread()
     from mjx_async.deploy.policy import load_checked_policy
     from mjx_async.deploy.robots import SimRobot, load_sim_robot_model
     from mjx_async.deploy.runner import Runner, RunnerConfig
@@ -204,7 +205,17 @@ def cmd_robot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_blas_thread() -> None:
+    """One BLAS thread (set before NumPy is imported by the handler): the policy step is
+    small, and on a robot computer the other cores belong to the robot's own processes."""
+    import os
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
+    _one_blas_thread()
     from mjx_async.deploy.bench import bench_deploy, format_bench
 
     out = bench_deploy(args.policy, steps=args.steps, realtime_seconds=args.realtime_seconds)

@@ -434,13 +434,16 @@ def _safe_json(plan: Plan) -> dict[str, Any] | None:
     return d if all(ok(v) for v in d.values()) else None
 
 
+#: The loop sleeps until this long before a tick, then spins (OS sleeps overshoot by
+#: up to a few ms on a loaded machine).
+SPIN_S = 0.004
+
+
 def _sleep_until(clock: Clock, t_s: float) -> float:
-    """Sleep until ``clock.now() >= t_s`` (coarse sleep, then a short spin); the lateness."""
+    """Sleep until ``clock.now() >= t_s`` (coarse sleep, then a spin); the lateness (s)."""
     while True:
         dt = t_s - clock.now()
         if dt <= 0:
             return -dt
-        if dt > 0.002:
-            time.sleep(dt - 0.0015)
-        elif dt > 0:
-            pass  # spin the last 1.5 ms
+        if dt > SPIN_S:
+            time.sleep(dt - SPIN_S)

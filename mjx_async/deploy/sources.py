@@ -178,7 +178,18 @@ class PlannerSimulator(PlanSource):
         return max(1, int(np.round(self.period_steps + noise)))
 
     def _plan(self, t_k: float, arrival: float, seq: int) -> Plan | None:
-        state = self._state_at(arrival if self.frame == "arrival" else t_k)
+        want = arrival if self.frame == "arrival" else t_k
+        state = self._state_at(want)
+        if state is None and self._clock is not None and self._clock.realtime:
+            # wall-clock runs: the runner's first state may still be on its way
+            import time
+
+            for _ in range(100):
+                time.sleep(0.002)
+                with self._lock:
+                    state = self._states[-1] if self._states else None
+                if state is not None:
+                    break
         if state is None:
             return None
         kp_b = self.kin.keypoints_b(state.joint_pos_rad)
