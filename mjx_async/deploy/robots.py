@@ -14,6 +14,7 @@ force range, at every physics step). Unitree SDK2 over DDS is ``unitree_dds``.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -37,6 +38,9 @@ class RobotInterface:
 
     def advance_to(self, t_s: float) -> None:
         """Simulated robots step their physics to ``t_s``; real ones ignore it."""
+
+    def bind_clock(self, clock: Any) -> None:
+        """The runner's clock (a robot that stamps its readings itself uses it)."""
 
     def close(self) -> None:
         """Release the robot (a real one is left damping or in its own safe mode)."""

@@ -148,6 +148,7 @@ class Runner:
         self.kd = policy.kd.astype(np.float64)
         self.default = policy.default_pose.astype(np.float64)
         self.clock: Clock = RealClock() if config.realtime else SimClock(start_s=-1.0)
+        robot.bind_clock(self.clock)
         self.builder = ObservationBuilder(spec, self.J)
         self.cache: PlanFeatures | None = None
         self.cache_base_w: np.ndarray | None = None
