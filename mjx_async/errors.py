@@ -51,3 +51,9 @@ class OutputError(MjxAsyncError):
 class RunFolderError(MjxAsyncError, ValueError):
     """A file of a training run folder (``train.json``, ``metrics.csv``, ...) that cannot
     be read (names the file and what to do)."""
+
+
+class DeployError(MjxAsyncError, ValueError):
+    """A robot-side runner problem: a policy file for another robot or observation layout,
+    a bad runner setting, a plan source or robot interface that cannot start (names the
+    file, field or value)."""
