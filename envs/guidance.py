@@ -24,6 +24,15 @@ re-timed: waypoint ``i`` reads it at ``s + (i - 1) tau`` with ``s = (f_k - plan_
 dt`` (lerp / slerp between its waypoints, clamped at its last waypoint, which is held),
 re-expressed relative to its base at ``s`` so that waypoint 1 is again the identity.
 
+The grid should therefore be finer than the planner: a re-timed plan has only
+``H - s / tau`` waypoints of its own and holds the last one for the rest, so at a 1 Hz grid
+(H tau = 1 s) an env plan 0.9 s off the grid gets a base that stops after 0.1 s (11.7 cm
+mean, 53 cm p95 off a fresh completion on walks; ``eval.guidance_lookup``). Training
+envs reset at any frame, so ``load_guidance_for`` takes the finest grid whose rate is a
+whole multiple of the planner's update rate (``grid_serves_rate``): a 10 Hz grid serves
+updates at 0.5, 1, 2, 5 and 10 Hz exactly on the grid and re-times by at most 0.08 s
+(0.3-0.6 cm) off it.
+
 The completed base starts at the identity (the MPC's ``z(0) = [I, q_up(t_k)]``) and its
 ``q_up`` at the *reference's* joints at ``t_k``: the offline completion of the reference
 plan, not of the env's (robot-anchored) plan, which only exists at run time.
@@ -283,6 +292,36 @@ def load_guidance_bank(
     )
 
 
+def grid_serves_rate(grid_rate_hz: float, update_rate_hz: float) -> bool:
+    """Whether plans updated at ``update_rate_hz`` from frame 0 all fall on the guidance
+    grid of ``grid_rate_hz`` (a whole multiple: a 10 Hz grid serves 0.5, 1, 2, 5, 10 Hz)."""
+    ratio = float(grid_rate_hz) / float(update_rate_hz)
+    return ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6
+
+
+def guidance_rates(
+    folders: str
+    | os.PathLike[str]
+    | Sequence[str | os.PathLike[str]]
+    | Mapping[str, Sequence[str | os.PathLike[str]]],
+) -> list[float]:
+    """The plan rates (Hz) of the guidance files in ``folders``, ascending."""
+    if isinstance(folders, str | os.PathLike):
+        folders = [folders]
+    dirs = (
+        [Path(f) for fs in folders.values() for f in fs]
+        if isinstance(folders, Mapping)
+        else [Path(f) for f in folders]
+    )
+    rates = set()
+    for d in dirs:
+        if not d.is_dir():
+            raise GuidanceError(f"{d}: guidance folder does not exist")
+        for path in d.glob("*.npz"):
+            rates.add(float(_need(_read(path), "plan_rate_hz", path)))
+    return sorted(rates)
+
+
 def load_guidance_for(
     folders: str
     | os.PathLike[str]
@@ -291,13 +330,28 @@ def load_guidance_for(
     bank: MotionBank,
     config: object,
 ) -> GuidanceBank:
-    """``load_guidance_bank`` with the planner settings of an ``EnvConfig``."""
+    """``load_guidance_bank`` with the planner settings of an ``EnvConfig``, on the finest
+    guidance grid in ``folders`` whose rate is a whole multiple of the planner's update rate
+    (``grid_serves_rate``: its plans then include every on-grid plan of the env, and an
+    off-grid plan reads a completion at most one grid period old; see the module docstring).
+
+    Raises:
+      GuidanceError: a synchronous planner, no files at a rate that serves the planner's
+        (the message lists the rates found), or any ``load_guidance_bank`` refusal.
+    """
     p = config.planner  # type: ignore[attr-defined]
     if p.synchronous:
         raise GuidanceError("guidance needs an asynchronous planner (PlannerConfig.synchronous)")
-    return load_guidance_bank(
-        folders, bank, plan_rate_hz=p.update_rate_hz, horizon=p.horizon, tau_s=p.tau_s
-    )
+    rates = guidance_rates(folders)
+    serving = [r for r in rates if grid_serves_rate(r, p.update_rate_hz)]
+    if rates and not serving:
+        raise GuidanceError(
+            f"guidance in {folders} is completed at {rates} Hz; the env's planner updates at "
+            f"{p.update_rate_hz:g} Hz: complete the clips at a whole multiple of it "
+            "(`mjx-async mpc complete --plan-rate 10` serves 0.5, 1, 2, 5 and 10 Hz)"
+        )
+    rate = serving[-1] if serving else p.update_rate_hz
+    return load_guidance_bank(folders, bank, plan_rate_hz=rate, horizon=p.horizon, tau_s=p.tau_s)
 
 
 def config_uses_guidance(config: object) -> bool:

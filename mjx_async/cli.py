@@ -156,6 +156,16 @@ def _cmd_mpc_accuracy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_mpc_lookup_error(args: argparse.Namespace) -> int:
+    from mjx_async.eval.guidance_lookup import lookup_error, markdown_table
+
+    rows = lookup_error(
+        args.coarse, args.fine, coarse_rate_hz=args.coarse_rate, fine_rate_hz=args.fine_rate
+    )
+    print(markdown_table(rows))
+    return 0
+
+
 def _cmd_mpc_plot(args: argparse.Namespace) -> int:
     if args.video is not None:
         from mjx_async.render import select_gl_backend
@@ -855,6 +865,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     acc.add_argument("paths", type=Path, nargs="+", help="guidance files or folders")
     acc.set_defaults(func=_cmd_mpc_accuracy)
+    look = psub.add_parser(
+        "lookup-error",
+        help="error of reading guidance off its grid (re-timed coarse plans vs fine ones)",
+        description="Compare, for every plan of the FINE completion, the latest COARSE grid "
+        "plan re-timed to it (what an env planning off the grid reads, envs.guidance) with "
+        "the fine plan's own completion; one row per offset from the coarse grid.",
+    )
+    look.add_argument("coarse", type=Path, help="guidance folder of the env's grid")
+    look.add_argument("fine", type=Path, help="guidance folder of the same clips, finer rate")
+    look.add_argument("--coarse-rate", type=float, default=1.0, help="coarse grid rate (Hz)")
+    look.add_argument("--fine-rate", type=float, default=10.0, help="fine grid rate (Hz)")
+    look.set_defaults(func=_cmd_mpc_lookup_error)
     mplot = psub.add_parser("plot", help="PNG (and mp4) of one completed plan")
     mplot.add_argument("path", type=Path, help="a guidance file")
     mplot.add_argument("--plan", type=int, default=0, help="plan index k")

@@ -31,17 +31,18 @@ mkdir -p .device_runs
 python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
   2>&1 | tr '\r' '\n' | tail -3 || exit 1
 # Tasks whose env reads MPC guidance: complete every training clip's plans on all cores
-# at the env planner's rate (GUIDANCE_RATE, default 1 Hz; finished clips are kept on a
+# on a grid finer than the planner (GUIDANCE_RATE, default 10 Hz, a whole multiple of the
+# env planner's rate: envs.guidance.load_guidance_for; finished clips are kept on a
 # warm machine) and train on them.
 guidance=()
 case "$task" in
   student-ca*)
     g0=$(date +%s)
-    gdir=/tmp/guidance/${GUIDANCE_RATE:-1}hz
-    python3 -P -m mjx_async.cli mpc complete --plan-rate "${GUIDANCE_RATE:-1}" --out "$gdir" \
+    gdir=/tmp/guidance/${GUIDANCE_RATE:-10}hz
+    python3 -P -m mjx_async.cli mpc complete --plan-rate "${GUIDANCE_RATE:-10}" --out "$gdir" \
       --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
       2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -4 || exit 1
-    echo "device_train: guidance at ${GUIDANCE_RATE:-1} Hz in $(( $(date +%s) - g0 )) s on $(nproc) cores"
+    echo "device_train: guidance at ${GUIDANCE_RATE:-10} Hz in $(( $(date +%s) - g0 )) s on $(nproc) cores"
     guidance=(--guidance "$gdir")
     ;;
 esac

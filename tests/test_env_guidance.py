@@ -159,7 +159,7 @@ def test_loader_for_an_env_config(folder, bank, gbank) -> None:
     np.testing.assert_array_equal(g.q_up, gbank.q_up)
     cfg = async_ca_config()
     two = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, update_rate_hz=2.0))
-    with pytest.raises(gd.GuidanceError, match="plan_rate_hz = 1 does not match"):
+    with pytest.raises(gd.GuidanceError, match=r"completed at \[1.0\] Hz; .* updates at 2 Hz"):
         gd.load_guidance_for(folder, bank, two)
 
 
@@ -345,7 +345,7 @@ def test_guidance_given_to_the_wrong_env_is_rejected(bank, gbank) -> None:
 
     cfg = async_ca_config()
     cfg2 = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, update_rate_hz=2.0))
-    with pytest.raises(ConfigError, match=r"update_rate_hz=1, .*PlannerConfig.update_rate_hz=2"):
+    with pytest.raises(ConfigError, match=r"at 1 Hz, not a whole multiple .*update_rate_hz=2"):
         make_env("async_ca", bank, cfg2, guidance=gbank)
     one = MotionBank.from_clips([generate_clip("wave", 1, 2.0)])
     with pytest.raises(ConfigError, match="do not match the MotionBank"):
@@ -429,9 +429,53 @@ def test_loader_maps_prefixed_sets_and_picks_the_rate(folder, clips, tmp_path) -
     two = _load({"procedural": [both]}, joint, plan_rate_hz=2.0)
     assert one.names == joint.names and two.names == joint.names
     np.testing.assert_array_equal(one.num_plans, [2, 3])  # 1.5 s, 2.0 s at 1 Hz
-    np.testing.assert_array_equal(two.num_plans, [3, 4])  # at 2 Hz
+    np.testing.assert_array_equal(two.num_plans, [4, 5])  # at 2 Hz: t_k = 0 ... 1.5 (, 2.0)
     assert two.plan_rate_hz == 2.0
     with pytest.raises(gd.GuidanceError, match=r"missing \['procedural/"):
         _load([both], joint)  # unprefixed files do not match set-qualified names
     with pytest.raises(gd.GuidanceError, match=r"plan_rate_hz = 1 does not match.*\(5\)"):
         _load({"procedural": [folder]}, joint, plan_rate_hz=5.0)
+
+
+def test_the_finest_serving_grid_is_taken(folder, clips, bank, tmp_path) -> None:
+    """A 1 Hz env reads a 2 Hz grid (a whole multiple: its 1 Hz plans are on it, and an
+    off-grid plan is re-timed by at most 0.48 s instead of 0.98 s); a 3 Hz grid does not
+    serve 2 Hz updates."""
+    both = tmp_path / "both"
+    for p in folder.glob("*.npz"):
+        _rewrite(p, both)
+    _write_folder(clips, tmp_path / "two_hz", rate_hz=2.0)
+    for p in (tmp_path / "two_hz").glob("*.npz"):
+        (both / f"{p.stem}_2hz.npz").write_bytes(p.read_bytes())
+    assert gd.guidance_rates(both) == [1.0, 2.0]
+    g = gd.load_guidance_for(both, bank, async_ca_config())
+    assert g.plan_rate_hz == 2.0
+    np.testing.assert_array_equal(g.num_plans, [4, 5])
+    env = make_env("async_ca", bank, async_ca_config(), guidance=g)
+    assert env.guidance_source == gd.SOURCE_MPC
+    # the 2 Hz grid holds the 1 Hz plans: on the 1 Hz grid both read the same completion
+    one = _load(folder, bank)
+    for frame in (0, 50):
+        a = gd.mpc_guidance_at(one, 1, frame, DT)
+        b = gd.mpc_guidance_at(g, 1, frame, DT)
+        np.testing.assert_allclose(a.base_pose_bk, b.base_pose_bk, atol=1e-6)
+        np.testing.assert_allclose(a.q_up, b.q_up, atol=1e-6)
+    assert gd.grid_serves_rate(10.0, 0.5) and gd.grid_serves_rate(10.0, 2.0)
+    assert not gd.grid_serves_rate(3.0, 2.0) and not gd.grid_serves_rate(0.5, 1.0)
+
+
+def test_lookup_error_is_zero_on_the_grid_and_grows_off_it(clips, tmp_path) -> None:
+    """``eval.guidance_lookup``: fine plans on the coarse grid read exactly the coarse
+    completion; off the grid the re-timed plan holds its last waypoint past the horizon, so
+    its base error grows with the offset (the reach clip moves its pelvis)."""
+    from mjx_async.eval.guidance_lookup import lookup_error, markdown_table
+
+    coarse = _write_folder(clips, tmp_path / "c", rate_hz=1.0)
+    fine = _write_folder(clips, tmp_path / "f", rate_hz=5.0)
+    rows = lookup_error(coarse, fine, coarse_rate_hz=1.0, fine_rate_hz=5.0)
+    assert [round(r.offset_s, 1) for r in rows] == [0.0, 0.2, 0.4, 0.6, 0.8]
+    assert rows[0].base_pos_cm < 1e-4 and rows[0].q_up_deg < 1e-4
+    assert rows[-1].base_pos_cm > rows[1].base_pos_cm > 0.0
+    assert "| 0.8 |" in markdown_table(rows)
+    with pytest.raises(ConfigError, match="whole multiple"):
+        lookup_error(coarse, fine, coarse_rate_hz=2.0, fine_rate_hz=5.0)
