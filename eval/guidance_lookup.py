@@ -157,7 +157,7 @@ def markdown_table(rows: Sequence[LookupErrorRow]) -> str:
         "q_up (deg) | MPC vs clip: pos (cm) | rot (deg) |\n|---|---|---|---|---|---|---|---|"
     )
     lines = [
-        f"| {r.offset_s:.1f} | {r.plans} | {r.base_pos_cm:.2f} | {r.base_pos_p95_cm:.2f} | "
+        f"| {r.offset_s:.2f} | {r.plans} | {r.base_pos_cm:.2f} | {r.base_pos_p95_cm:.2f} | "
         f"{r.base_rot_deg:.2f} | {r.q_up_deg:.2f} | {r.mpc_base_pos_cm:.2f} | "
         f"{r.mpc_base_rot_deg:.2f} |"
         for r in rows

@@ -476,6 +476,6 @@ def test_lookup_error_is_zero_on_the_grid_and_grows_off_it(clips, tmp_path) -> N
     assert [round(r.offset_s, 1) for r in rows] == [0.0, 0.2, 0.4, 0.6, 0.8]
     assert rows[0].base_pos_cm < 1e-4 and rows[0].q_up_deg < 1e-4
     assert rows[-1].base_pos_cm > rows[1].base_pos_cm > 0.0
-    assert "| 0.8 |" in markdown_table(rows)
+    assert "| 0.80 |" in markdown_table(rows)
     with pytest.raises(ConfigError, match="whole multiple"):
         lookup_error(coarse, fine, coarse_rate_hz=2.0, fine_rate_hz=5.0)
