@@ -256,9 +256,14 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     monkeypatch.setattr(rollout.Evaluator, "run", dies_the_second_time)
     monkeypatch.setattr(jax, "clear_caches", counted_clear)
     out = tmp_path / "report"
+    # MPC guidance for the ASYNC-CA row (not available until its slot is filled below)
+    guidance = tmp_path / "guidance"
+    mpc = ["mpc", "complete", "--motions", str(clips), "--plan-rate", "1", "--out", str(guidance)]
+    assert main([*mpc, "--horizon", "60", "--tau", "0.02", "--workers", "1"]) == 0  # ENV_SETS
     argv = ["eval", "--policy", "async3pt=hold", "--policy", "sync=hold", "--suite", "ood"]
     argv += ["--out", str(out)]
     argv += ["--motions", f"first={clips}", "--motions", f"second={clips}", "--mcap"]
+    argv += ["--guidance", f"first={guidance}", "--guidance", f"second={guidance}"]
     argv += ["--mcap-clips", "1", "--num-envs", str(NUM_ENVS), "--max-clips", "2"]
     for s in ENV_SETS:
         argv += ["--set", s]
