@@ -197,7 +197,7 @@ def _cmd_mpc_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_mpc(args: argparse.Namespace) -> int:
-    from mjx_async.mpc.bench import run_bench
+    from mjx_async.bench.mpc import run_bench
 
     print(
         run_bench(
@@ -211,7 +211,7 @@ def _cmd_bench_mpc(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_env(args: argparse.Namespace) -> int:
-    from mjx_async.eval.bench_env import run_from_args
+    from mjx_async.bench.env import run_from_args
     from mjx_async.outputs import check_output_file
 
     if args.out is not None:
@@ -221,7 +221,7 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_ppo(args: argparse.Namespace) -> int:
-    from mjx_async.train.bench import DEFAULT_SIZES, QUICK_SIZES, format_table, run_bench_ppo
+    from mjx_async.bench.ppo import DEFAULT_SIZES, QUICK_SIZES, format_table, run_bench_ppo
 
     sizes = dict(QUICK_SIZES if args.quick else DEFAULT_SIZES)
     given = {
@@ -249,7 +249,7 @@ def _cmd_bench_ppo(args: argparse.Namespace) -> int:
 
 def _cmd_bench_scaling(args: argparse.Namespace) -> int:
     from mjx_async.outputs import check_output_file
-    from mjx_async.train.scaling import run_from_args
+    from mjx_async.bench.scaling import run_from_args
 
     if args.json is not None:
         check_output_file(args.json, "--json")
@@ -1097,10 +1097,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Time our PPO (rollout and update compiled and timed separately, then "
         "the fused iteration's env steps/s) and brax's PPO on the same env, batch and "
         "networks, in one process, and print a markdown table (see "
-        "mjx_async/train/bench.py for how each number is measured). Without size options: "
+        "bench/ppo.py for how each number is measured). Without size options: "
         "the paper preset's batch, SGD and networks (`mjx-async train teacher --preset "
         "paper`), 10 timed iterations, 2 timed brax epochs. Also runnable as "
-        "`python3 -P -m mjx_async.train.bench [options]`.",
+        "`python3 -P -m mjx_async.bench.ppo [options]`.",
     )
     bppo.add_argument(
         "--env",
@@ -1139,8 +1139,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Time the student task's paper-preset distillation iteration (compile, "
         "s / iteration, env steps/s, speedup, efficiency) with the envs and minibatches "
         "split over each device count in turn, and print a markdown table (see "
-        "mjx_async/train/scaling.py). Also runnable as `python3 -P -m "
-        "mjx_async.train.scaling [options]`.",
+        "bench/scaling.py). Also runnable as `python3 -P -m "
+        "mjx_async.bench.scaling [options]`.",
     )
     bscale.add_argument(
         "--devices",

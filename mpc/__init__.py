@@ -9,8 +9,8 @@ CPU-side NumPy + mink (daqp); nothing here runs inside ``jit``. Modules:
 * ``completion``: ``PlanCompleter.complete(plan_bk, q_up_tk)`` -> ``Completion`` (G_k);
 * ``batches``: offline guidance npz files over whole clips (``complete_clips``);
 * ``accuracy``: completed vs the clip's own base, from guidance files;
-* ``plot``: pictures / video of a completed plan; ``bench``: timing; ``synthetic``:
-  reachable synthetic plans.
+* ``plot``: pictures / video of a completed plan; ``synthetic``: reachable synthetic
+  plans (the timing benchmark is ``mjx_async.bench.mpc``).
 
 Import the submodules you need (``from mjx_async.mpc.completion import PlanCompleter``);
 the names below are re-exported lazily so that ``import mjx_async.mpc`` stays light.

@@ -1,4 +1,4 @@
-"""``eval.bench_physics.PreparedBench``: rollouts compiled up front (several at once) and
+"""``bench.physics.PreparedBench``: rollouts compiled up front (several at once) and
 timed afterwards give the same results as compiling each when it runs."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_async.eval.bench_physics import PreparedBench, compile_all, run_prepared
+from mjx_async.bench.physics import PreparedBench, compile_all, run_prepared
 
 
 def _prepared(scale: float) -> PreparedBench:
@@ -73,7 +73,7 @@ def test_a_failing_row_is_reported_and_the_study_goes_on(tmp_path, monkeypatch) 
     ``put_model``): that variant's row says FAILED with the reason; the rows around it
     are still measured."""
     from mjx_async.envs.physics import PhysicsConfig
-    from mjx_async.eval import physics_study
+    from mjx_async.bench import physics_study
 
     bad = PhysicsConfig(contacts="feet_hands_legs", cone="elliptic")
     good = PhysicsConfig(contacts="feet", solver_iterations=2, ls_iterations=4, timestep_s=0.005)

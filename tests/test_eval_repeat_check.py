@@ -1,4 +1,4 @@
-"""``mjx_async.eval.repeat_check``: the record comparison on hand-made records, and the
+"""``mjx_async.bench.repeat_check``: the record comparison on hand-made records, and the
 command on CPU (deterministic: every run identical, exit 0; bad arguments exit 2)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from eval_common import ENV_SETS, NUM_ENVS, write_clips
 
-from mjx_async.eval.repeat_check import compare_records, main
+from mjx_async.bench.repeat_check import compare_records, main
 from mjx_async.eval.rollout import METRIC_KEYS, EvalRecord
 
 

@@ -105,7 +105,7 @@ def test_bad_divisibility_names_num_envs_and_device_count(tmp_path: Path) -> Non
 
 def test_scaling_benchmark_plumbing(tmp_path: Path) -> None:
     out = tmp_path / "scaling.json"
-    argv = [sys.executable, "-P", "-m", "mjx_async.train.scaling", "--env", "toy"]
+    argv = [sys.executable, "-P", "-m", "mjx_async.bench.scaling", "--env", "toy"]
     argv += ["--devices", "1", "2", "4", "--quick", "--envs", "8", "--steps", "4"]
     argv += ["--iterations", "1", "--json", str(out)]
     proc = subprocess.run(argv, env=_fake_devices_env(), capture_output=True, text=True)

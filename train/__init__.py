@@ -18,7 +18,7 @@ Modules:
   / plots, progress bar, NaN stop).
 * ``sharding``: data parallelism over several devices (envs and minibatches split along a
   1-D mesh ``data``, parameters replicated); ``distributed``: multi-process start-up from
-  the environment, NVLink multicast off; ``scaling``: the device-scaling benchmark.
+  the environment (NCCL options). The benchmarks live in ``mjx_async.bench``.
 """
 
 from mjx_async.train.checkpoint import (

@@ -5,7 +5,7 @@ substeps per 50 Hz control step, random PD targets about the home pose, no env l
 Both are run in the same process so their ratio is meaningful; absolute figures count
 only when taken on the GPU.
 
-    python -m mjx_async.eval.bench_physics --envs 4096 16384 --cpu-batch 512
+    python -m mjx_async.bench.physics --envs 4096 16384 --cpu-batch 512
 """
 
 from __future__ import annotations

@@ -7,10 +7,10 @@
 # That slim copy is also put in docs/results/checkpoints/RUN, which is committed: git-ignored
 # folders do not survive into the next session's checkout (session 12 lost runs/ that way).
 #
-#   bash scripts/device_unpack_run.sh FILES_AT RUN
+#   bash tools/gpu_runs/device_unpack_run.sh FILES_AT RUN
 set -euo pipefail
 files=$1; run=$2
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 tmp=$(mktemp -d)
 cat "$files/$run".tgz.part-* | tar xzf - -C "$tmp"
 mkdir -p runs/"$run"
@@ -18,11 +18,11 @@ cp -a "$tmp/$run"/. runs/"$run"/          # the full copy (best.npz included)
 rm -rf .device_runs/"$run" && mkdir -p .device_runs
 mv "$tmp/$run" .device_runs/"$run" && rm -rf "$tmp"
 rm -f .device_runs/"$run"/checkpoints/best.npz .device_runs/"$run"/checkpoints/best.json
-# Adam's moments of the carried and committed copy as bfloat16 (scripts/compact_run.py):
+# Adam's moments of the carried and committed copy as bfloat16 (tools/gpu_runs/compact_run.py):
 # 12.5 MB instead of 18.7 MB for the teacher, still resumable; runs/ keeps float32.
-JAX_PLATFORMS=cpu "${MJX_ASYNC_PYTHON:-.venv/bin/python}" scripts/compact_run.py \
+JAX_PLATFORMS=cpu "${MJX_ASYNC_PYTHON:-.venv/bin/python}" tools/gpu_runs/compact_run.py \
   .device_runs/"$run"
-# XLA's compilation cache, when the call brought it back (scripts/device_pack_cache.sh):
+# XLA's compilation cache, when the call brought it back (tools/gpu_runs/device_pack_cache.sh):
 # merged into .device_jax_cache, carried by the next teacher chunk.
 if [ -e "$files/jax_cache.tgz" ]; then
   mkdir -p .device_jax_cache && tar xzf "$files/jax_cache.tgz" -C .device_jax_cache

@@ -4,8 +4,8 @@
 # over the training clips (the built-in procedural set, seed 0, regenerated here, plus the
 # carried real clips), each report packed into $OUT/REPORT.tgz as soon as it ends.
 #
-#   bash scripts/device_eval.sh MINUTES SUITE:REPORT[:heldout][:resume][,...] [eval args ...]
-#   e.g. bash scripts/device_eval.sh 8.5 table2:table2:heldout,replan:replan \
+#   bash tools/gpu_runs/device_eval.sh MINUTES SUITE:REPORT[:heldout][:resume][,...] [eval args ...]
+#   e.g. bash tools/gpu_runs/device_eval.sh 8.5 table2:table2:heldout,replan:replan \
 #          --policy async3pt=docs/results/policies/student.npz --max-seconds 10
 #
 # A job marked `:heldout` also runs on 120 procedural clips that no policy trained on
@@ -30,7 +30,7 @@ t0=$(date +%s)
 budget_s=$(python3 -c "print(int(float('$minutes') * 60))") || exit 2
 exec > >(tee -a "$OUT/eval.log") 2>&1
 export WHEELS=${WHEELS:-.whl_train}
-source scripts/device_env.sh || exit 1
+source tools/gpu_runs/device_env.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
 # resumable: clips already written by device_train.sh in the same machine are kept
 python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run HERE at the start of a session: a new checkout has none of the git-ignored run folders,
 # so copy every committed slim run in docs/results/checkpoints/ (written by
-# scripts/device_unpack_run.sh) back into .device_runs/ (the device carry) and runs/ (CPU
+# tools/gpu_runs/device_unpack_run.sh) back into .device_runs/ (the device carry) and runs/ (CPU
 # eval), leaving folders that are already there alone.
 #
 # A finished run whose checkpoint has left the tree (to keep the device call's tree under
@@ -10,7 +10,7 @@
 # gets that folder back from git history, so the run stays resumable here. .device_runs/RUN
 # gets no checkpoint (the device distils from the npz).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 mkdir -p .device_runs runs
 for src in docs/results/checkpoints/*/; do
   [ -d "$src" ] || continue

@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
-# Run HERE before a device evaluation call (scripts/device_eval.sh) when the tree no longer
+# Run HERE before a device evaluation call (tools/gpu_runs/device_eval.sh) when the tree no longer
 # fits beside the carry: a call sends the working tree plus the carry, 64 MiB in all, and
 # the committed exports alone are 37 MB since the scratch student (session 41). An
 # evaluation reads only the exports its --policy flags name and the partial report it
 # resumes, so:
 #
-#   bash scripts/device_stage_eval.sh KEEP ... [-- CARRY ...]   # stage, then check the size
-#   bash scripts/device_stage_eval.sh --undo                    # after the call
+#   bash tools/gpu_runs/device_stage_eval.sh KEEP ... [-- CARRY ...]   # stage, then check the size
+#   bash tools/gpu_runs/device_stage_eval.sh --undo                    # after the call
 #
-#   e.g. bash scripts/device_stage_eval.sh policies/teacher_2571.npz policies/student.npz \
+#   e.g. bash tools/gpu_runs/device_stage_eval.sh policies/teacher_2571.npz policies/student.npz \
 #          table1 -- .device_src.tar .whl_train .device_assets .train_motions
 #
 # KEEP are paths under docs/results (an export, a report folder); each must exist. Staging
@@ -20,8 +20,8 @@
 # (only those: other changes there are left alone). It refuses (exit 3), deleting nothing,
 # while a committed file under docs/results has uncommitted changes: commit them first.
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/device_stage_lib.sh
+cd "$(dirname "$0")/../.."
+source tools/gpu_runs/device_stage_lib.sh
 if [ "${1:-}" = "--undo" ]; then
   stage_restore_results
   echo "device_stage_eval: docs/results restored"

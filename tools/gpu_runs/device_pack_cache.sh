@@ -6,7 +6,7 @@
 # 15 MiB (or to what $OUT leaves of 63 MiB, if less), else the entries written since START
 # (epoch seconds) if those do, else nothing (the sizes are printed).
 #
-#   bash scripts/device_pack_cache.sh START
+#   bash tools/gpu_runs/device_pack_cache.sh START
 set -uo pipefail
 start=$1
 cache=${JAX_COMPILATION_CACHE_DIR:?}

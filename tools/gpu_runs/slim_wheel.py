@@ -6,7 +6,7 @@ mujoco-mjx wheel carries 16 MB of test models. This writes ``OUT_DIR/<same name>
 without the members under the given prefixes and with their lines removed from
 ``*.dist-info/RECORD``, so that pip installs it as usual.
 
-    python3 scripts/slim_wheel.py WHEEL OUT_DIR PREFIX [PREFIX ...]
+    python3 tools/gpu_runs/slim_wheel.py WHEEL OUT_DIR PREFIX [PREFIX ...]
 
 Nothing that ``mujoco/__init__.py``, ``mujoco.mjx`` or ``mujoco.rollout`` imports may be
 dropped: the script refuses a prefix that names a top-level package or its ``__init__``.

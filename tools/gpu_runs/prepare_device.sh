@@ -3,7 +3,7 @@
 # into .whl/ and copy the G1 XML files (no meshes: the physics model needs none) into
 # .device_assets/. Both folders are git-ignored; pass them in the device call's `carry`.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 bash ../shared/tools/device-wheels.sh .whl mujoco==3.17.0 mujoco-mjx==3.17.0 mink==1.3.0 \
   daqp==0.11.0 qpsolvers==4.13.0 mcap==1.6.0 etils==1.15.0 absl-py==2.5.1 trimesh==5.2.5 \
   glfw==2.11.1 PyOpenGL==3.1.10 websockets==17.4
@@ -17,9 +17,9 @@ for f in etils mcap mink daqp qpsolvers trimesh; do
 done
 # mujoco without its Studio viewer and Filament renderer (26.7 -> 8.9 MB), mujoco-mjx
 # without its test models (7.3 -> 0.7 MB): nothing training, eval or the MPC imports.
-python3 scripts/slim_wheel.py .whl/mujoco-3.17.0-*.whl .whl_train \
+python3 tools/gpu_runs/slim_wheel.py .whl/mujoco-3.17.0-*.whl .whl_train \
   mujoco/experimental/ mujoco/_render_filament mujoco/mjrf.py mujoco/rendering/filament/
-python3 scripts/slim_wheel.py .whl/mujoco_mjx-3.17.0-*.whl .whl_train mujoco/mjx/test_data/
+python3 tools/gpu_runs/slim_wheel.py .whl/mujoco_mjx-3.17.0-*.whl .whl_train mujoco/mjx/test_data/
 bash ../shared/tools/device-wheels.sh .whl_brax brax==0.14.2 jaxopt==0.8.5 \
   ml_collections==1.1.0 zstandard==0.26.0
 # The real clips for training, with the retargeting IK flips (arm joints jumping 1-1.3 rad

@@ -1,4 +1,4 @@
-"""The device-preparation helpers in scripts/ that run here (not on the GPU machine)."""
+"""The device-preparation helpers in tools/gpu_runs/ that run here (not on the GPU machine)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+SCRIPTS = Path(__file__).resolve().parents[1]  # tools/gpu_runs
 
 
 def _load(name: str) -> object:
@@ -93,9 +93,9 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     from mjx_async.train import checkpoint as ckpt
 
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
+    (repo / "tools/gpu_runs").mkdir(parents=True)
     for name in ("device_unpack_run.sh", "restore_runs.sh", "compact_run.py"):
-        shutil.copy(SCRIPTS / name, repo / "scripts" / name)
+        shutil.copy(SCRIPTS / name, repo / "tools/gpu_runs" / name)
     run = tmp_path / "packed" / "teacher"
     rng = np.random.default_rng(0)
     moments = rng.normal(size=4096).astype(np.float32)
@@ -125,7 +125,7 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
 
     env = {**os.environ, "MJX_ASYNC_PYTHON": sys.executable}
     subprocess.run(
-        ["bash", str(repo / "scripts" / "device_unpack_run.sh"), str(files), "teacher"],
+        ["bash", str(repo / "tools/gpu_runs" / "device_unpack_run.sh"), str(files), "teacher"],
         capture_output=True,
         text=True,
         check=True,
@@ -152,7 +152,7 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     shutil.rmtree(repo / ".device_runs")
     (repo / "runs/teacher").mkdir(parents=True)  # a local run of that name is kept
     (repo / "runs/teacher/mine.txt").write_text("local")
-    out = _bash(repo / "scripts" / "restore_runs.sh")
+    out = _bash(repo / "tools/gpu_runs" / "restore_runs.sh")
     assert "runs/teacher exists, kept" in out
     restored = repo / ".device_runs/teacher/checkpoints/ckpt_00000020.npz"
     assert restored.read_bytes() == compact_bytes
@@ -160,7 +160,7 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     # a part missing from the call's files: the unpack fails and the old copies stay
     (files / "teacher.tgz.part-ab").unlink()
     failed = subprocess.run(
-        ["bash", str(repo / "scripts" / "device_unpack_run.sh"), str(files), "teacher"],
+        ["bash", str(repo / "tools/gpu_runs" / "device_unpack_run.sh"), str(files), "teacher"],
         capture_output=True,
         text=True,
         env=env,
@@ -201,8 +201,8 @@ def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path
     if shutil.which("git") is None:
         pytest.skip("no git")
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
-    shutil.copy(SCRIPTS / "restore_runs.sh", repo / "scripts")
+    (repo / "tools/gpu_runs").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "restore_runs.sh", repo / "tools/gpu_runs")
     committed = repo / "docs/results/checkpoints/teacher"
     (committed / "checkpoints").mkdir(parents=True)
     (committed / "checkpoints/ckpt_00002431.npz").write_bytes(b"weights 2431")
@@ -211,7 +211,7 @@ def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path
     holder = _commit_then_move_checkpoint_out(repo, committed)
     assert not (committed / "checkpoints").exists()
 
-    out = _bash(repo / "scripts/restore_runs.sh")
+    out = _bash(repo / "tools/gpu_runs/restore_runs.sh")
     assert f"runs/teacher/checkpoints from commit {holder}" in out
     restored = repo / "runs/teacher/checkpoints/ckpt_00002431.npz"
     assert restored.read_bytes() == b"weights 2431"
@@ -222,7 +222,7 @@ def test_restore_runs_takes_a_finished_runs_checkpoint_from_git_history(tmp_path
     shutil.rmtree(repo / "runs")
     (committed / "checkpoint_commit").write_text(git("rev-parse", "HEAD") + "\n")
     done = subprocess.run(
-        ["bash", str(repo / "scripts/restore_runs.sh")], capture_output=True, text=True
+        ["bash", str(repo / "tools/gpu_runs/restore_runs.sh")], capture_output=True, text=True
     )
     assert done.returncode == 0
     assert "has no docs/results/checkpoints/teacher/checkpoints" in done.stderr
@@ -240,9 +240,9 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     if shutil.which("git") is None:
         pytest.skip("no git")
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
+    (repo / "tools/gpu_runs").mkdir(parents=True)
     for script in ("device_stage_resume.sh", "device_stage_lib.sh"):
-        shutil.copy(SCRIPTS / script, repo / "scripts")
+        shutil.copy(SCRIPTS / script, repo / "tools/gpu_runs")
     run = repo / "docs/results/checkpoints/student_sync"
     (run / "checkpoints").mkdir(parents=True)
     weights = bytes(range(256)) * 40  # 10240 bytes
@@ -261,7 +261,7 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     (repo / ".whl/big.whl").write_bytes(b"w" * 5000)
     git = functools.partial(_git, repo)
     holder = _commit_then_move_checkpoint_out(repo, run)
-    script = repo / "scripts/device_stage_resume.sh"
+    script = repo / "tools/gpu_runs/device_stage_resume.sh"
 
     def stage(*args: str, limit: int) -> subprocess.CompletedProcess[str]:
         env = {**os.environ, "DEVICE_CALL_MAX_BYTES": str(limit)}
@@ -352,9 +352,9 @@ def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Pa
     slim wheels of $WHEELS fail and .whl was carried, .whl is installed over them, and
     without .whl it stops with a message that says so."""
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
+    (repo / "tools/gpu_runs").mkdir(parents=True)
     (repo / "mjx_async").mkdir()
-    shutil.copy(SCRIPTS / "device_env.sh", repo / "scripts" / "device_env.sh")
+    shutil.copy(SCRIPTS / "device_env.sh", repo / "tools/gpu_runs" / "device_env.sh")
     _fake_mujoco_wheel(repo / ".whl_train", "0.0.1", b"raise ImportError('slim: broken')\n")
     env = {
         **os.environ,
@@ -364,7 +364,7 @@ def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Pa
         "WHEELS": ".whl_train",
         "PIP_DISABLE_PIP_VERSION_CHECK": "1",
     }
-    script = "source scripts/device_env.sh && echo READY $PYTHONPATH"
+    script = "source tools/gpu_runs/device_env.sh && echo READY $PYTHONPATH"
 
     def source() -> subprocess.CompletedProcess[str]:
         return subprocess.run(
@@ -381,7 +381,8 @@ def test_device_env_falls_back_to_the_full_wheels_when_mujoco_fails(tmp_path: Pa
     assert "installing .whl over it" in ok.stdout
     assert "mujoco 0.0.2 imports and steps" in ok.stdout
     assert f"READY {tmp_path / 'pkg'}:{tmp_path / 'site'}" in ok.stdout
-    assert (tmp_path / "pkg/mjx_async/envs").is_symlink()
+    for sub in ("envs", "mpc", "train", "eval", "bench"):
+        assert (tmp_path / "pkg/mjx_async" / sub).is_symlink(), sub
 
 
 def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
@@ -394,9 +395,9 @@ def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
     if shutil.which("git") is None:
         pytest.skip("no git")
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
+    (repo / "tools/gpu_runs").mkdir(parents=True)
     for script in ("device_stage_eval.sh", "device_stage_lib.sh"):
-        shutil.copy(SCRIPTS / script, repo / "scripts")
+        shutil.copy(SCRIPTS / script, repo / "tools/gpu_runs")
     results = repo / "docs/results"
     files = {
         "policies/teacher_2571.npz": 300,
@@ -417,7 +418,7 @@ def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
     git("init", "-q")
     git("add", "-A")
     git("commit", "-qm", "results")
-    script = repo / "scripts/device_stage_eval.sh"
+    script = repo / "tools/gpu_runs/device_stage_eval.sh"
 
     def stage(*args: str, limit: int = 1 << 26) -> subprocess.CompletedProcess[str]:
         env = {**os.environ, "DEVICE_CALL_MAX_BYTES": str(limit)}
@@ -472,8 +473,8 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     .device_runs/RUN seeded from docs/results/checkpoints/RUN when the call did not carry
     that run, and a carried run left as it came."""
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
-    shutil.copy(SCRIPTS / "device_snapshot_run.sh", repo / "scripts")
+    (repo / "tools/gpu_runs").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "device_snapshot_run.sh", repo / "tools/gpu_runs")
     payload = tmp_path / "payload"
     payload.mkdir()
     (payload / "code.txt").write_text("snapshot\n")
@@ -493,7 +494,7 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     out = subprocess.run(
         [
             "bash",
-            "scripts/device_snapshot_run.sh",
+            "tools/gpu_runs/device_snapshot_run.sh",
             "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints;"
             " cat docs/results/policies/teacher.npz",
         ],
@@ -517,7 +518,7 @@ def test_committed_checkpoints_stay_out_of_the_device_snapshot() -> None:
     """`git archive HEAD -o .device_src.tar` leaves docs/results/checkpoints/ and
     docs/results/policies/ out (they reach the device as part of the tree), so a run or an
     export is not carried twice."""
-    repo = SCRIPTS.parent
+    repo = SCRIPTS.parents[1]
     if not (repo / ".git").exists() or shutil.which("git") is None:
         pytest.skip("not a git checkout")
     for path in ("docs/results/checkpoints/teacher/metrics.csv", "docs/results/policies/x.npz"):
@@ -609,12 +610,12 @@ exit 0
 def _fake_device_repo(
     tmp_path: Path, script: str, fake_python: str
 ) -> tuple[Path, dict[str, str], Path]:
-    """A bare repo holding scripts/``script`` and a stub device_env.sh, with ``fake_python``
+    """A bare repo holding tools/gpu_runs/``script`` and a stub device_env.sh, with ``fake_python``
     as python3 and a fake nvidia-smi first on PATH; returns ``(repo, env, $OUT)``."""
     repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
-    shutil.copy(SCRIPTS / script, repo / "scripts")
-    (repo / "scripts" / "device_env.sh").write_text("echo device_env: stub\n")
+    (repo / "tools/gpu_runs").mkdir(parents=True)
+    shutil.copy(SCRIPTS / script, repo / "tools/gpu_runs")
+    (repo / "tools/gpu_runs" / "device_env.sh").write_text("echo device_env: stub\n")
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     for name, text in {"python3": fake_python, "nvidia-smi": "#!/bin/sh\necho GPU\n"}.items():
@@ -651,7 +652,7 @@ def _run_device_eval(
         (repo / "docs/results" / committed_report).mkdir(parents=True)
         (repo / "docs/results" / committed_report / "results.json").write_text(committed_json)
     res = subprocess.run(
-        ["bash", "scripts/device_eval.sh", minutes, jobs, "--policy", "p.npz"],
+        ["bash", "tools/gpu_runs/device_eval.sh", minutes, jobs, "--policy", "p.npz"],
         cwd=repo,
         env=env,
         capture_output=True,
@@ -714,19 +715,19 @@ def test_device_eval_resume_works_through_the_snapshot_run(tmp_path: Path) -> No
     call on the same warm machine (a new snapshot) resumes it even with no committed
     copy. Session 41 found both missing: each resume call started afresh."""
     repo, env, out = _fake_device_repo(tmp_path, "device_eval.sh", _FAKE_EVAL_PYTHON)
-    shutil.copy(SCRIPTS / "device_snapshot_run.sh", repo / "scripts")
+    shutil.copy(SCRIPTS / "device_snapshot_run.sh", repo / "tools/gpu_runs")
     with tarfile.open(repo / ".device_src.tar", "w") as tar:
-        tar.add(repo / "scripts", arcname="scripts")
+        tar.add(repo / "tools/gpu_runs", arcname="tools/gpu_runs")
     committed = repo / "docs/results/table1/results.json"
     committed.parent.mkdir(parents=True)
     committed.write_text(_RESUMABLE)
     env["DEVICE_SNAPSHOT_DIR"] = str(tmp_path / "snapshot")
-    command = "bash scripts/device_eval.sh 1 table1:table1:resume --policy p.npz"
+    command = "bash tools/gpu_runs/device_eval.sh 1 table1:table1:resume --policy p.npz"
 
     def call() -> list[str]:
         (out / "calls.txt").unlink(missing_ok=True)
         res = subprocess.run(
-            ["bash", "scripts/device_snapshot_run.sh", command],
+            ["bash", "tools/gpu_runs/device_snapshot_run.sh", command],
             cwd=repo,
             env=env,
             capture_output=True,
@@ -849,7 +850,7 @@ def _run_repeat_check(tmp_path: Path, crash: bool = False) -> tuple[int, Path]:
     repo, env, out = _fake_device_repo(tmp_path, "device_repeat_check.sh", _FAKE_REPEAT_PYTHON)
     env["CRASH"] = "1" if crash else ""
     res = subprocess.run(
-        ["bash", "scripts/device_repeat_check.sh", "0.5", "--policy", "async3pt=p.npz"],
+        ["bash", "tools/gpu_runs/device_repeat_check.sh", "0.5", "--policy", "async3pt=p.npz"],
         cwd=repo,
         env=env,
         capture_output=True,

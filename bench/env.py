@@ -4,11 +4,11 @@ Each env runs ``steps`` control steps per jitted call (vmapped ``env.step`` with
 actions, auto-reset included) at each batch size; the raw MJX physics of the same model
 (same substeps, random PD targets) and C MuJoCo (``mujoco.rollout`` on all cores) run in
 the same process, so the printed ratios compare like with like. Absolute figures count
-only from the GPU. The table is ``eval.physics_study``'s for one preset without its
+only from the GPU. The table is ``bench.physics_study``'s for one preset without its
 variants (every rollout compiled up front, then timed alone).
 
     mjx-async bench env --envs 4096 8192 16384
-    python3 -P -m mjx_async.eval.bench_env --envs 4096 8192 16384
+    python3 -P -m mjx_async.bench.env --envs 4096 8192 16384
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
-from mjx_async.eval.bench_physics import PreparedBench, run_prepared
+from mjx_async.bench.physics import PreparedBench, run_prepared
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +46,7 @@ def bench_bank(num_clips: int = 8, duration_s: float = 12.0, seed: int = 0):
 def prepare_env(
     name: str, bank, num_envs: int, *, steps: int = 20, physics: Any = None
 ) -> PreparedBench:
-    """The ``bench_env`` rollout of env ``name``, traced and lowered, not compiled."""
+    """The ``bench.env`` rollout of env ``name``, traced and lowered, not compiled."""
     import jax
 
     from mjx_async.envs.registry import get_config, make_env
@@ -117,7 +117,7 @@ def study_argv(
     deadline_s: float = 1e9,
     out: str | None = None,
 ) -> list[str]:
-    """The ``eval.physics_study`` arguments of this benchmark: the env rows of one preset
+    """The ``bench.physics_study`` arguments of this benchmark: the env rows of one preset
     at each batch size beside its raw physics, and C MuJoCo, without the variants."""
     argv = ["--env-presets", f"{physics}={','.join(str(n) for n in envs)}", "--names", *names]
     argv += ["--steps", str(steps), "--calls", str(calls), "--cpu-batch", str(cpu_batch)]
@@ -146,7 +146,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     """Run the benchmark for the parsed options of ``mjx-async bench env`` (or ``main``):
     ``envs``, ``names``, ``steps``, ``calls``, ``cpu_batch``, ``physics``,
     ``compile_threads``, ``deadline``, ``out``."""
-    from mjx_async.eval import physics_study
+    from mjx_async.bench import physics_study
 
     return physics_study.main(
         study_argv(

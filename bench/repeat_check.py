@@ -6,7 +6,7 @@ round differently, and a balance the policy only just holds can end in a fall in
 and not the other. This check measures that: it evaluates the row ``--runs`` times (one
 compile: the suite's evaluator is reused) and compares every recorded field bit for bit.
 
-    python -m mjx_async.eval.repeat_check --suite table2 --row "w/ time index" \\
+    python -m mjx_async.bench.repeat_check --suite table2 --row "w/ time index" \\
         --policy async3pt=docs/results/policies/student.npz --motions procedural=DIR \\
         --max-clips 60 --max-seconds 10 --num-envs 60 [--no-gpu-deterministic] [--out F.json]
 
@@ -83,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
     from mjx_async.eval.command import add_run_arguments
 
     p = argparse.ArgumentParser(
-        prog="python -m mjx_async.eval.repeat_check",
+        prog="python -m mjx_async.bench.repeat_check",
         description="Evaluate one suite row several times in one process and compare the "
         "runs bit for bit (GPU run-to-run determinism).",
     )

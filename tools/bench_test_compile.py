@@ -5,7 +5,7 @@ two procedural clips the env tests use, then time the trace and the XLA compile 
 ``jit(vmap(env.step))`` at 2 envs and 50 compiled steps. Prints each row and the ratio of
 the flagged compile to the baseline compile, both measured by this one call.
 
-    JAX_PLATFORMS=cpu .venv/bin/python scripts/bench_test_compile.py [--repeats N]
+    JAX_PLATFORMS=cpu .venv/bin/python tools/bench_test_compile.py [--repeats N]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ table):
 1. C MuJoCo (``mujoco.rollout`` on all cores) on the ``faithful`` model: the CPU baseline.
 2. For each ``--env-presets`` preset and each of its batch sizes: the raw MJX physics
    of that preset (same substeps, random PD targets) and each ``--names`` env on it
-   (``bench_env``: vmapped ``env.step`` with random actions, auto-reset included), with
+   (``bench.env``: vmapped ``env.step`` with random actions, auto-reset included), with
    the env / raw ratio of the same call.
 3. For each variant of ``VARIANTS`` (contact set, solver / line-search iterations,
    timestep x substeps, Jacobian layout) at ``--variant-envs``: the raw MJX physics.
@@ -16,9 +16,9 @@ Every rollout of 2. and 3. is traced first and compiled up front, ``--compile-th
 a time (XLA compiles without the GIL: nine G1 programs take about as long as the slowest
 two instead of their sum), then they are timed one after the other, alone on the device.
 Each result row is printed (markdown) as soon as it is measured, and the whole table is
-written to ``--out`` if given. Fidelity figures come from ``eval.physics_fidelity``.
+written to ``--out`` if given. Fidelity figures come from ``bench.physics_fidelity``.
 
-    python3 -P -m mjx_async.eval.physics_study --out study.md
+    python3 -P -m mjx_async.bench.physics_study --out study.md
 """
 
 from __future__ import annotations
@@ -88,8 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import jax
 
-    from mjx_async.eval.bench_env import bench_bank, prepare_env, time_env
-    from mjx_async.eval.bench_physics import (
+    from mjx_async.bench.env import bench_bank, prepare_env, time_env
+    from mjx_async.bench.physics import (
         PreparedBench,
         bench_c_mujoco,
         compile_all,

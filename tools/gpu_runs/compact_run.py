@@ -1,11 +1,11 @@
 """Store the Adam moments of a run folder's checkpoints as bfloat16, in place.
 
-    python3 scripts/compact_run.py RUN_DIR
+    python3 tools/gpu_runs/compact_run.py RUN_DIR
 
 Every ``RUN_DIR/checkpoints/ckpt_*.npz`` is replaced by ``train.checkpoint.compact_copy``
 of itself: ``opt_state`` leaves as bfloat16, everything else exact, still resumable (a
 file compacted before comes out the same: bfloat16 -> float32 -> bfloat16 is exact). The
-G1 teacher's learner goes from 18.7 MB to 12.5 MB. ``scripts/device_unpack_run.sh`` runs
+G1 teacher's learner goes from 18.7 MB to 12.5 MB. ``tools/gpu_runs/device_unpack_run.sh`` runs
 it on the copies that are carried to the device and committed (the 64 MiB limit of a
 device call counts the tracked tree too); the full copy stays in ``runs/``.
 """

@@ -20,7 +20,7 @@ and 95th percentile at the window's last step. The ``faithful`` preset in MJX gi
 floor of the comparison (float32 vs float64 and MJX's solver vs MuJoCo's on the same
 model).
 
-    python3 -P -m mjx_async.eval.physics_fidelity --presets faithful fast --windows 64
+    python3 -P -m mjx_async.bench.physics_fidelity --presets faithful fast --windows 64
 """
 
 from __future__ import annotations
@@ -231,15 +231,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=int,
         nargs="*",
         default=[],
-        help="also these rows of eval.physics_study.VARIANTS (0-based)",
+        help="also these rows of bench.physics_study.VARIANTS (0-based)",
     )
     parser.add_argument("--windows", type=int, default=64)
     parser.add_argument("--steps", type=int, default=50, help="control steps per window")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     from mjx_async.envs.physics import physics_preset
-    from mjx_async.eval.bench_env import bench_bank
-    from mjx_async.eval.physics_study import VARIANTS
+    from mjx_async.bench.env import bench_bank
+    from mjx_async.bench.physics_study import VARIANTS
 
     bank = bench_bank(num_clips=13, duration_s=8.0)
     chosen = [(n, physics_preset(n)) for n in args.presets]

@@ -4,11 +4,11 @@
 # fresh machine. A call sends the working tree plus the carry, 64 MiB in all, and a
 # student's slim checkpoint (28.5 MB) does not fit beside every committed export. So:
 #
-#   bash scripts/device_stage_resume.sh RUN [CARRY ...]   # stage, then check the size
-#   bash scripts/device_stage_resume.sh --undo RUN        # after the call
+#   bash tools/gpu_runs/device_stage_resume.sh RUN [CARRY ...]   # stage, then check the size
+#   bash tools/gpu_runs/device_stage_resume.sh --undo RUN        # after the call
 #
 # Staging writes the run's checkpoints/ back into docs/results/checkpoints/RUN (untracked,
-# so the call sends it and scripts/device_snapshot_run.sh seeds .device_runs/RUN from it)
+# so the call sends it and tools/gpu_runs/device_snapshot_run.sh seeds .device_runs/RUN from it)
 # and deletes from the working tree every docs/results/policies/*.npz but the ones named in
 # STAGE_KEEP (default: teacher.npz, the students' teacher), and every other file under
 # docs/results but checkpoints/ (the reports, which no training call reads; 8.7 MB in
@@ -20,8 +20,8 @@
 # removes the staged checkpoints/. It refuses (exit 3), writing nothing, while a committed
 # file under docs/results has uncommitted changes: commit them first.
 set -euo pipefail
-cd "$(dirname "$0")/.."
-source scripts/device_stage_lib.sh
+cd "$(dirname "$0")/../.."
+source tools/gpu_runs/device_stage_lib.sh
 undo=0
 if [ "${1:-}" = "--undo" ]; then undo=1; shift; fi
 run=${1:?usage: device_stage_resume.sh [--undo] RUN [CARRY ...]}; shift

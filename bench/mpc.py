@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .batches import BatchSettings, complete_jobs
-from .completion import PlanCompleter
-from .config import MpcConfig
-from .synthetic import synthetic_clip_job, synthetic_plan
+from mjx_async.mpc.batches import BatchSettings, complete_jobs
+from mjx_async.mpc.completion import PlanCompleter
+from mjx_async.mpc.config import MpcConfig
+from mjx_async.mpc.synthetic import synthetic_clip_job, synthetic_plan
 
 
 def _time_plans(completer: PlanCompleter, plans, warmup: int = 5) -> np.ndarray:
@@ -63,7 +63,7 @@ def bench_receding(
     duration_s: float = 20.0, plan_rate_hz: float = 10.0, config: MpcConfig | None = None
 ) -> dict:
     """Median ms per plan along one synthetic clip, warm start on / off."""
-    from .batches import complete_clip
+    from mjx_async.mpc.batches import complete_clip
 
     config = MpcConfig() if config is None else config
     job = synthetic_clip_job(0, duration_s, Path("unused.npz"))

@@ -4,7 +4,7 @@
 # being edited in the working tree meanwhile cannot reach a long GPU job. The carried
 # ignored folders (wheels, G1 XMLs, motions, runs) are linked into the copy.
 #
-#   bash scripts/device_snapshot_run.sh 'bash scripts/device_train.sh teacher teacher 8'
+#   bash tools/gpu_runs/device_snapshot_run.sh 'bash tools/gpu_runs/device_train.sh teacher teacher 8'
 set -uo pipefail
 root=$PWD
 src=${DEVICE_SNAPSHOT_DIR:-/tmp/src}  # the tests point it at a temporary folder
@@ -13,7 +13,7 @@ mkdir -p "$root/.device_runs" "$root/.device_jax_cache" "$root/.device_reports"
 # A run committed under docs/results/checkpoints/ (tracked, so it is in the device's copy
 # of the tree; .gitattributes keeps it out of .device_src.tar) seeds .device_runs/ when
 # the call does not carry that run: the resume then costs no carry room. This is the
-# device's half of scripts/restore_runs.sh (one destination, quiet about kept runs).
+# device's half of tools/gpu_runs/restore_runs.sh (one destination, quiet about kept runs).
 for committed in "$root"/docs/results/checkpoints/*/; do
   [ -d "$committed" ] || continue
   name=$(basename "$committed")
@@ -24,7 +24,7 @@ for committed in "$root"/docs/results/checkpoints/*/; do
 done
 # XLA's persistent compilation cache in the (git-ignored) repository root: the lent
 # machine keeps it between calls while it stays warm, and carrying .device_jax_cache
-# (brought back by scripts/device_pack_cache.sh) seeds it on a fresh machine. A chunk
+# (brought back by tools/gpu_runs/device_pack_cache.sh) seeds it on a fresh machine. A chunk
 # whose compile is cached skips the training iteration's ~60 s compile.
 export JAX_COMPILATION_CACHE_DIR="$root/.device_jax_cache"
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5

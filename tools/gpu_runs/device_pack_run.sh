@@ -7,7 +7,7 @@
 # are 86 MB), pack only what a resume needs (the latest checkpoint, the logs and the
 # config) instead, so that a call never brings back a run with a part missing.
 #
-#   bash scripts/device_pack_run.sh RUN
+#   bash tools/gpu_runs/device_pack_run.sh RUN
 set -euo pipefail
 run=$1
 rm -f "$OUT/$run".tgz.part-*

@@ -1,6 +1,6 @@
 """Write the frozen-teacher part of a teacher run's latest checkpoint to another run folder.
 
-    python3 scripts/teacher_policy_run.py TEACHER_RUN OUT_RUN
+    python3 tools/gpu_runs/teacher_policy_run.py TEACHER_RUN OUT_RUN
 
 ``OUT_RUN/checkpoints/ckpt_<iteration>.npz`` then holds only ``params.policy`` and
 ``normalizer`` (3 MB of the G1 teacher's 19 MB) and works as ``train student --teacher

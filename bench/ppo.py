@@ -51,7 +51,7 @@ schedules have no brax equivalent (brax runs a constant rate then).
 
 Absolute figures count only from the GPU::
 
-    python3 -P -m mjx_async.train.bench --env async3pt    # the paper preset's sizes
+    python3 -P -m mjx_async.bench.ppo --env async3pt    # the paper preset's sizes
 """
 
 from __future__ import annotations
@@ -271,7 +271,7 @@ def make_bench_envs(env_name: str, bank: Any = None) -> tuple[Any, Any, int]:
     """``(our env, brax env, episode length)`` of ``env_name`` (one of ``BENCH_ENVS``).
 
     ``bank`` (a ``MotionBank``) feeds the MJX envs; ``None`` means
-    ``eval.bench_env.bench_bank()``. Unused for ``toy``.
+    ``bench.env.bench_bank()``. Unused for ``toy``.
     """
     if env_name not in BENCH_ENVS:
         raise ConfigError(f"bench ppo: unknown env {env_name!r}; choose from {BENCH_ENVS}")
@@ -285,7 +285,7 @@ def make_bench_envs(env_name: str, bank: Any = None) -> tuple[Any, Any, int]:
     from mjx_async.envs.registry import get_config, make_env
 
     if bank is None:
-        from mjx_async.eval.bench_env import bench_bank
+        from mjx_async.bench.env import bench_bank
 
         bank = bench_bank()
     # uniform restarts: brax steps env.step, so both trainers run the very same env
@@ -576,7 +576,7 @@ def _verdict(ok: bool, value: float) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python3 -P -m mjx_async.train.bench [options]``: the same options as
+    """``python3 -P -m mjx_async.bench.ppo [options]``: the same options as
     ``mjx-async bench ppo`` (see its ``--help``)."""
     import sys
 

@@ -2,8 +2,8 @@
 
 ::
 
-    python3 -P -m mjx_async.train.scaling --devices 1 2 4 8            # paper student preset
-    python3 -P -m mjx_async.train.scaling --devices 1 2 4 8 --weak     # num_envs x devices
+    python3 -P -m mjx_async.bench.scaling --devices 1 2 4 8            # paper student preset
+    python3 -P -m mjx_async.bench.scaling --devices 1 2 4 8 --weak     # num_envs x devices
     mjx-async bench scaling --devices 1 2 4 8                          # the same
 
 For each device count ``N`` (one process; the first ``N`` local devices, ``train.sharding``)
@@ -99,7 +99,7 @@ def make_scaling_env(env_name: str, teacher_hidden: tuple[int, ...]) -> tuple[An
         env: Any = HistoryPointMass()
     else:
         from mjx_async.envs.registry import make_env
-        from mjx_async.eval.bench_env import bench_bank
+        from mjx_async.bench.env import bench_bank
 
         env = make_env(env_name, bench_bank())
     teacher = distill.random_teacher(
@@ -264,7 +264,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python3 -P -m mjx_async.train.scaling [options]``: the options of ``mjx-async
+    """``python3 -P -m mjx_async.bench.scaling [options]``: the options of ``mjx-async
     bench scaling`` (see its ``--help``)."""
     import sys
 
