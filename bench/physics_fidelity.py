@@ -237,9 +237,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=50, help="control steps per window")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    from mjx_async.envs.physics import physics_preset
     from mjx_async.bench.env import bench_bank
     from mjx_async.bench.physics_study import VARIANTS
+    from mjx_async.envs.physics import physics_preset
 
     bank = bench_bank(num_clips=13, duration_s=8.0)
     chosen = [(n, physics_preset(n)) for n in args.presets]

@@ -98,8 +98,8 @@ def make_scaling_env(env_name: str, teacher_hidden: tuple[int, ...]) -> tuple[An
 
         env: Any = HistoryPointMass()
     else:
-        from mjx_async.envs.registry import make_env
         from mjx_async.bench.env import bench_bank
+        from mjx_async.envs.registry import make_env
 
         env = make_env(env_name, bench_bank())
     teacher = distill.random_teacher(

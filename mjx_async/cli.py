@@ -248,8 +248,8 @@ def _cmd_bench_ppo(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_scaling(args: argparse.Namespace) -> int:
-    from mjx_async.outputs import check_output_file
     from mjx_async.bench.scaling import run_from_args
+    from mjx_async.outputs import check_output_file
 
     if args.json is not None:
         check_output_file(args.json, "--json")

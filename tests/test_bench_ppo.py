@@ -11,10 +11,10 @@ import math
 import jax
 import pytest
 
+from mjx_async.bench import ppo as bench
 from mjx_async.cli import main as cli_main
 from mjx_async.envs.brax_env import device_put_replicated
 from mjx_async.errors import ConfigError
-from mjx_async.bench import ppo as bench
 
 SIZES = dict(num_envs=4, num_steps=8, iterations=2, num_epochs=1, num_minibatches=2)
 

@@ -72,8 +72,8 @@ def test_a_failing_row_is_reported_and_the_study_goes_on(tmp_path, monkeypatch) 
     """MJX has no elliptic cone for condim-1 contacts (the hand-leg pairs; refused by
     ``put_model``): that variant's row says FAILED with the reason; the rows around it
     are still measured."""
-    from mjx_async.envs.physics import PhysicsConfig
     from mjx_async.bench import physics_study
+    from mjx_async.envs.physics import PhysicsConfig
 
     bad = PhysicsConfig(contacts="feet_hands_legs", cone="elliptic")
     good = PhysicsConfig(contacts="feet", solver_iterations=2, ls_iterations=4, timestep_s=0.005)

@@ -157,8 +157,8 @@ def test_npz_forward_enters_the_resume_key_only_when_not_the_default(tmp_path: P
 def test_eval_gpu_deterministic_is_the_default_and_can_be_turned_off() -> None:
     """The parsed eval and repeat_check commands ask for deterministic GPU ops unless told
     --no-gpu-deterministic."""
-    from mjx_async.cli import build_parser
     from mjx_async.bench.repeat_check import _parser
+    from mjx_async.cli import build_parser
 
     base = ["eval", "--policy", "hold", "--suite", "table2", "--out", "r"]
     assert build_parser().parse_args(base).gpu_deterministic is True
