@@ -1,7 +1,7 @@
 """The physics-configuration study: env and raw physics throughput of each variant.
 
-One process (one GPU call) measures, in priority order, until ``--deadline`` seconds have
-passed (the rest is skipped and says so, so a lent machine's time limit still leaves a
+One process measures, in priority order, until ``--deadline`` seconds have passed (the
+rest is skipped and says so, so that a job with a wall-clock limit still leaves a
 table):
 
 1. C MuJoCo (``mujoco.rollout`` on all cores) on the ``faithful`` model: the CPU baseline.

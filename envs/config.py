@@ -391,10 +391,10 @@ class EnvConfig:
 def adaptive_reset_sampling() -> ResetSamplingConfig:
     """Failure-weighted reset sampling, the training default of the registered envs.
 
-    No clip gets more than 10 % of the failure-weighted part (``max_clip_share``). In
-    session 30 the uncapped teacher sampler gave one g1_moves clip (M_Move8, never
-    lower than 2.3 cm to the floor and at a joint limit 70 % of the time) half of all
-    resets, and three clips 74 %.
+    No clip gets more than 10 % of the failure-weighted part (``max_clip_share``):
+    uncapped, the teacher's sampler gave one g1_moves clip (M_Move8, never lower than
+    2.3 cm to the floor and at a joint limit 70 % of the time) half of all resets, and
+    three clips 74 %.
     """
     return ResetSamplingConfig(mode="adaptive", max_clip_share=0.1)
 
@@ -411,8 +411,8 @@ def regularization_terms() -> tuple[RewardTerm, ...]:
 def teacher_reward() -> RewardConfig:
     """Whole-body tracking reward of the privileged teacher (exp kernels, mjlab-style).
 
-    ``feet_pos`` (0.1 m) is ours: mjlab's terms alone let the session-5 teacher turn by
-    sliding its feet, and it fell after about 100 degrees of a turn-in-place clip.
+    ``feet_pos`` (0.1 m) is ours: with mjlab's terms alone a teacher turned by sliding
+    its feet, and fell after about 100 degrees of a turn-in-place clip.
     """
     return RewardConfig(
         terms=(

@@ -13,8 +13,8 @@ failure-weighted part gives no clip more than that share of itself: the capped c
 excess goes to the other failing clips in proportion to their weight (water-filling),
 and to the uniform part only where too few clips fail to take it. Counts feed back on
 themselves (a bin drawn more often ends more episodes), so without a cap one clip that
-no policy can track (session 30: a g1_moves clip whose lowest foot never comes within
-2.3 cm of the floor) can take half of all resets. ``sample`` draws a bin, then a frame
+no policy can track (e.g. a g1_moves clip whose lowest foot never comes within 2.3 cm
+of the floor) can take half of all resets. ``sample`` draws a bin, then a frame
 uniformly inside it; hand the result to ``TrackingEnv.reset_at``::
 
     sampler = sampling.init(bank.lengths, bin_steps=25, min_steps_left=1)

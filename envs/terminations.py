@@ -30,8 +30,8 @@ def anchor_xy(state: Any, cfg: Any) -> Array:
 
     Without it the teacher's walks end in a standing still: the heights, the orientation
     and the pelvis-relative body poses all match, the world-frame ``anchor_pos`` kernel
-    (sigma 0.3 m) is already ~0 a metre behind, and stepping only risks a fall. The
-    session-11 teacher (908 iterations) "succeeded" on 16 / 16 straight walks at a
+    (sigma 0.3 m) is already ~0 a metre behind, and stepping only risks a fall. A teacher
+    trained without it (908 iterations) "succeeded" on 16 / 16 straight walks at a
     quarter of the reference's speed, never lifting a foot 4 cm.
     """
     d = state.ref.root_pos_w[..., :2] - geo.se3_pos(state.robot.root_pose_w)[..., :2]

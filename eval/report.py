@@ -127,6 +127,7 @@ def markdown_table(result: Any) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     notes: list[str] = []
     no_success_rows = False
+    slash_rows = False
     for r in result.rows:
         cells = ([r.motion_set] if multi else []) + [r.label]
         if not r.available:
@@ -138,12 +139,19 @@ def markdown_table(result: Any) -> str:
                 cell = format_value(c, r.aggregate.get(c, float("nan")))
                 if r.row.reference_only and c in INTERVAL_KEYS:
                     cell = "/"
+                    slash_rows = True
                 elif no_success and cell == "nan":
                     cell = "-"  # errors average over successful rollouts: none here
                     no_success_rows = True
                 cells.append(cell)
         lines.append("| " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
+    if slash_rows:
+        text += (
+            "\n/: not applicable, as in the paper: this row sees the dense reference at every "
+            "control step (no sparse plan held between updates), so the errors over the "
+            "interval since the last plan (the *_1s columns) do not exist for it.\n"
+        )
     if no_success_rows:
         text += (
             "\n-: no successful rollout in that row; errors and margins are means over "
@@ -164,7 +172,7 @@ def locomotion_table(result: Any) -> str:
     """Robot against reference pelvis speed on the successful clips that move.
 
     Success only asks that the robot does not fall, so a policy that stands while the
-    reference walks away passes it (the session-11 teacher did, at a quarter of the
+    reference walks away passes it (an early teacher did, at a quarter of the
     reference's speed). Per row: the successful clips whose reference moves at least
     ``MOVING_REF_SPEED_MPS``, their mean robot and reference speeds, and the ratio, flagged
     under ``BEHIND_SPEED_RATIO``. Empty when no such clip exists.

@@ -8,6 +8,7 @@ not use. Errors of the project's hierarchy print one clear line and exit with st
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -406,6 +407,17 @@ def _check_guidance_source(env: object, args: argparse.Namespace) -> None:
         raise ConfigError("--reference-guidance and --guidance exclude each other")
 
 
+def _mib_as_bytes(text: str) -> int:
+    """argparse type: a size in MiB (>= 0, finite) as whole bytes."""
+    try:
+        mib = float(text)
+    except ValueError:
+        mib = math.nan
+    if not (math.isfinite(mib) and mib >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size in MiB >= 0")
+    return round(mib * 2**20)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
     import time
@@ -504,6 +516,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         checkpoint_env_state={"always": True, "never": False}.get(
             args.checkpoint_env_state, "auto"
         ),
+        checkpoint_env_state_max_bytes=args.checkpoint_env_state_max_bytes,
     )
     last = result.history[-1] if result.history else {}
     print(
@@ -829,8 +842,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     render.add_argument("path", type=Path, help="a clip file")
     render.add_argument("--out", type=Path, default=None, help="mp4 path (default: beside it)")
-    render.add_argument("--width", type=int, default=480)
-    render.add_argument("--height", type=int, default=360)
+    render.add_argument("--width", type=int, default=480, help="video width in pixels")
+    render.add_argument("--height", type=int, default=360, help="video height in pixels")
     render.add_argument("--video-fps", type=float, default=30.0, help="video frame rate")
     render.add_argument("--seconds", type=float, default=None, help="render only the start")
     _add_source_format(render)
@@ -861,7 +874,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     comp.set_defaults(func=_cmd_mpc_complete)
     acc = psub.add_parser(
-        "accuracy", help="completed vs true base and keypoint residuals of guidance files"
+        "accuracy",
+        help="completed vs true base and keypoint residuals of guidance files",
+        description="Pool the guidance files into one table: the completed base against the "
+        "clip's own base (position, and at the last waypoint @H; heading), the keypoint "
+        "residuals against the plan, the reachable fraction and the solve time. 'hold pos' "
+        "and 'hold heading' are the same errors of the baseline that keeps the base where "
+        "it was at planning time, for scale: a completion worth having is well under them.",
     )
     acc.add_argument("paths", type=Path, nargs="+", help="guidance files or folders")
     acc.set_defaults(func=_cmd_mpc_accuracy)
@@ -888,7 +907,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser(
         "train",
-        help="train the teacher, the student (from a teacher run) or the student from scratch",
+        help="train a policy: teacher, student, student-scratch, student-no-time-index, "
+        "student-sync, student-ca or student-ca-no-estimator",
         description="Train TASK with a named preset (train/presets.py) on a folder of "
         "internal npz clips (default: a small built-in procedural set written into "
         "RUN/motions). Config fields are changed only with --set FIELD=VALUE (dotted into "
@@ -940,7 +960,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MIN",
         help="stop cleanly within MIN minutes of wall-clock from the command's start "
         "(setup and compile included; no iteration is started that would end later; "
-        "checkpoint written; --resume continues), e.g. to fit a lent machine's time limit",
+        "checkpoint written; --resume continues), e.g. to fit a batch job's time limit",
     )
     train.add_argument(
         "--teacher",
@@ -994,9 +1014,18 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("auto", "always", "never"),
         default="auto",
         help="store every env's MJX state in checkpoints, so that a resume continues the "
-        "episodes in flight and is bit-exact ('auto': when it is at most 64 MiB, e.g. a CPU "
-        "run; 8192 G1 teacher envs take 691 MB against 19 MB for the learner); without it a resume "
-        "restarts the envs (default: auto)",
+        "episodes in flight and is bit-exact ('auto': when it is at most "
+        "--checkpoint-env-state-max-mib, e.g. a CPU run; 8192 G1 teacher envs take 691 MB "
+        "against 19 MB for the learner); without it a resume restarts the envs (default: auto)",
+    )
+    train.add_argument(
+        "--checkpoint-env-state-max-mib",
+        dest="checkpoint_env_state_max_bytes",
+        type=_mib_as_bytes,
+        default=64 * 2**20,
+        metavar="MIB",
+        help="the largest env state that --checkpoint-env-state auto stores, in MiB: lower it "
+        "to keep checkpoints small, raise it for bit-exact resumes of larger runs (default: 64)",
     )
     train.add_argument(
         "--set",
@@ -1060,7 +1089,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
     bmpc = bsub.add_parser(
-        "mpc", help="time to complete one plan (one core) and batch plans/s (all cores)"
+        "mpc",
+        help="time to complete one plan (one core) and batch plans/s (all cores)",
+        description="Time the mink MPC completion on reachable synthetic plans (no files "
+        "needed): the median and p90 ms to complete one independent 20-waypoint plan on one "
+        "core over --plans plans, with and without the self-collision limit; the same along "
+        "a synthetic clip planned at 10 Hz with the receding-horizon warm start on and off; "
+        "and plans per second over --clips synthetic clips of --clip-seconds on --workers "
+        "processes (start-up included) and on one.",
     )
     bmpc.add_argument("--plans", type=int, default=200, help="plans for the one-core timing")
     bmpc.add_argument("--clips", type=int, default=8, help="synthetic clips for throughput")

@@ -150,8 +150,12 @@ def test_report_table_and_csv(tmp_path: Path) -> None:
     assert lines[3].startswith("| Sync W.SC | not available |")
     assert lines[4].startswith("| ASYNC-3PT | 50.00 | 6.00 | ")
     assert "Sync W.SC: env 'sync_wsc' is not in the registry" in table
+    assert "\n/: not applicable" in table  # the "/" cells say what they mean
+    plain = SuiteResult(suite, [missing, ok], {"m": "/x"}, EvalSettings())
+    assert "/: not applicable" not in report.markdown_table(plain)
     index = report.write_report(result, tmp_path / "rep")
     text = index.read_text()
+    assert "/: not applicable" in text
     for link in ("aggregate.csv", "plots/interval_error.png", "plots/per_clip_success.png"):
         assert link in text and (tmp_path / "rep" / link).is_file()
     with (tmp_path / "rep" / "aggregate.csv").open() as f:

@@ -179,7 +179,8 @@ def test_auto_keeps_a_small_env_state_and_leaves_out_a_large_one(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The default ``"auto"``: a CPU-sized env state is checkpointed (exact resume), one
-    over ``ENV_STATE_AUTO_MAX_BYTES`` is not, with a message; config.json says which."""
+    over ``checkpoint_env_state_max_bytes`` (default ``CHECKPOINT_ENV_STATE_MAX_BYTES``) is
+    not, with a message; config.json says which."""
     small = runner.run_training(_cfg(), PointMass(), tmp_path / "small", num_iterations=1)
     names = ckpt.stored_leaf_names(small.last_checkpoint)
     assert "env_state.pos_m" in names and "episode_return" in names
@@ -189,12 +190,27 @@ def test_auto_keeps_a_small_env_state_and_leaves_out_a_large_one(
     template = jax.eval_shape(lambda k: ppo.init(_cfg(), PointMass(), k), jax.random.PRNGKey(0))
     size = runner.env_state_bytes(template)
     assert size == sum(np.asarray(x).nbytes for x in _env_leaves(small.state))
-    monkeypatch.setattr(runner, "ENV_STATE_AUTO_MAX_BYTES", size - 1)
+    assert runner.CHECKPOINT_ENV_STATE_MAX_BYTES == 64 * 2**20
     capsys.readouterr()
-    large = runner.run_training(_cfg(), PointMass(), tmp_path / "large", num_iterations=1)
+    large = runner.run_training(
+        _cfg(), PointMass(), tmp_path / "large", num_iterations=1,
+        checkpoint_env_state_max_bytes=size - 1,
+    )  # fmt: skip
     assert "checkpoints leave out the env state" in capsys.readouterr().err
     names = ckpt.stored_leaf_names(large.last_checkpoint)
     assert not [n for n in names if n.split(".")[0] in _ENV_FIELDS]
+    # the module default is what "auto" reads when no limit is given
+    monkeypatch.setattr(runner, "CHECKPOINT_ENV_STATE_MAX_BYTES", size - 1)
+    default = runner.run_training(_cfg(), PointMass(), tmp_path / "default", num_iterations=1)
+    assert not json.loads((tmp_path / "default" / runner.CONFIG_NAME).read_text())["run"][
+        "checkpoint_env_state"
+    ]
+    assert "env_state.pos_m" not in ckpt.stored_leaf_names(default.last_checkpoint)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="checkpoint_env_state_max_bytes"):
+            runner.run_training(
+                _cfg(), PointMass(), tmp_path / "x", checkpoint_env_state_max_bytes=bad
+            )
     with pytest.raises(ConfigError, match="checkpoint_env_state"):
         runner.run_training(_cfg(), PointMass(), tmp_path / "x", checkpoint_env_state="yes")
 

@@ -308,8 +308,8 @@ def save_subset(
 
     For shipping what a reader needs and no more: a frozen distillation teacher needs
     ``("params.policy", "normalizer")`` of a PPO checkpoint, 3 MB of the G1 teacher's
-    19 MB (the value network and Adam's moments are the rest), which is what lets a
-    student run and its teacher fit one device carry. The copy keeps the name
+    19 MB (the value network and Adam's moments are the rest), so that a student run
+    ships with a small copy of its teacher. The copy keeps the name
     (``ckpt_<iteration>.npz``) and the metadata of ``src``, plus ``subset_of`` and
     ``subset``; it cannot be resumed (``load_checkpoint`` names the first missing leaf).
 

@@ -12,9 +12,16 @@ in order, for
 
 Then the training mesh (``train.sharding``, ``devices="all"``) spans every host's devices;
 process 0 alone writes checkpoints and logs (``is_main_process``), the others compute and
-take part in the collectives. Collectives between GPUs go through NCCL; keep NVLink
-multicast off (``NVLINK_MULTICAST_OFF``, ``nvlink_multicast_off``): the shared machines
-this project is measured on require it.
+take part in the collectives. Collectives between GPUs go through NCCL.
+
+NVLink multicast (NCCL's NVLS, NVLink SHARP) is an option, off by default in multi-device
+runs (``NVLINK_MULTICAST_OFF``, set by ``nvlink_multicast_off`` where unset): it needs
+multicast support from the driver and the NVSwitch fabric, which partitioned or
+virtualised GPU hosts may not offer, and a program using it where that support is
+faulty can leave the GPUs unusable until the host is reset; the all-reduces of this
+trainer (a few MB of gradients per minibatch) gain little from it. To turn it on, export
+``NCCL_NVLS_ENABLE=1`` (and the two other variables of ``NVLINK_MULTICAST_OFF`` as you
+need them) before the command: a variable already set is left as it is.
 
 Nothing here runs at import: call ``initialize_from_env`` first thing in a command, before
 any JAX computation.
@@ -52,8 +59,8 @@ _initialized = False
 def nvlink_multicast_off(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
     """Set ``NVLINK_MULTICAST_OFF`` in ``environ`` (default ``os.environ``) where unset.
 
-    A variable already set to another value is left alone, with a warning (it is the
-    user's choice, but the shared GPUs this project uses must not run NVLink multicast).
+    A variable already set to another value is left alone, with a warning: it is the
+    user's choice (the module docstring says when multicast is worth turning on).
     Call it before the GPU backend starts (NCCL reads it when it builds communicators).
 
     Returns:
@@ -68,7 +75,8 @@ def nvlink_multicast_off(environ: MutableMapping[str, str] | None = None) -> dic
             changed[name] = value
         elif current != value:
             warnings.warn(
-                f"{name}={current!r} is set; NVLink multicast should stay off ({name}={value})",
+                f"{name}={current!r} is set and kept; the default is NVLink multicast off "
+                f"({name}={value})",
                 stacklevel=2,
             )
     return changed

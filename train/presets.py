@@ -112,7 +112,7 @@ def _paper_distill_ppo() -> ppo.PPOConfig:
     student that imitates.
 
     The adaptive-KL schedule reads the imitation term's move of the mean as a too-large
-    policy step: in the first H200 student run (session 34) it cut the rate to 1-9e-5
+    policy step: in the first G1 student run it cut the rate to 1-9e-5
     within two iterations, and the action error to the teacher stalled at 4.9 from
     iteration 250 to 537. With the mean moved that far, PPO's surrogate is clipped on ~90 %
     of the samples, so nothing opposes the entropy bonus and the std climbs; the student
