@@ -578,6 +578,18 @@ _OBS_DESCRIPTIONS: dict[str, str] = {
 }
 
 
+def _sizing_env(env_name: str, env_cfg: object) -> object:
+    """The named env on one generated built-in clip, for what export reads of it (robot,
+    config, observation terms and their sizes, none of which depend on the clips): a run
+    exports without its training motions (e.g. on a fresh clone)."""
+    from mjx_async.envs.registry import make_env
+    from mjx_async.motion.bank import MotionBank
+    from mjx_async.motion.procedural import generate_clip
+
+    bank = MotionBank.from_clips([generate_clip("reach", 0, 2.0)])
+    return make_env(env_name, bank, env_cfg)  # type: ignore[arg-type]
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from mjx_async.errors import ConfigError, RunFolderError
     from mjx_async.export import ExportError, ExportMetadata, export_policy, export_student_policy
@@ -605,9 +617,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         raise RunFolderError(f"{record_path} lacks {missing} (a run of `mjx-async train`?)")
     cfg = config_from_json(info.config[part], f"{path}: {part}")
     env_cfg = config_from_json(info.config["env"], f"{path}: env")
-    motions = record["motions"]  # one folder, or a list of folders
-    motions = [Path(m) for m in motions] if isinstance(motions, list) else Path(motions)
-    env = _build_env(record["env_name"], env_cfg, motions)
+    env = _sizing_env(record["env_name"], env_cfg)
     from mjx_async.envs.observations import OBS_TERMS
 
     robot = env.robot  # type: ignore[attr-defined]

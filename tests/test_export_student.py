@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -402,6 +403,13 @@ def test_cli_exports_a_student_run(tmp_path: Path, capsys, encoder: str) -> None
     obs = normalize(norm, jnp.asarray(raw), clip=cfg.ppo.obs_clip)
     want = distill.student_forward(net, params.student, obs).mean
     np.testing.assert_allclose(policy.action(raw), want, atol=1e-5, rtol=0)
+    # export needs no training motions: the same export with the motion folder gone
+    shutil.rmtree(motions)
+    assert main(["export", str(run), "--out", str(tmp_path / "again.npz")]) == 0
+    again = NumpyPolicy.load(tmp_path / "again.npz")
+    assert again.obs_segments == policy.obs_segments and again.obs_size == O
+    assert again.metadata == policy.metadata
+    np.testing.assert_array_equal(again.action(raw), policy.action(raw))
     with pytest.raises(SystemExit):
         main(["export", "--help"])
     assert "student" in capsys.readouterr().out
