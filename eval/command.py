@@ -328,7 +328,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """``--npz-forward`` and ``--gpu-deterministic``: how policies and XLA run, shared by
-    ``eval`` and ``eval.repeat_check`` (no heavy imports)."""
+    ``eval`` and ``bench.repeat_check`` (no heavy imports)."""
     from mjx_async.eval.policies import NPZ_FORWARDS
 
     p.add_argument(

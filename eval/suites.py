@@ -604,7 +604,7 @@ def release_compiled() -> None:
 
     XLA:CPU keeps each executable's code in its own memory mappings. Held for a whole
     suite, one compile per row ran them out (``LLVM ERROR: Unable to allocate section
-    memory`` in row 12 of a 15-row ``replan`` on CPU, with memory to spare, session 35),
+    memory`` in row 12 of a 15-row ``replan`` on CPU, with memory to spare),
     so the compiled code of an evaluation no later row reuses is released. The persistent
     compilation cache on disk is kept.
     """

@@ -388,7 +388,8 @@ class DistillConfig:
       log_std_from_teacher: start the student's action log-std at the teacher's learned one
         (``init``; needs a teacher, else ``student.init_log_std`` is used). A student that
         explores with the PPO default std of 1 while the teacher acts with ~0.35 visits
-        falling states the teacher never labelled well (session 34: episodes of 66 steps).
+        falling states the teacher never labelled well (66-step episodes in a CPU
+        comparison, BENCHMARKS.md).
         Off by default, as in the runs saved before the field existed; the presets of the
         imitating student tasks turn it on.
       student: the student architecture.
