@@ -16,7 +16,13 @@
 # with a student that has arrived since): the one still in .device_reports/REPORT on a
 # warm machine, else docs/results/REPORT of the tree (unpack the partial report there and
 # commit it).
-# Options combine: `table1:table1:heldout:resume`.
+# A job marked `:unseen` also runs on the 33 G1 Moves clips of ../shared/motions/
+# g1_moves_more that no policy trained on (carried as .eval_motions.tgz, packed by
+# prepare_device.sh, imported here with the training clips' settings: the motion set
+# `g1_moves_more`). A job marked `:guidance` completes 10 Hz MPC guidance for every motion
+# set of the job on all cores (kept on a warm machine) and passes it as `--guidance`, for
+# the ASYNC-CA rows.
+# Options combine: `table1:table1:heldout:resume`, `table1:table1:unseen:guidance`.
 #
 # MINUTES is the wall-clock budget of the whole script. A suite still running when it is
 # spent gets SIGINT: `mjx-async eval` writes its report row by row, so the finished rows
@@ -40,12 +46,24 @@ rc=0
 IFS=, read -ra pairs <<< "$jobs"
 for pair in "${pairs[@]}"; do
   IFS=: read -ra parts <<< "$pair"
-  suite=${parts[0]}; report=${parts[1]:-}; extra=()
+  suite=${parts[0]}; report=${parts[1]:-}; extra=(); guided=0
+  sets=(procedural=/tmp/motions/procedural g1_moves=.train_motions/g1_moves
+    twist2_walk=.train_motions/twist2_walk)
   for opt in "${parts[@]:2}"; do
     case "$opt" in
+      unseen)
+        if [ ! -d /tmp/motions/g1_moves_more ]; then
+          rm -rf /tmp/g1mm && mkdir -p /tmp/g1mm && tar xzf .eval_motions.tgz -C /tmp/g1mm || exit 1
+          python3 -P -m mjx_async.cli motions import --out /tmp/motions/g1_moves_more --fps 60 \
+            --max-joint-speed 15 /tmp/g1mm/g1_moves_more/*.csv | tail -1 || exit 1
+        fi
+        sets+=(g1_moves_more=/tmp/motions/g1_moves_more)
+        extra+=(--motions g1_moves_more=/tmp/motions/g1_moves_more);;
+      guidance) guided=1;;
       heldout)
         python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural_seed1 \
           --num 120 --seed 1 2>&1 | tr '\r' '\n' | tail -1 || exit 1
+        sets+=(procedural_seed1=/tmp/motions/procedural_seed1)
         extra+=(--motions procedural_seed1=/tmp/motions/procedural_seed1);;
       resume)
         # a partial report unpacked into docs/results/REPORT and committed seeds a fresh
@@ -60,11 +78,21 @@ for pair in "${pairs[@]}"; do
           echo "device_eval: no resumable report $report; it starts afresh"
           rm -rf .device_reports/"$report"
         fi;;
-      *) echo "device_eval: unknown job option '$opt' in '$pair' (':heldout', ':resume')"
+      *) echo "device_eval: unknown job option '$opt' in '$pair' (':heldout', ':unseen', ':guidance', ':resume')"
         exit 2;;
     esac
   done
   if [ -z "$report" ]; then echo "device_eval: job '$pair' names no REPORT"; exit 2; fi
+  if [ "$guided" = 1 ]; then
+    for set_dir in "${sets[@]}"; do
+      name=${set_dir%%=*}; dir=${set_dir#*=}; g0=$(date +%s)
+      python3 -P -m mjx_async.cli mpc complete --plan-rate 10 --motions "$dir" \
+        --out /tmp/guidance_eval/"$name" 2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -1 \
+        || exit 1
+      echo "device_eval: 10 Hz guidance of $name in $(( $(date +%s) - g0 )) s"
+      extra+=(--guidance "$name"=/tmp/guidance_eval/"$name")
+    done
+  fi
   left_s=$(( budget_s - ($(date +%s) - t0) - 10 ))  # 10 s to pack
   if [ "$left_s" -lt 30 ]; then
     echo "device_eval: no time left for $suite ($report); not started"

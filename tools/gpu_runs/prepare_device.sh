@@ -34,4 +34,8 @@ if [ -d ../shared/motions ]; then
   .venv/bin/mjx-async motions import --out .train_motions/twist2_walk --max-joint-speed 15 \
     --trim-start-glitches $(ls ../shared/motions/twist2_walk/*.pkl | grep -v walk_004)
 fi
-du -sh .whl .whl_train .whl_brax .device_assets .train_motions
+# The clips no policy trains on (device_eval.sh's `:unseen`): the raw CSVs, 10 MB packed.
+if [ -d ../shared/motions/g1_moves_more ]; then
+  tar czf .eval_motions.tgz -C ../shared/motions g1_moves_more
+fi
+du -sh .whl .whl_train .whl_brax .device_assets .train_motions .eval_motions.tgz
