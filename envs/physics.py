@@ -33,7 +33,7 @@ complete, explicit choice of everything that changes the simulated model:
 
 ``PHYSICS_PRESETS`` names complete choices: ``faithful`` is the Menagerie scene as shipped
 (the reference for evaluation and the fidelity check), ``fast`` is the training default
-chosen by the physics study (BENCHMARKS.md, "Physics configuration study").
+chosen by the physics study (docs/log/benchmarks_2026-12.md, "Physics configuration study").
 ``physics_model(cfg)`` builds the compiled ``MjModel``; ``load_robot(cfg)`` the ``G1``
 constants on it (cached per configuration).
 """
@@ -138,7 +138,7 @@ class PhysicsConfig:
 
 
 #: Named physics presets. ``faithful``: the Menagerie G1 MJX scene exactly as shipped.
-#: ``fast``: the training default from the physics study (BENCHMARKS.md).
+#: ``fast``: the training default from the physics study (docs/log/benchmarks_2026-12.md).
 PHYSICS_PRESETS: dict[str, PhysicsConfig] = {
     "faithful": PhysicsConfig(),
     "fast": PhysicsConfig(

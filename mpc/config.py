@@ -66,7 +66,7 @@ class MpcConfig:
       warm_start: pass the previous plan's (else the previous step's) solution to the QP
         solver as its primal start. Off by default: the answers are identical (every QP is
         strictly convex) and daqp, whose primal start only seeds its active set, came out
-        about 15% slower with it (BENCHMARKS.md).
+        about 15% slower with it (docs/log/benchmarks_2026-12.md).
       solver: the qpsolvers backend (``"daqp"``).
     """
 

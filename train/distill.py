@@ -389,7 +389,7 @@ class DistillConfig:
         (``init``; needs a teacher, else ``student.init_log_std`` is used). A student that
         explores with the PPO default std of 1 while the teacher acts with ~0.35 visits
         falling states the teacher never labelled well (66-step episodes in a CPU
-        comparison, BENCHMARKS.md).
+        comparison, docs/log/benchmarks_2026-12.md).
         Off by default, as in the runs saved before the field existed; the presets of the
         imitating student tasks turn it on.
       student: the student architecture.

@@ -116,7 +116,7 @@ def _paper_distill_ppo() -> ppo.PPOConfig:
     within two iterations, and the action error to the teacher stalled at 4.9 from
     iteration 250 to 537. With the mean moved that far, PPO's surrogate is clipped on ~90 %
     of the samples, so nothing opposes the entropy bonus and the std climbs; the student
-    starts at the teacher's std instead (``log_std_from_teacher``). BENCHMARKS.md
+    starts at the teacher's std instead (``log_std_from_teacher``). docs/log/benchmarks_2026-12.md
     ("Student learning rate and exploration noise") has the CPU comparison that chose
     these."""
     return dataclasses.replace(
