@@ -3,7 +3,8 @@
 XLA's CPU compiles dominate a cold run of the suite, and CI always starts cold (a clean clone
 has no compilation cache). These three flags together halve the compile of an MJX env step
 for a step that runs about 1.4x slower, which the tests' short rollouts do not feel
-(``tools/bench_test_compile.py``; docs/log/benchmarks_2026-12.md, "Test-suite compile flags"). They are
+(``tools/bench_test_compile.py``; docs/log/benchmarks_2026-12.md, "Test-suite compile
+flags"). They are
 set only under the pinned jaxlib, whose XLA knows them (an unknown flag in ``XLA_FLAGS``
 aborts the process), never override a flag the user set, and
 ``MJX_ASYNC_TEST_XLA_FLAGS=0`` turns them off. Training and benchmarks never use them.
