@@ -410,18 +410,24 @@ def test_async_ca_env_contract(env, fns, gbank) -> None:
     assert (positive > 0).all()
 
 
-def test_loader_maps_prefixed_sets_and_picks_the_rate(folder, clips, tmp_path) -> None:
-    """An evaluation's joint bank names clips ``set/clip``: ``{set: folders}`` matches
-    them; a folder holding two plan rates serves each rate its own files, and a clip
-    completed only at another rate is refused naming the file and both rates."""
-    import dataclasses
-
+def _two_rate_folder(folder: Path, clips, tmp_path: Path) -> Path:
+    """One folder with the 1 Hz files of ``folder`` and 2 Hz completions of ``clips``."""
     both = tmp_path / "both"
     for p in folder.glob("*.npz"):
         _rewrite(p, both)
     _write_folder(clips, tmp_path / "two_hz", rate_hz=2.0)
     for p in (tmp_path / "two_hz").glob("*.npz"):
         (both / f"{p.stem}_2hz.npz").write_bytes(p.read_bytes())
+    return both
+
+
+def test_loader_maps_prefixed_sets_and_picks_the_rate(folder, clips, tmp_path) -> None:
+    """An evaluation's joint bank names clips ``set/clip``: ``{set: folders}`` matches
+    them; a folder holding two plan rates serves each rate its own files, and a clip
+    completed only at another rate is refused naming the file and both rates."""
+    import dataclasses
+
+    both = _two_rate_folder(folder, clips, tmp_path)
     joint = MotionBank.from_clips(
         [dataclasses.replace(c, name=f"procedural/{c.name}") for c in clips]
     )
@@ -441,12 +447,7 @@ def test_the_finest_serving_grid_is_taken(folder, clips, bank, tmp_path) -> None
     """A 1 Hz env reads a 2 Hz grid (a whole multiple: its 1 Hz plans are on it, and an
     off-grid plan is re-timed by at most 0.48 s instead of 0.98 s); a 3 Hz grid does not
     serve 2 Hz updates."""
-    both = tmp_path / "both"
-    for p in folder.glob("*.npz"):
-        _rewrite(p, both)
-    _write_folder(clips, tmp_path / "two_hz", rate_hz=2.0)
-    for p in (tmp_path / "two_hz").glob("*.npz"):
-        (both / f"{p.stem}_2hz.npz").write_bytes(p.read_bytes())
+    both = _two_rate_folder(folder, clips, tmp_path)
     assert gd.guidance_rates(both) == [1.0, 2.0]
     g = gd.load_guidance_for(both, bank, async_ca_config())
     assert g.plan_rate_hz == 2.0
