@@ -411,6 +411,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import time
 
     started = time.perf_counter()  # --time-limit counts setup and compile too
+    if args.task == "post":  # self-guided post-training of a pretrained student
+        from mjx_async.post_command import run as run_post
+
+        return run_post(args)
+    if args.from_policy is not None:
+        from mjx_async.errors import ConfigError
+
+        raise ConfigError(f"train {args.task} takes no --from (that is for train post)")
 
     from mjx_async.errors import ConfigError
     from mjx_async.train import distributed, presets
@@ -907,8 +915,10 @@ def build_parser() -> argparse.ArgumentParser:
             "student-sync",
             "student-ca",
             "student-ca-no-estimator",
+            "post",
         ),
-        help="what to train (train/presets.py TASKS)",
+        help="what to train (train/presets.py TASKS; post: self-guided post-training of a "
+        "pretrained student, train/post.py)",
     )
     train.add_argument(
         "--preset",
@@ -972,6 +982,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="student-ca without --guidance: observe and reward the clips' own base and "
         "upper-body joints instead of MPC completions (privileged; refused otherwise)",
+    )
+    train.add_argument(
+        "--from",
+        dest="from_policy",
+        type=Path,
+        default=None,
+        metavar="POLICY",
+        help="post: the pretrained student pi_0 (its run folder, a checkpoint, or its "
+        "`mjx-async export` npz); its env is used",
     )
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(

@@ -362,7 +362,12 @@ def _distill_iteration_fn(
     teacher: distill.Teacher | None,
     mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[distill.DistillState], Any]:
-    """``distill.make_distill_iteration`` (not cached: the teacher holds arrays)."""
+    """``distill.make_distill_iteration`` (not cached: the teacher holds arrays), or
+    ``post.make_post_iteration`` for a ``post.PostConfig`` (``teacher`` is then pi_0)."""
+    from mjx_async.train import post
+
+    if isinstance(cfg, post.PostConfig):
+        return post.make_post_iteration(cfg, env, teacher, mesh)  # type: ignore[arg-type]
     return distill.make_distill_iteration(cfg, env, teacher, mesh)
 
 
@@ -484,9 +489,14 @@ def run_training(
     sharding.check_env_batch(ppo_cfg.num_envs, mesh, "ppo.num_envs" if is_distill else "num_envs")
     main_process = distributed.is_main_process()
     progress = progress and main_process
-    if is_distill:
+    from mjx_async.train import post
+
+    if isinstance(cfg, post.PostConfig):  # post-training: ``teacher`` is the frozen pi_0
+        post.check_env(env, teacher, cfg)  # type: ignore[arg-type]
+        init_fn: Callable[[jax.Array], Any] = functools.partial(post.init, cfg, env, teacher)
+    elif is_distill:
         distill.check_env(env, teacher, cfg)
-        init_fn: Callable[[jax.Array], Any] = functools.partial(distill.init, cfg, env, teacher)
+        init_fn = functools.partial(distill.init, cfg, env, teacher)
     else:
         ppo.check_env(env)
         init_fn = functools.partial(ppo.init, cfg, env)

@@ -1,0 +1,161 @@
+"""``mjx-async train post``: self-guided post-training of a pretrained student (CLI glue).
+
+The env is the student's own: the ``env`` of its checkpoint's run (``train.json``) or of
+its export's metadata (``async3pt`` for ASYNC-3PT, ``async_ca`` for ASYNC-CA), with the
+env config of its checkpoint (an export: the registry default), then ``--set env.*``.
+Everything about ``--from`` is checked before anything is written. The algorithm is
+``mjx_async.train.post``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from mjx_async.errors import ConfigError, MjxAsyncError
+
+
+def _source_env(path: Path) -> tuple[str, Any]:
+    """``(env_name, env_config)`` of the pretrained student at ``path`` (read only)."""
+    from mjx_async.envs.registry import get_config
+    from mjx_async.train import checkpoint as ckpt
+    from mjx_async.train.presets import config_from_json
+
+    from mjx_async.train.post import is_export_name
+
+    where = f"--from {path}"
+    if is_export_name(path):
+        from mjx_async.numpy_policy import NumpyPolicy, PolicyFormatError
+
+        try:
+            policy = NumpyPolicy.load(path)
+        except PolicyFormatError as e:
+            raise ConfigError(f"{where}: not a student export nor a checkpoint ({e})") from e
+        if policy.kind != "student":
+            raise ConfigError(
+                f"{where}: a {policy.kind!r} export is not a student; post-training "
+                "starts from a student (ASYNC-3PT / ASYNC-CA) export or checkpoint"
+            )
+        env_name = policy.metadata.get("env")
+        if not isinstance(env_name, str):
+            raise ConfigError(f"{where}: its metadata names no env (key 'env')")
+        return env_name, get_config(env_name)
+    if path.is_dir():
+        found = ckpt.latest_checkpoint(path)
+        if found is None:
+            raise ConfigError(f"{where}: no checkpoint in {ckpt.checkpoint_dir(path)}")
+        ckpt_path, run = found, path
+    elif path.is_file():
+        ckpt_path = path
+        run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    else:
+        raise ConfigError(f"{where}: no such file or folder")
+    try:
+        info = ckpt.read_info(ckpt_path)
+    except (MjxAsyncError, OSError, ValueError, KeyError) as e:
+        raise ConfigError(f"{where}: not a student export nor a checkpoint ({e})") from e
+    if "distill" not in info.config:
+        raise ConfigError(
+            f"{where}: not a student checkpoint (its config has {sorted(info.config)}, no "
+            "'distill'): post-training starts from a student, not a teacher"
+        )
+    record = run / "train.json"
+    try:
+        env_name = json.loads(record.read_text(encoding="utf-8"))["env_name"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(
+            f"{where}: cannot read the env of its run from {record} ({type(e).__name__}: {e})"
+        ) from e
+    return str(env_name), config_from_json(info.config["env"], f"{ckpt_path}: env")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``train post`` (``args`` of ``mjx-async train``; ``args.from_policy`` is ``--from``)."""
+    started = time.perf_counter()
+    from mjx_async import cli
+    from mjx_async.outputs import check_output_dir
+    from mjx_async.train import post, presets
+    from mjx_async.train.checkpoint import latest_checkpoint
+    from mjx_async.train.runner import CSV_NAME, read_metrics_csv, run_training
+
+    if args.from_policy is None:
+        raise ConfigError("train post needs --from POLICY (a student run, checkpoint or export)")
+    if args.teacher is not None:
+        raise ConfigError("train post takes no --teacher: the frozen pi_0 (--from) guides it")
+    if not args.motions:
+        raise ConfigError("train post needs --motions DIR... (the clips to post-train on)")
+    if args.preset not in ("quick", "paper"):
+        raise ConfigError(f"unknown preset {args.preset!r} for train post; quick or paper")
+    run_dir = check_output_dir(Path(args.out), "--out")
+    latest = latest_checkpoint(run_dir)
+    if not args.resume and latest is not None:
+        raise ConfigError(
+            f"--out {run_dir} already holds a run (latest {latest.name}); pass --resume to "
+            "continue it, or choose a new --out"
+        )
+    if args.resume:
+        read_metrics_csv(run_dir / CSV_NAME)
+    record_path = run_dir / cli.TRAIN_RECORD
+    if record_path.is_file() and cli._read_train_record(record_path).get("task") != "post":
+        raise ConfigError(f"{record_path}: run {run_dir} is not a post-training run")
+    source = Path(args.from_policy)
+    env_name, env_cfg = _source_env(source)
+    env_sets = [s for s in args.set if s.startswith(presets.ENV_PREFIX)]
+    algo_sets = [s for s in args.set if not s.startswith(presets.ENV_PREFIX)]
+    placeholder = post.PostConfig()
+    _, env_cfg = presets.apply_overrides(placeholder, env_cfg, env_sets)
+    motions = [Path(m) for m in args.motions]
+    env = cli._build_env(env_name, env_cfg, motions, args.guidance)
+    args.task = "post"
+    cli._check_guidance_source(env, args)
+    frozen, arch = post.load_pretrained(source, env)
+    cfg, _ = presets.apply_overrides(post.preset(args.preset, arch), env_cfg, algo_sets)
+    post.check_env(env, frozen, cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = {
+        "task": "post",
+        "preset": args.preset,
+        "sets": list(args.set),
+        "env_name": env_name,
+        "motions": [str(m) for m in motions],
+        "guidance": [str(g) for g in args.guidance or ()],
+        "reference_guidance": bool(args.reference_guidance),
+        "from": str(source.resolve()),
+        "from_source": frozen.source,
+    }
+    written: list[bool] = []
+
+    def write_record(iteration: int, row: dict[str, float]) -> None:
+        if not written:
+            record_path.write_text(json.dumps(record, indent=1))
+            written.append(True)
+
+    result = run_training(
+        cfg,
+        env,
+        run_dir,
+        teacher=frozen,  # type: ignore[arg-type]
+        resume=args.resume,
+        num_iterations=args.iterations,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+        keep_last=args.keep_last,
+        on_iteration=write_record,
+        time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
+        time_limit_from=started,
+        devices=args.devices,
+        allow_config_change=args.allow_config_change,
+        checkpoint_env_state={"always": True, "never": False}.get(
+            args.checkpoint_env_state, "auto"
+        ),
+    )
+    last = result.history[-1] if result.history else {}
+    print(
+        f"train post: iteration {int(last.get('iteration', 0))}, "
+        f"{int(last.get('env_steps', 0))} env steps, episode_return "
+        f"{last.get('episode_return', float('nan')):.4g}; checkpoint {result.last_checkpoint}"
+    )
+    return 0
