@@ -22,9 +22,8 @@ def _source_env(path: Path) -> tuple[str, Any]:
     """``(env_name, env_config)`` of the pretrained student at ``path`` (read only)."""
     from mjx_async.envs.registry import get_config
     from mjx_async.train import checkpoint as ckpt
-    from mjx_async.train.presets import config_from_json
-
     from mjx_async.train.post import is_export_name
+    from mjx_async.train.presets import config_from_json
 
     where = f"--from {path}"
     if is_export_name(path):

@@ -373,7 +373,8 @@ def test_train_task_choices_are_the_preset_tasks() -> None:
     sub = next(a for a in parser._subparsers._actions if a.dest == "command")
     train = sub.choices["train"]
     task = next(a for a in train._actions if a.dest == "task")
-    assert tuple(task.choices) == tuple(presets.TASKS)
+    # plus "post" (self-guided post-training of a pretrained student, train/post.py)
+    assert tuple(task.choices) == (*presets.TASKS, "post")
     assert set(TASK_KINDS) == set(presets.TASKS)
 
 

@@ -1,0 +1,396 @@
+"""Self-guided post-training (train/post.py): both self-guidance losses by hand, gradients
+only into pi_1, the critic warm-up, exact resume on a synthetic env, loading pi_0 from
+files (bad ones refused before anything is written), and one real `train post` run
+(one MJX compile) with resume and export."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_async.errors import ConfigError
+from mjx_async.train import distill as ds
+from mjx_async.train import networks as nets
+from mjx_async.train import post, ppo, runner
+from mjx_async.train.normalizer import normalizer_init
+
+POLICIES = Path(__file__).parents[1] / "docs/results/policies"
+ACTION_SCALE = 0.25
+
+
+@pytest.fixture(scope="module")
+def g1():
+    from mjx_async.robot import load_g1
+
+    return load_g1()
+
+
+def _fake_env(g1: Any) -> Any:
+    """What ``guidance_fk`` reads of an env: the robot and the action scale / clip."""
+    return types.SimpleNamespace(
+        robot=g1, config=types.SimpleNamespace(action_scale=ACTION_SCALE, action_clip=100.0)
+    )
+
+
+def _joint(g1: Any, name: str) -> int:
+    return tuple(g1.joint_names).index(name)
+
+
+# ----------------------------------------------------------------------------- losses
+
+
+def _knee_geometry(fk: post.GuidanceFK, g1: Any, body: str) -> float:
+    """Squared distance of ``body``'s origin from the left knee's hinge axis at the default
+    pose (from the FK of the default pose: the hinge anchor and axis in the world)."""
+    from mjx_async import geometry as geo
+    from mjx_async.motion.kinematics import forward_kinematics
+
+    tree = fk.tree
+    q = np.asarray(fk.qpos_base).copy()
+    q[list(fk.joint_qpos_adr)] = np.asarray(g1.default_joint_pos_rad)
+    pos, quat = forward_kinematics(tree, jnp.asarray(q))
+    k = tree.body_names.index("left_knee_link")
+    j = tree.joint_names.index("left_knee_joint")
+    anchor = np.asarray(pos[k]) + np.asarray(geo.quat_rotate(quat[k], tree.joint_pos_b[j]))
+    axis = np.asarray(geo.quat_rotate(quat[k], tree.joint_axis_b[j]))
+    r = np.asarray(pos[tree.body_names.index(body)]) - anchor
+    r_perp = r - np.dot(r, axis) * axis
+    return float(np.dot(r_perp, r_perp))
+
+
+def test_action_loss_by_hand_and_zero_when_equal() -> None:
+    a0 = jnp.array([[0.0, 1.0, 2.0], [1.0, 1.0, 1.0]])
+    a1 = a0 + jnp.array([[1.0, 0.0, 0.0], [0.0, 2.0, -1.0]])
+    # (1) and (4 + 1): mean over the batch of the squared norms = (1 + 5) / 2
+    assert float(ds.action_loss(a1, a0)) == pytest.approx(3.0)
+    assert float(ds.action_loss(a0, a0)) == 0.0
+
+
+def test_fk_loss_by_hand_for_a_knee_bend_and_the_lower_body_weight(g1: Any) -> None:
+    """Bending the left knee by ``delta`` moves the ankle on a circle about the knee axis:
+    ``||dp||^2 = 2 r^2 (1 - cos delta)`` with ``r`` its distance from the axis; the torso
+    does not move. The loss is that times the ankle's weight."""
+    delta = 0.3
+    bodies = ("left_ankle_roll_link", "torso_link", "right_ankle_roll_link")
+    a0 = jnp.zeros((1, 29))
+    a1 = a0.at[0, _joint(g1, "left_knee_joint")].set(delta / ACTION_SCALE)
+    r2 = None
+    for w_lower in (1.0, 4.0):
+        cfg = post.post_config(fk_bodies=bodies, fk_weights=(w_lower, 1.0, w_lower))
+        fk = post.guidance_fk(cfg, _fake_env(g1))
+        if r2 is None:
+            r2 = _knee_geometry(fk, g1, "left_ankle_roll_link")
+            assert 0.05 < r2**0.5 < 0.5  # the shank: tens of centimetres
+        expected = w_lower * 2.0 * r2 * (1.0 - np.cos(delta))
+        got = float(post.fk_loss(fk, a1, a0))
+        assert got == pytest.approx(expected, rel=1e-4)
+        assert float(post.fk_loss(fk, a0, a0)) == 0.0
+        assert float(post.fk_loss(fk, a1, a1)) == 0.0
+    # an upper-body-only loss does not see a knee bend
+    cfg = post.post_config(fk_bodies=("torso_link",), fk_weights=(1.0,))
+    fk = post.guidance_fk(cfg, _fake_env(g1))
+    assert float(post.fk_loss(fk, a1, a0)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_default_fk_weights_upweight_the_legs() -> None:
+    cfg = post.PostConfig()
+    w = dict(zip(cfg.fk_bodies, cfg.fk_weights, strict=True))
+    assert all(w[b] == post.LOWER_BODY_WEIGHT for b in post.LOWER_BODIES)
+    assert all(w[b] == 1.0 for b in post.UPPER_BODIES)
+    assert post.LOWER_BODY_WEIGHT > 1.0
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"lambda_fk": -1.0}, "lambda_fk"),
+        ({"fk_weights": (1.0,)}, "one weight per fk_bodies"),
+        ({"fk_bodies": ("pelvis", "pelvis"), "fk_weights": (1.0, 1.0)}, "distinct"),
+        ({"critic_warmup_iterations": -1}, "critic_warmup_iterations"),
+    ],
+)
+def test_bad_post_config_names_the_field(changes: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        post.post_config(**changes)
+
+
+def test_unknown_fk_body_is_refused(g1: Any) -> None:
+    cfg = post.post_config(fk_bodies=("left_foot_link",), fk_weights=(1.0,))
+    with pytest.raises(ConfigError, match="left_foot_link"):
+        post.guidance_fk(cfg, _fake_env(g1))
+
+
+# ----------------------------------------------------------------------------- synthetic env
+
+
+def _synth_env(g1: Any):
+    from test_train_distill import SynthEnv
+
+    @dataclasses.dataclass(frozen=True)
+    class Synth29(SynthEnv):
+        """SynthEnv with the G1's 29 actions (ignored by its dynamics) and robot."""
+
+        action_size = 29
+        robot = g1
+        config = types.SimpleNamespace(action_scale=ACTION_SCALE, action_clip=100.0)
+
+    return Synth29()
+
+
+def _synth_post_cfg(**changes: Any) -> post.PostConfig:
+    base = post.PostConfig(
+        ppo=ppo.PPOConfig(
+            num_envs=4,
+            num_steps=5,
+            num_iterations=4,
+            num_epochs=2,
+            num_minibatches=2,
+            learning_rate=3e-3,
+            value_hidden=(16,),
+            normalize_obs=True,
+        ),
+        student=ds.StudentArch(
+            encoder_hidden=(16,), latent_size=8, estimator_hidden=(8,), policy_hidden=(16,)
+        ),
+        critic_warmup_iterations=2,
+    )
+    return dataclasses.replace(base, **changes)
+
+
+def _frozen(cfg: post.PostConfig, env: Any) -> post.FrozenPolicy:
+    net = ds.network_config(cfg, env)
+    return post.FrozenPolicy(
+        params=nets.student_init(jax.random.PRNGKey(3), net.student),
+        normalizer=normalizer_init(env.observation_size),
+        value=None,
+        config=net,
+        source="synthetic pi_0",
+    )
+
+
+def _bytes(tree: Any) -> list[bytes]:
+    return [np.asarray(x).tobytes() for x in jax.tree_util.tree_leaves(jax.device_get(tree))]
+
+
+def test_gradients_flow_only_into_pi_1_and_the_gate_freezes_the_actor(g1: Any) -> None:
+    env = _synth_env(g1)
+    cfg = _synth_post_cfg()
+    frozen = _frozen(cfg, env)
+    net = ds.network_config(cfg, env)
+    fk = post.guidance_fk(cfg, env)
+    k = jax.random.split(jax.random.PRNGKey(5), 8)
+    B = 6
+    mb = post.PostMinibatch(
+        base=ds.DistillMinibatch(
+            obs=jax.random.normal(k[0], (B, 17)),
+            action=jax.random.normal(k[1], (B, 29)),
+            log_prob=jax.random.normal(k[2], (B,)) - 30.0,
+            value=jax.random.normal(k[3], (B,)),
+            advantage=jax.random.normal(k[4], (B,)),
+            target=jax.random.normal(k[5], (B,)),
+            teacher_action=jnp.zeros((B, 29)),
+            estimator_target=jax.random.normal(k[6], (B, 10)),
+        ),
+        raw_obs=jax.random.normal(k[7], (B, 17)),
+    )
+    # pi_1 != pi_0 so that both self-guidance terms have a gradient
+    student = nets.student_init(jax.random.PRNGKey(9), net.student)
+    params = ds.StudentActorCriticParams(
+        student=student, value=nets.value_init(jax.random.PRNGKey(1), net.value)
+    )
+
+    def loss(p: Any, f: post.FrozenPolicy, gate: float) -> jax.Array:
+        return post.post_loss(cfg, net, fk, f, p, mb, 1.0, 1.0, gate)[0]
+
+    g_params, g_frozen = jax.grad(loss, argnums=(0, 1))(params, frozen, 1.0)
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree_util.tree_leaves(g_frozen))
+    assert any(float(jnp.max(jnp.abs(x))) > 0.0 for x in jax.tree_util.tree_leaves(g_params))
+    sg = post.self_guidance(fk, frozen, net, student, mb.base.obs, mb.raw_obs)
+    assert float(sg.action) > 0.0 and float(sg.fk) > 0.0
+    # with the same parameters (pi_1 = pi_0) and the same observation both losses are 0
+    same = post.self_guidance(fk, frozen, net, frozen.params, mb.raw_obs, mb.raw_obs)
+    assert float(same.action) == 0.0 and float(same.fk) == 0.0
+    # critic warm-up: the actor's gradient is exactly zero, the critic's is not
+    g_warm = jax.grad(loss)(params, frozen, 0.0)
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree_util.tree_leaves(g_warm.student))
+    assert any(float(jnp.max(jnp.abs(x))) > 0.0 for x in jax.tree_util.tree_leaves(g_warm.value))
+
+
+def test_post_run_warms_the_critic_then_fine_tunes_and_resumes_exactly(
+    g1: Any, tmp_path: Path
+) -> None:
+    env = _synth_env(g1)
+    cfg = _synth_post_cfg()
+    frozen = _frozen(cfg, env)
+    before = _bytes(frozen)
+    kw: dict[str, Any] = dict(
+        teacher=frozen,
+        progress=False,
+        checkpoint_every=1,
+        keep_last=4,
+        tensorboard=False,
+        plots=False,
+    )
+    kw["checkpoint_env_state"] = True
+    straight = runner.run_training(cfg, env, tmp_path / "a", **kw)
+    assert isinstance(straight.state, ds.DistillState) and int(straight.state.iteration) == 4
+    assert _bytes(frozen) == before  # pi_0 untouched (not donated, never updated)
+    rows = straight.history
+    assert [r["actor_gate"] for r in rows] == [0.0, 0.0, 1.0, 1.0]
+    assert all(np.isfinite(r["fk_loss"]) and np.isfinite(r["action_loss"]) for r in rows)
+    from mjx_async.train import checkpoint as ckpt
+
+    def student_of(i: int) -> list[np.ndarray]:
+        arrays, _ = ckpt.read_checkpoint(ckpt.checkpoint_path(tmp_path / "a", i))
+        return [arrays[k] for k in sorted(arrays) if k.startswith("params.student.")]
+
+    pi0 = _bytes(frozen.params)
+    # the keys sort as the leaves do not; compare as sets of byte strings
+    assert sorted(a.tobytes() for a in student_of(2)) == sorted(pi0)  # critic-only so far
+    assert sorted(a.tobytes() for a in student_of(4)) != sorted(pi0)  # then fine-tuned
+    config = json.loads((tmp_path / "a" / runner.CONFIG_NAME).read_text())
+    assert config["distill"]["__class__"].endswith("post.PostConfig")
+    assert config["distill"]["critic_warmup_iterations"] == 2
+    runner.run_training(cfg, env, tmp_path / "b", num_iterations=3, **kw)
+    resumed = runner.run_training(cfg, env, tmp_path / "b", resume=True, **kw)
+    assert _bytes(resumed.state.params) == _bytes(straight.state.params)
+    assert _bytes(resumed.state.opt_state) == _bytes(straight.state.opt_state)
+    with pytest.raises(ConfigError, match=r"distill\.lambda_fk"):
+        runner.run_training(
+            dataclasses.replace(cfg, lambda_fk=0.5), env, tmp_path / "b", resume=True, **kw
+        )
+
+
+# ----------------------------------------------------------------------------- files
+
+
+@pytest.fixture(scope="module")
+def tiny_motions(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from mjx_async.motion.clip import save_clip
+    from mjx_async.motion.procedural import generate_clip
+
+    folder = tmp_path_factory.mktemp("post_motions")
+    save_clip(generate_clip("reach", 0, 1.0), folder / "reach_000.npz")
+    save_clip(generate_clip("wave", 1, 1.0), folder / "wave_001.npz")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def envs(tiny_motions: Path) -> dict[str, Any]:
+    """The async3pt and async_ca envs on the tiny clips (built, not compiled)."""
+    from mjx_async.cli import _build_env
+    from mjx_async.envs.registry import get_config
+
+    return {
+        name: _build_env(name, get_config(name), tiny_motions) for name in ("async3pt", "async_ca")
+    }
+
+
+def test_a_student_export_loads_as_pi_0_acting_as_its_numpy_policy(envs: dict) -> None:
+    from mjx_async.numpy_policy import NumpyPolicy
+
+    path = POLICIES / "student.npz"
+    frozen, arch = post.load_pretrained(path, envs["async3pt"])
+    assert frozen.value is None and arch.policy_hidden == (512, 256, 128)
+    policy = NumpyPolicy.load(path)
+    obs = np.random.default_rng(0).normal(size=(5, policy.obs_size)).astype(np.float32)
+    np.testing.assert_allclose(
+        np.asarray(post.frozen_action(frozen, jnp.asarray(obs))),
+        policy.action(obs),
+        rtol=2e-4,
+        atol=2e-4,
+    )
+
+
+def test_bad_from_files_are_refused_naming_the_file_and_the_mismatch(
+    envs: dict, tmp_path: Path
+) -> None:
+    student, teacher = POLICIES / "student.npz", POLICIES / "teacher.npz"
+    with pytest.raises(ConfigError, match=r"student\.npz.*observation layout.*async_ca|async"):
+        post.load_pretrained(student, envs["async_ca"])
+    with pytest.raises(ConfigError, match=r"teacher\.npz: a 'mlp' export is not a student"):
+        post.load_pretrained(teacher, envs["async3pt"])
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a policy")
+    with pytest.raises(ConfigError, match=r"junk\.npz: not a student export nor a checkpoint"):
+        post.load_pretrained(junk, envs["async3pt"])
+    with pytest.raises(ConfigError, match="no such file"):
+        post.load_pretrained(tmp_path / "missing", envs["async3pt"])
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        post.load_pretrained(tmp_path, envs["async3pt"])
+
+
+def test_train_post_cli_refuses_bad_input_before_writing(
+    tiny_motions: Path, tmp_path: Path, capsys
+) -> None:
+    from mjx_async.cli import main
+
+    out = tmp_path / "run"
+    base = ["train", "post", "--preset", "quick", "--out", str(out)]
+    teacher = str(POLICIES / "teacher.npz")
+    assert main([*base, "--from", teacher, "--motions", str(tiny_motions)]) == 2
+    assert "is not a student" in capsys.readouterr().err
+    assert main([*base, "--motions", str(tiny_motions)]) == 2
+    assert "needs --from" in capsys.readouterr().err
+    student = str(POLICIES / "student.npz")
+    assert main([*base, "--from", student]) == 2
+    assert "needs --motions" in capsys.readouterr().err
+    argv = [*base, "--from", student, "--motions", str(tiny_motions), "--guidance", str(tmp_path)]
+    assert main(argv) == 2
+    assert "guidance" in capsys.readouterr().err
+    argv = ["train", "student", "--preset", "quick", "--out", str(out), "--from", student]
+    assert main(argv) == 2
+    assert "takes no --from" in capsys.readouterr().err
+    assert not out.exists()
+
+
+TINY = (
+    "ppo.num_envs=2",
+    "ppo.num_steps=4",
+    "ppo.num_minibatches=1",
+    "ppo.num_epochs=1",
+    "ppo.num_iterations=3",
+    "critic_warmup_iterations=1",
+)
+
+
+def test_train_post_end_to_end_resume_and_export(tiny_motions: Path, tmp_path: Path) -> None:
+    """The real async3pt env from the committed ASYNC-3PT export: 2 iterations, resume to
+    3, export; the exported student is pi_1 and NumpyPolicy runs it."""
+    from mjx_async.cli import TRAIN_RECORD, main
+    from mjx_async.numpy_policy import NumpyPolicy
+    from mjx_async.train import checkpoint as ckpt
+
+    run = tmp_path / "post"
+    student = POLICIES / "student.npz"
+    sets = [a for s in TINY for a in ("--set", s)]
+    argv = ["train", "post", "--from", str(student), "--motions", str(tiny_motions)]
+    argv += ["--preset", "quick", "--out", str(run), "--checkpoint-every", "1", *sets]
+    assert main([*argv, "--iterations", "2"]) == 0
+    record = json.loads((run / TRAIN_RECORD).read_text())
+    assert record["task"] == "post" and record["env_name"] == "async3pt"
+    assert main([*argv, "--resume"]) == 0
+    rows = runner.read_metrics_csv(run / runner.CSV_NAME)
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert [r["actor_gate"] for r in rows] == [0.0, 1.0, 1.0]
+    out = tmp_path / "post.npz"
+    assert main(["export", str(run), "--out", str(out)]) == 0
+    policy = NumpyPolicy.load(out)
+    assert policy.kind == "student" and policy.metadata["task"] == "post"
+    stored, _ = ckpt.read_checkpoint(ckpt.latest_checkpoint(run))
+    np.testing.assert_array_equal(policy.weights[0], stored["params.policy.mean[0].w"])
+    # critic-only first iteration: pi_1 was still pi_0 at iteration 1
+    first, _ = ckpt.read_checkpoint(ckpt.checkpoint_path(run, 1))
+    np.testing.assert_array_equal(
+        first["params.student.policy.mean[0].w"], NumpyPolicy.load(student).weights[0]
+    )
+    action = policy.action(np.zeros(policy.obs_size, np.float32))
+    assert action.shape == (29,) and np.all(np.isfinite(action))
