@@ -61,6 +61,11 @@ COLUMNS: dict[str, tuple[str, float, int]] = {
     "ref_stride_m": ("Ref. stride (m)", 1.0, 3),
     "pos_1s_ratio": ("Pos_1s ratio", 1.0, 2),
     "rot_1s_ratio": ("Rot_1s ratio", 1.0, 2),
+    # lower-body naturalness (eval/lower_body.py)
+    "foot_roll_deg": ("Foot roll (deg)", 1.0, 2),
+    "knee_valgus_cm": ("Knee valgus (cm)", 1.0, 2),
+    "foot_slip_mps": ("Foot slip (m/s)", 1.0, 3),
+    "joint_margin_min_rad": ("Min joint margin (rad)", 1.0, 3),
 }
 INTERVAL_KEYS = (
     "pos_1s_cm",
@@ -89,6 +94,10 @@ CSV_KEYS = (
     "ref_stride_m",
     "pos_1s_ratio",
     "rot_1s_ratio",
+    "foot_roll_deg",
+    "knee_valgus_cm",
+    "foot_slip_mps",
+    "joint_margin_min_rad",
 )
 
 

@@ -162,6 +162,10 @@ def _suites() -> dict[str, Suite]:
             "pos_1s_cm",
             "rot_1s_deg",
             "joint_limit_margin",
+            "foot_roll_deg",
+            "knee_valgus_cm",
+            "foot_slip_mps",
+            "joint_margin_min_rad",
         ),
     )
     return {s.name: s for s in (table1, table2, replan, speed, ood)}
@@ -231,7 +235,9 @@ def summarize_record(record: Any) -> tuple[Any, dict[str, float], list[dict[str,
     """``(per_rollout, aggregate, per_clip)`` of an ``EvalRecord``, with speed and stride.
 
     ``speed_mps`` / ``stride_m`` (robot) and ``ref_speed_mps`` / ``ref_stride_m`` (the
-    reference over the same steps) are means over successful rollouts, like the errors.
+    reference over the same steps) and the lower-body metrics (``eval.lower_body``:
+    ``foot_roll_deg``, ``knee_valgus_cm``, ``foot_slip_mps``, ``joint_margin_min_rad``) are
+    means over successful rollouts, like the errors.
     """
     per = mt.evaluate_rollouts(record.rollout_batch())
     agg = mt.aggregate(per)
@@ -243,6 +249,9 @@ def summarize_record(record: Any) -> tuple[Any, dict[str, float], list[dict[str,
         "stride_m": gait.stride_length(f["robot.foot_pos_w"], valid),
         "ref_stride_m": gait.stride_length(f["ref.foot_pos_w"], valid),
     }
+    from mjx_async.eval.lower_body import lower_body_metrics
+
+    extra.update(lower_body_metrics(record))  # foot roll, knee valgus, slip, min margin
 
     def mean_ok(x: np.ndarray, mask: np.ndarray) -> float:
         x = x[mask]

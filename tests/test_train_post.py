@@ -386,7 +386,7 @@ def test_train_post_end_to_end_resume_and_export(tiny_motions: Path, tmp_path: P
     policy = NumpyPolicy.load(out)
     assert policy.kind == "student" and policy.metadata["task"] == "post"
     stored, _ = ckpt.read_checkpoint(ckpt.latest_checkpoint(run))
-    np.testing.assert_array_equal(policy.weights[0], stored["params.policy.mean[0].w"])
+    np.testing.assert_array_equal(policy.weights[0], stored["params.student.policy.mean[0].w"])
     # critic-only first iteration: pi_1 was still pi_0 at iteration 1
     first, _ = ckpt.read_checkpoint(ckpt.checkpoint_path(run, 1))
     np.testing.assert_array_equal(
