@@ -650,6 +650,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- eval
 
 
+def _cmd_select_ood(args: argparse.Namespace) -> int:
+    from mjx_async.eval.ood_select import run
+
+    return run(args)
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from mjx_async.eval.command import run
 
@@ -1075,6 +1081,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="report folder written by 'mjx-async eval'",
     )
     replot.set_defaults(func=_cmd_replot)
+
+    ood = sub.add_parser(
+        "select-ood",
+        help="select OOD motion sets (ood1 / ood2) where a controller fails zero-shot",
+        description="Evaluate POLICY zero-shot on every clip of the pool, select the clips "
+        "where it falls or has Pos_1s above --pos-1s-cm, split them deterministically "
+        "(seeded, independent of file order) into ood1 (post-training) and ood2 (held out), "
+        "about 2:1, and write the lists with the per-clip metrics (CSV + JSON) and the clip "
+        "folders LISTDIR/ood1 and LISTDIR/ood2 (mjx_async.eval.ood_select).",
+    )
+    from mjx_async.eval.ood_select import add_arguments as _add_ood_arguments
+
+    _add_ood_arguments(ood)
+    ood.set_defaults(func=_cmd_select_ood)
 
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
