@@ -123,7 +123,9 @@ def test_selection_takes_failures_and_large_errors_and_splits_two_to_one() -> No
     assert (len(sel.ood1), len(sel.ood2)) == (9, 5)
     by = {r["clip"]: r for r in sel.rows}
     assert by["clip_05"]["reason"] == "failed" and by["clip_22"]["reason"].startswith("pos_1s")
-    assert by["clip_20"]["selected"] is False  # at the threshold, not above it
+    assert by["clip_19"]["selected"] is False and by["clip_21"]["selected"] is True
+    at = ood.select_ood([{"clip": "x", "success": True, "pos_1s_cm": 20.0}], cfg)
+    assert at.rows[0]["selected"] is False  # at the threshold, not above it
     assert list(by) == sorted(by)
 
 
