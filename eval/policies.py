@@ -62,6 +62,12 @@ TRAIN_RECORD = "train.json"
 CONFIG_NAME = "config.json"
 
 
+def post_trained_kind(env_name: Any) -> str:
+    """The slot of a post-trained student (``train post``): its env's (``async_ca`` or
+    ``async3pt``)."""
+    return "async_ca" if env_name == "async_ca" else "async3pt"
+
+
 class PolicyLoadError(ConfigError):
     """A policy that cannot be loaded or does not fit the env (names the file and why)."""
 
@@ -170,6 +176,8 @@ def npz_policy(path: str | os.PathLike[str], forward: str = "numpy") -> EvalPoli
     task = meta.get("task")
     kind = TASK_KINDS.get(str(task)) if task is not None else None
     env_name = meta.get("env")
+    if task == "post":  # a post-trained student (train/post.py) fills its env's slot
+        kind = post_trained_kind(env_name)
 
     def check(env: Any) -> None:
         if int(pol.obs_size) != int(env.observation_size):
@@ -345,6 +353,8 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
     task = record.get("task")
     if task in TASK_KINDS:
         kind = TASK_KINDS[task]
+    elif task == "post":
+        kind = post_trained_kind(record.get("env_name"))
     elif is_distill:
         d = info.config["distill"]
         scratch = float(d.get("lambda_act", 1.0) or 0.0) == 0.0 if isinstance(d, dict) else False
