@@ -352,6 +352,33 @@ def test_train_post_cli_refuses_bad_input_before_writing(
     assert not out.exists()
 
 
+def test_an_async_ca_student_without_guidance_is_refused(
+    tiny_motions: Path, tmp_path: Path, capsys
+) -> None:
+    """A student whose env reads MPC guidance (its export's metadata says async_ca) is not
+    post-trained on the clips' own base and joints unless --reference-guidance asks."""
+    from mjx_async.cli import main
+
+    with np.load(POLICIES / "student.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["metadata_json"]))
+    arrays["metadata_json"] = np.asarray(json.dumps({**meta, "env": "async_ca"}))
+    ca = tmp_path / "ca_student.npz"
+    np.savez(ca, **arrays)
+    out = tmp_path / "run"
+    argv = ["train", "post", "--from", str(ca), "--motions", str(tiny_motions)]
+    assert main([*argv, "--preset", "quick", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "pass --guidance DIR" in err and "--reference-guidance" in err
+    # with --reference-guidance the env is built and pi_0 is checked against it: the
+    # ASYNC-3PT weights do not fit the async_ca observation, named with the file
+    argv += ["--reference-guidance", "--preset", "quick", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "ca_student.npz" in err and "observation layout" in err
+    assert not out.exists()
+
+
 TINY = (
     "ppo.num_envs=2",
     "ppo.num_steps=4",
