@@ -206,13 +206,11 @@ def test_select_ood_end_to_end_then_the_ood_suite_runs_on_the_lists(
     assert main(ev) == 0
     with open(report / "aggregate.csv", newline="") as f:
         agg = list(csv.DictReader(f))
-    mine = [
-        r
-        for r in agg
-        if r.get("method", r.get("label", "")) == "ASYNC-3PT" or "ASYNC-3PT" in r.values()
-    ]
-    assert mine, agg
+    mine = [r for r in agg if r["method"] == "ASYNC-3PT"]
+    assert sorted(r["motion_set"] for r in mine) == ["ood1", "ood2"]
+    assert all(r["status"] == "ok" for r in mine)
     for r in mine:
-        for key in lb.LOWER_BODY_KEYS:
-            assert key in r
-        assert float(r["joint_margin_min_rad"]) < 3.0
+        ok = float(r["num_success"]) > 0
+        for key in lb.LOWER_BODY_KEYS:  # beside the tracking columns, finite with successes
+            assert key in r and (math.isfinite(float(r[key])) or not ok)
+        assert not ok or -0.5 < float(r["joint_margin_min_rad"]) < 3.0
