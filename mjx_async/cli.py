@@ -423,6 +423,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import time
 
     started = time.perf_counter()  # --time-limit counts setup and compile too
+    if args.task == "post":  # self-guided post-training of a pretrained student
+        from mjx_async.post_command import run as run_post
+
+        return run_post(args)
+    if args.from_policy is not None:
+        from mjx_async.errors import ConfigError
+
+        raise ConfigError(f"train {args.task} takes no --from (that is for train post)")
 
     from mjx_async.errors import ConfigError
     from mjx_async.train import distributed, presets
@@ -663,6 +671,12 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- eval
+
+
+def _cmd_select_ood(args: argparse.Namespace) -> int:
+    from mjx_async.eval.ood_select import run
+
+    return run(args)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -937,8 +951,10 @@ def build_parser() -> argparse.ArgumentParser:
             "student-sync",
             "student-ca",
             "student-ca-no-estimator",
+            "post",
         ),
-        help="what to train (train/presets.py TASKS)",
+        help="what to train (train/presets.py TASKS; post: self-guided post-training of a "
+        "pretrained student, train/post.py)",
     )
     train.add_argument(
         "--preset",
@@ -1002,6 +1018,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="student-ca without --guidance: observe and reward the clips' own base and "
         "upper-body joints instead of MPC completions (privileged; refused otherwise)",
+    )
+    train.add_argument(
+        "--from",
+        dest="from_policy",
+        type=Path,
+        default=None,
+        metavar="POLICY",
+        help="post: the pretrained student pi_0 (its run folder, a checkpoint, or its "
+        "`mjx-async export` npz); its env is used",
     )
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(
@@ -1095,6 +1120,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="report folder written by 'mjx-async eval'",
     )
     replot.set_defaults(func=_cmd_replot)
+
+    ood = sub.add_parser(
+        "select-ood",
+        help="select OOD motion sets (ood1 / ood2) where a controller fails zero-shot",
+        description="Evaluate POLICY zero-shot on every clip of the pool, select the clips "
+        "where it falls or has Pos_1s above --pos-1s-cm, split them deterministically "
+        "(seeded, independent of file order) into ood1 (post-training) and ood2 (held out), "
+        "about 2:1, and write the lists with the per-clip metrics (CSV + JSON) and the clip "
+        "folders LISTDIR/ood1 and LISTDIR/ood2 (mjx_async.eval.ood_select).",
+    )
+    from mjx_async.eval.ood_select import add_arguments as _add_ood_arguments
+
+    _add_ood_arguments(ood)
+    ood.set_defaults(func=_cmd_select_ood)
 
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
