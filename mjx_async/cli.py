@@ -424,7 +424,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()  # --time-limit counts setup and compile too
     if args.task == "post":  # self-guided post-training of a pretrained student
-        from mjx_async.post_command import run as run_post
+        from mjx_async.cli_post import run as run_post
 
         return run_post(args)
     if args.from_policy is not None:

@@ -7,9 +7,10 @@ each arrow between two layers is kept with the file and line that makes it:
 * ``core``: the top-level modules of mjx_async/ and mjx_async/motion/;
 * ``envs``, ``mpc``, ``train``, ``eval``, ``bench``: the folders of those names;
 * ``deploy``: mjx_async/deploy/ (the robot-side runner and sim2sim, which score with eval);
-* ``mjx_async/cli.py`` is the composition root and no layer: it may import everything,
-  inside each sub-command. A module may import it only inside a function called ``main``
-  (the ``python -m mjx_async.bench.ppo`` style entry points that reuse the CLI's parser).
+* ``mjx_async/cli.py`` (with its sub-command modules ``mjx_async/cli_*.py``) is the
+  composition root and no layer: it may import everything, inside each sub-command. A
+  module may import it only inside a function called ``main`` (the ``python -m
+  mjx_async.bench.ppo`` style entry points that reuse the CLI's parser).
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ def layer_of(module: str) -> str | None:
     parts = module.split(".")
     if parts[0] != "mjx_async":
         return None
-    if module == _CLI or module.startswith(_CLI + "."):
-        return "cli"
+    if module == _CLI or module.startswith((_CLI + ".", _CLI + "_")):
+        return "cli"  # mjx_async.cli and its sub-command modules mjx_async.cli_*
     if len(parts) > 1 and parts[1] in _SUBPACKAGE_LAYERS:
         return parts[1]
     return "core"
