@@ -69,7 +69,7 @@ def test_duration_is_bounded(clip):
         )
 
 
-@pytest.mark.parametrize("dtype", [np.complex128, np.bool_, np.str_, object])
+@pytest.mark.parametrize("dtype", [np.complex128, np.bool_, np.str_, object, np.int64])
 @pytest.mark.parametrize("field", ["joint_pos", "root_pos_w", "root_quat_w"])
 def test_arrays_must_be_real_numbers(clip, dtype, field):
     value = getattr(clip, field).astype(dtype)

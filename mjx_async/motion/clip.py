@@ -168,15 +168,22 @@ def check_fps_range(fps: float, where: str) -> float:
 
 
 def check_real_dtype(
-    value: Any, where: str, field: str, error: type[MotionError] = MotionError
+    value: Any,
+    where: str,
+    field: str,
+    error: type[MotionError] = MotionError,
+    *,
+    floating: bool = False,
 ) -> np.ndarray:
-    """``value`` as an array if it holds real numbers (floating point or integer), else
-    ``error`` naming the field and its dtype (bool, complex, string, object, ...)."""
+    """``value`` as an array if it holds real numbers (floating point, or also integer
+    unless ``floating``: a scalar such as ``fps = 30`` may be an int, a pose or joint
+    array may not), else ``error`` naming the field and its dtype (bool, complex, string,
+    object, ...)."""
     try:
         a = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged nested lists
         raise error(f"{where}: {field} is not a numeric array ({exc})") from exc
-    if a.dtype.kind not in "fiu":
+    if a.dtype.kind not in ("f" if floating else "fiu"):
         raise error(f"{where}: {field} must hold real floating-point numbers, got dtype {a.dtype}")
     return a
 
@@ -204,7 +211,7 @@ def _as_float(value: Any, where: str, field: str) -> float:
 
 def _as_matrix(value: Any, where: str, field: str, width: int) -> np.ndarray:
     try:
-        a = np.array(check_real_dtype(value, where, field), dtype=np.float64)
+        a = np.array(check_real_dtype(value, where, field, floating=True), dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise MotionError(f"{where}: {field} is not numeric ({exc})") from exc
     if a.ndim != 2 or a.shape[1] != width:

@@ -124,7 +124,10 @@ def _numeric(value: Any, where: str, field: str, shape: tuple[int | None, ...]) 
     """``value`` as a float64 array of ``shape`` (None: any size), else MotionFormatError
     (also for arrays of bool, complex, strings or objects)."""
     try:
-        a = np.array(check_real_dtype(value, where, field, MotionFormatError), dtype=np.float64)
+        a = np.array(
+            check_real_dtype(value, where, field, MotionFormatError, floating=True),
+            dtype=np.float64,
+        )
     except (TypeError, ValueError) as exc:
         raise MotionFormatError(f"{where}: {field} is not a numeric array ({exc})") from exc
     dims = [
