@@ -76,6 +76,19 @@ def test_runs_a_clip_for_seconds_in_fast_mode(g1, student, clip, tmp_path) -> No
     assert src.items[3][1].t_k_s == pytest.approx(1.5)
 
 
+def test_recorded_qpos_follows_the_run(g1, student, clip) -> None:
+    """``record_qpos`` keeps the robot's qpos at every control step (for ``--video``): one
+    row per state read, the joints equal to the runner's own joint record."""
+    policy, spec = student
+    run = run_clip(policy, spec, clip, SimSettings(), max_seconds=0.5, record_qpos=True)
+    rec = run.result.records
+    joints = np.stack(rec.joint_pos_rad)
+    assert run.qpos is not None and run.qpos.shape[1] == g1.model.nq
+    assert run.qpos.shape[0] in (len(joints), len(joints) + 1)  # + the final state read
+    np.testing.assert_array_equal(run.qpos[: len(joints), g1.joint_qpos_adr], joints)
+    assert run_clip(policy, spec, clip, SimSettings(), max_seconds=0.1).qpos is None
+
+
 def test_deterministic_in_fast_mode(g1, student, clip) -> None:
     policy, spec = student
     st = SimSettings(update_rate_hz=5.0, latency_s=0.1, jitter_s=0.05, drop_prob=0.3, seed=3)

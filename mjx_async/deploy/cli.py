@@ -48,6 +48,12 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
     s2s.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     s2s.add_argument("--max-seconds", type=float, default=None, help="cap per clip")
     s2s.add_argument("--log", type=Path, default=None, help="MCAP log of the (first) run")
+    s2s.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        help="render the first clip's run offscreen to this mp4 (needs EGL or OSMesa)",
+    )
     s2s.add_argument("--out", type=Path, default=None, help="report folder")
     s2s.add_argument(
         "--compare-mjx",
@@ -105,6 +111,10 @@ def _clip_specs(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_sim2sim(args: argparse.Namespace) -> int:
+    if args.video is not None:
+        from mjx_async.render import select_gl_backend
+
+        select_gl_backend()  # before anything imports mujoco
     from mjx_async.deploy import sim2sim as s2s
     from mjx_async.deploy.policy import load_checked_policy
     from mjx_async.deploy.robots import load_sim_robot_model
@@ -134,7 +144,16 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
     for i, c in enumerate(specs):
         clip = s2s.load_clip_spec(c)
         log = args.log if i == 0 else None
-        run = s2s.run_clip(policy, spec, clip, st, log_path=log, max_seconds=args.max_seconds)
+        video = args.video is not None and i == 0
+        run = s2s.run_clip(
+            policy, spec, clip, st, log_path=log, max_seconds=args.max_seconds, record_qpos=video
+        )
+        if video and run.qpos is not None:
+            from mjx_async.render import render_qpos_frames, write_video
+
+            step = max(1, round(1.0 / (30.0 * spec.control_dt_s)))  # about 30 frames/s
+            frames = render_qpos_frames(run.qpos[::step])
+            print(f"video: {write_video(frames, args.video, fps=1.0 / (step * spec.control_dt_s))}")
         runs.append(run)
         r = run.result
         print(

@@ -60,6 +60,8 @@ class SimRobot(RobotInterface):
       robot: the ``G1`` constants of the physics model (``load_sim_robot_model``).
       kp / kd: [J] PD gains of the policy export (the actuators are set to them).
       qpos / qvel: initial state (default: the model's ``home`` keyframe at rest).
+      record_qpos: keep the full ``qpos`` at every ``read_state`` in ``qpos_log`` (one per
+        control step: for rendering a run).
     """
 
     def __init__(
@@ -69,8 +71,10 @@ class SimRobot(RobotInterface):
         kd: np.ndarray,
         qpos: np.ndarray | None = None,
         qvel: np.ndarray | None = None,
+        record_qpos: bool = False,
     ) -> None:
         self.robot = robot
+        self.qpos_log: list[np.ndarray] | None = [] if record_qpos else None
         self.model = robot.model  # a private copy: gains are edited below
         self.model = _copy_model(robot.model)
         self.joint_names = robot.joint_names
@@ -98,6 +102,8 @@ class SimRobot(RobotInterface):
 
     def read_state(self) -> RobotState:
         d, r = self.data, self.robot
+        if self.qpos_log is not None:
+            self.qpos_log.append(d.qpos.copy())
         return RobotState(
             time_s=self.time_s,
             joint_pos_rad=d.qpos[r.joint_qpos_adr].copy(),

@@ -109,6 +109,8 @@ class ClipRun:
     name: str
     result: RunResult
     seconds: float
+    #: [T, nq] the robot's qpos at every control step (``run_clip(record_qpos=True)``).
+    qpos: np.ndarray | None = None
 
 
 def run_clip(
@@ -119,12 +121,14 @@ def run_clip(
     *,
     log_path: str | os.PathLike[str] | None = None,
     max_seconds: float | None = None,
+    record_qpos: bool = False,
 ) -> ClipRun:
-    """One clip through the runner (see the module docstring)."""
+    """One clip through the runner (see the module docstring); ``record_qpos`` keeps the
+    robot's qpos of every control step (``ClipRun.qpos``, to render the run)."""
     g1 = load_sim_robot_model(settings.physics)
     ref = ClipReference(clip, g1)
     qpos, qvel = initial_state(ref, 0)
-    robot = SimRobot(g1, policy.kp, policy.kd, qpos, qvel)
+    robot = SimRobot(g1, policy.kp, policy.kd, qpos, qvel, record_qpos=record_qpos)
     source = PlannerSimulator(
         ref,
         g1,
@@ -161,7 +165,9 @@ def run_clip(
     )
     t0 = time.perf_counter()
     result = runner.run()
-    return ClipRun(clip.name, result, time.perf_counter() - t0)
+    seconds = time.perf_counter() - t0
+    qpos_log = np.asarray(robot.qpos_log) if robot.qpos_log else None
+    return ClipRun(clip.name, result, seconds, qpos_log)
 
 
 def rollout_batch(runs: Sequence[ClipRun], joint_range_rad: np.ndarray) -> Any:
