@@ -699,52 +699,106 @@ def _cmd_replot(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- quickstart
 
 
-#: Clips of the quickstart's short training run and evaluation (a subset of the set).
+#: Clips of the quickstart's evaluation and short training run (a subset of the set).
 QUICKSTART_TRAIN_CLIPS = ("walk_straight", "reach", "wave", "squat")
+#: The committed exports the quickstart evaluates (in a source checkout).
+QUICKSTART_POLICIES = Path(__file__).resolve().parents[1] / "docs" / "results" / "policies"
 
 
 def _cmd_quickstart(args: argparse.Namespace) -> int:
-    """The whole pipeline, small enough for a laptop CPU, every stage resumable:
-    motions -> teacher PPO (quick preset) -> NumPy export -> evaluation report."""
+    """What the project does, at CPU size, every stage resumable: the built-in motions, MPC
+    completion of their plans, the committed ASYNC-3PT students evaluated at 1 Hz (report,
+    plots, MCAP episode, video where offscreen rendering works), then a few iterations of
+    distillation from the committed teacher to show the training loop run."""
     import shutil
 
     from mjx_async.outputs import check_output_dir
 
     out = check_output_dir(Path(args.out), "--out")
     motions = out / "motions"
-    stages = 1 if args.motions_only else 4
+    stages = 1 if args.motions_only else 5
     print(f"[1/{stages}] built-in procedural motion set -> {motions}")
     _generate_motions(motions, args)
     if args.motions_only:
         return 0
-    # A few clips of different kinds for the CPU-sized run (the full set is for the GPU).
-    subset = out / "train_motions"
+    subset = out / "clips"  # one clip of four kinds: a walk, a reach, a wave, a squat
     subset.mkdir(parents=True, exist_ok=True)
     for kind in QUICKSTART_TRAIN_CLIPS:
         found = sorted(motions.glob(f"{kind}_[0-9][0-9][0-9].npz"))
         if found and not (subset / found[0].name).exists():
             shutil.copyfile(found[0], subset / found[0].name)
-    run = out / "teacher"
-    print(f"[2/{stages}] PPO teacher, preset quick ({args.iterations} iterations) -> {run}")
-    argv = ["train", "teacher", "--preset", "quick", "--out", str(run), "--motions", str(subset)]
-    argv += ["--iterations", str(args.iterations), "--resume"]
+    guidance = out / "guidance"
+    print(f"[2/{stages}] MPC completion of their 1 Hz plans (mink QP) -> {guidance}")
+    argv = ["mpc", "complete", "--motions", str(subset), "--plan-rate", "1"]
+    if main([*argv, "--out", str(guidance)]) != 0:
+        return 2
+    student = QUICKSTART_POLICIES / "student.npz"
+    sibling = QUICKSTART_POLICIES / "student_no_time_index.npz"
+    report = out / "report"
+    if student.is_file() and sibling.is_file():
+        print(
+            f"[3/{stages}] the committed ASYNC-3PT student and its no-time-index sibling on "
+            f"these clips at 1 Hz (suite table2; the first run compiles for a few minutes) "
+            f"-> {report}/index.md"
+        )
+        argv = ["eval", "--suite", "table2", "--motions", f"procedural={subset}"]
+        argv += ["--policy", f"async3pt={student}", "--policy", f"async3pt_no_time_index={sibling}"]
+        argv += ["--out", str(report), "--max-seconds", "6", "--num-envs", "4"]
+        argv += ["--mcap", "--mcap-clips", "1"]
+        if (report / "results.json").is_file():
+            argv.append("--resume")  # keep the rows a stopped quickstart finished
+        if _offscreen_rendering_works():
+            argv += ["--video", "--video-clips", "1"]
+        if main(argv) != 0:
+            return 2
+    else:
+        print(f"[3/{stages}] skipped: no committed policies in {QUICKSTART_POLICIES}")
+    teacher = QUICKSTART_POLICIES / "teacher.npz"
+    run = out / "student"
+    if teacher.is_file():
+        print(
+            f"[4/{stages}] distillation from the committed teacher, preset quick "
+            f"({args.iterations} iterations: the loop runs; real training is on a GPU) -> {run}"
+        )
+        argv = ["train", "student", "--preset", "quick", "--out", str(run)]
+        argv += ["--motions", str(subset), "--teacher", str(teacher)]
+        argv += ["--iterations", str(args.iterations), "--resume"]
+    else:
+        print(f"[4/{stages}] PPO teacher, preset quick ({args.iterations} iterations) -> {run}")
+        argv = ["train", "teacher", "--preset", "quick", "--out", str(run)]
+        argv += ["--motions", str(subset), "--iterations", str(args.iterations), "--resume"]
     if main(argv) != 0:
         return 2
-    policy = out / "teacher.npz"
-    print(f"[3/{stages}] NumPy policy export -> {policy}")
+    policy = out / "student.npz" if teacher.is_file() else out / "teacher.npz"
+    print(f"[5/{stages}] NumPy policy export of that run -> {policy}")
     if main(["export", str(run), "--out", str(policy)]) != 0:
         return 2
-    report = out / "report"
-    print(f"[4/{stages}] evaluation (suite table1, the teacher row) -> {report}/index.md")
-    argv = ["eval", "--policy", f"teacher={run}", "--motions", str(subset), "--suite", "table1"]
-    argv += ["--out", str(report), "--max-seconds", "6", "--num-envs", "4"]
-    if main(argv) != 0:
-        return 2
     print(
-        f"quickstart: done. Report: {report / 'index.md'}; policy: {policy}; run: {run}. "
-        "Train for real on a GPU with `mjx-async train teacher --preset paper` (README)."
+        f"quickstart: done. Report: {report / 'index.md'} (table, plots, MCAP episodes, "
+        f"videos); guidance: {guidance}; run: {run}; export: {policy}. Train for real on a "
+        "GPU with `mjx-async train teacher --preset paper` (README)."
     )
     return 0
+
+
+def _offscreen_rendering_works() -> bool:
+    """Whether MuJoCo can render offscreen here (EGL or OSMesa), tried in a child process
+    so that a missing GL library cannot take this one down."""
+    import subprocess
+
+    code = (
+        "from mjx_async.render import select_gl_backend; select_gl_backend(); "
+        "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom "
+        'size="1"/></worldbody></mujoco>\'); r = mujoco.Renderer(m, 32, 32); '
+        "r.update_scene(mujoco.MjData(m)); r.render()"
+    )
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, timeout=60, check=False
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return done.returncode == 0
 
 
 # --------------------------------------------------------------------------- parser
@@ -787,14 +841,17 @@ def build_parser() -> argparse.ArgumentParser:
     quick = sub.add_parser(
         "quickstart",
         help="the main job on the built-in default data",
-        description="The whole pipeline on the built-in data, sized for a CPU: generate the "
-        "procedural motion set, train a PPO teacher briefly (preset quick) on four of its "
-        "clips, export it to a NumPy npz and evaluate it (suite table1, the teacher row) "
-        "into OUT/report/index.md. Every stage resumes where it stopped.",
+        description="What the project does, sized for a CPU: generate the built-in "
+        "procedural motion set, complete the 1 Hz plans of four of its clips with the MPC, "
+        "evaluate the committed ASYNC-3PT student and its no-time-index sibling on them "
+        "(suite table2: success, Pos_1s, Rot_1s, plots, an MCAP episode and, where offscreen "
+        "rendering works, a video, in OUT/report/index.md), then run a few iterations of "
+        "distillation from the committed teacher and export the result. Every stage resumes "
+        "where it stopped.",
     )
     quick.add_argument("--out", type=Path, default=DEFAULT_QUICKSTART_DIR, help="run folder")
     quick.add_argument(
-        "--iterations", type=int, default=10, help="PPO iterations of the short teacher run"
+        "--iterations", type=int, default=3, help="iterations of the short training run"
     )
     quick.add_argument(
         "--motions-only", action="store_true", help="stop after generating the motion set"
