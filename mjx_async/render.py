@@ -9,8 +9,9 @@ CLI) choose it with ``select_gl_backend`` before the first render. Where no back
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,14 +52,15 @@ def render_qpos_frames(
     distance_m: float = 3.0,
     azimuth_deg: float = 140.0,
     elevation_deg: float = -15.0,
-    markers_w: np.ndarray | None = None,
+    markers_w: np.ndarray | Sequence[np.ndarray] | None = None,
 ) -> Iterable[np.ndarray]:
     """Yield RGB frames ``[height, width, 3]`` (uint8) of the G1 at each qpos.
 
     Args:
       qpos: [T, nq] MuJoCo qpos per frame.
-      markers_w: optional [T, K, 3] world points drawn as small red spheres (for example
-        the reference keypoints beside the robot's own).
+      markers_w: optional world points drawn as small red spheres, ``[T, K, 3]`` or one
+        ``[K_t, 3]`` array per frame (for example the reference keypoints beside the
+        robot's own, or a plan's waypoints).
     The camera follows the pelvis at a fixed distance and angle.
     """
     import mujoco
@@ -85,22 +87,39 @@ def render_qpos_frames(
             camera.lookat[:] = [data.qpos[0], data.qpos[1], 0.8]
             renderer.update_scene(data, camera)
             if markers_w is not None:
-                scene = renderer.scene
-                for p in markers_w[t]:
-                    if scene.ngeom >= scene.maxgeom:
-                        break
-                    mujoco.mjv_initGeom(
-                        scene.geoms[scene.ngeom],
-                        mujoco.mjtGeom.mjGEOM_SPHERE,
-                        np.array([0.025, 0.0, 0.0]),
-                        np.asarray(p, dtype=np.float64),
-                        np.eye(3).ravel(),
-                        np.array([1.0, 0.1, 0.1, 0.8], dtype=np.float32),
-                    )
-                    scene.ngeom += 1
+                add_markers(renderer.scene, markers_w[t])
             yield renderer.render().copy()
     finally:
         renderer.close()
+
+
+def add_markers(
+    scene: Any,
+    points_w: np.ndarray,
+    *,
+    radius_m: float = 0.025,
+    rgba: tuple[float, float, float, float] = (1.0, 0.1, 0.1, 0.8),
+) -> int:
+    """Append small spheres at the world points ``[K, 3]`` to a ``mujoco.MjvScene`` (an
+    offscreen renderer's scene or a passive viewer's ``user_scn``), as many as it has room
+    for; returns how many were added."""
+    import mujoco
+
+    added = 0
+    for p in np.asarray(points_w, np.float64).reshape(-1, 3):
+        if scene.ngeom >= scene.maxgeom:
+            break
+        mujoco.mjv_initGeom(
+            scene.geoms[scene.ngeom],
+            mujoco.mjtGeom.mjGEOM_SPHERE,
+            np.array([radius_m, 0.0, 0.0]),
+            p,
+            np.eye(3).ravel(),
+            np.asarray(rgba, dtype=np.float32),
+        )
+        scene.ngeom += 1
+        added += 1
+    return added
 
 
 def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike[str], fps: float) -> Path:

@@ -263,3 +263,60 @@ def test_policy_files_roundtrip_is_checked(student) -> None:
     assert spec.horizon == 20 and spec.history_len == 25 and spec.uses_time_index
     assert not spec.uses_guidance and spec.action_clip == 10.0
     assert isinstance(Plan(0.0, np.zeros((20, 3, 7)), np.zeros((3, 6))).frame_s, float)
+
+
+def test_plan_points_are_the_cached_plan_in_the_world(g1, student, clip) -> None:
+    """``Runner.plan_points_w``: empty before the first plan, then the H x 3 waypoints of
+    the cached plan composed with the base frame the robot had at ``t_k``; the first
+    waypoint of each keypoint is where that keypoint was at ``t_k`` (eq. 2), so near
+    the robot."""
+    from mjx_async import geometry_np as gnp
+
+    policy, spec = student
+    seen: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def hook(runner, t) -> None:
+        pts = runner.plan_points_w()
+        if runner.cache is None:
+            assert pts.shape == (0, 3)
+            return
+        plan = np.asarray(runner.cache.plan.plan_bk, np.float64)
+        want = gnp.se3_compose(np.broadcast_to(runner.cache_base_w, plan.shape), plan)[..., :3]
+        seen.append((round(t / spec.control_dt_s), pts, want.reshape(-1, 3)))
+
+    run = run_clip(policy, spec, clip, SimSettings(), max_seconds=1.2, on_step=hook)
+    assert seen and run.plan_points_w is None  # recorded only with record_qpos
+    for _, pts, want in seen:
+        assert pts.shape == (spec.horizon * 3, 3)
+        np.testing.assert_allclose(pts, want, atol=1e-12)
+    rec = run_clip(policy, spec, clip, SimSettings(), max_seconds=0.3, record_qpos=True)
+    assert rec.plan_points_w is not None and len(rec.plan_points_w) == rec.result.steps
+    first = rec.plan_points_w[-1].reshape(spec.horizon, 3, 3)[0]  # waypoint 1, 3 keypoints
+    pelvis = rec.qpos[-1, :3]
+    assert np.all(np.linalg.norm(first - pelvis, axis=-1) < 1.0)
+
+
+def test_viewer_refuses_without_a_display(monkeypatch) -> None:
+    from mjx_async.deploy.view import PassiveViewer
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(DeployError, match=r"needs a display.*--video"):
+        PassiveViewer()
+
+
+def test_sim2sim_video_draws_the_plan(tmp_path, egl) -> None:
+    """``deploy sim2sim --video``: an mp4 of the run at about 30 frames/s, with the plan's
+    red spheres in it (frames differ from a render without them)."""
+    import imageio.v2 as imageio
+
+    video = tmp_path / "run.mp4"
+    cmd = [sys.executable, "-m", "mjx_async.cli", "deploy", "sim2sim", "--clip", "wave:0:1"]
+    cmd += ["--video", str(video), "--policy", str(STUDENT)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=egl)
+    assert done.returncode == 0, done.stderr
+    frames = [f for f in imageio.get_reader(video)]
+    assert len(frames) >= 20 and frames[0].shape == (360, 480, 3)
+    mid = np.asarray(frames[len(frames) // 2]).astype(int)
+    redness = mid[..., 0] - np.maximum(mid[..., 1], mid[..., 2])
+    assert (redness > 60).sum() > 20  # the plan's markers (the robot is grey, the floor blue)

@@ -52,7 +52,14 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
         "--video",
         type=Path,
         default=None,
-        help="render the first clip's run offscreen to this mp4 (needs EGL or OSMesa)",
+        help="render the first clip's run offscreen to this mp4, the cached plan's waypoints "
+        "drawn as red spheres (needs EGL or OSMesa)",
+    )
+    s2s.add_argument(
+        "--viewer",
+        action="store_true",
+        help="watch the runs in the MuJoCo passive viewer with the plan drawn (needs a "
+        "display; add --realtime to watch at the robot's pace)",
     )
     s2s.add_argument("--out", type=Path, default=None, help="report folder")
     s2s.add_argument(
@@ -119,6 +126,11 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
     from mjx_async.deploy.policy import load_checked_policy
     from mjx_async.deploy.robots import load_sim_robot_model
 
+    hook = None
+    if args.viewer:
+        from mjx_async.deploy.view import PassiveViewer
+
+        hook = PassiveViewer()  # refuses without a display, before any work
     specs = _clip_specs(args)
     rates = args.rate or [1.0]
     lats = args.latency_ms or [0.0]
@@ -146,13 +158,21 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
         log = args.log if i == 0 else None
         video = args.video is not None and i == 0
         run = s2s.run_clip(
-            policy, spec, clip, st, log_path=log, max_seconds=args.max_seconds, record_qpos=video
+            policy,
+            spec,
+            clip,
+            st,
+            log_path=log,
+            max_seconds=args.max_seconds,
+            record_qpos=video,
+            on_step=hook,
         )
-        if video and run.qpos is not None:
+        if video and run.qpos is not None and run.plan_points_w is not None:
             from mjx_async.render import render_qpos_frames, write_video
 
             step = max(1, round(1.0 / (30.0 * spec.control_dt_s)))  # about 30 frames/s
-            frames = render_qpos_frames(run.qpos[::step])
+            n = min(len(run.qpos), len(run.plan_points_w))
+            frames = render_qpos_frames(run.qpos[:n:step], markers_w=run.plan_points_w[:n:step])
             print(f"video: {write_video(frames, args.video, fps=1.0 / (step * spec.control_dt_s))}")
         runs.append(run)
         r = run.result
@@ -167,6 +187,8 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
     )
     if args.log is not None:
         print(f"log: {args.log}")
+    if hook is not None:
+        hook.close()
     return 0
 
 

@@ -118,6 +118,8 @@ class Runner:
       clip_start_s: clip time at robot time 0.
       keypoints_w: callable giving the robot's world keypoints ``[3, 7]`` (simulation).
       record_obs: keep every observation in ``records.obs`` (tests).
+      on_step: called as ``on_step(runner, t)`` after every control step (a viewer's sync,
+        a video's plan markers; ``plan_points_w`` gives the cached plan in the world).
     """
 
     def __init__(
@@ -134,7 +136,9 @@ class Runner:
         clip_start_s: float = 0.0,
         keypoints_w: Any = None,
         record_obs: bool = False,
+        on_step: Any = None,
     ) -> None:
+        self.on_step = on_step
         self.policy, self.spec, self.robot, self.source = policy, spec, robot, source
         self.cfg, self.log, self.reference = config, log, reference
         self.clip_start_s = clip_start_s
@@ -345,6 +349,8 @@ class Runner:
             m["mode"] = float(MODES.index(self.mode))
             m["policy_step_ms"] = 1e3 * t_policy
             self.log.step(t, obs, action, sent, self.mode, m)
+        if self.on_step is not None:
+            self.on_step(self, t)
         if cfg.stop_on_fall and metrics.get("fallen", 0.0) > 0.5:
             self.result.fell = True
             self._event(t, ERROR, "the robot fell (pelvis below the fall height)")
@@ -370,6 +376,16 @@ class Runner:
         r.policy_step_s.append(t_policy)
 
     # ------------------------------------------------------------------ loop
+
+    def plan_points_w(self) -> np.ndarray:
+        """``[H * 3, 3]`` world positions of the cached plan's waypoints, placed as the
+        runner reads them: in the base frame the robot had at the plan's ``t_k``
+        (``[0, 3]`` before the first plan)."""
+        if self.cache is None or self.cache_base_w is None:
+            return np.zeros((0, 3))
+        plan = np.asarray(self.cache.plan.plan_bk, np.float64).reshape(-1, 7)
+        base = np.broadcast_to(np.asarray(self.cache_base_w, np.float64), plan.shape)
+        return gnp.se3_compose(base, plan)[:, :3]
 
     def run(self) -> RunResult:
         """Run until ``duration_s``, a fall or Ctrl-C (see the module docstring)."""

@@ -111,6 +111,8 @@ class ClipRun:
     seconds: float
     #: [T, nq] the robot's qpos at every control step (``run_clip(record_qpos=True)``).
     qpos: np.ndarray | None = None
+    #: per control step, the cached plan's waypoint positions in the world ``[P, 3]``.
+    plan_points_w: list[np.ndarray] | None = None
 
 
 def run_clip(
@@ -122,13 +124,17 @@ def run_clip(
     log_path: str | os.PathLike[str] | None = None,
     max_seconds: float | None = None,
     record_qpos: bool = False,
+    on_step: Any = None,
 ) -> ClipRun:
     """One clip through the runner (see the module docstring); ``record_qpos`` keeps the
-    robot's qpos of every control step (``ClipRun.qpos``, to render the run)."""
+    robot's qpos and the cached plan's world waypoints of every control step
+    (``ClipRun.qpos``, ``ClipRun.plan_points_w``, to render the run); ``on_step`` is the
+    runner's per-step hook (``Runner``; a viewer's sync)."""
     g1 = load_sim_robot_model(settings.physics)
     ref = ClipReference(clip, g1)
     qpos, qvel = initial_state(ref, 0)
     robot = SimRobot(g1, policy.kp, policy.kd, qpos, qvel, record_qpos=record_qpos)
+    points: list[np.ndarray] | None = [] if record_qpos else None
     source = PlannerSimulator(
         ref,
         g1,
@@ -162,12 +168,27 @@ def run_clip(
         log=log,
         reference=ref,
         keypoints_w=robot.keypoints_w,
+        on_step=_chain(points.append if points is not None else None, on_step),
     )
     t0 = time.perf_counter()
     result = runner.run()
     seconds = time.perf_counter() - t0
     qpos_log = np.asarray(robot.qpos_log) if robot.qpos_log else None
-    return ClipRun(clip.name, result, seconds, qpos_log)
+    return ClipRun(clip.name, result, seconds, qpos_log, points)
+
+
+def _chain(record: Any, hook: Any) -> Any:
+    """One ``on_step`` hook from a plan-point recorder (``list.append``) and a user hook."""
+    if record is None and hook is None:
+        return None
+
+    def on_step(runner: Any, t: float) -> None:
+        if record is not None:
+            record(runner.plan_points_w())
+        if hook is not None:
+            hook(runner, t)
+
+    return on_step
 
 
 def rollout_batch(runs: Sequence[ClipRun], joint_range_rad: np.ndarray) -> Any:
