@@ -12,6 +12,7 @@ stops the run as Ctrl-C does. Without a display, use the offscreen video instead
 from __future__ import annotations
 
 import os
+import time
 from typing import Any
 
 from mjx_async.errors import DeployError
@@ -32,6 +33,10 @@ class PassiveViewer:
                 "run offscreen with --video PATH instead"
             )
         self.viewer: Any = None
+        # The viewer's thread reads these: they must outlive it (a robot of a finished
+        # clip is otherwise freed under it).
+        self.model: Any = None
+        self.data: Any = None
 
     def __call__(self, runner: Any, t: float) -> None:
         import mujoco.viewer
@@ -39,10 +44,13 @@ class PassiveViewer:
         from mjx_async.render import add_markers
 
         robot = runner.robot
+        if self.viewer is not None and self.data is not getattr(robot, "data", None):
+            self.close()  # a new robot (the next clip): a new window
         if self.viewer is None:
             if not (hasattr(robot, "model") and hasattr(robot, "data")):
                 raise DeployError("--viewer shows an in-process MuJoCo robot (--robot sim)")
-            self.viewer = mujoco.viewer.launch_passive(robot.model, robot.data)
+            self.model, self.data = robot.model, robot.data
+            self.viewer = mujoco.viewer.launch_passive(self.model, self.data)
         if not self.viewer.is_running():
             raise KeyboardInterrupt  # the window was closed: stop as Ctrl-C does
         with self.viewer.lock():
@@ -54,4 +62,8 @@ class PassiveViewer:
     def close(self) -> None:
         if self.viewer is not None:
             self.viewer.close()
+            deadline = time.monotonic() + 5.0
+            while self.viewer.is_running() and time.monotonic() < deadline:
+                time.sleep(0.02)  # let the viewer's thread finish with the model and data
             self.viewer = None
+        self.model = self.data = None
