@@ -419,7 +419,6 @@ def _mib_as_bytes(text: str) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    import json
     import time
 
     started = time.perf_counter()  # --time-limit counts setup and compile too
@@ -496,18 +495,36 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "teacher_run": None if args.teacher is None else str(Path(args.teacher).resolve()),
         "teacher_checkpoint": None if teacher_ckpt is None else str(teacher_ckpt.resolve()),
     }
+    return _train_with_record(cfg, env, run, teacher, record, args, started, args.task)
+
+
+def _train_with_record(
+    cfg: object,
+    env: object,
+    run: Path,
+    teacher: object,
+    record: dict,
+    args: argparse.Namespace,
+    started: float,
+    label: str,
+) -> int:
+    """``run_training`` with the ``train`` command's options, writing ``record`` to
+    ``RUN/train.json`` once the first iteration is trained (a refused run keeps the old
+    record), then the one-line summary; shared by every ``train`` task."""
+    import json
+
     from mjx_async.train.runner import run_training
 
+    record_path = run / TRAIN_RECORD
     written: list[bool] = []
 
     def write_record(iteration: int, row: dict[str, float]) -> None:
-        # Once this command has trained an iteration (a refused run keeps the old record).
         if not written:
             record_path.write_text(json.dumps(record, indent=1))
             written.append(True)
 
     result = run_training(
-        cfg,
+        cfg,  # type: ignore[arg-type]
         env,
         run,
         teacher=teacher,  # type: ignore[arg-type]
@@ -528,7 +545,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     )
     last = result.history[-1] if result.history else {}
     print(
-        f"train {args.task}: iteration {int(last.get('iteration', 0))}, "
+        f"train {label}: iteration {int(last.get('iteration', 0))}, "
         f"{int(last.get('env_steps', 0))} env steps, episode_return "
         f"{last.get('episode_return', float('nan')):.4g}; checkpoint {result.last_checkpoint}"
     )

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from mjx_async.outputs import check_output_dir
     from mjx_async.train import post, presets
     from mjx_async.train.checkpoint import latest_checkpoint
-    from mjx_async.train.runner import CSV_NAME, read_metrics_csv, run_training
+    from mjx_async.train.runner import CSV_NAME, read_metrics_csv
 
     if args.from_policy is None:
         raise ConfigError("train post needs --from POLICY (a student run, checkpoint or export)")
@@ -125,36 +125,4 @@ def run(args: argparse.Namespace) -> int:
         "from": str(source.resolve()),
         "from_source": frozen.source,
     }
-    written: list[bool] = []
-
-    def write_record(iteration: int, row: dict[str, float]) -> None:
-        if not written:
-            record_path.write_text(json.dumps(record, indent=1))
-            written.append(True)
-
-    result = run_training(
-        cfg,
-        env,
-        run_dir,
-        teacher=frozen,  # type: ignore[arg-type]
-        resume=args.resume,
-        num_iterations=args.iterations,
-        seed=args.seed,
-        checkpoint_every=args.checkpoint_every,
-        keep_last=args.keep_last,
-        on_iteration=write_record,
-        time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
-        time_limit_from=started,
-        devices=args.devices,
-        allow_config_change=args.allow_config_change,
-        checkpoint_env_state={"always": True, "never": False}.get(
-            args.checkpoint_env_state, "auto"
-        ),
-    )
-    last = result.history[-1] if result.history else {}
-    print(
-        f"train post: iteration {int(last.get('iteration', 0))}, "
-        f"{int(last.get('env_steps', 0))} env steps, episode_return "
-        f"{last.get('episode_return', float('nan')):.4g}; checkpoint {result.last_checkpoint}"
-    )
-    return 0
+    return cli._train_with_record(cfg, env, run_dir, frozen, record, args, started, "post")

@@ -788,13 +788,19 @@ def init(cfg: DistillConfig, env: Env, teacher: Teacher | None, key: jax.Array) 
 
 
 def rollout(
-    cfg: DistillConfig, env: Env, teacher: Teacher | None, state: DistillState
+    cfg: DistillConfig,
+    env: Env,
+    teacher: Teacher | None,
+    state: DistillState,
+    label: Callable[[Any], jax.Array] | None = None,
 ) -> tuple[DistillState, DistillTransition, DistillRolloutStats]:
     """Run the student (sampled actions) for ``num_steps`` steps; label every state.
 
     The teacher labels ``env_state.teacher_obs`` and the estimator target is
     ``env_state.estimator`` of the same state the student acted on. With
     ``teacher=None`` the action labels are zeros (only valid with ``lambda_act = 0``).
+    ``label``: another labeller ``label(env_state) -> [N, A]`` in the teacher's place
+    (post-training: the frozen pretrained policy on the student's own observation).
     The loop, PRNG use, env stepping and episode bookkeeping are the same as
     ``ppo.rollout``'s (``rollout_common.collect``: ``env.batch_step`` with
     ``state.reset_sampler`` when the env has a batch step).
@@ -813,13 +819,15 @@ def rollout(
         action = nets.gaussian_sample(key, out.mean, out.log_std)
         log_prob = nets.gaussian_log_prob(out.mean, out.log_std, action)
         value = nets.value_apply(net.value, params.value, obs)
-        if teacher is None:
+        if label is not None:
+            tea = label(es)
+        elif teacher is None:
             tea = jnp.zeros_like(out.mean)
         else:
             tea = teacher_action(teacher, es.teacher_obs)
         est_target = estimator_targets(es.estimator)
         act_err = jnp.sum(jnp.square(out.mean - tea), axis=-1)
-        if teacher is None:
+        if teacher is None and label is None:
             act_err = jnp.zeros_like(act_err)
         if out.estimate.shape[-1]:
             est_err = jnp.sum(jnp.square(out.estimate - est_target), axis=-1)
@@ -914,21 +922,9 @@ def distill_loss(
     return total, parts
 
 
-def update(
-    cfg: DistillConfig,
-    env: Env,
-    state: DistillState,
-    batch: DistillTransition,
-    mesh: jax.sharding.Mesh | None = None,
-) -> tuple[DistillState, DistillUpdateMetrics]:
-    """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``distill_loss``.
-
-    ``lambda_act`` / ``lambda_se`` are ``weights_at(cfg, state.iteration)``; the learning
-    rate follows ``cfg.ppo.lr_schedule`` as in ``ppo.update``. Touches neither the
-    normaliser nor the envs. ``mesh``: split each minibatch across its devices.
-    """
+def flat_minibatch(cfg: DistillConfig, batch: DistillTransition) -> DistillMinibatch:
+    """GAE over a rollout ``[T, N, ...]``, then its samples flattened to ``[T * N, ...]``."""
     p = cfg.ppo
-    net = network_config(cfg, env)
     advantages, returns = ppo.gae(
         batch.reward * p.reward_scale,
         batch.value,
@@ -948,7 +944,53 @@ def update(
         teacher_action=batch.teacher_action,
         estimator_target=batch.estimator_target,
     )
-    flat = jax.tree_util.tree_map(lambda x: x.reshape((p.batch_size, *x.shape[2:])), flat)
+    return jax.tree_util.tree_map(lambda x: x.reshape((p.batch_size, *x.shape[2:])), flat)
+
+
+def update_metrics(
+    total: jax.Array,
+    parts: DistillLossParts,
+    lambda_act: jax.Array,
+    lambda_se: jax.Array,
+    grad_norm: jax.Array,
+    lr: jax.Array,
+) -> DistillUpdateMetrics:
+    """The logged ``DistillUpdateMetrics`` of one Adam step."""
+    return DistillUpdateMetrics(
+        total_loss=total,
+        policy_loss=parts.policy_loss,
+        value_loss=parts.value_loss,
+        entropy=parts.entropy,
+        approx_kl=parts.approx_kl,
+        clip_fraction=parts.clip_fraction,
+        action_loss=parts.action_loss,
+        estimator_loss=parts.estimator_loss,
+        frame_pos_loss=parts.frame_pos_loss,
+        frame_rot_loss=parts.frame_rot_loss,
+        height_loss=parts.height_loss,
+        lambda_act=lambda_act,
+        lambda_se=lambda_se,
+        grad_norm=grad_norm,
+        lr=lr,
+    )
+
+
+def update(
+    cfg: DistillConfig,
+    env: Env,
+    state: DistillState,
+    batch: DistillTransition,
+    mesh: jax.sharding.Mesh | None = None,
+) -> tuple[DistillState, DistillUpdateMetrics]:
+    """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``distill_loss``.
+
+    ``lambda_act`` / ``lambda_se`` are ``weights_at(cfg, state.iteration)``; the learning
+    rate follows ``cfg.ppo.lr_schedule`` as in ``ppo.update``. Touches neither the
+    normaliser nor the envs. ``mesh``: split each minibatch across its devices.
+    """
+    p = cfg.ppo
+    net = network_config(cfg, env)
+    flat = flat_minibatch(cfg, batch)
     lam_act, lam_se = weights_at(cfg, state.iteration)
     grad_fn = jax.value_and_grad(
         lambda prm, mb: distill_loss(cfg, net, prm, mb, lam_act, lam_se), has_aux=True
@@ -957,23 +999,7 @@ def update(
     def metrics_of(
         total: jax.Array, parts: DistillLossParts, grad_norm: jax.Array, lr: jax.Array
     ) -> DistillUpdateMetrics:
-        return DistillUpdateMetrics(
-            total_loss=total,
-            policy_loss=parts.policy_loss,
-            value_loss=parts.value_loss,
-            entropy=parts.entropy,
-            approx_kl=parts.approx_kl,
-            clip_fraction=parts.clip_fraction,
-            action_loss=parts.action_loss,
-            estimator_loss=parts.estimator_loss,
-            frame_pos_loss=parts.frame_pos_loss,
-            frame_rot_loss=parts.frame_rot_loss,
-            height_loss=parts.height_loss,
-            lambda_act=lam_act,
-            lambda_se=lam_se,
-            grad_norm=grad_norm,
-            lr=lr,
-        )
+        return update_metrics(total, parts, lam_act, lam_se, grad_norm, lr)
 
     key, k_epochs = jax.random.split(state.key)
     params, opt_state, lr, metrics = ppo.sgd_epochs(

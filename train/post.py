@@ -49,7 +49,7 @@ import numpy as np
 
 from mjx_async.errors import ConfigError, MjxAsyncError
 from mjx_async.pytree import pytree_dataclass, static_field
-from mjx_async.train import distill, optim, ppo, rollout_common, sharding
+from mjx_async.train import distill, optim, ppo, sharding
 from mjx_async.train import networks as nets
 from mjx_async.train.env_protocol import Env
 from mjx_async.train.normalizer import NormalizerState, normalize, normalizer_update
@@ -484,58 +484,9 @@ def rollout(
     cfg: PostConfig, env: Env, frozen: FrozenPolicy, state: distill.DistillState
 ) -> tuple[distill.DistillState, distill.DistillTransition, distill.DistillRolloutStats]:
     """``pi_1`` acts (sampled) for ``num_steps``; ``teacher_action`` records ``a0`` (for the
-    rollout-time ``action_mse``; the loss recomputes it from ``raw_obs``)."""
-    net = distill.network_config(cfg, env)
-    params = state.params
-
-    def observe(obs: jax.Array) -> jax.Array:
-        return distill._observe(cfg, state.normalizer, obs)
-
-    def act(key: jax.Array, es: Any) -> tuple[jax.Array, tuple[jax.Array, ...]]:
-        raw_obs = es.obs
-        obs = observe(raw_obs)
-        out = distill.student_forward(net, params.student, obs)
-        action = nets.gaussian_sample(key, out.mean, out.log_std)
-        log_prob = nets.gaussian_log_prob(out.mean, out.log_std, action)
-        value = nets.value_apply(net.value, params.value, obs)
-        a0 = frozen_action(frozen, raw_obs)
-        est_target = distill.estimator_targets(es.estimator)
-        act_err = jnp.sum(jnp.square(out.mean - a0), axis=-1)
-        if out.estimate.shape[-1]:
-            est_err = jnp.sum(jnp.square(out.estimate - est_target), axis=-1)
-        else:
-            est_err = jnp.zeros_like(act_err)
-        return action, (obs, raw_obs, log_prob, value, a0, est_target, act_err, est_err)
-
-    new_state, extras, steps, base = rollout_common.collect(
-        state, env, act, cfg.ppo.num_steps, observe
-    )
-    obs, raw_obs, log_prob, value, a0, est, ae, ee = extras
-    batch = distill.DistillTransition(
-        obs=obs,
-        raw_obs=raw_obs,
-        action=steps.action,
-        log_prob=log_prob,
-        value=value,
-        reward=steps.reward,
-        terminated=steps.terminated,
-        truncated=steps.truncated,
-        bootstrap_value=nets.value_apply(net.value, params.value, steps.final_obs),
-        teacher_action=a0,
-        estimator_target=est,
-    )
-    stats = distill.DistillRolloutStats(
-        episode_return=base.episode_return,
-        episode_length=base.episode_length,
-        episodes=base.episodes,
-        reward=base.reward,
-        action_mse=jnp.mean(ae),
-        estimator_mse=jnp.mean(ee),
-        reset_sampler=base.reset_sampler,
-        reward_terms=base.reward_terms,
-        terminations=base.terminations,
-    )
-    return new_state, batch, stats
+    rollout-time ``action_mse``; the loss recomputes it from ``raw_obs``): the distillation
+    rollout with pi_0 on the student observation as the labeller."""
+    return distill.rollout(cfg, env, None, state, label=lambda es: frozen_action(frozen, es.obs))
 
 
 def update(
@@ -550,29 +501,10 @@ def update(
     """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``post_loss``."""
     p = cfg.ppo
     net = distill.network_config(cfg, env)
-    advantages, returns = ppo.gae(
-        batch.reward * p.reward_scale,
-        batch.value,
-        batch.bootstrap_value,
-        batch.terminated,
-        batch.truncated,
-        p.gamma,
-        p.gae_lambda,
-    )
     flat = PostMinibatch(
-        base=distill.DistillMinibatch(
-            obs=batch.obs,
-            action=batch.action,
-            log_prob=batch.log_prob,
-            value=batch.value,
-            advantage=advantages,
-            target=returns,
-            teacher_action=batch.teacher_action,
-            estimator_target=batch.estimator_target,
-        ),
-        raw_obs=batch.raw_obs,
+        base=distill.flat_minibatch(cfg, batch),
+        raw_obs=batch.raw_obs.reshape((p.batch_size, *batch.raw_obs.shape[2:])),
     )
-    flat = jax.tree_util.tree_map(lambda x: x.reshape((p.batch_size, *x.shape[2:])), flat)
     lam_act, lam_se = distill.weights_at(cfg, state.iteration)
     gate = actor_gate(cfg, state.iteration)
     grad_fn = jax.value_and_grad(
@@ -583,25 +515,8 @@ def update(
     def metrics_of(
         total: jax.Array, parts: PostLossParts, grad_norm: jax.Array, lr: jax.Array
     ) -> PostUpdateMetrics:
-        d = parts.distill
         return PostUpdateMetrics(
-            distill=distill.DistillUpdateMetrics(
-                total_loss=total,
-                policy_loss=d.policy_loss,
-                value_loss=d.value_loss,
-                entropy=d.entropy,
-                approx_kl=d.approx_kl,
-                clip_fraction=d.clip_fraction,
-                action_loss=d.action_loss,
-                estimator_loss=d.estimator_loss,
-                frame_pos_loss=d.frame_pos_loss,
-                frame_rot_loss=d.frame_rot_loss,
-                height_loss=d.height_loss,
-                lambda_act=lam_act,
-                lambda_se=lam_se,
-                grad_norm=grad_norm,
-                lr=lr,
-            ),
+            distill=distill.update_metrics(total, parts.distill, lam_act, lam_se, grad_norm, lr),
             fk_loss=parts.fk_loss,
             lambda_fk=jnp.asarray(cfg.lambda_fk, jnp.float32),
             actor_gate=gate,
