@@ -120,7 +120,8 @@ class GuidanceBank:
 # --------------------------------------------------------------------------- loading
 
 
-def _read(path: Path) -> dict[str, np.ndarray]:
+def _read(path: Path, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """A guidance file's arrays (only ``keys`` and its format tag, when given)."""
     from mjx_async.readers import read_npz
 
     data = read_npz(
@@ -128,6 +129,7 @@ def _read(path: Path) -> dict[str, np.ndarray]:
         error=GuidanceError,
         what="guidance file",
         hint="run `mjx-async mpc complete` again to recompute it",
+        keys=None if keys is None else ["format", *keys],
     )
     if str(data.get("format", "")) != GUIDANCE_FORMAT:
         raise GuidanceError(
@@ -318,7 +320,7 @@ def guidance_rates(
         if not d.is_dir():
             raise GuidanceError(f"{d}: guidance folder does not exist")
         for path in d.glob("*.npz"):
-            rates.add(float(_need(_read(path), "plan_rate_hz", path)))
+            rates.add(float(_read(path, ["plan_rate_hz"])["plan_rate_hz"]))
     return sorted(rates)
 
 
