@@ -6,7 +6,9 @@ fresh objects; derive variants with ``dataclasses.replace``.
 
 Reward terms are data: ``RewardConfig.terms`` is a tuple of ``RewardTerm(name, weight,
 params)``; the names are keys of ``mjx_async.envs.rewards.REWARD_TERMS`` and the params
-are ``(key, value)`` pairs passed to the term function as a dict.
+are ``(key, value)`` pairs passed to the term function as a dict. A ``GroupedRewardConfig``
+also splits the terms into named groups, one reward per control module (the Decoupled
+baseline, ``decoupled_config``).
 """
 
 from __future__ import annotations
@@ -129,6 +131,64 @@ class RewardConfig:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ConfigError(f"RewardConfig.terms lists {dup} more than once")
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupedRewardConfig(RewardConfig):
+    """A ``RewardConfig`` whose terms are split into named groups (one reward per control
+    module: the Decoupled baseline). The env then also returns each group's reward
+    (``EnvState.reward_groups``, the sum of its weighted terms); the scalar reward is the
+    sum of the groups.
+
+    Attributes:
+      groups: ``((group name, (term name, ...)), ...)``; every term is in exactly one group.
+    """
+
+    groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        where = "GroupedRewardConfig.groups"
+        if not isinstance(self.groups, tuple) or not self.groups:
+            raise ConfigError(
+                f"{where} must be a non-empty tuple of (name, terms), got {self.groups!r}"
+            )
+        seen: dict[str, str] = {}
+        names: list[str] = []
+        for item in self.groups:
+            if not (
+                isinstance(item, tuple)
+                and len(item) == 2
+                and isinstance(item[0], str)
+                and item[0]
+                and isinstance(item[1], tuple)
+                and item[1]
+                and all(isinstance(t, str) for t in item[1])
+            ):
+                raise ConfigError(
+                    f"{where} entries must be (name, (term, ...)) with a non-empty name and "
+                    f"terms, got {item!r}"
+                )
+            if item[0] in names:
+                raise ConfigError(f"{where} names group {item[0]!r} twice")
+            names.append(item[0])
+            for t in item[1]:
+                if t in seen:
+                    raise ConfigError(
+                        f"{where}: term {t!r} is in groups {seen[t]!r} and {item[0]!r}"
+                    )
+                seen[t] = item[0]
+        terms = [t.name for t in self.terms]
+        unknown = sorted(set(seen) - set(terms))
+        if unknown:
+            raise ConfigError(f"{where} lists {unknown}, which are not terms of the reward")
+        missing = [t for t in terms if t not in seen]
+        if missing:
+            raise ConfigError(f"{where}: term(s) {missing} are in no group")
+
+    @property
+    def group_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.groups)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -555,3 +615,46 @@ def async_ca_config() -> EnvConfig:
         termination=tracking_termination(),
         reset_sampling=adaptive_reset_sampling(),
     )
+
+
+# --------------------------------------------------------------------------- Decoupled
+
+
+#: Reward group of the Decoupled baseline's lower-body (legs) module.
+LOWER_BODY_GROUP = "lower_body"
+#: Reward group of the Decoupled baseline's upper-body (waist + arms) module.
+UPPER_BODY_GROUP = "upper_body"
+
+
+def _group_penalties(group: str) -> tuple[RewardTerm, ...]:
+    """``regularization_terms`` (same weights and params) over one joint group's joints."""
+    return tuple(dataclasses.replace(t, name=f"{t.name}_{group}") for t in regularization_terms())
+
+
+def decoupled_reward() -> GroupedRewardConfig:
+    """The Decoupled baseline's two rewards (paper Sec. V-C), the ASYNC-CA terms split:
+
+    * ``lower_body`` (the legs' module): ``track_base`` + the regularization terms over
+      the 12 leg joints;
+    * ``upper_body`` (waist + arms): ``track_3pt`` + ``guidance_joints`` + the
+      regularization terms over the 17 upper-body joints.
+
+    Weights and params are ASYNC-CA's (``async_ca_reward``); the two groups' penalties sum
+    to the whole-body ones, so the scalar reward is ASYNC-CA's up to float rounding.
+    """
+    ca = {t.name: t for t in async_ca_reward().terms}
+    lower = (ca["track_base"], *_group_penalties(LOWER_BODY_GROUP))
+    upper = (ca["track_3pt"], ca["guidance_joints"], *_group_penalties(UPPER_BODY_GROUP))
+    return GroupedRewardConfig(
+        terms=(*lower, *upper),
+        groups=(
+            (LOWER_BODY_GROUP, tuple(t.name for t in lower)),
+            (UPPER_BODY_GROUP, tuple(t.name for t in upper)),
+        ),
+    )
+
+
+def decoupled_config() -> EnvConfig:
+    """The Decoupled baseline env: the ASYNC-CA env (same observation, planner, guidance,
+    terminations) with its reward split per module (``decoupled_reward``)."""
+    return dataclasses.replace(async_ca_config(), reward=decoupled_reward())

@@ -3,9 +3,9 @@
 ``teacher``, ``async3pt`` (ASYNC-3PT), ``async3pt_no_time_index`` (Table II ablation),
 ``sync_wsc`` / ``sync_wasc`` (Table I synchronous baselines, one observation layout) and
 ``async_ca`` (ASYNC-CA; give it MPC guidance with ``make_env(..., guidance=...)``, else the
-motion's own base and joints stand in). The Decoupled baseline of Table I is a two-module
-policy (separate base and upper-body controllers), not an env variant, and is not
-registered.
+motion's own base and joints stand in) and ``decoupled`` (the Decoupled baseline of Table I:
+the ASYNC-CA env with its reward split into a lower-body and an upper-body group, one per
+control module; ``config.decoupled_config``, trained by ``train.decoupled``).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import NamedTuple
 from mjx_async.envs.config import (
     EnvConfig,
     async_ca_config,
+    decoupled_config,
     student_config,
     student_no_time_index_config,
     sync_wasc_config,
@@ -40,6 +41,7 @@ ENVS: dict[str, EnvEntry] = {
     "sync_wsc": EnvEntry(TrackingEnv, sync_wsc_config),
     "sync_wasc": EnvEntry(TrackingEnv, sync_wasc_config),
     "async_ca": EnvEntry(TrackingEnv, async_ca_config),
+    "decoupled": EnvEntry(TrackingEnv, decoupled_config),
 }
 
 
@@ -58,7 +60,7 @@ def make_env(
 ) -> TrackingEnv:
     """Build the named env on ``bank`` (its default config unless one is given).
 
-    ``guidance``: MPC guidance for an env that uses it (``async_ca``;
+    ``guidance``: MPC guidance for an env that uses it (``async_ca``, ``decoupled``;
     ``envs.guidance.load_guidance_bank``).
     """
     cfg = get_config(name) if config is None else config

@@ -352,6 +352,71 @@ def torque(consts: Any, before: Any, after: Any, params: Mapping[str, float]) ->
     return jnp.sum(r * r)
 
 
+# --------------------------------------------------------------------------- joint groups
+
+#: Joint groups of the group-restricted penalties (the Decoupled baseline's two modules).
+JOINT_GROUPS: tuple[str, ...] = ("lower_body", "upper_body")
+
+
+def joint_group_indices(consts: Any, group: str) -> tuple[int, ...]:
+    """Indices into the joints of ``group``: ``"upper_body"`` is
+    ``consts.upper_body_joints`` (waist + arms, ``robot.UPPER_BODY_JOINT_NAMES``),
+    ``"lower_body"`` every other joint (the legs), both in joint order."""
+    upper = tuple(int(i) for i in consts.upper_body_joints)
+    if group == "upper_body":
+        return upper
+    if group == "lower_body":
+        n = int(consts.joint_range_rad.shape[-2])
+        return tuple(i for i in range(n) if i not in upper)
+    raise KeyError(f"unknown joint group {group!r}; known: {JOINT_GROUPS}")
+
+
+def _on_joint_group(
+    name: str, penalty: Callable[[Any, Any, Any, Mapping[str, float], Array], Array], group: str
+) -> RewardFn:
+    def term(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+        idx = jnp.asarray(joint_group_indices(consts, group), jnp.int32)
+        return penalty(consts, before, after, params, idx)
+
+    term.__name__ = f"{name}_{group}"
+    term.__doc__ = f"``{name}`` over the {group} joints only (``joint_group_indices``)."
+    return term
+
+
+def _action_rate_on(consts: Any, before: Any, after: Any, params: Any, idx: Array) -> Array:
+    d = jnp.take(after.last_action, idx, axis=-1) - jnp.take(before.last_action, idx, axis=-1)
+    return jnp.sum(d * d)
+
+
+def _joint_limit_on(consts: Any, before: Any, after: Any, params: Any, idx: Array) -> Array:
+    return joint_limit_violation(
+        jnp.take(after.robot.joint_pos, idx, axis=-1),
+        jnp.take(consts.joint_range_rad, idx, axis=-2),
+        params.get("soft_fraction", 1.0),
+    )
+
+
+def _torque_on(consts: Any, before: Any, after: Any, params: Any, idx: Array) -> Array:
+    r = jnp.take(after.robot.joint_torque, idx, axis=-1) / jnp.take(
+        consts.torque_limit_nm, idx, axis=-1
+    )
+    return jnp.sum(r * r)
+
+
+#: ``action_rate`` / ``joint_limit`` / ``torque`` restricted to one joint group, named
+#: ``<term>_<group>`` (e.g. ``torque_lower_body``); the two groups' terms sum to the
+#: whole-body term.
+GROUP_PENALTY_TERMS: dict[str, RewardFn] = {
+    f"{name}_{group}": _on_joint_group(name, fn, group)
+    for name, fn in (
+        ("action_rate", _action_rate_on),
+        ("joint_limit", _joint_limit_on),
+        ("torque", _torque_on),
+    )
+    for group in JOINT_GROUPS
+}
+
+
 #: name -> reward term function.
 REWARD_TERMS: dict[str, RewardFn] = {
     "track_3pt": track_3pt,
@@ -368,6 +433,7 @@ REWARD_TERMS: dict[str, RewardFn] = {
     "action_rate": action_rate,
     "joint_limit": joint_limit,
     "torque": torque,
+    **GROUP_PENALTY_TERMS,
 }
 
 

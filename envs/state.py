@@ -152,6 +152,9 @@ class EnvState:
         randomization is off.
       guide: ``guidance.GuidanceRef`` of ``cache``'s plan (ASYNC-CA), ``None`` in envs
         without guidance.
+      reward_groups: group name -> [] reward of the step's group (the sum of its
+        weighted terms) in an env whose reward is a ``config.GroupedRewardConfig`` (the
+        Decoupled baseline; ``reward`` is their sum), ``None`` otherwise.
     """
 
     data: Any
@@ -177,6 +180,7 @@ class EnvState:
     metrics: Metrics
     domain: Any = None
     guide: Any = None
+    reward_groups: Any = None
 
     @property
     def done(self) -> Array:

@@ -23,8 +23,9 @@ One control step (``control_dt_s``, 5 physics steps of 4 ms by default):
 6. history buffers, observations (configured set + teacher) and estimator targets.
 
 ``step`` then replaces finished envs (terminated or truncated) with a fresh ``reset``,
-keeping the finished step's ``reward``, ``reward_terms``, ``terminated``, ``truncated``,
-``metrics`` and its observation in ``final_obs``. ``step_no_reset`` skips the auto-reset.
+keeping the finished step's ``reward``, ``reward_terms`` (and ``reward_groups``),
+``terminated``, ``truncated``, ``metrics`` and its observation in ``final_obs``.
+``step_no_reset`` skips the auto-reset.
 
 Training steps the whole batch with ``batch_step(sampler, states, actions)`` instead
 (``envs.batched``): the same step, but the restart (clip, frame) of finished envs comes
@@ -63,7 +64,7 @@ from mjx_async.envs import observations as obs_lib
 from mjx_async.envs import physics as physics_lib
 from mjx_async.envs import terminations as term_lib
 from mjx_async.envs.c_physics import CMujocoSubsteps
-from mjx_async.envs.config import EnvConfig
+from mjx_async.envs.config import EnvConfig, GroupedRewardConfig
 from mjx_async.envs.guidance import GuidanceBank
 from mjx_async.envs.physics import load_robot
 from mjx_async.envs.plan_cache import (
@@ -183,6 +184,10 @@ class TrackingEnv:
         self._jitter_steps = p.update_jitter_s / config.control_dt_s
         self._reward_terms = tuple(
             (t.name, float(t.weight), t.param_dict()) for t in config.reward.terms
+        )
+        #: ``((group, (term, ...)), ...)`` of a grouped reward, else ``()``.
+        self.reward_groups: tuple[tuple[str, tuple[str, ...]], ...] = (
+            config.reward.groups if isinstance(config.reward, GroupedRewardConfig) else ()
         )
         self.obs_terms = obs_lib.observation_terms(config.observation_set, config.use_time_index)
         self.teacher_obs_terms = obs_lib.observation_terms("teacher")
@@ -527,6 +532,7 @@ class TrackingEnv:
             metrics=None,  # type: ignore[arg-type]
             domain=domain,
             guide=self.guidance_ref(clip_idx, frame_idx, cache),
+            reward_groups={g: zero for g, _ in self.reward_groups} if self.reward_groups else None,
         )
         state = state.replace(metrics=self.metrics(state))
         return _strong(self._with_noise(self._with_observations(state), k_noise))
@@ -610,7 +616,13 @@ class TrackingEnv:
         for name, weight, params in self._reward_terms:
             value = weight * REWARD_TERMS[name](self.consts, state, after, params)
             terms[name] = jnp.where(jnp.isfinite(value), value, 0.0).astype(jnp.float32)
-        reward = sum(terms.values(), jnp.zeros((), jnp.float32))
+        groups = None
+        if self.reward_groups:  # one reward per group; the scalar reward is their sum
+            zero = jnp.zeros((), jnp.float32)
+            groups = {g: sum((terms[n] for n in names), zero) for g, names in self.reward_groups}
+            reward = sum(groups.values(), zero)
+        else:
+            reward = sum(terms.values(), jnp.zeros((), jnp.float32))
         clip_end = frame >= self.bank.lengths[state.clip_idx] - 1
         truncated = (clip_end | (step_count >= cfg.max_episode_steps)) & ~terminated
         metrics = self.metrics(after, state)
@@ -624,6 +636,7 @@ class TrackingEnv:
             estimator=self.estimator_target(cache, robot),
             reward=reward,
             reward_terms=terms,
+            reward_groups=groups,
             terminated=terminated,
             truncated=truncated,
             termination_terms=term_flags,
@@ -672,7 +685,7 @@ class TrackingEnv:
     def merge_reset(self, nxt: EnvState, fresh: EnvState) -> EnvState:
         """The second half of ``step``: ``fresh`` where ``nxt`` finished (terminated or
         truncated), keeping ``nxt``'s ``key`` and the fields that describe the finished
-        step (``reward``, ``reward_terms``, ``terminated``, ``truncated``,
+        step (``reward``, ``reward_terms``, ``reward_groups``, ``terminated``, ``truncated``,
         ``termination_terms``, ``metrics``, ``final_obs = nxt.obs``); ``nxt`` itself elsewhere."""
         done = nxt.terminated | nxt.truncated
         out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, nxt)
@@ -680,6 +693,7 @@ class TrackingEnv:
             key=nxt.key,
             reward=nxt.reward,
             reward_terms=nxt.reward_terms,
+            reward_groups=nxt.reward_groups,
             terminated=nxt.terminated,
             truncated=nxt.truncated,
             termination_terms=nxt.termination_terms,

@@ -118,8 +118,8 @@ def test_registry_has_the_env_names_eval_expects() -> None:
     from mjx_async.eval.suites import SUITES
 
     wanted = {row.env for suite in SUITES.values() for row in suite.rows}
-    assert wanted - set(ENVS) == {"decoupled"}  # a two-module policy, not registered
-    for name in ("sync_wsc", "sync_wasc", "async_ca", "async3pt_no_time_index"):
+    assert wanted <= set(ENVS)
+    for name in ("sync_wsc", "sync_wasc", "async_ca", "async3pt_no_time_index", "decoupled"):
         assert name in ENVS
 
 
