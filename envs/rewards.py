@@ -437,6 +437,17 @@ REWARD_TERMS: dict[str, RewardFn] = {
 }
 
 
+def grouped_reward(
+    terms: Mapping[str, Array], groups: tuple[tuple[str, tuple[str, ...]], ...]
+) -> tuple[Array, dict[str, Array]]:
+    """``(reward, {group: reward})`` of weighted term values ``terms`` split into
+    ``groups`` (``GroupedRewardConfig.groups``): each group's reward is the sum of its
+    terms, the scalar reward the sum of the groups (``[]`` float32 each)."""
+    zero = jnp.zeros((), jnp.float32)
+    out = {g: sum((terms[n] for n in names), zero) for g, names in groups}
+    return sum(out.values(), zero), out
+
+
 #: Terms that read ``after.guide`` (the env must build ASYNC-CA guidance).
 GUIDANCE_TERMS: frozenset[str] = frozenset({"track_base", "guidance_joints"})
 

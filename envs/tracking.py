@@ -80,6 +80,7 @@ from mjx_async.envs.randomization import DomainRandomizer
 from mjx_async.envs.rewards import (
     GUIDANCE_TERMS,
     REWARD_TERMS,
+    grouped_reward,
     joint_limit_margin,
     local_keypoint_error,
     local_velocity_error,
@@ -618,9 +619,7 @@ class TrackingEnv:
             terms[name] = jnp.where(jnp.isfinite(value), value, 0.0).astype(jnp.float32)
         groups = None
         if self.reward_groups:  # one reward per group; the scalar reward is their sum
-            zero = jnp.zeros((), jnp.float32)
-            groups = {g: sum((terms[n] for n in names), zero) for g, names in self.reward_groups}
-            reward = sum(groups.values(), zero)
+            reward, groups = grouped_reward(terms, self.reward_groups)
         else:
             reward = sum(terms.values(), jnp.zeros((), jnp.float32))
         clip_end = frame >= self.bank.lengths[state.clip_idx] - 1

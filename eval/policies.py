@@ -57,6 +57,7 @@ TASK_KINDS: dict[str, str] = {
     "student-sync": "sync",
     "student-ca": "async_ca",
     "student-ca-no-estimator": "async_ca_no_estimator",
+    "student-decoupled": "decoupled",
 }
 TRAIN_RECORD = "train.json"
 CONFIG_NAME = "config.json"
@@ -243,10 +244,13 @@ _STUDENT_ARRAYS = (
 
 
 def _policy_arrays(pol: Any) -> dict[str, Any]:
-    """The arrays of a ``NumpyPolicy`` that its forward reads, as a pytree."""
+    """The arrays of a ``NumpyPolicy`` that its forward reads, as a pytree (a
+    ``decoupled`` policy's parts' under ``parts``)."""
     arrays: dict[str, Any] = {k: getattr(pol, k) for k in _POLICY_ARRAYS}
     if pol.student is not None:
         arrays["student"] = {k: getattr(pol.student, k) for k in _STUDENT_ARRAYS}
+    if getattr(pol, "parts", ()):
+        arrays["parts"] = [_policy_arrays(p.policy) for p in pol.parts]
     return arrays
 
 
@@ -255,7 +259,13 @@ def _with_arrays(pol: Any, arrays: Mapping[str, Any]) -> Any:
     student = pol.student
     if student is not None:
         student = dataclasses.replace(student, **arrays["student"])
-    return dataclasses.replace(pol, **{k: arrays[k] for k in _POLICY_ARRAYS}, student=student)
+    changes: dict[str, Any] = {k: arrays[k] for k in _POLICY_ARRAYS}
+    if "parts" in arrays:
+        changes["parts"] = tuple(
+            dataclasses.replace(p, policy=_with_arrays(p.policy, a))
+            for p, a in zip(pol.parts, arrays["parts"], strict=True)
+        )
+    return dataclasses.replace(pol, **changes, student=student)
 
 
 def _npz_program(pol: Any, arrays: Mapping[str, Any]) -> str:
@@ -278,6 +288,15 @@ def _npz_program(pol: Any, arrays: Mapping[str, Any]) -> str:
         else (repr(student.layout), student.encoder_kind, int(student.conv_stride)),
         str(treedef),
         tuple((tuple(np.shape(x)), str(np.asarray(x).dtype)) for x in leaves),
+        tuple(  # a decoupled policy's parts: their programs and (constant) index maps
+            (
+                p.name,
+                _npz_program(p.policy, a),
+                np.asarray(p.obs_index).tolist(),
+                np.asarray(p.joint_index).tolist(),
+            )
+            for p, a in zip(getattr(pol, "parts", ()), arrays.get("parts", ()), strict=True)
+        ),
     )
     return repr(static)
 
@@ -366,6 +385,31 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
     if is_distill:
         cfg = config_from_json(info.config["distill"], f"{file}: distill")
 
+    if is_distill and _is_decoupled(cfg):
+
+        def make_act(env: Any) -> ActFn:
+            import jax
+
+            from mjx_async.train import decoupled
+            from mjx_async.train.normalizer import normalize, normalizer_init
+
+            try:
+                networks = decoupled.network_config(cfg, env)
+            except ConfigError as e:
+                raise PolicyLoadError(f"--policy {path}: {e}") from e
+            like = decoupled.init_params(jax.random.PRNGKey(0), networks)
+            params = _fill(arrays, "params", like, file)
+            norm = _fill(arrays, "normalizer", normalizer_init(env.observation_size), file)
+            p = cfg.ppo
+
+            def act(obs: Any) -> Any:
+                x = normalize(norm, obs, clip=p.obs_clip) if p.normalize_obs else obs
+                return decoupled.decoupled_mean(networks, params, x)
+
+            return act
+
+    elif is_distill:
+
         def make_act(env: Any) -> ActFn:
             import jax
 
@@ -422,6 +466,13 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
         env_config=env_cfg,
         make_act=make_act,
     )
+
+
+def _is_decoupled(cfg: Any) -> bool:
+    """A Decoupled (two-module) student's config (``train.decoupled.DecoupledConfig``)."""
+    from mjx_async.train.decoupled import DecoupledConfig
+
+    return isinstance(cfg, DecoupledConfig)
 
 
 # ----------------------------------------------------------------------------- specs

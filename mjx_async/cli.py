@@ -675,7 +675,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
     if part == "ppo":
         print(export_policy(path, cfg, args.out, metadata=metadata))
         return 0
-    from mjx_async.train import distill
+    from mjx_async.train import decoupled, distill
+
+    if isinstance(cfg, decoupled.DecoupledConfig):  # one file, one sub-policy per module
+        from mjx_async.export import export_decoupled_policy
+
+        parts = decoupled.export_parts(decoupled.network_config(cfg, env))
+        print(export_decoupled_policy(path, cfg, parts, args.out, metadata=metadata))
+        return 0
 
     net = distill.network_config(cfg, env)
     if net.layout.history_blocks != (2 * robot.num_joints + 6, robot.num_joints):
@@ -1006,7 +1013,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser(
         "train",
         help="train a policy: teacher, student, student-scratch, student-no-time-index, "
-        "student-sync, student-ca or student-ca-no-estimator",
+        "student-sync, student-ca, student-ca-no-estimator or student-decoupled",
         description="Train TASK with a named preset (train/presets.py) on a folder of "
         "internal npz clips (default: a small built-in procedural set written into "
         "RUN/motions). Config fields are changed only with --set FIELD=VALUE (dotted into "
@@ -1025,6 +1032,7 @@ def build_parser() -> argparse.ArgumentParser:
             "student-sync",
             "student-ca",
             "student-ca-no-estimator",
+            "student-decoupled",
             "post",
         ),
         help="what to train (train/presets.py TASKS; post: self-guided post-training of a "
@@ -1083,14 +1091,16 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=None,
         metavar="DIR",
-        help="student-ca: folder(s) of `mjx-async mpc complete` guidance files, one per "
+        help="student-ca / student-decoupled: folder(s) of `mjx-async mpc complete` "
+        "guidance files, one per "
         "training clip, at the env planner's update rate, horizon and waypoint spacing "
         "(checked clip by clip before anything is compiled)",
     )
     train.add_argument(
         "--reference-guidance",
         action="store_true",
-        help="student-ca without --guidance: observe and reward the clips' own base and "
+        help="student-ca / student-decoupled without --guidance: observe and reward the "
+        "clips' own base and "
         "upper-body joints instead of MPC completions (privileged; refused otherwise)",
     )
     train.add_argument(
@@ -1154,8 +1164,10 @@ def build_parser() -> argparse.ArgumentParser:
         "dt, planner horizon, waypoint spacing). A teacher (PPO) run exports its Gaussian "
         "MLP; a student (distillation) run exports its history encoder (mlp or conv), "
         "estimator head (its estimate feeds the policy MLP; its value is diagnostics only) "
-        "and policy MLP with the history / current split of the observation. "
-        "mjx_async.numpy_policy.NumpyPolicy runs either on the flat observation, NumPy "
+        "and policy MLP with the history / current split of the observation; a "
+        "student-decoupled run writes one file with both modules' student sub-policies and "
+        "their observation and joint index maps. "
+        "mjx_async.numpy_policy.NumpyPolicy runs any of them on the flat observation, NumPy "
         "only.",
     )
     export.add_argument("run", type=Path, help="run folder of `mjx-async train`")

@@ -9,6 +9,9 @@
   distilled student run (``distill.DistillState``: ``.params.student`` and
   ``.normalizer``): the history encoder (MLP or conv), the estimator head and the policy
   MLP, with the observation split (``net.layout``, a ``distill.ObsLayout``).
+* ``export_decoupled_policy(checkpoint, cfg, parts, out_path, metadata=...)``: a
+  Decoupled run (``train.decoupled``): one file holding one student sub-policy per module
+  and the maps of their observation features and joints.
 
 Both write everything a deployment needs that the network does not know: joint order,
 default pose, action scale, PD gains, observation layout (and a JSON description of it)
@@ -223,14 +226,21 @@ _STUDENT_PARTS: tuple[str, ...] = ("conv", "encoder", "estimator", "policy.mean"
 
 
 def _student_from_checkpoint(path: Path) -> tuple[dict[str, Layers], dict]:
-    arrays = _read_npz(path)
-    parts = {p: _leaf_layers(arrays, f"params.student.{p}", path) for p in _STUDENT_PARTS}
+    return _student_layers(_read_npz(path), "params.student", path)
+
+
+def _student_layers(
+    arrays: Mapping[str, np.ndarray], prefix: str, path: Path
+) -> tuple[dict[str, Layers], dict]:
+    """The student networks below ``prefix`` (``params.student``) of a checkpoint's
+    arrays, and its log-std and normaliser arrays."""
+    parts = {p: _leaf_layers(arrays, f"{prefix}.{p}", path) for p in _STUDENT_PARTS}
     rest = _leaf_rest(
-        arrays, "params.student.policy.log_std", path, "distillation (DistillState) checkpoint"
+        arrays, f"{prefix}.policy.log_std", path, "distillation (DistillState) checkpoint"
     )
     for p in ("encoder", "policy.mean"):  # conv and estimator may be absent
         if not parts[p]:
-            raise ExportError(f"checkpoint {path}: no 'params.student.{p}[i].w' leaves")
+            raise ExportError(f"checkpoint {path}: no '{prefix}.{p}[i].w' leaves")
     return parts, rest
 
 
@@ -472,6 +482,19 @@ def student_policy_arrays(
         parts, rest = _student_from_checkpoint(Path(checkpoint_or_state))
     else:
         parts, rest = _student_from_state(checkpoint_or_state)
+    arrays = _student_arrays(parts, rest, cfg, net, metadata)
+    return _finish(arrays, "export_student_policy")
+
+
+def _student_arrays(
+    parts: Mapping[str, Layers],
+    rest: Mapping[str, np.ndarray],
+    cfg: DistillConfigLike,
+    net: StudentNetworksLike,
+    metadata: ExportMetadata,
+) -> dict[str, np.ndarray]:
+    """The arrays of a student file (not yet validated) from its networks ``parts`` and
+    its ``rest`` (log-std, normaliser count / mean / m2)."""
     s, layout = net.student, net.layout
     if s.encoder not in ("mlp", "conv"):
         raise ExportError(f"net.student.encoder {s.encoder!r} is not 'mlp' or 'conv'")
@@ -552,7 +575,7 @@ def student_policy_arrays(
         _put_layers(arrays, "conv", conv)
     _put_layers(arrays, "encoder", parts["encoder"])
     _put_layers(arrays, "estimator", parts["estimator"])
-    return _finish(arrays, "export_student_policy")
+    return arrays
 
 
 def export_student_policy(
@@ -585,3 +608,156 @@ def export_student_policy(
         ``net``, or metadata that does not match the sizes (the message names which).
     """
     return atomic_savez(out_path, student_policy_arrays(checkpoint_or_state, cfg, net, metadata))
+
+
+# ----------------------------------------------------------------------------- decoupled
+
+
+@dataclasses.dataclass(frozen=True)
+class DecoupledPart:
+    """One module of a Decoupled (two-module) student run, for ``decoupled_policy_arrays``.
+
+    Attributes:
+      name: the module's name (``lower``, ``upper``): the prefix of its keys in the file.
+      net: its ``distill.StudentNetworks`` (its own observation layout and student).
+      leaf_prefix: its student's leaves in the checkpoint (``params.lower.student``).
+      obs_segments: ``((term, start, stop), ...)``: its observation is these slices of the
+        flat observation, in this order.
+      joint_index: indices into ``ExportMetadata.joint_names`` of its actions.
+    """
+
+    name: str
+    net: StudentNetworksLike
+    leaf_prefix: str
+    obs_segments: tuple[tuple[str, int, int], ...]
+    joint_index: tuple[int, ...]
+
+
+def decoupled_policy_arrays(
+    checkpoint: str | os.PathLike[str],
+    cfg: DistillConfigLike,
+    parts: Sequence[DecoupledPart],
+    metadata: ExportMetadata,
+) -> dict[str, np.ndarray]:
+    """The npz arrays of a Decoupled policy (``policy_kind = "decoupled"``, one file with
+    one sub-policy per module; the layout is documented in ``mjx_async.numpy_policy``).
+
+    Each module is written as a complete student file (``student_policy_arrays``' keys)
+    under the prefix ``<name>.``, over its own observation (its slices of the flat one;
+    its normaliser is the run's at those features) and its own joints; the file's top level
+    holds the whole robot's deployment keys (all joints, the flat observation and its
+    normaliser, ``num_layers = 0``), ``part_names`` and each module's
+    ``part_<name>_obs_index`` / ``part_<name>_joint_index``.
+
+    Raises:
+      ExportError: unreadable checkpoint, missing leaves, networks that do not match, or
+        modules whose joints do not cover every joint exactly once.
+    """
+    path = Path(checkpoint)
+    arrays = _read_npz(path)
+    norm = {}
+    for leaf in ("normalizer.count", "normalizer.mean", "normalizer.m2"):
+        if leaf not in arrays:
+            raise ExportError(f"checkpoint {path}: leaf {leaf!r} is missing")
+        norm[leaf.split(".")[-1]] = np.asarray(arrays[leaf])
+    obs_size = int(np.shape(norm["mean"])[0])
+    _check_obs_segments(metadata, obs_size, "the run's observation size")
+    action_size = len(metadata.joint_names)
+    joints = np.concatenate([np.asarray(p.joint_index, np.int64) for p in parts])
+    if sorted(joints.tolist()) != list(range(action_size)):
+        raise ExportError(
+            f"the modules' joint indices {sorted(joints.tolist())} do not cover the "
+            f"{action_size} joints exactly once"
+        )
+    per_joint = {
+        k: _per_joint(k, getattr(metadata, k), action_size)
+        for k in ("default_pose", "action_scale", "kp", "kd")
+    }
+    out: dict[str, np.ndarray] = {}
+    log_std = np.zeros((action_size,), np.float32)
+    activations = set()
+    doc_parts = []
+    for part in parts:
+        layers, rest = _student_layers(arrays, part.leaf_prefix, path)
+        obs_index = np.concatenate([np.arange(a, b) for _, a, b in part.obs_segments])
+        joint_index = np.asarray(part.joint_index, np.int64)
+        sub_rest = {
+            "log_std": rest["log_std"],
+            "count": norm["count"],
+            "mean": norm["mean"][obs_index],
+            "m2": norm["m2"][obs_index],
+        }
+        names = tuple(n for n, _, _ in part.obs_segments)
+        sub_meta = dataclasses.replace(
+            metadata,
+            joint_names=tuple(metadata.joint_names[i] for i in joint_index),
+            **{k: v[joint_index] for k, v in per_joint.items()},
+            obs_segments=tuple((n, b - a) for n, a, b in part.obs_segments),
+            obs_descriptions={n: d for n, d in metadata.obs_descriptions.items() if n in names},
+            extra={**dict(metadata.extra), "part": part.name},
+        )
+        sub = _student_arrays(layers, sub_rest, cfg, part.net, sub_meta)
+        NumpyPolicy.from_arrays(sub, source=f"export_decoupled_policy part {part.name!r}")
+        out.update({f"{part.name}.{k}": v for k, v in sub.items()})
+        out[f"part_{part.name}_obs_index"] = obs_index.astype(np.int64)
+        out[f"part_{part.name}_joint_index"] = joint_index
+        log_std[joint_index] = np.asarray(rest["log_std"], np.float32)
+        activations.add(str(part.net.student.activation))
+        doc_parts.append(
+            {
+                "name": part.name,
+                "observation": [
+                    {"name": n, "start": int(a), "stop": int(b)} for n, a, b in part.obs_segments
+                ],
+                "joints": [str(metadata.joint_names[i]) for i in joint_index],
+            }
+        )
+    if len(activations) != 1:
+        raise ExportError(f"the modules use different activations {sorted(activations)}")
+    top = _common_arrays(
+        metadata,
+        obs_size=obs_size,
+        action_size=action_size,
+        kind="decoupled",
+        activation=activations.pop(),
+        normalize_obs=cfg.ppo.normalize_obs,
+        obs_clip=cfg.ppo.obs_clip,
+        policy=[],
+        rest={"log_std": log_std, **norm},
+        layout=None,
+    )
+    doc = json.loads(str(top["obs_layout_json"]))
+    doc["decoupled"] = {
+        "parts": doc_parts,
+        "action": "each part runs on its slices of the flat observation (the part_<name>_"
+        "obs_index features, normalised by its own obs_mean / obs_std, equal to the top "
+        "level's at those features) and its actions go to the part_<name>_joint_index "
+        "joints; together they give every joint once",
+    }
+    top["obs_layout_json"] = np.asarray(json.dumps(doc, sort_keys=True))
+    top["part_names"] = np.asarray([p.name for p in parts])
+    return _finish({**top, **out}, "export_decoupled_policy")
+
+
+def export_decoupled_policy(
+    checkpoint: str | os.PathLike[str],
+    cfg: DistillConfigLike,
+    parts: Sequence[DecoupledPart],
+    out_path: str | os.PathLike[str],
+    *,
+    metadata: ExportMetadata,
+) -> Path:
+    """Write the one npz of a Decoupled run (``decoupled_policy_arrays``) atomically.
+
+    Args:
+      checkpoint: a checkpoint file of the run (``params.<module>.student`` leaves and the
+        normaliser).
+      cfg: the run's ``DecoupledConfig`` (``ppo.normalize_obs``, ``ppo.obs_clip``).
+      parts: one ``DecoupledPart`` per module (``train.decoupled.export_parts``).
+      out_path: the npz to write.
+      metadata: the whole robot's deployment facts (all joints, the flat observation).
+
+    Returns:
+      ``out_path`` as a ``Path``.
+    """
+    return atomic_savez(out_path, decoupled_policy_arrays(checkpoint, cfg, parts, metadata))

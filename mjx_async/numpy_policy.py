@@ -66,6 +66,24 @@ flat observation (``mjx_async.train.distill.student_forward``):
 * the policy MLP (``layer_<i>``) takes ``[current, latent, estimate]``
   (``head + tail + Z + E`` features).
 
+A ``decoupled`` file (``policy_kind == "decoupled"``, the Decoupled baseline's two control
+modules, ``mjx_async.export.decoupled_policy_arrays``) is ONE file with one sub-policy per
+part. Its top level has the keys of every file for the whole robot (all ``A`` joints, the
+flat observation ``O`` and its normaliser, ``log_std`` of all joints) with
+``num_layers = 0`` and no ``layer_<i>`` keys, plus:
+
+* ``part_names [P]`` str (e.g. ``lower``, ``upper``; no ``.`` in a name);
+* ``part_<name>_obs_index [O_p]`` int: the part's observation is
+  ``obs[..., part_<name>_obs_index]`` of the raw flat observation;
+* ``part_<name>_joint_index [A_p]`` int: the part's actions are those joints' (every
+  joint is driven by exactly one part);
+* ``<name>.<key>``: the part's own complete file (a ``student`` file over its ``O_p``
+  features and ``A_p`` joints: its ``obs_mean`` / ``obs_var`` / ``obs_std`` and
+  ``log_std`` / ``default_pose`` / ``action_scale`` / ``kp`` / ``kd`` are the top level's at
+  its indices, which the reader checks).
+
+The action is each part's mean action on its features, put at its joints.
+
 This module imports only NumPy and ``mjx_async.errors``.
 """
 
@@ -85,7 +103,7 @@ from mjx_async.errors import MjxAsyncError
 FORMAT_VERSION = 2
 READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 ACTIVATIONS: tuple[str, ...] = ("elu", "tanh", "relu")
-POLICY_KINDS: tuple[str, ...] = ("mlp", "student")
+POLICY_KINDS: tuple[str, ...] = ("mlp", "student", "decoupled")
 ENCODER_KINDS: tuple[str, ...] = ("mlp", "conv")
 SCALAR_KEYS: tuple[str, ...] = (
     "format_version",
@@ -274,6 +292,23 @@ class StudentNetwork:
 
 
 @dataclasses.dataclass(frozen=True)
+class PolicyPart:
+    """One sub-policy of a ``decoupled`` file.
+
+    Attributes:
+      name: its name (the prefix of its keys).
+      policy: the sub-policy (a complete ``student`` / ``mlp`` file of its own).
+      obs_index: ``[O_p]`` int: its observation is ``obs[..., obs_index]`` of the flat one.
+      joint_index: ``[A_p]`` int: its actions go to these joints.
+    """
+
+    name: str
+    policy: NumpyPolicy
+    obs_index: np.ndarray
+    joint_index: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
 class PolicyOutput:
     """``NumpyPolicy.forward``: ``action [..., A]`` (the mean); for a student also
     ``latent [..., Z]`` and ``estimate [..., E]`` (diagnostics only), else ``None``."""
@@ -421,6 +456,73 @@ def _read_student(
     return student, policy
 
 
+def _index_vector(arrays: Mapping[str, np.ndarray], key: str, size: int, fail: Any) -> np.ndarray:
+    if key not in arrays:
+        raise fail(f"missing key {key!r} (policy_kind 'decoupled')")
+    a = arrays[key]
+    if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "iu":
+        raise fail(f"{key!r} must be a non-empty integer vector, got {a.dtype} {a.shape}")
+    if np.any(a < 0) or np.any(a >= size) or len(np.unique(a)) != a.size:
+        raise fail(f"{key!r} must hold distinct indices in [0, {size}), got {a.tolist()}")
+    return np.asarray(a, np.int64)
+
+
+#: Top-level arrays a ``decoupled`` part must repeat at its indices (obs or joint).
+_PART_OBS_KEYS = ("obs_mean", "obs_var", "obs_std")
+_PART_JOINT_KEYS = ("log_std", "action_scale", "default_pose", "kp", "kd")
+
+
+def _read_parts(arrays: Mapping[str, np.ndarray], fail: Any, source: str) -> tuple[PolicyPart, ...]:
+    """The sub-policies of a ``decoupled`` file, checked against its top level."""
+    if "part_names" not in arrays:
+        raise fail("missing key 'part_names' (policy_kind 'decoupled')")
+    names = arrays["part_names"]
+    if names.ndim != 1 or names.size == 0 or names.dtype.kind not in "US":
+        raise fail(f"'part_names' must be a non-empty string vector, got {names.shape}")
+    names = [str(n) for n in names]
+    if len(set(names)) != len(names) or any(not n or "." in n for n in names):
+        raise fail(f"'part_names' must be distinct names without '.', got {names}")
+    if _scalar_int(arrays, "num_layers", 0, fail) != 0:
+        raise fail("a 'decoupled' file has no top-level layers (num_layers must be 0)")
+    obs_size = int(np.shape(arrays["obs_mean"])[0])
+    joint_names = [str(n) for n in arrays["joint_names"]]
+    driven = np.zeros((len(joint_names),), bool)
+    parts = []
+    for name in names:
+        obs_index = _index_vector(arrays, f"part_{name}_obs_index", obs_size, fail)
+        joint_index = _index_vector(arrays, f"part_{name}_joint_index", len(joint_names), fail)
+        if np.any(driven[joint_index]):
+            raise fail(f"part {name!r} drives joints another part drives too")
+        driven[joint_index] = True
+        prefix = f"{name}."
+        sub = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+        if not sub:
+            raise fail(f"part {name!r} has no '{prefix}*' keys")
+        policy = NumpyPolicy.from_arrays(sub, source=f"{source} part {name!r}")
+        if policy.kind == "decoupled":
+            raise fail(f"part {name!r} is itself a 'decoupled' policy")
+        if policy.obs_size != obs_index.size or policy.action_size != joint_index.size:
+            raise fail(
+                f"part {name!r} takes {policy.obs_size} observations and gives "
+                f"{policy.action_size} actions; its indices select {obs_index.size} and "
+                f"{joint_index.size}"
+            )
+        if list(policy.joint_names) != [joint_names[i] for i in joint_index]:
+            raise fail(f"part {name!r}'s joint_names are not the top level's at its indices")
+        for keys, index in ((_PART_OBS_KEYS, obs_index), (_PART_JOINT_KEYS, joint_index)):
+            for key in keys:
+                if not np.array_equal(sub[key], np.asarray(arrays[key])[index]):
+                    raise fail(f"part {name!r}'s {key!r} is not the top level's at its indices")
+        for key in ("obs_normalize", "obs_clip", "obs_eps", "activation", "control_dt_s"):
+            if not np.array_equal(sub[key], arrays[key]):
+                raise fail(f"part {name!r}'s {key!r} differs from the top level's")
+        parts.append(PolicyPart(name, policy, obs_index, joint_index))
+    if not np.all(driven):
+        free = [joint_names[i] for i in np.flatnonzero(~driven)]
+        raise fail(f"joint(s) {free} are driven by no part")
+    return tuple(parts)
+
+
 def _json_object(arrays: Mapping[str, np.ndarray], key: str, fail: Any) -> dict[str, Any]:
     try:
         value = json.loads(str(arrays[key]))
@@ -488,10 +590,12 @@ class NumpyPolicy:
       planner_horizon: waypoints per plan ``H``.
       waypoint_dt_s: waypoint spacing ``tau``.
       metadata: free-form extra metadata.
-      kind: ``mlp`` or ``student``.
+      kind: ``mlp``, ``student`` or ``decoupled``.
       student: the history encoder and estimator of a ``student`` (else ``None``).
       obs_layout: the parsed ``obs_layout_json`` (empty for a version 1 file).
       format_version: the file's format version.
+      parts: the sub-policies of a ``decoupled`` file (``weights`` / ``biases`` are then
+        empty), else ``()``.
     """
 
     weights: tuple[np.ndarray, ...]
@@ -517,10 +621,13 @@ class NumpyPolicy:
     student: StudentNetwork | None = None
     obs_layout: dict[str, Any] = dataclasses.field(default_factory=dict)
     format_version: int = FORMAT_VERSION
+    parts: tuple[PolicyPart, ...] = ()
 
     @property
     def obs_size(self) -> int:
         """Flat observation features ``O``."""
+        if self.parts:
+            return int(np.shape(self.obs_mean)[0])
         if self.student is not None:
             return self.student.layout.size
         return int(self.weights[0].shape[0])
@@ -528,6 +635,8 @@ class NumpyPolicy:
     @property
     def action_size(self) -> int:
         """Action dimensions ``A``."""
+        if self.parts:
+            return len(self.joint_names)
         return int(self.weights[-1].shape[1])
 
     @classmethod
@@ -579,13 +688,19 @@ class NumpyPolicy:
         if activation not in ACTIVATIONS:
             raise fail(f"activation {activation!r} is not one of {ACTIVATIONS}")
         student: StudentNetwork | None = None
+        parts: tuple[PolicyPart, ...] = ()
         if kind == "student":
             student, (weights, biases) = _read_student(arrays, fail)
-            obs_size = student.layout.size
+            obs_size, action_size = student.layout.size, int(weights[-1].shape[1])
+        elif kind == "decoupled":
+            for key in ("obs_mean", "joint_names"):
+                if arrays[key].ndim != 1:
+                    raise fail(f"{key!r} must be a vector, got shape {arrays[key].shape}")
+            weights, biases = (), ()
+            obs_size, action_size = arrays["obs_mean"].shape[0], arrays["joint_names"].shape[0]
         else:
             weights, biases = _read_mlp(arrays, "layer", "num_layers", "layer", None, fail)
-            obs_size = int(weights[0].shape[0])
-        action_size = int(weights[-1].shape[1])
+            obs_size, action_size = int(weights[0].shape[0]), int(weights[-1].shape[1])
         for key, size in (
             ("log_std", action_size),
             ("obs_mean", obs_size),
@@ -603,6 +718,8 @@ class NumpyPolicy:
         total = sum(s for _, s in segments)
         if total != obs_size:
             what = "the student's observation layout has" if student else "the MLP takes"
+            if kind == "decoupled":
+                what = "obs_mean has"
             raise fail(f"obs segment sizes sum to {total}, {what} {obs_size}")
         if student is not None:
             bounds = set(np.cumsum([0] + [s for _, s in segments]).tolist())
@@ -616,6 +733,8 @@ class NumpyPolicy:
         metadata = _json_object(arrays, "metadata_json", fail)
         obs_layout = _json_object(arrays, "obs_layout_json", fail) if version >= 2 else {}
         _check_values(arrays, fail)
+        if kind == "decoupled":
+            parts = _read_parts(arrays, fail, source)
         return cls(
             weights=weights,
             biases=biases,
@@ -640,6 +759,7 @@ class NumpyPolicy:
             student=student,
             obs_layout=obs_layout,
             format_version=version,
+            parts=parts,
         )
 
     def normalize(self, obs: np.ndarray, xp: Any = np) -> np.ndarray:
@@ -661,7 +781,20 @@ class NumpyPolicy:
 
         ``xp`` is the array module: NumPy (the deployment path), or ``jax.numpy`` to trace
         the same arithmetic into a jitted program (``mjx-async eval --npz-forward jax``);
-        the weights then enter it as constants."""
+        the weights then enter it as constants.
+
+        A ``decoupled`` policy runs each part on ``obs[..., part.obs_index]`` (each part
+        normalises its own features) and puts its actions at ``part.joint_index``; its
+        output has no latent or estimate (each part's ``policy.forward`` has them)."""
+        if self.parts:
+            x = xp.asarray(obs, xp.float32)
+            if tuple(x.shape[-1:]) != (self.obs_size,):
+                raise PolicyFormatError(
+                    f"observation has shape {x.shape}, the policy expects [..., {self.obs_size}]"
+                )
+            outs = [p.policy.forward(x[..., p.obs_index], xp).action for p in self.parts]
+            order = np.argsort(np.concatenate([p.joint_index for p in self.parts]))
+            return PolicyOutput(action=xp.concatenate(outs, axis=-1)[..., order])
         x = self.normalize(obs, xp)
         if self.student is None:
             return PolicyOutput(action=_mlp(self.weights, self.biases, self.activation, x, xp))

@@ -10,7 +10,11 @@ A task names what is trained and on which env (``TASKS``):
   on ``async3pt_no_time_index`` (Table II), ``sync_wsc`` (the synchronous tracker of
   Table I's Sync W.SC / W.ASC rows) and ``async_ca`` (ASYNC-CA pre-training);
 * ``student-ca-no-estimator``: ``student-ca`` without the estimator head and its loss
-  (``StudentArch.estimator = False``; Table I's "ASYNC-CA w.o. estimator").
+  (``StudentArch.estimator = False``; Table I's "ASYNC-CA w.o. estimator");
+* ``student-decoupled``: Table I's "Decoupled" baseline on the ``decoupled`` env: two
+  modules (legs, waist + arms), each a student of ``student-ca``'s architecture with its own
+  observation, critic and reward, distilled as ``student-ca`` with the same preset
+  (``decoupled.DecoupledConfig``).
 
 A preset (``PRESETS``) sizes the run: ``quick`` (a CPU smoke run of about a minute) or
 ``paper`` (one H100). ``preset(task, name)`` returns a fresh algorithm config;
@@ -53,6 +57,7 @@ TASKS: dict[str, Task] = {
     "student-sync": Task("sync_wsc", True, "distill"),
     "student-ca": Task("async_ca", True, "distill"),
     "student-ca-no-estimator": Task("async_ca", True, "distill"),
+    "student-decoupled": Task("decoupled", True, "distill"),
 }
 PRESETS: tuple[str, ...] = ("quick", "paper")
 #: The prefix of overrides that go to the env config rather than the algorithm config.
@@ -164,7 +169,9 @@ def preset(task: str, name: str) -> TrainConfig:
       512-256-128.
 
     ``student`` keeps ``distill_config``'s imitation weights (``lambda_act = lambda_se = 1``);
-    ``student-scratch`` is ``student_scratch_config`` (``lambda_act = lambda_se = 0``).
+    ``student-scratch`` is ``student_scratch_config`` (``lambda_act = lambda_se = 0``);
+    ``student-decoupled`` is a ``decoupled.DecoupledConfig`` of the same sizes (each of its
+    two modules has that student network and a critic of ``ppo.value_hidden``).
 
     Raises:
       ConfigError: unknown task or preset name.
@@ -181,6 +188,11 @@ def preset(task: str, name: str) -> TrainConfig:
     student = _quick_student() if name == "quick" else _paper_student()
     if task == "student-ca-no-estimator":
         student = dataclasses.replace(student, estimator=False)
+    if task == "student-decoupled":
+        from mjx_async.train import decoupled
+
+        # each module gets the student network; the lower one the estimator head
+        return decoupled.decoupled_config(ppo=ppo_cfg, student=student, log_std_from_teacher=True)
     factory = (
         distill.student_scratch_config if task == "student-scratch" else distill.distill_config
     )

@@ -99,6 +99,9 @@ class Steps:
       truncated: ``[T, N]`` bool.
       final_obs: ``observe(final_obs)`` of the state each step reached, before any
         auto-reset ``[T, N, O]`` (what the trainer bootstraps from).
+      reward_groups: group name -> ``[T, N]`` float32 rewards of an env that splits its
+        reward into groups (``env_state.reward_groups``, the Decoupled baseline), else
+        ``None``.
     """
 
     action: jax.Array
@@ -106,6 +109,7 @@ class Steps:
     terminated: jax.Array
     truncated: jax.Array
     final_obs: jax.Array
+    reward_groups: Any = None
 
 
 @pytree_dataclass
@@ -210,6 +214,13 @@ def _identity(x: jax.Array) -> jax.Array:
     return x
 
 
+def _reward_groups(env_state: Any) -> dict[str, jax.Array] | None:
+    groups = getattr(env_state, "reward_groups", None)
+    if groups is None:
+        return None
+    return {k: v.astype(jnp.float32) for k, v in groups.items()}
+
+
 def scan_steps(
     step_env: BatchStep,
     act: ActFn,
@@ -246,6 +257,7 @@ def scan_steps(
             terminated=nxt.terminated.astype(bool),
             truncated=nxt.truncated.astype(bool),
             final_obs=observe(nxt.final_obs),
+            reward_groups=_reward_groups(nxt),
         )
         return new_carry, (extras, step)
 

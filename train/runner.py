@@ -10,7 +10,8 @@
 
 Each iteration is ``ppo.make_iteration(cfg, env)`` for a ``PPOConfig``, or
 ``distill.make_distill_iteration(cfg, env, teacher)`` for a ``DistillConfig`` (student
-distillation, or student-scratch with ``teacher=None``); both are jitted and donating, and
+distillation, or student-scratch with ``teacher=None``; its subclasses ``post.PostConfig``
+and ``decoupled.DecoupledConfig`` have their own iteration); all are jitted and donating, and
 everything else (metrics to host, finiteness checks, files, the progress bar) runs outside
 jit. A checkpoint holds the full state (``ppo.TrainState`` / ``distill.DistillState``:
 params, Adam state, normaliser, PRNG key, iteration, env states, episode counters and the
@@ -163,7 +164,11 @@ def resolved_config(
 ) -> dict[str, Any]:
     """The JSON view of every config of a run: ``ppo`` (a ``PPOConfig``) or ``distill``
     (a ``DistillConfig``), then ``env``, ``networks``, ``run``."""
-    if isinstance(cfg, distill.DistillConfig):
+    from mjx_async.train import decoupled
+
+    if isinstance(cfg, decoupled.DecoupledConfig):
+        part, net = "distill", decoupled.network_config(cfg, env)
+    elif isinstance(cfg, distill.DistillConfig):
         part, net = "distill", distill.network_config(cfg, env)
     else:
         part, net = "ppo", ppo.network_config(cfg, env.observation_size, env.action_size)
@@ -365,12 +370,15 @@ def _distill_iteration_fn(
     teacher: distill.Teacher | None,
     mesh: jax.sharding.Mesh | None = None,
 ) -> Callable[[distill.DistillState], Any]:
-    """``distill.make_distill_iteration`` (not cached: the teacher holds arrays), or
-    ``post.make_post_iteration`` for a ``post.PostConfig`` (``teacher`` is then pi_0)."""
-    from mjx_async.train import post
+    """``distill.make_distill_iteration`` (not cached: the teacher holds arrays),
+    ``post.make_post_iteration`` for a ``post.PostConfig`` (``teacher`` is then pi_0), or
+    ``decoupled.make_decoupled_iteration`` for a ``decoupled.DecoupledConfig``."""
+    from mjx_async.train import decoupled, post
 
     if isinstance(cfg, post.PostConfig):
         return post.make_post_iteration(cfg, env, teacher, mesh)  # type: ignore[arg-type]
+    if isinstance(cfg, decoupled.DecoupledConfig):
+        return decoupled.make_decoupled_iteration(cfg, env, teacher, mesh)
     return distill.make_distill_iteration(cfg, env, teacher, mesh)
 
 
@@ -497,11 +505,14 @@ def run_training(
     sharding.check_env_batch(ppo_cfg.num_envs, mesh, "ppo.num_envs" if is_distill else "num_envs")
     main_process = distributed.is_main_process()
     progress = progress and main_process
-    from mjx_async.train import post
+    from mjx_async.train import decoupled, post
 
     if isinstance(cfg, post.PostConfig):  # post-training: ``teacher`` is the frozen pi_0
         post.check_env(env, teacher, cfg)  # type: ignore[arg-type]
         init_fn: Callable[[jax.Array], Any] = functools.partial(post.init, cfg, env, teacher)
+    elif isinstance(cfg, decoupled.DecoupledConfig):  # two modules (the Decoupled baseline)
+        decoupled.check_env(env, teacher, cfg)
+        init_fn = functools.partial(decoupled.init, cfg, env, teacher)
     elif is_distill:
         distill.check_env(env, teacher, cfg)
         init_fn = functools.partial(distill.init, cfg, env, teacher)
