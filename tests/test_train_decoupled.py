@@ -467,6 +467,7 @@ TINY = (
 )
 
 
+@pytest.mark.slow
 def test_train_resume_export_and_eval_end_to_end(
     tiny_motions: Path, tmp_path: Path, capsys
 ) -> None:
@@ -524,6 +525,10 @@ def test_train_resume_export_and_eval_end_to_end(
     np.testing.assert_array_equal(
         lower.policy.weights[0], a["params.lower.student.policy.mean[0].w"]
     )
+    from mjx_async.deploy.policy import check_policy
+
+    spec = check_policy(policy, tuple(policy.joint_names))  # the robot-side runner takes it
+    assert spec.uses_guidance and spec.uses_time_index and spec.history_len == 25
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     obs = np.asarray(state.obs)[None]
     want = policy.action(obs)

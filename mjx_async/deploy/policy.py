@@ -98,11 +98,16 @@ def check_policy(
     for req in ("proprio", "history", "task_plan", "task_error"):
         if req not in names:
             raise fail(f"observation has no {req!r} segment (segments {list(names)})")
-    if policy.student is None:
-        raise fail("policy_kind is not 'student' (the runner needs the history layout)")
+    student = policy.student
+    if student is None and policy.parts:  # a decoupled policy: its parts read one history
+        student = policy.parts[0].policy.student
+    if student is None:
+        raise fail(
+            "policy_kind is not 'student' or 'decoupled' (the runner needs the history layout)"
+        )
     J = len(joint_names)
     H = int(policy.planner_horizon)
-    L = policy.student.layout.history_len
+    L = student.layout.history_len
     want = {
         "proprio": 2 * J + 6,
         "history": L * (3 * J + 6),
@@ -115,7 +120,7 @@ def check_policy(
     for name, size in policy.obs_segments:
         if size != want[name]:
             raise fail(f"segment {name!r} has size {size}, the runner builds {want[name]}")
-    blocks = policy.student.layout.block_sizes
+    blocks = student.layout.block_sizes
     if blocks != (2 * J + 6, J):
         raise fail(f"history blocks {blocks}, expected proprio {2 * J + 6} then actions {J}")
     if names.index("history") != 1 or names[0] != "proprio":
