@@ -539,6 +539,13 @@ def test_train_resume_export_and_eval_end_to_end(
         np.testing.assert_allclose(
             np.asarray(act.bind(env)(jnp.asarray(obs))), want, rtol=1e-5, atol=1e-5
         )
+    # a bare --policy of this kind fills table I's Decoupled row, not ASYNC-CA's
+    from mjx_async.eval.suites import SUITES, select_policy
+
+    rows = {r.label: r for r in SUITES["table1"].rows}
+    assert rows["Decoupled"].env == "decoupled"
+    assert select_policy(rows["Decoupled"], {}, act)[0] is act
+    assert select_policy(rows["ASYNC-CA"], {}, act)[0] is None
     from_run = load_policy_spec(str(run))
     assert from_run.kind == "decoupled"
     np.testing.assert_allclose(
