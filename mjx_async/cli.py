@@ -730,7 +730,11 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     import shutil
 
     from mjx_async.outputs import check_output_dir
+    from mjx_async.render import select_gl_backend
 
+    # Before the first stage imports mujoco (it reads MUJOCO_GL once): else the report's
+    # video would find GLFW, which needs a display.
+    select_gl_backend()
     out = check_output_dir(Path(args.out), "--out")
     motions = out / "motions"
     stages = 1 if args.motions_only else 5
