@@ -153,33 +153,38 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     runs = []
-    for i, c in enumerate(specs):
-        clip = s2s.load_clip_spec(c)
-        log = args.log if i == 0 else None
-        video = args.video is not None and i == 0
-        run = s2s.run_clip(
-            policy,
-            spec,
-            clip,
-            st,
-            log_path=log,
-            max_seconds=args.max_seconds,
-            record_qpos=video,
-            on_step=hook,
-        )
-        if video and run.qpos is not None and run.plan_points_w is not None:
-            from mjx_async.render import render_qpos_frames, write_video
+    try:
+        for i, c in enumerate(specs):
+            clip = s2s.load_clip_spec(c)
+            log = args.log if i == 0 else None
+            video = args.video is not None and i == 0
+            run = s2s.run_clip(
+                policy,
+                spec,
+                clip,
+                st,
+                log_path=log,
+                max_seconds=args.max_seconds,
+                record_qpos=video,
+                on_step=hook,
+            )
+            if video and run.qpos is not None and run.plan_points_w is not None:
+                from mjx_async.render import render_qpos_frames, write_video
 
-            step = max(1, round(1.0 / (30.0 * spec.control_dt_s)))  # about 30 frames/s
-            n = min(len(run.qpos), len(run.plan_points_w))
-            frames = render_qpos_frames(run.qpos[:n:step], markers_w=run.plan_points_w[:n:step])
-            print(f"video: {write_video(frames, args.video, fps=1.0 / (step * spec.control_dt_s))}")
-        runs.append(run)
-        r = run.result
-        print(
-            f"{clip.name}: {r.steps} steps in {run.seconds:.2f} s, plans accepted {r.accepted}, "
-            f"rejected {len(r.rejected)}, {'FELL' if r.fell else 'ok'}"
-        )
+                step = max(1, round(1.0 / (30.0 * spec.control_dt_s)))  # about 30 frames/s
+                n = min(len(run.qpos), len(run.plan_points_w))
+                frames = render_qpos_frames(run.qpos[:n:step], markers_w=run.plan_points_w[:n:step])
+                fps = 1.0 / (step * spec.control_dt_s)
+                print(f"video: {write_video(frames, args.video, fps=fps)}")
+            runs.append(run)
+            r = run.result
+            print(
+                f"{clip.name}: {r.steps} steps in {run.seconds:.2f} s, plans accepted "
+                f"{r.accepted}, rejected {len(r.rejected)}, {'FELL' if r.fell else 'ok'}"
+            )
+    finally:
+        if hook is not None:
+            hook.close()  # waits for the viewer's thread (deploy.view), also on Ctrl-C
     agg, _ = s2s.score(runs, g1.joint_range_rad)
     print(
         f"success {100 * agg['success_rate']:.1f} %, Pos_1s {agg['pos_1s_cm']:.2f} cm, "
@@ -187,8 +192,6 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
     )
     if args.log is not None:
         print(f"log: {args.log}")
-    if hook is not None:
-        hook.close()
     return 0
 
 
