@@ -81,6 +81,41 @@ class PlannerConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PaceConfig:
+    """The reference's pace against the wall clock, drawn per episode.
+
+    With pace ``s`` the reference clip plays ``s`` seconds per control second: the planner
+    samples its plans from the clip's own clock (waypoints still ``tau`` apart in clip
+    time) while plans keep arriving on the wall clock, and the time index progresses at
+    ``s`` (``i_hat = floor(s n_t dt / tau)``), so the plan is consumed in ``H tau / s``
+    seconds. Trained with ``s`` varied, only the index tells the policy the pace: the
+    lever of inference-time speed modulation (paper Sec. VI, Fig. 6a). The default
+    (``low = high = 1``) is off and leaves the env exactly as without it.
+
+    Attributes:
+      low, high: an episode's pace is drawn from ``U(low, high)``, in [0.25, 2].
+      prob: the fraction of episodes that draw a pace; the others run at 1.
+    """
+
+    low: float = 1.0
+    high: float = 1.0
+    prob: float = 1.0
+
+    def __post_init__(self) -> None:
+        name = "PaceConfig"
+        _check_range(name, "low", self.low, 0.25, 2.0)
+        _check_range(name, "high", self.high, 0.25, 2.0)
+        _check_range(name, "prob", self.prob, 0.0, 1.0)
+        if self.low > self.high:
+            raise ConfigError(f"PaceConfig.low={self.low} must be <= high={self.high}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any episode can run at a pace other than 1."""
+        return self.prob > 0.0 and not (self.low == 1.0 and self.high == 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class RewardTerm:
     """One weighted reward term: ``weight * REWARD_TERMS[name](..., params)``.
 
@@ -319,6 +354,7 @@ class EnvConfig:
       reset_sampling: how training picks the restart (clip, frame) of finished envs
         (``ResetSamplingConfig``; ``"uniform"`` here, ``"adaptive"`` in the factories).
       planner, reward, termination, domain_rand: component configs.
+      pace: the reference's pace per episode (``PaceConfig``; off by default).
       physics: the physics configuration (``envs.physics``; default the ``fast`` training
         preset; ``physics_preset("faithful")`` is the scene as shipped).
     """
@@ -338,6 +374,7 @@ class EnvConfig:
     termination: TerminationConfig = dataclasses.field(default_factory=TerminationConfig)
     domain_rand: DomainRandConfig = dataclasses.field(default_factory=DomainRandConfig)
     physics: PhysicsConfig = dataclasses.field(default_factory=lambda: physics_preset("fast"))
+    pace: PaceConfig = dataclasses.field(default_factory=PaceConfig)
 
     def __post_init__(self) -> None:
         name = "EnvConfig"
@@ -366,6 +403,7 @@ class EnvConfig:
             ("termination", TerminationConfig),
             ("domain_rand", DomainRandConfig),
             ("physics", PhysicsConfig),
+            ("pace", PaceConfig),
         ):
             if not isinstance(getattr(self, field), cls):
                 raise ConfigError(f"EnvConfig.{field} must be a {cls.__name__}")

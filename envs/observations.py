@@ -28,7 +28,7 @@ from jax import Array
 
 from mjx_async import geometry as geo
 from mjx_async import planner
-from mjx_async.envs.plan_cache import frame_drift
+from mjx_async.envs.plan_cache import frame_drift, plan_steps
 
 #: Proprioception size: q, qdot (29 each), base angular velocity, projected gravity.
 POSE_FEATURES = 9  # position (3) + 6-D rotation
@@ -62,9 +62,7 @@ def _history(env: Any, state: Any) -> Array:
 
 def _time_index(env: Any, state: Any) -> Array:
     p = env.config.planner
-    i_hat = planner.time_index(
-        state.cache.steps_since_update, env.config.control_dt_s, p.tau_s, p.horizon
-    )
+    i_hat = planner.time_index(plan_steps(state.cache), env.config.control_dt_s, p.tau_s, p.horizon)
     return (i_hat.astype(jnp.float32) / p.horizon)[None]
 
 
@@ -86,7 +84,12 @@ def _guidance_joints(env: Any, state: Any) -> Array:
 
 def _future_bodies(env: Any, state: Any) -> Array:
     bank = env.bank
-    frames = state.frame_idx + jnp.asarray(env.config.teacher_future_frames, jnp.int32)
+    offsets = jnp.asarray(env.config.teacher_future_frames, jnp.int32)
+    if state.pace is None:
+        frames = state.frame_idx + offsets
+    else:  # the future as the paced reference plays it, at the nearest frames
+        now = state.pace.clip_time_s / env.config.control_dt_s
+        frames = jnp.round(now + state.pace.pace * offsets).astype(jnp.int32)
     frames = jnp.clip(frames, 0, bank.lengths[state.clip_idx] - 1)
     pos = bank.body_pos_w[state.clip_idx, frames]  # [F, B, 3]
     quat = bank.body_quat_w[state.clip_idx, frames]  # [F, B, 4]

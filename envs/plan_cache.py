@@ -11,7 +11,9 @@ At an update (planning time ``t_k``) the cache stores
   metrics and the frame-drift target; never observed by the student);
 * ``frame_pg_w [7]``: the pseudo-global frame, robot root position and heading (yaw only)
   at the update;
-* the step counters and a ``valid`` flag.
+* the step counters and a ``valid`` flag;
+* ``index_rate``, only in an env with a pace (``EnvConfig.pace``): the time index's
+  progression in plan steps per control step (``None``: 1).
 
 ``advance_cache`` counts one control step. ``planner_tick`` decides whether a scheduled
 update happens now (and whether it is dropped) and applies it; a dropped update keeps the
@@ -43,6 +45,8 @@ class PlanCache:
       frame_pg_w: [7] pseudo-global frame (root position, heading-only rotation) at ``t_k``.
       base_pose_w: [7] robot base pose ``b_{t_k}`` in the world.
       valid: [] bool, a plan has been received.
+      index_rate: [] float32 plan seconds per control second (the episode's pace), or
+        ``None`` (1: an env without a pace; the pytree then has no such leaf).
     """
 
     plan_bk: Array
@@ -52,6 +56,17 @@ class PlanCache:
     frame_pg_w: Array
     base_pose_w: Array
     valid: Array
+    index_rate: Array | None = None
+
+
+def plan_steps(cache: PlanCache, offset: ArrayLike = 0) -> Array:
+    """Plan time since ``t_k`` in control steps, ``(n_t + offset) * index_rate``: what every
+    time index (``i_hat``, the continuous ``u_t``) is computed from. ``[]``, int32 without
+    an index rate, float32 with one."""
+    n = cache.steps_since_update + jnp.asarray(offset, jnp.int32)
+    if cache.index_rate is None:
+        return n
+    return n.astype(jnp.float32) * cache.index_rate
 
 
 def empty_cache(horizon: int, num_keypoints: int = 3) -> PlanCache:
@@ -75,6 +90,7 @@ def update_cache(
     robot_kp_pose_w: ArrayLike,
     steps_to_next_update: ArrayLike,
     steps_since_update: ArrayLike = 0,
+    index_rate: ArrayLike | None = None,
 ) -> PlanCache:
     """A fresh cache at planning time ``t_k`` (eqs. 1-3).
 
@@ -86,6 +102,7 @@ def update_cache(
       robot_kp_pose_w: [3, 7] robot keypoints now (world); eq. (1) in ``b_{t_k}``.
       steps_to_next_update: [] int steps until the next scheduled update.
       steps_since_update: [] int initial step count (the latency, normally 0).
+      index_rate: [] the episode's pace (``PlanCache.index_rate``), or ``None``.
     """
     robot_root = jnp.asarray(robot_root_pose_w, jnp.float32)
     robot_kp_b = geo.se3_relative(robot_root[..., None, :], robot_kp_pose_w)
@@ -101,6 +118,7 @@ def update_cache(
         ).astype(jnp.float32),
         base_pose_w=robot_root,
         valid=jnp.ones((), bool),
+        index_rate=None if index_rate is None else jnp.asarray(index_rate, jnp.float32),
     )
 
 
@@ -161,7 +179,7 @@ def interval_steps(
 def cached_reference(cache: PlanCache, control_dt_s: float, waypoint_rate_hz: float) -> Array:
     """The cached plan interpolated at ``u_t`` (Appendix B): ``[3, 7]`` in ``b_{t_k}``."""
     horizon = cache.plan_bk.shape[-3]
-    u = planner.continuous_index(cache.steps_since_update, control_dt_s, waypoint_rate_hz, horizon)
+    u = planner.continuous_index(plan_steps(cache), control_dt_s, waypoint_rate_hz, horizon)
     return planner.interpolate_plan(cache.plan_bk, u)
 
 

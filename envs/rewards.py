@@ -27,7 +27,7 @@ from jax.typing import ArrayLike
 from mjx_async import geometry as geo
 from mjx_async import planner
 from mjx_async.envs.baselines import current_frame_cache
-from mjx_async.envs.plan_cache import PlanCache, advance_cache, cached_reference
+from mjx_async.envs.plan_cache import PlanCache, advance_cache, cached_reference, plan_steps
 
 RewardFn = Callable[[Any, Any, Any, Mapping[str, float]], Array]
 
@@ -141,9 +141,7 @@ def track_base_value(
     """
     p = {**TRACK_BASE_DEFAULTS, **dict(params)}
     guide = jnp.asarray(guide_base_pose_bk)
-    u = planner.continuous_index(
-        cache.steps_since_update, control_dt_s, waypoint_rate_hz, guide.shape[-2]
-    )
+    u = planner.continuous_index(plan_steps(cache), control_dt_s, waypoint_rate_hz, guide.shape[-2])
     ref_bk = planner.interpolate_plan(guide[..., :, None, :], u)  # [..., 1, 7]
     robot_bk = geo.se3_relative(cache.base_pose_w, robot_root_pose_w)[..., None, :]
     e_p, e_R = three_point_errors(ref_bk, robot_bk)
@@ -181,7 +179,7 @@ def guidance_joints_value(
     """
     q = jnp.asarray(guide_q_up)
     h = q.shape[-2]
-    u = planner.continuous_index(cache.steps_since_update, control_dt_s, waypoint_rate_hz, h)
+    u = planner.continuous_index(plan_steps(cache), control_dt_s, waypoint_rate_hz, h)
     lo = jnp.floor(u).astype(jnp.int32)
     hi = jnp.minimum(lo + 1, h - 1)
     a = jnp.take_along_axis(q, lo[..., None, None], axis=-2)[..., 0, :]
@@ -214,7 +212,7 @@ def planning_frame_error(
     in ``b_{t_k}`` with the (simulator-known) base pose at the update.
     """
     horizon = cache.plan_bk.shape[-3]
-    i_hat = planner.time_index(cache.steps_since_update, control_dt_s, tau_s, horizon)
+    i_hat = planner.time_index(plan_steps(cache), control_dt_s, tau_s, horizon)
     ref = jnp.take(cache.plan_bk, i_hat, axis=-3)
     robot_bk = geo.se3_relative(cache.base_pose_w[..., None, :], robot_kp_pose_w)
     return geo.se3_error(ref, robot_bk)
@@ -225,7 +223,7 @@ def planning_frame_pos_rot_error(
 ) -> tuple[Array, Array]:
     """Mean keypoint position error (m) and angle (rad) against the plan at ``i_hat``."""
     horizon = cache.plan_bk.shape[-3]
-    i_hat = planner.time_index(cache.steps_since_update, control_dt_s, tau_s, horizon)
+    i_hat = planner.time_index(plan_steps(cache), control_dt_s, tau_s, horizon)
     ref = jnp.take(cache.plan_bk, i_hat, axis=-3)
     robot_bk = geo.se3_relative(cache.base_pose_w[..., None, :], robot_kp_pose_w)
     d = geo.se3_pos(ref) - geo.se3_pos(robot_bk)
@@ -437,7 +435,7 @@ def planning_frame_velocity_error(
 
     The robot keypoints at the previous and current step, both in the tracked plan's
     ``b_{t_k}``, against the cached plan interpolated at ``u(n - 1)`` and ``u(n)``
-    (Appendix B's continuous index, ``n`` = ``cache.steps_since_update``).
+    (Appendix B's continuous index of ``plan_steps``: ``n_t`` scaled by the pace).
 
     Args:
       cache: the tracked cache (advanced to the current step, not yet refreshed).
@@ -445,9 +443,8 @@ def planning_frame_velocity_error(
       robot_kp_pose_w: [3, 7] keypoints now (world).
     """
     horizon = cache.plan_bk.shape[-3]
-    n = cache.steps_since_update
-    u0 = planner.continuous_index(n - 1, control_dt_s, waypoint_rate_hz, horizon)
-    u1 = planner.continuous_index(n, control_dt_s, waypoint_rate_hz, horizon)
+    u0 = planner.continuous_index(plan_steps(cache, -1), control_dt_s, waypoint_rate_hz, horizon)
+    u1 = planner.continuous_index(plan_steps(cache), control_dt_s, waypoint_rate_hz, horizon)
     base = cache.base_pose_w[..., None, :]
     return keypoint_velocity_errors(
         geo.se3_relative(base, robot_kp_pose_w_prev),

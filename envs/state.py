@@ -123,6 +123,20 @@ class EstimatorTarget:
 
 
 @pytree_dataclass
+class PaceState:
+    """The paced reference clock of one episode (``EnvConfig.pace``).
+
+    Attributes:
+      pace: [] float32 reference seconds per control second.
+      clip_time_s: [] float32 the reference clip's time now (s from its first frame);
+        ``EnvState.frame_idx`` is the frame at or before it.
+    """
+
+    pace: Array
+    clip_time_s: Array
+
+
+@pytree_dataclass
 class EnvState:
     """The full state of one tracking env (leading batch dims under vmap).
 
@@ -152,6 +166,7 @@ class EnvState:
         randomization is off.
       guide: ``guidance.GuidanceRef`` of ``cache``'s plan (ASYNC-CA), ``None`` in envs
         without guidance.
+      pace: ``PaceState`` of an env with a pace (``EnvConfig.pace``), else ``None``.
     """
 
     data: Any
@@ -177,6 +192,7 @@ class EnvState:
     metrics: Metrics
     domain: Any = None
     guide: Any = None
+    pace: PaceState | None = None
 
     @property
     def done(self) -> Array:

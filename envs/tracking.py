@@ -43,6 +43,13 @@ With ``EnvConfig.domain_rand.enabled`` each reset samples ``DomainParams`` into
 ``state.domain`` (``mjx_async.envs.randomization``); the step builds that env's MJX model
 from them, delays the action, kicks the pelvis and adds observation noise. Off (the
 default), ``state.domain`` is ``None`` and the step is the unrandomized one.
+
+With ``EnvConfig.pace.enabled`` each reset draws a pace ``s`` into ``state.pace``
+(``PaceState``): the reference plays ``s`` seconds per control step (interpolated between
+frames, velocities scaled by ``s``; ``frame_idx`` is the frame at or before it), plans are sampled
+from the clip's clock and carry ``s`` as their ``index_rate``, so the time index, the
+sliding-window rewards and the metrics all progress at ``s``. Off (the default),
+``state.pace`` is ``None`` and the env is the unpaced one.
 """
 
 from __future__ import annotations
@@ -86,9 +93,22 @@ from mjx_async.envs.rewards import (
     planning_frame_velocity_error,
 )
 from mjx_async.envs.sampling import SamplerState, SamplerSummary
-from mjx_async.envs.state import EnvConstants, EnvState, EstimatorTarget, Metrics, RobotState
+from mjx_async.envs.state import (
+    EnvConstants,
+    EnvState,
+    EstimatorTarget,
+    Metrics,
+    PaceState,
+    RobotState,
+)
 from mjx_async.errors import ConfigError
-from mjx_async.motion.bank import MotionBank, bank_frame
+from mjx_async.motion.bank import (
+    FRAME_SNAP,
+    MotionBank,
+    MotionFrame,
+    bank_frame,
+    bank_frame_at_time,
+)
 from mjx_async.robot import G1
 from mjx_async.versions import check_versions, import_mjx
 
@@ -100,6 +120,13 @@ T = TypeVar("T")
 def _strong(tree: T) -> T:
     """Drop weak types so reset outputs match step outputs leaf for leaf (no retrace)."""
     return jax.tree.map(lambda x: jax.lax.convert_element_type(x, jnp.asarray(x).dtype), tree)
+
+
+def clock_frame(clip_time_s: Array, control_dt_s: float) -> Array:
+    """The frame at or before clip time ``clip_time_s`` (within ``FRAME_SNAP`` of a whole
+    frame: that frame), at least 0: ``[]`` int32."""
+    frames = jnp.floor(jnp.asarray(clip_time_s) / control_dt_s + FRAME_SNAP)
+    return jnp.maximum(frames, 0).astype(jnp.int32)
 
 
 class TrackingEnv:
@@ -180,6 +207,7 @@ class TrackingEnv:
             upper_body_joints=tuple(int(i) for i in robot.upper_body_joint_idx),
         )
         self._period_steps = p.update_period_steps(config.control_dt_s)
+        self._fixed_pace: Array | float | None = None
         self._jitter_steps = p.update_jitter_s / config.control_dt_s
         self._reward_terms = tuple(
             (t.name, float(t.weight), t.param_dict()) for t in config.reward.terms
@@ -325,16 +353,32 @@ class TrackingEnv:
         return env
 
     def new_cache(
-        self, key: Array, clip_idx: Array, frame_idx: Array, robot: RobotState
+        self,
+        key: Array,
+        clip_idx: Array,
+        frame_idx: Array,
+        robot: RobotState,
+        pace: PaceState | None = None,
     ) -> PlanCache:
-        """A planner update at ``frame_idx`` (eqs. 1-3), ``latency_steps`` old."""
+        """A planner update at ``frame_idx`` (eqs. 1-3), ``latency_steps`` old.
+
+        With a ``pace`` the plan is made at the clip's own clock ``pace.clip_time_s`` (the
+        latency is ``pace.pace * latency_steps`` frames of the clip) and carries the pace as
+        its ``index_rate``.
+        """
         p = self.config.planner
         dt = self.config.control_dt_s
-        frame_k = jnp.maximum(frame_idx - p.latency_steps, 0)
-        t_k = frame_k.astype(jnp.float32) * dt
+        if pace is None:
+            frame_k = jnp.maximum(frame_idx - p.latency_steps, 0)
+            t_k = frame_k.astype(jnp.float32) * dt
+            ref_k = bank_frame(self.bank, clip_idx, frame_k)
+            index_rate = None
+        else:
+            t_k = jnp.maximum(pace.clip_time_s - pace.pace * (p.latency_steps * dt), 0.0)
+            ref_k = bank_frame_at_time(self.bank, clip_idx, t_k)
+            index_rate = pace.pace
         times = t_k + p.tau_s * jnp.arange(p.horizon, dtype=jnp.float32)
         ref_future = reference_keypoints_at(self.bank, clip_idx, times)
-        ref_k = bank_frame(self.bank, clip_idx, frame_k)
         steps_to_next = interval_steps(
             key, self._period_steps, self._jitter_steps, synchronous=p.synchronous
         )
@@ -346,14 +390,22 @@ class TrackingEnv:
             robot.keypoint_pose_w,
             steps_to_next,
             steps_since_update=jnp.asarray(p.latency_steps, jnp.int32),
+            index_rate=index_rate,
         )
 
-    def guidance_ref(self, clip_idx: Array, frame_idx: Array, cache: PlanCache) -> Any:
-        """``GuidanceRef`` of ``cache``'s plan (``None`` in an env without guidance)."""
+    def guidance_ref(
+        self, clip_idx: Array, frame_idx: Array, cache: PlanCache, pace: PaceState | None = None
+    ) -> Any:
+        """``GuidanceRef`` of ``cache``'s plan (``None`` in an env without guidance); with a
+        ``pace``, the plan's frame is the nearest to its clip time."""
         if not self.uses_guidance:
             return None
-        frame_k = guide_lib.planning_frame_index(frame_idx, cache.steps_since_update)
         dt = self.config.control_dt_s
+        if pace is None:
+            frame_k = guide_lib.planning_frame_index(frame_idx, cache.steps_since_update)
+        else:
+            elapsed = cache.steps_since_update.astype(jnp.float32) * pace.pace
+            frame_k = clock_frame(pace.clip_time_s - elapsed * dt, dt)
         if self.guidance is not None:
             return guide_lib.mpc_guidance_at(self.guidance, clip_idx, frame_k, dt)
         p = self.config.planner
@@ -476,7 +528,13 @@ class TrackingEnv:
             model = self.domain.model(domain)
         clip_idx = jnp.asarray(clip_idx, jnp.int32)
         frame_idx = jnp.asarray(frame_idx, jnp.int32)
-        ref = bank_frame(self.bank, clip_idx, frame_idx)
+        pace = None
+        if self.config.pace.enabled:
+            k_next, k_pace = jax.random.split(k_next)
+            pace = self.draw_pace(k_pace, frame_idx)
+            ref = self.paced_reference(clip_idx, pace)
+        else:
+            ref = bank_frame(self.bank, clip_idx, frame_idx)
         data = mjx.make_data(self.mjx_model)
         r, v = self._root_qpos, self._root_dof
         qpos = (
@@ -499,7 +557,7 @@ class TrackingEnv:
         ctrl = data.ctrl.at[self._actuators].set(self._default_joint)
         data = self._reset_forward(model, data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
         robot = self.robot_state(data)
-        cache = self.new_cache(k_plan, clip_idx, frame_idx, robot)
+        cache = self.new_cache(k_plan, clip_idx, frame_idx, robot, pace)
         prop = obs_lib.proprioception(robot)
         L = self.config.history_len
         zero = jnp.zeros((), jnp.float32)
@@ -526,10 +584,59 @@ class TrackingEnv:
             termination_terms={n: jnp.zeros((), bool) for n in self.config.termination.terms},
             metrics=None,  # type: ignore[arg-type]
             domain=domain,
-            guide=self.guidance_ref(clip_idx, frame_idx, cache),
+            guide=self.guidance_ref(clip_idx, frame_idx, cache, pace),
+            pace=pace,
         )
         state = state.replace(metrics=self.metrics(state))
         return _strong(self._with_noise(self._with_observations(state), k_noise))
+
+    def with_fixed_pace(self, pace: Array | float) -> TrackingEnv:
+        """This env with every episode at ``pace`` (a shallow copy; ``pace`` may be a traced
+        float32 scalar, so that one compiled evaluation serves every pace: the ``speed``
+        suite).
+
+        Raises:
+          ConfigError: the env has no pace (``EnvConfig.pace.enabled`` is off: its state
+            has no ``PaceState``), or a constant ``pace`` outside (0, 2].
+        """
+        if not self.config.pace.enabled:
+            raise ConfigError(
+                "with_fixed_pace: the env has no pace; set EnvConfig.pace (e.g. "
+                "env.pace.low=0.5, env.pace.high=1.5)"
+            )
+        if isinstance(pace, int | float) and not 0.0 < pace <= 2.0:
+            raise ConfigError(f"with_fixed_pace: pace must be in (0, 2], got {pace!r}")
+        env = copy.copy(self)
+        env._fixed_pace = pace
+        return env
+
+    def draw_pace(self, key: Array, frame_idx: Array) -> PaceState:
+        """An episode's pace (``EnvConfig.pace``) and its clip clock at ``frame_idx``: with
+        probability ``prob`` ``U(low, high)``, else 1 (``with_fixed_pace``: that pace)."""
+        c = self.config.pace
+        k_on, k_value = jax.random.split(key)
+        value = jax.random.uniform(k_value, (), jnp.float32, c.low, c.high)
+        on = jax.random.uniform(k_on, ()) < c.prob
+        pace = jnp.where(on, value, 1.0)
+        if self._fixed_pace is not None:
+            pace = jnp.broadcast_to(jnp.asarray(self._fixed_pace, jnp.float32), ())
+        return PaceState(
+            pace=pace.astype(jnp.float32),
+            clip_time_s=jnp.asarray(frame_idx, jnp.float32) * self.config.control_dt_s,
+        )
+
+    def paced_reference(self, clip_idx: Array, pace: PaceState) -> MotionFrame:
+        """The reference at the clip time of ``pace``, as played at its pace: interpolated
+        between frames, every velocity scaled by the pace."""
+        ref = bank_frame_at_time(self.bank, clip_idx, pace.clip_time_s)
+        s = pace.pace
+        return ref.replace(
+            joint_vel=ref.joint_vel * s,
+            root_linvel_w=ref.root_linvel_w * s,
+            root_angvel_w=ref.root_angvel_w * s,
+            body_linvel_w=ref.body_linvel_w * s,
+            body_angvel_w=ref.body_angvel_w * s,
+        )
 
     def _reset_forward(self, model: mjx.Model, data: mjx.Data) -> mjx.Data:
         """What a reset state needs of ``mjx.forward``: poses, com velocities, PD torques.
@@ -587,14 +694,21 @@ class TrackingEnv:
             time = data.time + self.substeps * self.robot.physics_dt_s
             data = self._reset_forward(model, data.replace(qpos=qpos, qvel=qvel, time=time))
         robot = self.robot_state(data)
-        frame = state.frame_idx + 1
+        pace = state.pace
+        if pace is None:
+            frame = state.frame_idx + 1
+            ref = bank_frame(self.bank, state.clip_idx, frame)
+        else:
+            pace = pace.replace(clip_time_s=pace.clip_time_s + pace.pace * cfg.control_dt_s)
+            frame = clock_frame(pace.clip_time_s, cfg.control_dt_s)
+            ref = self.paced_reference(state.clip_idx, pace)
         step_count = state.step_count + 1
         tracked_cache = advance_cache(state.cache)
         prev_prop = obs_lib.proprioception(state.robot)
         after = state.replace(
             data=data,
             robot=robot,
-            ref=bank_frame(self.bank, state.clip_idx, frame),
+            ref=ref,
             frame_idx=frame,
             step_count=step_count,
             cache=tracked_cache,
@@ -603,6 +717,7 @@ class TrackingEnv:
             last_action=action,
             key=key,
             domain=domain,
+            pace=pace,
         )
         term_flags = term_lib.term_flags(after, cfg.termination)
         terminated = term_lib.any_flag(term_flags)
@@ -616,11 +731,11 @@ class TrackingEnv:
         metrics = self.metrics(after, state)
 
         dropped = jax.random.uniform(k_drop, ()) < cfg.planner.drop_prob
-        fresh = self.new_cache(k_plan, state.clip_idx, frame, robot)
+        fresh = self.new_cache(k_plan, state.clip_idx, frame, robot, pace)
         cache = planner_tick(tracked_cache, fresh, dropped)
         after = after.replace(
             cache=cache,
-            guide=self.guidance_ref(state.clip_idx, frame, cache),
+            guide=self.guidance_ref(state.clip_idx, frame, cache, pace),
             estimator=self.estimator_target(cache, robot),
             reward=reward,
             reward_terms=terms,
