@@ -149,13 +149,23 @@ def plot_sweep(
     path: str | os.PathLike[str],
     x_label: str,
     title: str = "",
+    groups: Sequence[str] | None = None,
 ) -> Path:
-    """One panel per series name, ``y`` against ``x`` (NaN points are skipped)."""
+    """One panel per series name, ``y`` against ``x`` (NaN points are skipped); with
+    ``groups`` (a label per point), the points of each group are one line, with a legend."""
     plt = _pyplot()
     n = max(len(series), 1)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4), squeeze=False)
+    xs = np.asarray(x, float)
+    labels = [""] * len(xs) if groups is None else list(groups)
+    order = list(dict.fromkeys(labels))
     for ax, (name, y) in zip(axes[0], series.items(), strict=False):
-        ax.plot(np.asarray(x, float), np.asarray(y, float), "o-")
+        ys = np.asarray(y, float)
+        for label in order:
+            sel = np.asarray([g == label for g in labels])
+            ax.plot(xs[sel], ys[sel], "o-", label=label or None)
+        if groups is not None:
+            ax.legend(fontsize=7)
         ax.set_xlabel(x_label)
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)

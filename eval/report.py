@@ -434,12 +434,14 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
                 COLUMNS[k][0]: [COLUMNS[k][1] * float(r.aggregate.get(k, np.nan)) for r in rows]
                 for k in keys
             }
+            slots = [r.row.slot for r in rows]
             p = plots.plot_sweep(
                 [r.row.x for r in rows],
                 series,
                 out / "plots" / f"sweep_{slug(set_name)}.png",
                 suite.x_label,
                 suite.title,
+                groups=slots if len(set(slots)) > 1 else None,
             )
             made.append((f"Sweep ({set_name})", p))
     if suite.name == "ood":

@@ -94,6 +94,10 @@ class EvalSettings:
       chunk_steps: steps per jitted ``lax.scan`` call.
       time_index_rate: progression rate of the observed time index (1: unchanged).
       update_rate_hz: plan updates per second (``None``: the env config's own rate).
+      pace: the reference's pace in every rollout (``EnvConfig.pace``; the clip plays
+        ``pace`` s per control step, plans come from its clock and the time index runs at
+        ``pace``; a rollout lasts ``(length - 1) / pace`` steps). ``None``: 1 in an env
+        with a pace; an env without one takes only ``None``.
       record_plans: also record the tracked plan ``[H, 3, 7]`` every step (MCAP logs).
     """
 
@@ -104,6 +108,7 @@ class EvalSettings:
     chunk_steps: int = 50
     time_index_rate: float = 1.0
     update_rate_hz: float | None = None
+    pace: float | None = None
     record_plans: bool = False
 
     def __post_init__(self) -> None:
@@ -125,6 +130,11 @@ class EvalSettings:
             raise ConfigError(
                 f"EvalSettings.update_rate_hz must be None or in [0.5, 10], got {u!r}"
             )
+        v = self.pace
+        if v is not None and not (
+            isinstance(v, int | float) and not isinstance(v, bool) and 0.25 <= v <= 2.0
+        ):
+            raise ConfigError(f"EvalSettings.pace must be None or in [0.25, 2], got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,14 +294,15 @@ def record_step(env: Any, before: Any, after: Any, record_plans: bool) -> dict[s
 
     from mjx_async import geometry as geo
     from mjx_async import planner
+    from mjx_async.envs.plan_cache import plan_steps
 
     cfg = env.config
     dt, p = float(cfg.control_dt_s), cfg.planner
     cache = before.cache  # the plan `after` was evaluated against, before its advance
     n = cache.steps_since_update + 1
     base = cache.base_pose_w[..., None, :]
-    u0 = planner.continuous_index(n - 1, dt, p.waypoint_rate_hz, p.horizon)
-    u1 = planner.continuous_index(n, dt, p.waypoint_rate_hz, p.horizon)
+    u0 = planner.continuous_index(plan_steps(cache), dt, p.waypoint_rate_hz, p.horizon)
+    u1 = planner.continuous_index(plan_steps(cache, 1), dt, p.waypoint_rate_hz, p.horizon)
     plan_lin, plan_ang = _velocity_errors(
         geo.se3_relative(base, before.robot.keypoint_pose_w),
         geo.se3_relative(base, after.robot.keypoint_pose_w),
@@ -441,11 +452,8 @@ class Evaluator:
             raise ConfigError(
                 f"key_ids has {self.key_ids.size} entries for {n} clip_ids; give one per clip"
             )
-        lengths = np.asarray(jax.device_get(bank.lengths))
-        steps = np.maximum(lengths - 1, 1)
-        if settings.max_steps is not None:
-            steps = np.minimum(steps, settings.max_steps)
-        self._bank_steps = steps.astype(np.int64)  # per bank clip
+        self._lengths = np.asarray(jax.device_get(bank.lengths)).astype(np.int64)
+        self._bank_steps = self._steps_at(settings.pace)  # per bank clip
         self.batch = min(settings.num_envs, n)
         self._offset = time_index_offset(env)
         # The plan update period is a traced argument where the env allows it (an
@@ -457,20 +465,29 @@ class Evaluator:
             and getattr(env, "guidance", None) is None
             and hasattr(env, "with_update_period")
         )
+        # The pace is a traced argument in an env with one (``with_fixed_pace``).
+        pace_cfg = getattr(env.config, "pace", None)
+        self._dynamic_pace = bool(pace_cfg is not None and pace_cfg.enabled) and hasattr(
+            env, "with_fixed_pace"
+        )
         self._check_rates(settings.time_index_rate, settings.update_rate_hz)
+        self._check_pace(settings.pace)
         apply, params, self.program = policy.bind_apply(env)
         self._params = jax.device_put(params)
         replay = policy.mode == "replay"
         record_plans = settings.record_plans
-        offset, dynamic = self._offset, self._dynamic_period
+        offset, dynamic, paced = self._offset, self._dynamic_period, self._dynamic_pace
 
-        def env_at(period: Any) -> Any:
-            return env.with_update_period(period) if dynamic else env
+        def env_at(period: Any, pace: Any) -> Any:
+            e = env.with_update_period(period) if dynamic else env
+            return e.with_fixed_pace(pace) if paced else e
 
-        def chunk(state: Any, rate: Any, period: Any, params: Any) -> tuple[Any, dict[str, Any]]:
+        def chunk(
+            state: Any, rate: Any, period: Any, pace: Any, params: Any
+        ) -> tuple[Any, dict[str, Any]]:
             def body(carry: tuple[Any, Any, Any], _: Any) -> tuple[tuple[Any, Any, Any], Any]:
                 state, rate, period = carry
-                e = env_at(period)
+                e = env_at(period, pace)
                 if replay:
                     nxt = jax.vmap(functools.partial(replay_step, e))(state)
                 else:
@@ -486,8 +503,8 @@ class Evaluator:
             )
             return state, rec
 
-        def reset(keys: Any, clips: Any, frames: Any, period: Any) -> Any:
-            return jax.vmap(env_at(period).reset_at)(keys, clips, frames)
+        def reset(keys: Any, clips: Any, frames: Any, period: Any, pace: Any) -> Any:
+            return jax.vmap(env_at(period, pace).reset_at)(keys, clips, frames)
 
         self._chunk_fn = jax.jit(chunk)
         self._reset_fn = jax.jit(reset)
@@ -513,6 +530,28 @@ class Evaluator:
             f"rate ({why})"
         )
 
+    def _check_pace(self, pace: float | None) -> None:
+        EvalSettings(pace=pace)  # range
+        if pace is not None and pace != 1.0 and self.policy.mode == "replay":
+            raise ConfigError(
+                f"pace={pace:g}: the kinematic replay steps the reference frame by frame; "
+                "it plays at pace 1 only"
+            )
+        if pace is not None and not self._dynamic_pace:
+            raise ConfigError(
+                f"pace={pace:g}: env {type(self.env).__name__} has no pace; evaluate in an env "
+                "config with one (--set env.pace.low=0.5 --set env.pace.high=1.5)"
+            )
+
+    def _steps_at(self, pace: float | None) -> np.ndarray:
+        """[clips] control steps of each bank clip's rollout at ``pace``: ``ceil((length -
+        1) / pace)`` (the clip played to its end), capped by ``max_steps``."""
+        frames = np.maximum(self._lengths - 1, 1)
+        steps = frames if pace is None else np.ceil(frames / pace - 1e-6).astype(np.int64)
+        if self.settings.max_steps is not None:
+            steps = np.minimum(steps, self.settings.max_steps)
+        return steps.astype(np.int64)
+
     def _period_steps(self, update_rate_hz: float | None) -> Any:
         import jax.numpy as jnp
 
@@ -524,7 +563,8 @@ class Evaluator:
 
     @property
     def steps(self) -> np.ndarray:
-        """[N] control steps of each evaluated clip (its length - 1, capped)."""
+        """[N] control steps of each evaluated clip at the settings' pace (its length - 1,
+        capped)."""
         return self._bank_steps[self.clip_ids]
 
     def _keys(self, ids: np.ndarray) -> Any:
@@ -550,14 +590,16 @@ class Evaluator:
         *,
         time_index_rate: float | None = None,
         update_rate_hz: float | None = None,
+        pace: float | None = None,
         policy: EvalPolicy | None = None,
     ) -> EvalRecord:
         """Evaluate every clip; returns the host ``EvalRecord``.
 
-        ``time_index_rate`` / ``update_rate_hz`` replace the settings' values for this run
-        without a new compile (``None``: the settings' own). ``policy`` evaluates another
-        policy of the same compiled program (``shares_program``) in the same way: its
-        arrays replace the evaluator's own (``None``: the evaluator's policy).
+        ``time_index_rate`` / ``update_rate_hz`` / ``pace`` replace the settings' values
+        for this run without a new compile (``None``: the settings' own). ``policy``
+        evaluates another policy of the same compiled program (``shares_program``) in the
+        same way: its arrays replace the evaluator's own (``None``: the evaluator's
+        policy).
 
         Raises:
           ConfigError: a rate out of range, a time-index rate for an env without the time
@@ -583,11 +625,16 @@ class Evaluator:
         rate = s.time_index_rate if time_index_rate is None else float(time_index_rate)
         update = s.update_rate_hz if update_rate_hz is None else float(update_rate_hz)
         self._check_rates(rate, update)
-        settings = dataclasses.replace(s, time_index_rate=rate, update_rate_hz=update)
+        pace = s.pace if pace is None else float(pace)
+        self._check_pace(pace)
+        settings = dataclasses.replace(s, time_index_rate=rate, update_rate_hz=update, pace=pace)
         period = self._period_steps(update)
         rate_arg = jnp.float32(rate)
+        pace_arg = jnp.float32(1.0 if pace is None else pace)
+        bank_steps = self._steps_at(pace)
+        clip_steps = bank_steps[self.clip_ids]
         B = self.batch
-        total = int(self.steps.max())
+        total = int(clip_steps.max())
         key_ids = self.clip_ids if self.key_ids is None else self.key_ids
         parts: list[dict[str, np.ndarray]] = []
         for start in range(0, len(self.clip_ids), B):
@@ -600,13 +647,14 @@ class Evaluator:
                 jnp.asarray(padded, jnp.int32),
                 jnp.zeros(B, jnp.int32),
                 period,
+                pace_arg,
             )
             chunks: list[dict[str, np.ndarray]] = []
-            steps = self._bank_steps[padded]
+            steps = bank_steps[padded]
             fell = np.zeros(B, bool)
             t = 0
             while t < int(steps[:real].max()):
-                state, rec = self._chunk_fn(state, rate_arg, period, params)
+                state, rec = self._chunk_fn(state, rate_arg, period, pace_arg, params)
                 rec = jax.device_get(rec)
                 chunks.append(rec)
                 k = min(self.settings.chunk_steps, total - t)
@@ -639,7 +687,7 @@ class Evaluator:
             clip_names=tuple(self.env.bank.names[int(c)] for c in self.clip_ids)
             if self.env.bank.names
             else tuple(f"clip_{int(c)}" for c in self.clip_ids),
-            steps=self.steps.copy(),
+            steps=clip_steps.copy(),
             fields=fields,
             control_dt_s=float(self.env.config.control_dt_s),
             joint_range_rad=np.asarray(robot.joint_range_rad, np.float64),

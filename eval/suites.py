@@ -15,8 +15,9 @@ Suites (``SUITES``):
   do not have; as in the paper their interval (``*_1s``) columns are shown as "/".
 * ``table2``: ASYNC-3PT with and without the time index (Table II).
 * ``replan``: ASYNC-3PT at plan update rates 0.5, 1, 2, 5, 10 Hz (error vs rate).
-* ``speed``: ASYNC-3PT with the time index progressing at 0.5x ... 1.5x (speed and stride
-  vs rate).
+* ``speed``: ASYNC-3PT and ASYNC-CA with the reference's pace at 0.5x ... 1.5x: the clip,
+  the planner's clock and the time index all run at the pace (``EnvConfig.pace``), plans
+  at 2 Hz (speed and stride vs pace).
 * ``ood``: ASYNC-CA, ASYNC-3PT and the synchronous baseline on each motion set: success,
   drift ratio (``Pos_1s`` / ``Rot_1s`` over ASYNC-CA's, or the first available row's) and
   joint-limit margin.
@@ -62,7 +63,10 @@ class SuiteRow:
       slot: policy slot (``--policy SLOT=PATH``).
       env: registry env name.
       update_rate_hz: planner update rate override (``None``: the config's).
-      time_index_rate: progression rate of the observed time index.
+      time_index_rate: progression rate of the observed time index alone (the planner's
+        clock unchanged).
+      pace: the reference's pace (``EnvConfig.pace``): the clip, the planner's clock and the
+        time index all run at it (``None``: 1, the env's own clock).
       reference_only: interval metrics are not meaningful (shown as "/").
       x: the sweep value of this row (rate), ``None`` outside sweeps.
     """
@@ -72,6 +76,7 @@ class SuiteRow:
     env: str
     update_rate_hz: float | None = None
     time_index_rate: float = 1.0
+    pace: float | None = None
     reference_only: bool = False
     x: float | None = None
 
@@ -101,6 +106,12 @@ TABLE1_COLUMNS = (
 )
 REPLAN_RATES_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
 SPEED_RATES = (0.5, 0.75, 1.0, 1.25, 1.5)
+#: Plan update rate of the ``speed`` suite: a plan spans ``H tau`` = 1 s of the clip, so
+#: at 1 Hz a pace above 1 runs out of plan before the next one arrives (the index
+#: saturates after ``1 / pace`` s) and no speed above 1x can show; at 2 Hz up to pace 2 fits.
+SPEED_UPDATE_RATE_HZ = 2.0
+#: The speed suite's policies: (label, slot, env).
+SPEED_POLICIES = (("ASYNC-3PT", "async3pt", "async3pt"), ("ASYNC-CA", "async_ca", "async_ca"))
 
 
 def _suites() -> dict[str, Suite]:
@@ -142,10 +153,12 @@ def _suites() -> dict[str, Suite]:
         "speed",
         "Inference-time speed modulation by the time-index progression rate",
         tuple(
-            SuiteRow(f"{r:g}x", "async3pt", "async3pt", time_index_rate=r, x=r) for r in SPEED_RATES
+            SuiteRow(f"{label} {r:g}x", slot, env, update_rate_hz=SPEED_UPDATE_RATE_HZ, pace=r, x=r)
+            for label, slot, env in SPEED_POLICIES
+            for r in SPEED_RATES
         ),
         ("success_rate", "speed_mps", "ref_speed_mps", "stride_m", "ref_stride_m", "pos_1s_cm"),
-        x_label="time-index progression rate",
+        x_label="pace (time-index progression rate)",
     )
     ood = Suite(
         "ood",
@@ -294,6 +307,12 @@ def row_env_config(row: SuiteRow, policy: EvalPolicy, env_sets: Sequence[str] = 
         cfg = dataclasses.replace(
             cfg, planner=dataclasses.replace(cfg.planner, update_rate_hz=row.update_rate_hz)
         )
+    if row.pace is not None and not cfg.pace.enabled:
+        # One paced env for every pace of a sweep: the evaluation fixes each row's pace.
+        from mjx_async.envs.config import PaceConfig
+
+        lo, hi = min(*SPEED_RATES, row.pace), max(*SPEED_RATES, row.pace)
+        cfg = dataclasses.replace(cfg, pace=PaceConfig(low=lo, high=hi))
     if getattr(cfg, "domain_rand", None) is not None and cfg.domain_rand.enabled:
         cfg = dataclasses.replace(
             cfg, domain_rand=dataclasses.replace(cfg.domain_rand, enabled=False)
@@ -581,6 +600,7 @@ def _run_row(
         record = ev.run(
             time_index_rate=row.time_index_rate,
             update_rate_hz=row.update_rate_hz,
+            pace=row.pace,
             policy=policy,
         )
     except (PolicyLoadError, ConfigError) as e:

@@ -187,7 +187,10 @@ def test_suites_follow_the_paper() -> None:
     ]
     assert "ASYNC-CA" in labels
     assert [r.update_rate_hz for r in SUITES["replan"].rows] == [0.5, 1.0, 2.0, 5.0, 10.0]
-    assert [r.time_index_rate for r in SUITES["speed"].rows] == [0.5, 0.75, 1.0, 1.25, 1.5]
+    speed = SUITES["speed"].rows
+    assert [r.pace for r in speed] == [0.5, 0.75, 1.0, 1.25, 1.5] * 2
+    assert [r.slot for r in speed] == ["async3pt"] * 5 + ["async_ca"] * 5
+    assert {r.update_rate_hz for r in speed} == {2.0} and {r.time_index_rate for r in speed} == {1}
     assert [r.env for r in SUITES["table2"].rows] == ["async3pt_no_time_index", "async3pt"]
     with pytest.raises(ConfigError, match="unknown suite"):
         get_suite("table3")
