@@ -123,6 +123,20 @@ class EstimatorTarget:
 
 
 @pytree_dataclass
+class PaceState:
+    """The paced reference clock of one episode (``EnvConfig.pace``).
+
+    Attributes:
+      pace: [] float32 reference seconds per control second.
+      clip_time_s: [] float32 the reference clip's time now (s from its first frame);
+        ``EnvState.frame_idx`` is the frame at or before it.
+    """
+
+    pace: Array
+    clip_time_s: Array
+
+
+@pytree_dataclass
 class EnvState:
     """The full state of one tracking env (leading batch dims under vmap).
 
@@ -155,6 +169,7 @@ class EnvState:
       reward_groups: group name -> [] reward of the step's group (the sum of its
         weighted terms) in an env whose reward is a ``config.GroupedRewardConfig`` (the
         Decoupled baseline; ``reward`` is their sum), ``None`` otherwise.
+      pace: ``PaceState`` of an env with a pace (``EnvConfig.pace``), else ``None``.
     """
 
     data: Any
@@ -181,6 +196,7 @@ class EnvState:
     domain: Any = None
     guide: Any = None
     reward_groups: Any = None
+    pace: PaceState | None = None
 
     @property
     def done(self) -> Array:
