@@ -6,7 +6,7 @@ upper-body joints ``q_up(t_{k,i})`` over the same ``H`` waypoints (``GuidanceRef
 comes from one of two sources, named by ``TrackingEnv.guidance_source``:
 
 * ``"mpc"``: a ``GuidanceBank`` of precomputed MPC completions (``mjx-async mpc
-  complete`` folders, layout in ``mjx_async.mpc.batches``), read by
+  complete`` folders, layout in ``mjx_async.guidance_file``), read by
   ``load_guidance_bank``: one file per clip of the ``MotionBank`` (matched by clip name),
   plans on the grid ``t_k = k / plan_rate_hz`` of the clip's 50 Hz timeline, packed into
   padded arrays ``[num_clips, max_plans, H, ...]`` with their planning frames;
@@ -52,14 +52,13 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from mjx_async import geometry as geo
+from mjx_async import guidance_file
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank, bank_frame_at_time
 from mjx_async.pytree import pytree_dataclass, static_field
-from mjx_async.robot import UPPER_BODY_JOINT_NAMES
 
-#: Format tag of ``mpc complete`` files (``mjx_async.mpc.batches.FORMAT``; envs/ does not
-#: import mpc/, a test checks the two agree).
-GUIDANCE_FORMAT = "mjx_async.mpc_guidance/1"
+#: Format tag of ``mpc complete`` files (defined in ``mjx_async.guidance_file``).
+GUIDANCE_FORMAT = guidance_file.FORMAT
 #: ``guidance_source`` values.
 SOURCE_MPC = "mpc"
 SOURCE_REFERENCE = "reference (no MPC guidance given)"
@@ -122,27 +121,16 @@ class GuidanceBank:
 
 def _read(path: Path, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """A guidance file's arrays (only ``keys`` and its format tag, when given)."""
-    from mjx_async.readers import read_npz
-
-    data = read_npz(
+    return guidance_file.read_guidance_file(
         path,
         error=GuidanceError,
-        what="guidance file",
+        keys=keys,
         hint="run `mjx-async mpc complete` again to recompute it",
-        keys=None if keys is None else ["format", *keys],
     )
-    if str(data.get("format", "")) != GUIDANCE_FORMAT:
-        raise GuidanceError(
-            f"{path}: not an MPC guidance file (format {str(data.get('format', '?'))!r}, "
-            f"expected {GUIDANCE_FORMAT!r})"
-        )
-    return data
 
 
 def _need(data: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
-    if key not in data:
-        raise GuidanceError(f"{path}: key '{key}' is missing")
-    return data[key]
+    return guidance_file.guidance_value(data, key, path, GuidanceError)
 
 
 def load_guidance_bank(
@@ -220,52 +208,19 @@ def load_guidance_bank(
             f"{' ...' if len(by_name) > 5 else ''} (clip names must match)"
         )
     lengths = np.asarray(jax.device_get(bank.lengths))
-    nj = len(UPPER_BODY_JOINT_NAMES)
     per_clip = []
     for c, name in enumerate(bank.names):
         path, data = by_name[name]
-        checks = (
-            ("plan_rate_hz", plan_rate_hz, "the env planner's update_rate_hz"),
-            ("tau_s", tau_s, "the env planner's waypoint spacing tau_s"),
-            ("horizon", horizon, "the env planner's horizon"),
-            ("timeline_fps", bank.fps, "the MotionBank's fps"),
-            ("timeline_num_frames", int(lengths[c]), f"the bank's length of clip '{name}'"),
-        )
-        for key, want, what in checks:
-            got = float(_need(data, key, path))
-            if abs(got - float(want)) > 1e-6 * max(1.0, abs(float(want))):
-                raise GuidanceError(f"{path}: {key} = {got:g} does not match {what} ({want:g})")
-        joints = tuple(str(j) for j in _need(data, "joint_names", path))
-        if joints != tuple(UPPER_BODY_JOINT_NAMES):
-            raise GuidanceError(
-                f"{path}: joint_names {joints} are not robot.UPPER_BODY_JOINT_NAMES"
-            )
-        frames = np.asarray(_need(data, "plan_frame", path))
-        num = int(frames.shape[0]) if frames.ndim == 1 else -1
-        shapes = {
-            "plan_frame": (num,),
-            "base_pose_bk": (num, horizon, 7),
-            "q_up": (num, horizon, nj),
+        expected = {
+            "plan_rate_hz": (plan_rate_hz, "the env planner's update_rate_hz"),
+            "tau_s": (tau_s, "the env planner's waypoint spacing tau_s"),
+            "horizon": (horizon, "the env planner's horizon"),
+            "timeline_fps": (bank.fps, "the MotionBank's fps"),
+            "timeline_num_frames": (int(lengths[c]), f"the bank's length of clip '{name}'"),
         }
-        for key, shape in shapes.items():
-            arr = np.asarray(_need(data, key, path))
-            if num < 1 or arr.shape != shape:
-                raise GuidanceError(
-                    f"{path}: {key} has shape {arr.shape}, expected {shape} "
-                    "([plans, horizon, ...], at least one plan)"
-                )
-        if frames[0] != 0 or np.any(np.diff(frames) <= 0):
-            raise GuidanceError(
-                f"{path}: plan_frame must start at 0 and increase, got {frames[:5].tolist()} ..."
-            )
-        for key in ("base_pose_bk", "q_up"):
-            arr = np.asarray(data[key], np.float64)
-            bad = ~np.all(np.isfinite(arr.reshape(num, -1)), axis=1)
-            if bad.any():
-                raise GuidanceError(
-                    f"{path}: {key} has NaN or inf in {int(bad.sum())} plan(s), first plan "
-                    f"{int(np.argmax(bad))} (t_k = {int(frames[np.argmax(bad)])} frames)"
-                )
+        frames = guidance_file.check_guidance_file(
+            path, data, error=GuidanceError, expected=expected
+        )
         per_clip.append((path, frames, data["base_pose_bk"], data["q_up"]))
     kmax = max(p[1].shape[0] for p in per_clip)
 

@@ -27,47 +27,9 @@ replaced (``guidance_dir``): an output folder holding other npz files (motion cl
 is refused before any work, and so is an unwritable one. Non-finite guidance is never
 written.
 
-Guidance file layout (``<out>/<clip file name>.npz``, format ``FORMAT``; ``K`` plans,
-``H`` waypoints, float32 unless noted; frames: ``bk`` = the reference pelvis frame at
-``t_k``, ``w`` = the clip's world):
-
-======================  ===============  ==================================================
-key                     shape            meaning
-======================  ===============  ==================================================
-format                  str              ``"mjx_async.mpc_guidance/1"``
-clip_name, clip_source  str              the clip
-timeline_fps            float64          50.0: the clip timeline ``plan_frame`` indexes
-timeline_num_frames     int64            frames of the clip at ``timeline_fps``
-plan_rate_hz, tau_s     float64          planning-time grid rate, waypoint spacing (s)
-horizon                 int64            ``H``
-joint_names             [17] str         ``robot.UPPER_BODY_JOINT_NAMES``
-keypoint_names          [3] str          ``robot.KEYPOINT_NAMES``
-config_json             str              the resolved ``MpcConfig``
-plan_time_s             [K] float64      ``t_k`` (s from the clip's first frame)
-plan_frame              [K] int64        ``round(t_k * timeline_fps)``
-waypoint_time_s         [K, H] float64   ``t_{k,i}`` (not clamped)
-waypoint_valid          [K, H] bool      ``t_{k,i} <=`` the clip's duration
-root_pose_w_tk          [K, 7]           reference pelvis pose at ``t_k`` (world)
-up_bk                   [K, 3]           world +z in ``b_{t_k}``
-plan_bk                 [K, H, 3, 7]     the sparse input plan ``T_k``
-base_pose_bk            [K, H, 7]        completed base pose (``G_k``)
-q_up                    [K, H, 17]       completed upper-body joints (``G_k``, rad)
-keypoint_pose_bk        [K, H, 3, 7]     keypoints of the completed state
-residual_pos_m          [K, H, 3]        |completed - planned| keypoint position (m)
-residual_rot_rad        [K, H, 3]        completed vs planned keypoint angle (rad)
-tracked                 [K, H, 3] bool   residual within the config's tolerances
-reachable               [K] bool         every waypoint tracked, every QP solved
-qp_failures             [K] int32        QP steps without a solution (state held)
-collision_backtracks    [K] int32        step halvings that kept the pairs apart
-initial_clip_rad        [K]              how far ``q_up(t_k)`` was clipped into limits
-solve_time_s            [K] float64      wall time of each completion
-ref_base_pose_bk        [K, H, 7]        the reference's own pelvis in ``b_{t_k}`` (eval only)
-ref_q_up                [K, H, 17]       the reference's own upper-body joints (eval only)
-======================  ===============  ==================================================
-
-An env on the same timeline reads plan ``k`` at ``t_k`` (``k = floor(t * plan_rate_hz)``
-when its planner runs on this grid) and the waypoint ``i = i_hat`` of ``base_pose_bk`` /
-``q_up``; ``ref_*`` are the clip's own values, for evaluating the completion, never inputs.
+The guidance file layout (format tag, every key with its shape and frame) is defined in
+``mjx_async.guidance_file``, with the one reader (``read_guidance_file``) that
+``load_guidance`` and the env's loader share.
 """
 
 from __future__ import annotations
@@ -85,15 +47,16 @@ from pathlib import Path
 import numpy as np
 
 from mjx_async import geometry_np as se3np
+from mjx_async import guidance_file
 from mjx_async.fileio import atomic_savez
 from mjx_async.robot import KEYPOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
 from .config import GuidanceReadError, MpcConfig, MpcError
 
-#: Format tag of the guidance files.
-FORMAT = "mjx_async.mpc_guidance/1"
+#: Format tag of the guidance files (``mjx_async.guidance_file`` defines the format).
+FORMAT = guidance_file.FORMAT
 #: The clip timeline of the guidance (the control rate).
-TIMELINE_FPS = 50.0
+TIMELINE_FPS = guidance_file.TIMELINE_FPS
 #: Plans per worker task (consecutive plans of one clip).
 CHUNK_PLANS = 64
 #: Keys compared to decide whether an existing file can be kept.
@@ -387,7 +350,9 @@ def write_clip(
                 f"{job.name} ({job.source or 'no source'}): {key} of plan {k} is not finite; "
                 f"{job.out_path} is not written (check the clip: motions info)"
             )
-    atomic_savez(job.out_path, _file_arrays(job, settings, arrays))
+    contents = _file_arrays(job, settings, arrays)
+    guidance_file.check_guidance_file(job.out_path, contents, error=MpcError)
+    atomic_savez(job.out_path, contents)
     valid = arrays["waypoint_valid"]
     return {
         "clip": job.name,
@@ -402,17 +367,15 @@ def write_clip(
 
 
 def load_guidance(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
-    """Read a guidance file (all keys), checking its format tag.
+    """Read a guidance file (all keys), checking its format tag and layout
+    (``guidance_file.read_guidance_file`` and ``check_guidance_file``).
 
     Raises ``GuidanceReadError`` (an ``MpcError``) when the file cannot be read at all
-    (missing, truncated, corrupt) and plain ``MpcError`` for a readable npz of another kind.
+    (missing, truncated, corrupt) and plain ``MpcError`` for a readable npz of another kind
+    or a guidance file whose layout is broken.
     """
-    from mjx_async.readers import read_npz
-
-    path = Path(path)
-    data = read_npz(path, error=GuidanceReadError, what="guidance file")
-    if str(data.get("format", "")) != FORMAT:
-        raise MpcError(f"{path}: not an MPC guidance file (format {FORMAT!r})")
+    data = guidance_file.read_guidance_file(path, error=GuidanceReadError, format_error=MpcError)
+    guidance_file.check_guidance_file(path, data, error=MpcError)
     return data
 
 

@@ -1,6 +1,6 @@
 """Which files of a guidance folder ``mpc complete`` may replace: only its own.
 
-A guidance folder holds guidance files (``batches.FORMAT``), any files that are not npz
+A guidance folder holds guidance files (``guidance_file.FORMAT``), any files that are not npz
 (plots, videos, notes) and ``MANIFEST_NAME``, the list of file names ``mpc complete`` has
 written there. Before any work ``check_guidance_folder`` refuses, with ``OutputError``
 naming the file:

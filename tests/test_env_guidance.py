@@ -20,6 +20,7 @@ import pytest
 from env_fns import CompiledEnv
 
 from mjx_async import geometry as geo
+from mjx_async import guidance_file
 from mjx_async.envs import guidance as gd
 from mjx_async.envs.config import async_ca_config, student_config
 from mjx_async.envs.observations import OBS_TERMS
@@ -105,7 +106,15 @@ def gbank(folder, bank) -> gd.GuidanceBank:
 
 
 def test_format_tag_matches_the_mpc_writer() -> None:
-    assert gd.GUIDANCE_FORMAT == batches.FORMAT
+    assert gd.GUIDANCE_FORMAT == batches.FORMAT == guidance_file.FORMAT
+    assert guidance_file.FORMAT == "mjx_async.mpc_guidance/1"  # the files already written
+
+
+def test_written_files_hold_exactly_the_defined_keys(folder) -> None:
+    """The writer (mpc) and the readers (env, mpc) share one list of keys."""
+    for path in folder.glob("*.npz"):
+        with np.load(path, allow_pickle=False) as z:
+            assert set(z.files) == {*guidance_file.HEADER_KEYS, *guidance_file.PLAN_KEYS}
 
 
 def test_loader_packs_the_files_by_clip(folder, bank, gbank) -> None:
@@ -148,7 +157,7 @@ def test_loader_accepts_several_folders_and_ignores_other_clips(folder, clips, t
     ],
 )
 def test_loader_rejects_other_planner_settings(folder, bank, kwargs, match) -> None:
-    with pytest.raises(gd.GuidanceError, match=match):
+    with pytest.raises(gd.GuidanceError, match=r"\(clip '[^']+'\): " + match):
         _load(folder, bank, **kwargs)
 
 
@@ -201,6 +210,32 @@ def test_loader_rejects_other_files_and_empty_folders(tmp_path, bank) -> None:
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(gd.GuidanceError, match="not an MPC guidance file"):
         _load(tmp_path, bank)
+
+
+def test_loader_rejects_half_written_and_broken_files(folder, bank, tmp_path) -> None:
+    """A corrupt or half-written file, or one whose arrays do not fit its own horizon, is
+    refused by the env's loader and by mpc's reader alike, naming the file."""
+    files = sorted(folder.glob("*.npz"))
+    half = tmp_path / "half"
+    half.mkdir()
+    raw = files[0].read_bytes()
+    (half / files[0].name).write_bytes(raw[: len(raw) // 2])
+    _rewrite(files[1], half)
+    match = rf"{files[0].name}: not a readable npz guidance file.*mpc complete"
+    with pytest.raises(gd.GuidanceError, match=match):
+        _load(half, bank)
+    with pytest.raises(batches.MpcError, match=rf"{files[0].name}: not a readable npz guidance"):
+        batches.load_guidance(half / files[0].name)
+    with np.load(files[0]) as z:
+        name = str(z["clip_name"])
+        q_up = z["q_up"][:, :-1]
+    broken = _rewrite(files[0], tmp_path / "broken", q_up=q_up)
+    _rewrite(files[1], broken)
+    match = rf"{files[0].name} \(clip '{name}'\): q_up has shape"
+    with pytest.raises(gd.GuidanceError, match=match):
+        _load(broken, bank)
+    with pytest.raises(batches.MpcError, match=match):
+        batches.load_guidance(broken / files[0].name)
 
 
 # --------------------------------------------------------------------------- lookup
