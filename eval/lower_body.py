@@ -38,14 +38,10 @@ from typing import Any
 import numpy as np
 
 from mjx_async.eval.gait import CONTACT_HEIGHT_M
+from mjx_async.eval.metrics import LOWER_BODY_FIELDS
 
 #: Per-rollout keys this module adds to an evaluation's aggregate and per-clip rows.
-LOWER_BODY_KEYS: tuple[str, ...] = (
-    "foot_roll_deg",
-    "knee_valgus_cm",
-    "foot_slip_mps",
-    "joint_margin_min_rad",
-)
+LOWER_BODY_KEYS: tuple[str, ...] = LOWER_BODY_FIELDS
 #: Frames per FK call of ``lower_body_frames``.
 FK_CHUNK_FRAMES = 4096
 #: ``(hip, knee, ankle)`` bodies of the left and right leg.

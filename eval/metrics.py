@@ -33,6 +33,11 @@ Definitions and interpretations (the paper leaves these open; this module fixes 
 * **Aggregation.** Each rollout counts once (rollouts are not weighted by length).
   Errors and margins are means over *successful* rollouts only; with no successful
   rollout they are NaN. ``aggregate`` reports the success rate as a fraction in [0, 1].
+
+The metric columns of every table and CSV an evaluation writes (``eval.report``,
+``eval.suites``) are defined here once: ``METRIC_COLUMNS`` (key, header, scale, decimals)
+in CSV order, and the groups the suites show (``ERROR_FIELDS``, ``INTERVAL_FIELDS``,
+``GAIT_FIELDS``, ``RATIO_FIELDS``, ``LOWER_BODY_FIELDS``).
 """
 
 from __future__ import annotations
@@ -55,6 +60,58 @@ ERROR_FIELDS: tuple[str, ...] = (
     "linvel_loc",
     "angvel_loc",
     "joint_limit_margin",
+)
+
+#: Counts of an ``aggregate`` row.
+COUNT_FIELDS: tuple[str, ...] = ("num_rollouts", "num_success")
+#: The asynchronous-interval errors (``*_1s``), a subset of ``ERROR_FIELDS``.
+INTERVAL_FIELDS: tuple[str, ...] = ("pos_1s_cm", "rot_1s_deg", "linvel_1s", "angvel_1s")
+#: Robot and reference speed and stride (``eval.gait``, added by ``suites.summarize_record``).
+GAIT_FIELDS: tuple[str, ...] = ("speed_mps", "ref_speed_mps", "stride_m", "ref_stride_m")
+#: ``Pos_1s`` / ``Rot_1s`` over a reference row's (``suites``, the OOD suite).
+RATIO_FIELDS: tuple[str, ...] = ("pos_1s_ratio", "rot_1s_ratio")
+#: Lower-body naturalness (``eval.lower_body``).
+LOWER_BODY_FIELDS: tuple[str, ...] = (
+    "foot_roll_deg",
+    "knee_valgus_cm",
+    "foot_slip_mps",
+    "joint_margin_min_rad",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class MetricColumn:
+    """A metric as tables show it: ``header``, ``scale * value`` with ``decimals``."""
+
+    key: str
+    header: str
+    scale: float = 1.0
+    decimals: int = 2
+
+
+#: Every metric column of the tables and CSVs, in CSV order (the paper's units: success in
+#: percent, positions in cm, rotations in degrees).
+METRIC_COLUMNS: tuple[MetricColumn, ...] = (
+    MetricColumn("success_rate", "Succ. (%)", 100.0, 2),
+    MetricColumn("pos_1s_cm", "Pos_1s (cm)", 1.0, 2),
+    MetricColumn("rot_1s_deg", "Rot_1s (deg)", 1.0, 2),
+    MetricColumn("pos_loc_cm", "Pos_loc (cm)", 1.0, 2),
+    MetricColumn("rot_loc_deg", "Rot_loc (deg)", 1.0, 2),
+    MetricColumn("linvel_1s", "LinVel_1s (m/s)", 1.0, 3),
+    MetricColumn("angvel_1s", "AngVel_1s (rad/s)", 1.0, 3),
+    MetricColumn("linvel_loc", "LinVel_loc (m/s)", 1.0, 3),
+    MetricColumn("angvel_loc", "AngVel_loc (rad/s)", 1.0, 3),
+    MetricColumn("joint_limit_margin", "Joint margin", 1.0, 3),
+    MetricColumn("speed_mps", "Speed (m/s)", 1.0, 3),
+    MetricColumn("ref_speed_mps", "Ref. speed (m/s)", 1.0, 3),
+    MetricColumn("stride_m", "Stride (m)", 1.0, 3),
+    MetricColumn("ref_stride_m", "Ref. stride (m)", 1.0, 3),
+    MetricColumn("pos_1s_ratio", "Pos_1s ratio", 1.0, 2),
+    MetricColumn("rot_1s_ratio", "Rot_1s ratio", 1.0, 2),
+    MetricColumn("foot_roll_deg", "Foot roll (deg)", 1.0, 2),
+    MetricColumn("knee_valgus_cm", "Knee valgus (cm)", 1.0, 2),
+    MetricColumn("foot_slip_mps", "Foot slip (m/s)", 1.0, 3),
+    MetricColumn("joint_margin_min_rad", "Min joint margin (rad)", 1.0, 3),
 )
 
 MARGIN_PERCENTILE = 5.0

@@ -39,66 +39,19 @@ from typing import Any
 import numpy as np
 
 from mjx_async.errors import ConfigError
+from mjx_async.eval import metrics as mt
 from mjx_async.eval import plots
 from mjx_async.eval.rollout import METRIC_KEYS
 from mjx_async.readers import read_json_object
 
-#: column key -> (header, scale, decimals).
+#: column key -> (header, scale, decimals) (``metrics.METRIC_COLUMNS``).
 COLUMNS: dict[str, tuple[str, float, int]] = {
-    "success_rate": ("Succ. (%)", 100.0, 2),
-    "pos_1s_cm": ("Pos_1s (cm)", 1.0, 2),
-    "rot_1s_deg": ("Rot_1s (deg)", 1.0, 2),
-    "pos_loc_cm": ("Pos_loc (cm)", 1.0, 2),
-    "rot_loc_deg": ("Rot_loc (deg)", 1.0, 2),
-    "linvel_1s": ("LinVel_1s (m/s)", 1.0, 3),
-    "angvel_1s": ("AngVel_1s (rad/s)", 1.0, 3),
-    "linvel_loc": ("LinVel_loc (m/s)", 1.0, 3),
-    "angvel_loc": ("AngVel_loc (rad/s)", 1.0, 3),
-    "joint_limit_margin": ("Joint margin", 1.0, 3),
-    "speed_mps": ("Speed (m/s)", 1.0, 3),
-    "ref_speed_mps": ("Ref. speed (m/s)", 1.0, 3),
-    "stride_m": ("Stride (m)", 1.0, 3),
-    "ref_stride_m": ("Ref. stride (m)", 1.0, 3),
-    "pos_1s_ratio": ("Pos_1s ratio", 1.0, 2),
-    "rot_1s_ratio": ("Rot_1s ratio", 1.0, 2),
-    # lower-body naturalness (eval/lower_body.py)
-    "foot_roll_deg": ("Foot roll (deg)", 1.0, 2),
-    "knee_valgus_cm": ("Knee valgus (cm)", 1.0, 2),
-    "foot_slip_mps": ("Foot slip (m/s)", 1.0, 3),
-    "joint_margin_min_rad": ("Min joint margin (rad)", 1.0, 3),
+    c.key: (c.header, c.scale, c.decimals) for c in mt.METRIC_COLUMNS
 }
-INTERVAL_KEYS = (
-    "pos_1s_cm",
-    "rot_1s_deg",
-    "linvel_1s",
-    "angvel_1s",
-    "pos_1s_ratio",
-    "rot_1s_ratio",
-)
-CSV_KEYS = (
-    "num_rollouts",
-    "num_success",
-    "success_rate",
-    "pos_1s_cm",
-    "rot_1s_deg",
-    "pos_loc_cm",
-    "rot_loc_deg",
-    "linvel_1s",
-    "angvel_1s",
-    "linvel_loc",
-    "angvel_loc",
-    "joint_limit_margin",
-    "speed_mps",
-    "ref_speed_mps",
-    "stride_m",
-    "ref_stride_m",
-    "pos_1s_ratio",
-    "rot_1s_ratio",
-    "foot_roll_deg",
-    "knee_valgus_cm",
-    "foot_slip_mps",
-    "joint_margin_min_rad",
-)
+#: Columns measured over planning intervals (blank for a reference-only row).
+INTERVAL_KEYS: tuple[str, ...] = (*mt.INTERVAL_FIELDS, *mt.RATIO_FIELDS)
+#: Columns of the aggregate and per-clip CSVs.
+CSV_KEYS: tuple[str, ...] = (*mt.COUNT_FIELDS, *(c.key for c in mt.METRIC_COLUMNS))
 
 
 def slug(text: str) -> str:

@@ -87,17 +87,20 @@ class Suite:
     x_label: str | None = None
 
 
-TABLE1_COLUMNS = (
+#: Table I: success and every error (``metrics.ERROR_FIELDS``).
+TABLE1_COLUMNS: tuple[str, ...] = ("success_rate", *mt.ERROR_FIELDS)
+#: Success and the asynchronous-interval errors (Table II, the re-planning rates).
+INTERVAL_COLUMNS: tuple[str, ...] = ("success_rate", *mt.INTERVAL_FIELDS)
+#: Success, robot and reference speed and stride, and Pos_1s (the speed suite).
+SPEED_COLUMNS: tuple[str, ...] = ("success_rate", *mt.GAIT_FIELDS, "pos_1s_cm")
+#: Success, drift ratios, the errors they divide, the margin and the lower body (OOD).
+OOD_COLUMNS: tuple[str, ...] = (
     "success_rate",
+    *mt.RATIO_FIELDS,
     "pos_1s_cm",
     "rot_1s_deg",
-    "pos_loc_cm",
-    "rot_loc_deg",
-    "linvel_1s",
-    "angvel_1s",
-    "linvel_loc",
-    "angvel_loc",
     "joint_limit_margin",
+    *mt.LOWER_BODY_FIELDS,
 )
 REPLAN_RATES_HZ = (0.5, 1.0, 2.0, 5.0, 10.0)
 SPEED_RATES = (0.5, 0.75, 1.0, 1.25, 1.5)
@@ -126,7 +129,7 @@ def _suites() -> dict[str, Suite]:
             SuiteRow("w/o time index", "async3pt_no_time_index", "async3pt_no_time_index"),
             SuiteRow("w/ time index", "async3pt", "async3pt"),
         ),
-        ("success_rate", "pos_1s_cm", "rot_1s_deg", "linvel_1s", "angvel_1s"),
+        INTERVAL_COLUMNS,
     )
     replan = Suite(
         "replan",
@@ -135,7 +138,7 @@ def _suites() -> dict[str, Suite]:
             SuiteRow(f"{r:g} Hz", "async3pt", "async3pt", update_rate_hz=r, x=r)
             for r in REPLAN_RATES_HZ
         ),
-        ("success_rate", "pos_1s_cm", "rot_1s_deg", "linvel_1s", "angvel_1s"),
+        INTERVAL_COLUMNS,
         x_label="plan update rate (Hz)",
     )
     speed = Suite(
@@ -144,7 +147,7 @@ def _suites() -> dict[str, Suite]:
         tuple(
             SuiteRow(f"{r:g}x", "async3pt", "async3pt", time_index_rate=r, x=r) for r in SPEED_RATES
         ),
-        ("success_rate", "speed_mps", "ref_speed_mps", "stride_m", "ref_stride_m", "pos_1s_cm"),
+        SPEED_COLUMNS,
         x_label="time-index progression rate",
     )
     ood = Suite(
@@ -155,18 +158,7 @@ def _suites() -> dict[str, Suite]:
             SuiteRow("ASYNC-3PT", "async3pt", "async3pt"),
             SuiteRow("Baseline (Sync W.ASC)", "sync", "sync_wasc"),
         ),
-        (
-            "success_rate",
-            "pos_1s_ratio",
-            "rot_1s_ratio",
-            "pos_1s_cm",
-            "rot_1s_deg",
-            "joint_limit_margin",
-            "foot_roll_deg",
-            "knee_valgus_cm",
-            "foot_slip_mps",
-            "joint_margin_min_rad",
-        ),
+        OOD_COLUMNS,
     )
     return {s.name: s for s in (table1, table2, replan, speed, ood)}
 

@@ -172,6 +172,33 @@ def test_format_value_units() -> None:
     assert report.slug("Sync W.SC") == "sync_w_sc"
 
 
+def test_metric_columns_are_defined_once() -> None:
+    """The report's headers and CSV columns and every suite's columns come from
+    ``metrics.METRIC_COLUMNS``; the paper's columns keep their order and headers."""
+    keys = [c.key for c in mt.METRIC_COLUMNS]
+    assert len(set(keys)) == len(keys)
+    assert list(report.COLUMNS) == keys
+    assert ("num_rollouts", "num_success", *keys) == report.CSV_KEYS
+    assert report.COLUMNS["pos_1s_cm"] == ("Pos_1s (cm)", 1.0, 2)
+    assert report.COLUMNS["success_rate"] == ("Succ. (%)", 100.0, 2)
+    assert SUITES["table1"].columns == ("success_rate", *mt.ERROR_FIELDS)
+    assert SUITES["table2"].columns == (
+        "success_rate",
+        "pos_1s_cm",
+        "rot_1s_deg",
+        "linvel_1s",
+        "angvel_1s",
+    )
+    for suite in SUITES.values():
+        assert set(suite.columns) <= set(keys), suite.name
+    per = mt.RolloutMetrics(
+        success=np.array([True]),
+        clip_idx=np.array([0]),
+        **{name: np.array([1.0]) for name in mt.ERROR_FIELDS},
+    )
+    assert set(mt.aggregate(per)) <= set(report.CSV_KEYS)
+
+
 # --------------------------------------------------------------------------- suites
 
 
