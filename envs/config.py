@@ -5,15 +5,17 @@ field and the bad value. Factories (``teacher_config``, ``student_config``, ...)
 fresh objects; derive variants with ``dataclasses.replace``.
 
 Reward terms are data: ``RewardConfig.terms`` is a tuple of ``RewardTerm(name, weight,
-params)``; the names are keys of ``mjx_async.envs.rewards.REWARD_TERMS`` and the params
-are ``(key, value)`` pairs passed to the term function as a dict.
+params)``; the names are keys of ``mjx_async.envs.rewards.REWARD_SPECS`` and the params
+are ``(key, value)`` pairs, checked against the term's declared params when the term is
+built and handed to the term function typed (``rewards.term_params``). The defaults live
+in ``REWARD_SPECS`` only; ``reward_term`` writes them out into a term's params.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Any, Literal
 
 from mjx_async.envs.physics import PhysicsConfig, physics_preset, whole_ratio
 from mjx_async.errors import ConfigError
@@ -82,12 +84,14 @@ class PlannerConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RewardTerm:
-    """One weighted reward term: ``weight * REWARD_TERMS[name](..., params)``.
+    """One weighted reward term: ``weight * REWARD_TERMS[name](..., typed_params())``.
 
     Attributes:
-      name: key of ``mjx_async.envs.rewards.REWARD_TERMS``.
+      name: key of ``mjx_async.envs.rewards.REWARD_SPECS``.
       weight: multiplier (negative for penalties).
-      params: ``(key, value)`` pairs handed to the term as a dict.
+      params: ``(key, value)`` pairs overriding the term's defaults; each key must be one
+        of the term's params and each value a finite number (``ConfigError`` naming the
+        term and the key otherwise).
     """
 
     name: str
@@ -104,9 +108,30 @@ class RewardTerm:
                 raise ConfigError(
                     f"RewardTerm({self.name}).params must be (str, value) pairs, got {item!r}"
                 )
+        from mjx_async.envs.rewards import REWARD_SPECS
+
+        if self.name in REWARD_SPECS:  # an unknown name is RewardConfig's error
+            self.typed_params()
 
     def param_dict(self) -> dict[str, float]:
         return dict(self.params)
+
+    def typed_params(self) -> Any:
+        """The params the term function takes (``rewards.term_params``: defaults + these)."""
+        from mjx_async.envs.rewards import term_params
+
+        return term_params(self.name, self.params)
+
+
+def reward_term(name: str, weight: float, **overrides: float) -> RewardTerm:
+    """A ``RewardTerm`` whose params are the term's defaults (``rewards.REWARD_SPECS``),
+    written out in full, with ``overrides`` in their place."""
+    from mjx_async.envs.rewards import default_params
+
+    params = tuple((k, overrides.pop(k, v)) for k, v in default_params(name))
+    if overrides:
+        raise ConfigError(f"RewardTerm({name}).params: unknown key(s) {sorted(overrides)}")
+    return RewardTerm(name, weight, params)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -402,9 +427,9 @@ def adaptive_reset_sampling() -> ResetSamplingConfig:
 def regularization_terms() -> tuple[RewardTerm, ...]:
     """Action-rate, joint-limit and torque penalties shared by teacher and student."""
     return (
-        RewardTerm("action_rate", -0.1),
-        RewardTerm("joint_limit", -10.0, (("soft_fraction", 0.95),)),
-        RewardTerm("torque", -1e-2),
+        reward_term("action_rate", -0.1),
+        reward_term("joint_limit", -10.0, soft_fraction=0.95),
+        reward_term("torque", -1e-2),
     )
 
 
@@ -416,13 +441,13 @@ def teacher_reward() -> RewardConfig:
     """
     return RewardConfig(
         terms=(
-            RewardTerm("anchor_pos", 0.5, (("sigma", 0.3),)),
-            RewardTerm("anchor_ori", 0.5, (("sigma", 0.4),)),
-            RewardTerm("body_pos", 1.0, (("sigma", 0.3),)),
-            RewardTerm("body_ori", 1.0, (("sigma", 0.4),)),
-            RewardTerm("body_linvel", 1.0, (("sigma", 1.0),)),
-            RewardTerm("body_angvel", 1.0, (("sigma", 3.14),)),
-            RewardTerm("feet_pos", 1.0, (("sigma", 0.1),)),
+            reward_term("anchor_pos", 0.5),
+            reward_term("anchor_ori", 0.5),
+            reward_term("body_pos", 1.0),
+            reward_term("body_ori", 1.0),
+            reward_term("body_linvel", 1.0),
+            reward_term("body_angvel", 1.0),
+            reward_term("feet_pos", 1.0),
             *regularization_terms(),
         )
     )
@@ -430,11 +455,7 @@ def teacher_reward() -> RewardConfig:
 
 def track_3pt_term() -> RewardTerm:
     """Appendix B sliding-window reward with the paper's constants."""
-    return RewardTerm(
-        "track_3pt",
-        1.0,
-        (("w_p", 40.0), ("w_R", 40.0), ("sigma_p", 0.05), ("sigma_R", 0.3)),
-    )
+    return reward_term("track_3pt", 1.0)
 
 
 def student_reward() -> RewardConfig:
@@ -535,12 +556,8 @@ def async_ca_reward() -> RewardConfig:
     return RewardConfig(
         terms=(
             track_3pt_term(),
-            RewardTerm(
-                "track_base",
-                1.0,
-                (("w_p", 20.0), ("w_R", 20.0), ("sigma_p", 0.05), ("sigma_R", 0.3)),
-            ),
-            RewardTerm("guidance_joints", 0.5, (("sigma", 0.3),)),
+            reward_term("track_base", 1.0),
+            reward_term("guidance_joints", 0.5),
             *regularization_terms(),
         )
     )

@@ -8,7 +8,13 @@ Every term has the signature ``fn(consts, before, after, params) -> []``:
   (``PlanCache``), ``last_action`` and, for the ASYNC-CA terms (``GUIDANCE_TERMS``),
   ``guide`` (``envs.guidance.GuidanceRef`` of the cached plan) fields, so any object with
   those fields works;
-* ``params``: the term's ``RewardTerm.params`` as a dict.
+* ``params``: the term's typed params (``RewardSpec.defaults``' class, e.g.
+  ``KernelParams``), built from ``RewardTerm.params`` by ``term_params``.
+
+Each term is registered once in ``REWARD_SPECS`` with its function and its params with
+their defaults (the only defaults there are); ``envs.config.RewardTerm`` checks its params
+against them when the config is built (an unknown key or a value that is not a number is a
+``ConfigError`` naming the term and the key).
 
 The env multiplies each term by its weight (``RewardConfig``), logs it as
 ``reward/<name>`` and sums them. ``after.cache`` is the cache the step's action was chosen
@@ -17,7 +23,10 @@ against, advanced by one step but not yet refreshed by a planner update of this 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import dataclasses
+import math
+import numbers
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import jax.numpy as jnp
@@ -28,14 +37,60 @@ from mjx_async import geometry as geo
 from mjx_async import planner
 from mjx_async.envs.baselines import current_frame_cache
 from mjx_async.envs.plan_cache import PlanCache, advance_cache, cached_reference
+from mjx_async.envs.state import EnvConstants, EnvState
+from mjx_async.errors import ConfigError
 
-RewardFn = Callable[[Any, Any, Any, Mapping[str, float]], Array]
+# --------------------------------------------------------------------------- params
+
+
+@dataclasses.dataclass(frozen=True)
+class SlidingWindowParams:
+    """Params of a sliding-window reward ``dt (w_p exp(-e_p / sigma_p) + w_R exp(-e_R /
+    sigma_R))`` (Appendix B).
+
+    Attributes:
+      w_p, w_R: position and rotation weights.
+      sigma_p: position temperature (m^2, of the mean squared position error).
+      sigma_R: rotation temperature (rad, of the mean rotation angle).
+    """
+
+    w_p: float
+    w_R: float  # noqa: N815 (the paper's symbol)
+    sigma_p: float
+    sigma_R: float  # noqa: N815 (the paper's symbol)
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelParams:
+    """Params of an ``exp(-err^2 / sigma^2)`` kernel; ``sigma`` in the error's unit."""
+
+    sigma: float
+
+
+@dataclasses.dataclass(frozen=True)
+class JointLimitParams:
+    """``soft_fraction``: the middle fraction of each joint range that is not penalised."""
+
+    soft_fraction: float
+
+
+@dataclasses.dataclass(frozen=True)
+class NoParams:
+    """A term without params."""
+
+
+RewardParams = SlidingWindowParams | KernelParams | JointLimitParams | NoParams
+RewardFn = Callable[[EnvConstants, EnvState, EnvState, Any], Array]
 
 #: Appendix B defaults.
-TRACK_3PT_DEFAULTS: dict[str, float] = {"w_p": 40.0, "w_R": 40.0, "sigma_p": 0.05, "sigma_R": 0.3}
+TRACK_3PT_DEFAULTS = SlidingWindowParams(w_p=40.0, w_R=40.0, sigma_p=0.05, sigma_R=0.3)
 #: Base sliding-window reward defaults (the paper gives no constants; half the keypoint
 #: weights, the same temperatures).
-TRACK_BASE_DEFAULTS: dict[str, float] = {"w_p": 20.0, "w_R": 20.0, "sigma_p": 0.05, "sigma_R": 0.3}
+TRACK_BASE_DEFAULTS = SlidingWindowParams(w_p=20.0, w_R=20.0, sigma_p=0.05, sigma_R=0.3)
+#: The ASYNC-CA upper-body joint kernel (rad).
+GUIDANCE_JOINTS_DEFAULTS = KernelParams(sigma=0.3)
+#: No soft margin: the model's joint limits.
+JOINT_LIMIT_DEFAULTS = JointLimitParams(soft_fraction=1.0)
 
 
 # --------------------------------------------------------------------------- 3-keypoint
@@ -65,7 +120,7 @@ def track_3pt_value(
     robot_kp_pose_w: ArrayLike,
     control_dt_s: float,
     waypoint_rate_hz: float,
-    params: Mapping[str, float] = TRACK_3PT_DEFAULTS,
+    params: SlidingWindowParams = TRACK_3PT_DEFAULTS,
 ) -> Array:
     """The sliding-window pseudo-global three-keypoint reward (Appendix B, eq. r3pt).
 
@@ -77,19 +132,26 @@ def track_3pt_value(
       cache: the plan cache (``steps_since_update`` = ``n_t``).
       robot_kp_pose_w: [3, 7] robot keypoints now (world).
       control_dt_s: ``dt``. waypoint_rate_hz: ``nu``.
-      params: ``w_p``, ``w_R``, ``sigma_p``, ``sigma_R`` (missing keys take the paper values).
+      params: ``w_p``, ``w_R``, ``sigma_p``, ``sigma_R`` (default: the paper's values).
     """
-    p = {**TRACK_3PT_DEFAULTS, **dict(params)}
     ref_bk = cached_reference(cache, control_dt_s, waypoint_rate_hz)
     robot_bk = geo.se3_relative(cache.base_pose_w[..., None, :], robot_kp_pose_w)
     e_p, e_R = three_point_errors(ref_bk, robot_bk)
-    r = control_dt_s * (
-        p["w_p"] * jnp.exp(-e_p / p["sigma_p"]) + p["w_R"] * jnp.exp(-e_R / p["sigma_R"])
+    return jnp.where(cache.valid, _sliding_window_reward(e_p, e_R, control_dt_s, params), 0.0)
+
+
+def _sliding_window_reward(
+    e_p: Array, e_R: Array, control_dt_s: float, params: SlidingWindowParams
+) -> Array:
+    """``dt (w_p exp(-e_p / sigma_p) + w_R exp(-e_R / sigma_R))``."""
+    return control_dt_s * (
+        params.w_p * jnp.exp(-e_p / params.sigma_p) + params.w_R * jnp.exp(-e_R / params.sigma_R)
     )
-    return jnp.where(cache.valid, r, 0.0)
 
 
-def track_3pt(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def track_3pt(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: SlidingWindowParams
+) -> Array:
     """Registry wrapper of ``track_3pt_value`` on ``after.cache`` and ``after.robot``."""
     del before
     return track_3pt_value(
@@ -102,7 +164,7 @@ def track_3pt(consts: Any, before: Any, after: Any, params: Mapping[str, float])
 
 
 def track_3pt_current_frame(
-    consts: Any, before: Any, after: Any, params: Mapping[str, float]
+    consts: EnvConstants, before: EnvState, after: EnvState, params: SlidingWindowParams
 ) -> Array:
     """Sync W.ASC: ``track_3pt`` toward the plan as a synchronous policy reads it.
 
@@ -123,7 +185,7 @@ def track_base_value(
     robot_root_pose_w: ArrayLike,
     control_dt_s: float,
     waypoint_rate_hz: float,
-    params: Mapping[str, float] = TRACK_BASE_DEFAULTS,
+    params: SlidingWindowParams = TRACK_BASE_DEFAULTS,
 ) -> Array:
     """ASYNC-CA sliding-window base tracking reward (Appendix B's form, for the pelvis).
 
@@ -137,9 +199,8 @@ def track_base_value(
       guide_base_pose_bk: [H, 7] the plan's guidance base poses.
       robot_root_pose_w: [7] the robot's pelvis now (world).
       control_dt_s, waypoint_rate_hz: ``dt``, ``nu``.
-      params: ``w_p``, ``w_R``, ``sigma_p``, ``sigma_R`` (missing keys: ``TRACK_BASE_DEFAULTS``).
+      params: ``w_p``, ``w_R``, ``sigma_p``, ``sigma_R`` (default: ``TRACK_BASE_DEFAULTS``).
     """
-    p = {**TRACK_BASE_DEFAULTS, **dict(params)}
     guide = jnp.asarray(guide_base_pose_bk)
     u = planner.continuous_index(
         cache.steps_since_update, control_dt_s, waypoint_rate_hz, guide.shape[-2]
@@ -147,13 +208,12 @@ def track_base_value(
     ref_bk = planner.interpolate_plan(guide[..., :, None, :], u)  # [..., 1, 7]
     robot_bk = geo.se3_relative(cache.base_pose_w, robot_root_pose_w)[..., None, :]
     e_p, e_R = three_point_errors(ref_bk, robot_bk)
-    r = control_dt_s * (
-        p["w_p"] * jnp.exp(-e_p / p["sigma_p"]) + p["w_R"] * jnp.exp(-e_R / p["sigma_R"])
-    )
-    return jnp.where(cache.valid, r, 0.0)
+    return jnp.where(cache.valid, _sliding_window_reward(e_p, e_R, control_dt_s, params), 0.0)
 
 
-def track_base(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def track_base(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: SlidingWindowParams
+) -> Array:
     """Registry wrapper of ``track_base_value`` on ``after.cache`` / ``after.guide``."""
     del before
     return track_base_value(
@@ -172,7 +232,7 @@ def guidance_joints_value(
     robot_q_up: ArrayLike,
     control_dt_s: float,
     waypoint_rate_hz: float,
-    sigma: float = 0.3,
+    sigma: float = GUIDANCE_JOINTS_DEFAULTS.sigma,
 ) -> Array:
     """ASYNC-CA upper-body joint tracking: ``exp(-mean_j (q_ref,j(u_t) - q_j)^2 / sigma^2)``.
 
@@ -191,7 +251,9 @@ def guidance_joints_value(
     return jnp.where(cache.valid, _kernel(jnp.mean(d * d, axis=-1), sigma), 0.0)
 
 
-def guidance_joints(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def guidance_joints(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """Registry wrapper of ``guidance_joints_value`` (``params``: ``sigma``, rad)."""
     del before
     idx = jnp.asarray(consts.upper_body_joints, jnp.int32)
@@ -201,7 +263,7 @@ def guidance_joints(consts: Any, before: Any, after: Any, params: Mapping[str, f
         jnp.take(after.robot.joint_pos, idx, axis=-1),
         consts.control_dt_s,
         consts.waypoint_rate_hz,
-        params.get("sigma", 0.3),
+        params.sigma,
     )
 
 
@@ -245,19 +307,23 @@ def _root_heading_frame(pos_w: Array, quat_w: Array) -> Array:
     return geo.heading_frame(pos_w, quat_w, keep_height=True)
 
 
-def anchor_pos(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def anchor_pos(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-|p_ref - p|^2 / sigma^2)`` of the pelvis position (world)."""
     d = after.ref.root_pos_w - geo.se3_pos(after.robot.root_pose_w)
-    return _kernel(jnp.sum(d * d), params.get("sigma", 0.3))
+    return _kernel(jnp.sum(d * d), params.sigma)
 
 
-def anchor_ori(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def anchor_ori(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-angle^2 / sigma^2)`` of the pelvis orientation error (world)."""
     ang = geo.quat_angle_between(after.ref.root_quat_w, geo.se3_quat(after.robot.root_pose_w))
-    return _kernel(ang * ang, params.get("sigma", 0.4))
+    return _kernel(ang * ang, params.sigma)
 
 
-def _relative_bodies(after: Any) -> tuple[Array, Array]:
+def _relative_bodies(after: EnvState) -> tuple[Array, Array]:
     """Reference and robot body poses, each in its own pelvis heading frame: [B, 7] x 2."""
     ref_frame = _root_heading_frame(after.ref.root_pos_w, after.ref.root_quat_w)
     rob_frame = _root_heading_frame(
@@ -270,33 +336,43 @@ def _relative_bodies(after: Any) -> tuple[Array, Array]:
     return ref, rob
 
 
-def body_pos(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def body_pos(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-mean_b |p_ref,b - p_b|^2 / sigma^2)``, bodies relative to the pelvis heading."""
     ref, rob = _relative_bodies(after)
     d = geo.se3_pos(ref) - geo.se3_pos(rob)
-    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.get("sigma", 0.3))
+    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.sigma)
 
 
-def body_ori(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def body_ori(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-mean_b angle_b^2 / sigma^2)``, bodies relative to the pelvis heading."""
     ref, rob = _relative_bodies(after)
     ang = geo.quat_angle_between(geo.se3_quat(ref), geo.se3_quat(rob))
-    return _kernel(jnp.mean(ang * ang), params.get("sigma", 0.4))
+    return _kernel(jnp.mean(ang * ang), params.sigma)
 
 
-def body_linvel(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def body_linvel(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-mean_b |v_ref,b - v_b|^2 / sigma^2)`` (world frame)."""
     d = after.ref.body_linvel_w - after.robot.body_linvel_w
-    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.get("sigma", 1.0))
+    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.sigma)
 
 
-def body_angvel(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def body_angvel(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-mean_b |w_ref,b - w_b|^2 / sigma^2)`` (world frame)."""
     d = after.ref.body_angvel_w - after.robot.body_angvel_w
-    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.get("sigma", 3.14))
+    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.sigma)
 
 
-def feet_pos(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def feet_pos(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
     """``exp(-mean_f |p_ref,f - p_f|^2 / sigma^2)`` of the two sole sites, each in its own
     ground-level pelvis heading frame (so z is the height above the floor and x, y the
     placement relative to the pelvis).
@@ -311,20 +387,22 @@ def feet_pos(consts: Any, before: Any, after: Any, params: Mapping[str, float]) 
     ref = geo.se3_apply(geo.se3_inverse(ref_frame)[None], after.ref.foot_pos_w)
     rob = geo.se3_apply(geo.se3_inverse(rob_frame)[None], after.robot.foot_pos_w)
     d = ref - rob
-    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.get("sigma", 0.1))
+    return _kernel(jnp.mean(jnp.sum(d * d, axis=-1)), params.sigma)
 
 
 # --------------------------------------------------------------------------- penalties
 
 
-def action_rate(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def action_rate(consts: EnvConstants, before: EnvState, after: EnvState, params: NoParams) -> Array:
     """``|a_t - a_{t-1}|^2`` (use a negative weight)."""
     d = after.last_action - before.last_action
     return jnp.sum(d * d)
 
 
 def joint_limit_violation(
-    joint_pos: ArrayLike, joint_range_rad: ArrayLike, soft_fraction: float = 1.0
+    joint_pos: ArrayLike,
+    joint_range_rad: ArrayLike,
+    soft_fraction: float = JOINT_LIMIT_DEFAULTS.soft_fraction,
 ) -> Array:
     """Sum over joints of the distance (rad) outside the soft limits.
 
@@ -339,36 +417,87 @@ def joint_limit_violation(
     return jnp.sum(below + above, axis=-1)
 
 
-def joint_limit(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def joint_limit(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: JointLimitParams
+) -> Array:
     """``joint_limit_violation`` of the joint positions (use a negative weight)."""
     return joint_limit_violation(
-        after.robot.joint_pos, consts.joint_range_rad, params.get("soft_fraction", 1.0)
+        after.robot.joint_pos, consts.joint_range_rad, params.soft_fraction
     )
 
 
-def torque(consts: Any, before: Any, after: Any, params: Mapping[str, float]) -> Array:
+def torque(consts: EnvConstants, before: EnvState, after: EnvState, params: NoParams) -> Array:
     """``sum_j (tau_j / tau_max,j)^2`` (use a negative weight)."""
     r = after.robot.joint_torque / consts.torque_limit_nm
     return jnp.sum(r * r)
 
 
-#: name -> reward term function.
-REWARD_TERMS: dict[str, RewardFn] = {
-    "track_3pt": track_3pt,
-    "track_3pt_current_frame": track_3pt_current_frame,
-    "track_base": track_base,
-    "guidance_joints": guidance_joints,
-    "anchor_pos": anchor_pos,
-    "anchor_ori": anchor_ori,
-    "body_pos": body_pos,
-    "body_ori": body_ori,
-    "body_linvel": body_linvel,
-    "body_angvel": body_angvel,
-    "feet_pos": feet_pos,
-    "action_rate": action_rate,
-    "joint_limit": joint_limit,
-    "torque": torque,
+@dataclasses.dataclass(frozen=True)
+class RewardSpec:
+    """A registered term: its function and its params, holding their defaults."""
+
+    fn: RewardFn
+    defaults: RewardParams
+
+
+#: name -> the term's function and params with defaults: the one registry of terms.
+REWARD_SPECS: dict[str, RewardSpec] = {
+    "track_3pt": RewardSpec(track_3pt, TRACK_3PT_DEFAULTS),
+    "track_3pt_current_frame": RewardSpec(track_3pt_current_frame, TRACK_3PT_DEFAULTS),
+    "track_base": RewardSpec(track_base, TRACK_BASE_DEFAULTS),
+    "guidance_joints": RewardSpec(guidance_joints, GUIDANCE_JOINTS_DEFAULTS),
+    "anchor_pos": RewardSpec(anchor_pos, KernelParams(sigma=0.3)),
+    "anchor_ori": RewardSpec(anchor_ori, KernelParams(sigma=0.4)),
+    "body_pos": RewardSpec(body_pos, KernelParams(sigma=0.3)),
+    "body_ori": RewardSpec(body_ori, KernelParams(sigma=0.4)),
+    "body_linvel": RewardSpec(body_linvel, KernelParams(sigma=1.0)),
+    "body_angvel": RewardSpec(body_angvel, KernelParams(sigma=3.14)),
+    "feet_pos": RewardSpec(feet_pos, KernelParams(sigma=0.1)),
+    "action_rate": RewardSpec(action_rate, NoParams()),
+    "joint_limit": RewardSpec(joint_limit, JOINT_LIMIT_DEFAULTS),
+    "torque": RewardSpec(torque, NoParams()),
 }
+#: name -> reward term function.
+REWARD_TERMS: dict[str, RewardFn] = {name: spec.fn for name, spec in REWARD_SPECS.items()}
+
+
+def term_params(
+    name: str, params: Iterable[tuple[str, float]] | Mapping[str, float] = ()
+) -> RewardParams:
+    """The typed params of term ``name``: its defaults with ``params`` (``RewardTerm.params``
+    pairs, or a mapping) in their place.
+
+    Raises:
+      ConfigError: an unknown term, a key the term does not take, a key given twice, or a
+        value that is not a finite real number (the message names the term and the key).
+    """
+    if name not in REWARD_SPECS:
+        raise ConfigError(f"unknown reward term {name!r}; known: {sorted(REWARD_SPECS)}")
+    defaults = REWARD_SPECS[name].defaults
+    pairs = list(params.items()) if isinstance(params, Mapping) else list(params)
+    known = [f.name for f in dataclasses.fields(defaults)]
+    given: dict[str, float] = {}
+    for key, value in pairs:
+        if key not in known:
+            takes = f"takes {known}" if known else "takes no params"
+            raise ConfigError(f"RewardTerm({name}).params: unknown key {key!r}; {name} {takes}")
+        if key in given:
+            raise ConfigError(f"RewardTerm({name}).params: key {key!r} is given twice")
+        if (
+            not isinstance(value, numbers.Real)
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+        ):
+            raise ConfigError(
+                f"RewardTerm({name}).params[{key!r}] must be a finite number, got {value!r}"
+            )
+        given[key] = float(value)
+    return dataclasses.replace(defaults, **given)
+
+
+def default_params(name: str) -> tuple[tuple[str, float], ...]:
+    """Term ``name``'s defaults as ``RewardTerm.params`` pairs (field order)."""
+    return tuple(dataclasses.asdict(term_params(name)).items())
 
 
 #: Terms that read ``after.guide`` (the env must build ASYNC-CA guidance).

@@ -182,7 +182,7 @@ class TrackingEnv:
         self._period_steps = p.update_period_steps(config.control_dt_s)
         self._jitter_steps = p.update_jitter_s / config.control_dt_s
         self._reward_terms = tuple(
-            (t.name, float(t.weight), t.param_dict()) for t in config.reward.terms
+            (t.name, float(t.weight), t.typed_params()) for t in config.reward.terms
         )
         self.obs_terms = obs_lib.observation_terms(config.observation_set, config.use_time_index)
         self.teacher_obs_terms = obs_lib.observation_terms("teacher")

@@ -20,6 +20,7 @@ from mjx_async.envs.baselines import current_frame_cache, current_frame_targets_
 from mjx_async.envs.plan_cache import PlanCache, advance_cache, empty_cache
 from mjx_async.envs.registry import ENVS, make_env
 from mjx_async.envs.rewards import (
+    SlidingWindowParams,
     planning_frame_pos_rot_error,
     track_3pt,
     track_3pt_current_frame,
@@ -31,7 +32,7 @@ from mjx_async.motion.procedural import generate_clip
 NUM_ENVS = 2
 DT, NU = 0.02, 20.0
 CONSTS = SimpleNamespace(control_dt_s=DT, waypoint_rate_hz=NU)
-P3 = {"w_p": 40.0, "w_R": 40.0, "sigma_p": 0.05, "sigma_R": 0.3}
+P3 = SlidingWindowParams(w_p=40.0, w_R=40.0, sigma_p=0.05, sigma_R=0.3)
 
 
 def _synthetic_cache() -> PlanCache:
@@ -208,7 +209,7 @@ def test_sync_wasc_env_contract(wasc) -> None:
     np.testing.assert_array_equal(states[-1].cache.plan_bk, states[0].cache.plan_bk)
     pairs = list(_live_pairs(states))
     assert len(pairs) >= 10
-    params = dict(wasc.config.reward.terms[0].params)
+    params = wasc.config.reward.terms[0].typed_params()
     vm_err = jax.vmap(lambda c, kp: planning_frame_pos_rot_error(c, kp, DT, 0.05))
     vm_rew = jax.vmap(lambda b, a: track_3pt_current_frame(wasc.consts, b, a, params))
     for before, after in pairs:

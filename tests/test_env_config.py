@@ -95,3 +95,53 @@ def test_registered_envs_train_with_adaptive_reset_sampling() -> None:
     for name in ENVS:
         rs = get_config(name).reset_sampling
         assert (rs.mode, rs.bin_steps, rs.uniform_ratio, rs.decay) == ("adaptive", 25, 0.1, 0.999)
+
+
+# --------------------------------------------------------------------------- reward params
+
+
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ((("sigm", 0.3),), r"RewardTerm\(anchor_pos\)\.params: unknown key 'sigm'.*\['sigma'\]"),
+        ((("sigma", "0.3"),), r"RewardTerm\(anchor_pos\)\.params\['sigma'\] must be a finite"),
+        ((("sigma", True),), r"RewardTerm\(anchor_pos\)\.params\['sigma'\] must be a finite"),
+        ((("sigma", float("inf")),), r"params\['sigma'\] must be a finite number"),
+        ((("sigma", 0.3), ("sigma", 0.4)), r"key 'sigma' is given twice"),
+    ],
+)
+def test_reward_params_are_checked_when_the_term_is_built(params, match) -> None:
+    with pytest.raises(ConfigError, match=match):
+        RewardTerm("anchor_pos", 1.0, params)
+
+
+def test_reward_params_take_the_declared_defaults() -> None:
+    from mjx_async.envs import rewards
+
+    with pytest.raises(ConfigError, match=r"RewardTerm\(torque\)\.params: unknown key 'w'.*no"):
+        RewardTerm("torque", 1.0, (("w", 1.0),))
+    assert set(rewards.REWARD_TERMS) == set(rewards.REWARD_SPECS)
+    assert RewardTerm("anchor_pos", 1.0).typed_params() == rewards.KernelParams(sigma=0.3)
+    assert RewardTerm("joint_limit", 1.0, (("soft_fraction", 1),)).typed_params() == (
+        rewards.JointLimitParams(soft_fraction=1.0)
+    )
+    teacher = {t.name: t for t in get_config("teacher").reward.terms}
+    assert teacher["body_angvel"].param_dict() == {"sigma": 3.14}  # written out in full
+    assert teacher["joint_limit"].param_dict() == {"soft_fraction": 0.95}  # an override
+
+
+def test_saved_run_configs_still_load() -> None:
+    """The committed runs' config.json files rebuild, their reward params typed."""
+    import json
+    from pathlib import Path
+
+    from mjx_async.train.presets import config_from_json
+
+    files = sorted(
+        Path(__file__).resolve().parents[1].glob("docs/results/checkpoints/*/config.json")
+    )
+    assert files
+    for path in files:
+        env = config_from_json(json.loads(path.read_text())["env"], f"{path}:env")
+        for term in env.reward.terms:
+            term.typed_params()

@@ -8,6 +8,7 @@ Guidance files are written by ``mpc.batches.write_clip`` from the clips' own pla
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from pathlib import Path
@@ -25,7 +26,7 @@ from mjx_async.envs import guidance as gd
 from mjx_async.envs.config import async_ca_config, student_config
 from mjx_async.envs.observations import OBS_TERMS
 from mjx_async.envs.registry import make_env
-from mjx_async.envs.rewards import guidance_joints_value, track_base_value
+from mjx_async.envs.rewards import TRACK_BASE_DEFAULTS, guidance_joints_value, track_base_value
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank
 from mjx_async.motion.procedural import generate_clip
@@ -343,7 +344,8 @@ def test_track_base_by_hand() -> None:
         track_base_value(_cache(10, b_tk), guide, far, DT, 20.0), 0.8, rtol=1e-5
     )
     # params override, invalid cache gives 0
-    r = track_base_value(_cache(1, b_tk), guide, on, DT, 20.0, {"w_p": 1.0, "w_R": 0.0})
+    position_only = dataclasses.replace(TRACK_BASE_DEFAULTS, w_p=1.0, w_R=0.0)
+    r = track_base_value(_cache(1, b_tk), guide, on, DT, 20.0, position_only)
     np.testing.assert_allclose(r, DT, rtol=1e-5)
     assert float(track_base_value(_cache(1, b_tk, valid=False), guide, on, DT, 20.0)) == 0.0
 

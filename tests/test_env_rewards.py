@@ -70,7 +70,10 @@ def test_track_3pt_registry_term_and_invalid_cache() -> None:
     r = rewards.REWARD_TERMS["track_3pt"](consts, None, after, rewards.TRACK_3PT_DEFAULTS)
     assert float(r) == pytest.approx(1.042709, rel=1e-5)
     after.cache = _known_cache(base, 1, valid=False)
-    assert float(rewards.REWARD_TERMS["track_3pt"](consts, None, after, {})) == 0.0
+    assert (
+        float(rewards.REWARD_TERMS["track_3pt"](consts, None, after, rewards.TRACK_3PT_DEFAULTS))
+        == 0.0
+    )
 
 
 def test_track_3pt_perfect_tracking_gives_the_maximum() -> None:
@@ -106,11 +109,14 @@ def test_penalties_hand_computed() -> None:
     before = SimpleNamespace(last_action=jnp.zeros(2))
     after = SimpleNamespace(robot=robot, last_action=jnp.array([1.0, 2.0]))
     # soft fraction 0.5: soft ranges [-0.5, 0.5] and [0.5, 1.5] -> 0.2 + 0.3
-    jl = rewards.REWARD_TERMS["joint_limit"](consts, before, after, {"soft_fraction": 0.5})
+    half = rewards.JointLimitParams(soft_fraction=0.5)
+    jl = rewards.REWARD_TERMS["joint_limit"](consts, before, after, half)
     assert float(jl) == pytest.approx(0.5, abs=1e-6)
-    assert float(rewards.REWARD_TERMS["joint_limit"](consts, before, after, {})) == 0.0
-    assert float(rewards.REWARD_TERMS["torque"](consts, before, after, {})) == pytest.approx(0.5)
-    assert float(rewards.REWARD_TERMS["action_rate"](consts, before, after, {})) == 5.0
+    full = rewards.JOINT_LIMIT_DEFAULTS
+    none = rewards.NoParams()
+    assert float(rewards.REWARD_TERMS["joint_limit"](consts, before, after, full)) == 0.0
+    assert float(rewards.REWARD_TERMS["torque"](consts, before, after, none)) == pytest.approx(0.5)
+    assert float(rewards.REWARD_TERMS["action_rate"](consts, before, after, none)) == 5.0
 
 
 def test_joint_limit_margin_percentile() -> None:
@@ -140,10 +146,11 @@ def test_teacher_kernels_are_one_on_the_reference_and_drop_with_error() -> None:
     )
     after = SimpleNamespace(ref=ref, robot=robot)
     for name in ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_linvel", "body_angvel"):
-        assert float(rewards.REWARD_TERMS[name](None, None, after, {})) == pytest.approx(1.0)
+        defaults = rewards.REWARD_SPECS[name].defaults
+        assert float(rewards.REWARD_TERMS[name](None, None, after, defaults)) == pytest.approx(1.0)
     robot.root_pose_w = geo.se3(jnp.array([0.3, 0.0, 0.8]), ref.root_quat_w)
     # exp(-0.3^2 / 0.3^2) = exp(-1)
-    v = rewards.REWARD_TERMS["anchor_pos"](None, None, after, {"sigma": 0.3})
+    v = rewards.REWARD_TERMS["anchor_pos"](None, None, after, rewards.KernelParams(0.3))
     assert float(v) == pytest.approx(math.exp(-1.0), rel=1e-5)
 
 
@@ -166,13 +173,13 @@ def test_feet_pos_is_heading_relative_and_penalises_a_foot_left_on_the_ground() 
     )
     after = SimpleNamespace(ref=ref, robot=robot)
     term = rewards.REWARD_TERMS["feet_pos"]
-    assert float(term(None, None, after, {"sigma": 0.1})) == pytest.approx(1.0, abs=1e-5)
+    assert float(term(None, None, after, rewards.KernelParams(0.1))) == pytest.approx(1.0, abs=1e-5)
     # a shuffling robot: the lifted foot stays on the floor (0.1 m off) -> exp(-(0.01 / 2) / 0.01)
     robot.foot_pos_w = robot.foot_pos_w.at[0, 2].set(0.0)
-    got = float(term(None, None, after, {"sigma": 0.1}))
+    got = float(term(None, None, after, rewards.KernelParams(0.1)))
     assert got == pytest.approx(math.exp(-0.5), rel=1e-4)
     # the pelvis height does not enter: lowering the robot's pelvis changes nothing
     robot.root_pose_w = geo.se3(
         root_w - jnp.array([0.0, 0.0, 0.2]), geo.se3_quat(robot.root_pose_w)
     )
-    assert float(term(None, None, after, {"sigma": 0.1})) == pytest.approx(got, rel=1e-5)
+    assert float(term(None, None, after, rewards.KernelParams(0.1))) == pytest.approx(got, rel=1e-5)
