@@ -847,14 +847,12 @@ def _add_source_format(p: argparse.ArgumentParser) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="mjx-async",
-        description="Asynchronous sparse upper-body tracking for the Unitree G1 in MuJoCo MJX.",
-    )
-    parser.add_argument("--version", action="store_true", help="print the version and exit")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+#: The sub-parsers object of an ``argparse`` parser (``add_subparsers``).
+_Subparsers = argparse._SubParsersAction  # argparse gives it no public name
 
+
+def _add_quickstart_parser(sub: _Subparsers) -> None:
+    """``mjx-async quickstart``."""
     quick = sub.add_parser(
         "quickstart",
         help="the main job on the built-in default data",
@@ -876,11 +874,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate_args(quick)
     quick.set_defaults(func=_cmd_quickstart)
 
+
+def _add_motions_parser(sub: _Subparsers) -> None:
+    """``mjx-async motions`` and its sub-commands."""
     motions = sub.add_parser(
         "motions", help="motion clips: generate, import, inspect, plot, render"
     )
     msub = motions.add_subparsers(dest="motions_command", metavar="SUBCOMMAND", required=True)
 
+    _add_motions_generate_parser(msub)
+    _add_motions_import_parser(msub)
+    _add_motions_info_parser(msub)
+    _add_motions_plot_parser(msub)
+    _add_motions_render_parser(msub)
+
+
+def _add_motions_generate_parser(msub: _Subparsers) -> None:
+    """``mjx-async motions generate``."""
     gen = msub.add_parser(
         "generate",
         help="write the built-in procedural motion set",
@@ -890,6 +900,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_generate_args(gen)
     gen.set_defaults(func=_cmd_motions_generate)
 
+
+def _add_motions_import_parser(msub: _Subparsers) -> None:
+    """``mjx-async motions import``."""
     imp = msub.add_parser(
         "import",
         help="convert CSV / mjlab or holosoma NPZ / GMR pickle clips to the internal npz format",
@@ -921,6 +934,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_source_format(imp)
     imp.set_defaults(func=_cmd_motions_import)
 
+
+def _add_motions_info_parser(msub: _Subparsers) -> None:
+    """``mjx-async motions info``."""
     info = msub.add_parser(
         "info",
         help="duration, rate, keypoint ranges, foot slip/penetration, joint-limit violations",
@@ -929,12 +945,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_source_format(info)
     info.set_defaults(func=_cmd_motions_info)
 
+
+def _add_motions_plot_parser(msub: _Subparsers) -> None:
+    """``mjx-async motions plot``."""
     plot = msub.add_parser("plot", help="PNG of a clip's keypoint trajectories and base path")
     plot.add_argument("path", type=Path, help="a clip file")
     plot.add_argument("--out", type=Path, default=None, help="PNG path (default: beside it)")
     _add_source_format(plot)
     plot.set_defaults(func=_cmd_motions_plot)
 
+
+def _add_motions_render_parser(msub: _Subparsers) -> None:
+    """``mjx-async motions render``."""
     render = msub.add_parser(
         "render", help="mp4 video of a clip (needs offscreen OpenGL: EGL or OSMesa)"
     )
@@ -947,10 +969,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_source_format(render)
     render.set_defaults(func=_cmd_motions_render)
 
+
+def _add_mpc_parser(sub: _Subparsers) -> None:
+    """``mjx-async mpc`` and its sub-commands."""
     mpc = sub.add_parser(
         "mpc", help="mink MPC completion of sparse plans: guidance batches, accuracy, plots"
     )
     psub = mpc.add_subparsers(dest="mpc_command", metavar="SUBCOMMAND", required=True)
+    _add_mpc_complete_parser(psub)
+    _add_mpc_accuracy_parser(psub)
+    _add_mpc_lookup_error_parser(psub)
+    _add_mpc_plot_parser(psub)
+
+
+def _add_mpc_complete_parser(psub: _Subparsers) -> None:
+    """``mjx-async mpc complete``."""
     comp = psub.add_parser(
         "complete",
         help="complete every plan of whole clips into guidance npz files (resumable)",
@@ -971,6 +1004,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="recompute files written with other settings"
     )
     comp.set_defaults(func=_cmd_mpc_complete)
+
+
+def _add_mpc_accuracy_parser(psub: _Subparsers) -> None:
+    """``mjx-async mpc accuracy``."""
     acc = psub.add_parser(
         "accuracy",
         help="completed vs true base and keypoint residuals of guidance files",
@@ -982,6 +1019,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     acc.add_argument("paths", type=Path, nargs="+", help="guidance files or folders")
     acc.set_defaults(func=_cmd_mpc_accuracy)
+
+
+def _add_mpc_lookup_error_parser(psub: _Subparsers) -> None:
+    """``mjx-async mpc lookup-error``."""
     look = psub.add_parser(
         "lookup-error",
         help="error of reading guidance off its grid (re-timed coarse plans vs fine ones)",
@@ -994,6 +1035,10 @@ def build_parser() -> argparse.ArgumentParser:
     look.add_argument("--coarse-rate", type=float, default=1.0, help="coarse grid rate (Hz)")
     look.add_argument("--fine-rate", type=float, default=10.0, help="fine grid rate (Hz)")
     look.set_defaults(func=_cmd_mpc_lookup_error)
+
+
+def _add_mpc_plot_parser(psub: _Subparsers) -> None:
+    """``mjx-async mpc plot``."""
     mplot = psub.add_parser("plot", help="PNG (and mp4) of one completed plan")
     mplot.add_argument("path", type=Path, help="a guidance file")
     mplot.add_argument("--plan", type=int, default=0, help="plan index k")
@@ -1003,6 +1048,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mplot.set_defaults(func=_cmd_mpc_plot)
 
+
+def _add_train_parser(sub: _Subparsers) -> None:
+    """``mjx-async train``."""
     train = sub.add_parser(
         "train",
         help="train a policy: teacher, student, student-scratch, student-no-time-index, "
@@ -1145,6 +1193,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.set_defaults(func=_cmd_train)
 
+
+def _add_export_parser(sub: _Subparsers) -> None:
+    """``mjx-async export``."""
     export = sub.add_parser(
         "export",
         help="export a teacher or student run's policy to a NumPy npz (mjx_async.numpy_policy)",
@@ -1165,6 +1216,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     export.set_defaults(func=_cmd_export)
 
+
+def _add_eval_parser(sub: _Subparsers) -> None:
+    """``mjx-async eval``."""
     ev = sub.add_parser(
         "eval",
         help="evaluate policies on a paper experiment (table1, table2, replan, speed, ood)",
@@ -1178,6 +1232,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_arguments(ev)
     ev.set_defaults(func=_cmd_eval)
 
+
+def _add_replot_parser(sub: _Subparsers) -> None:
+    """``mjx-async replot``."""
     replot = sub.add_parser(
         "replot",
         help="redraw evaluation reports' tables and plots from their saved rows",
@@ -1195,6 +1252,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     replot.set_defaults(func=_cmd_replot)
 
+
+def _add_select_ood_parser(sub: _Subparsers) -> None:
+    """``mjx-async select-ood``."""
     ood = sub.add_parser(
         "select-ood",
         help="select OOD motion sets (ood1 / ood2) where a controller fails zero-shot",
@@ -1209,8 +1269,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_ood_arguments(ood)
     ood.set_defaults(func=_cmd_select_ood)
 
+
+def _add_bench_parser(sub: _Subparsers) -> _Subparsers:
+    """``mjx-async bench`` and its sub-commands; returns its sub-parsers (the deploy
+    commands add ``bench deploy`` to them)."""
     bench = sub.add_parser("bench", help="benchmarks")
     bsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
+    _add_bench_mpc_parser(bsub)
+    _add_bench_env_parser(bsub)
+    _add_bench_ppo_parser(bsub)
+    _add_bench_scaling_parser(bsub)
+    return bsub
+
+
+def _add_bench_mpc_parser(bsub: _Subparsers) -> None:
+    """``mjx-async bench mpc``."""
     bmpc = bsub.add_parser(
         "mpc",
         help="time to complete one plan (one core) and batch plans/s (all cores)",
@@ -1226,6 +1299,10 @@ def build_parser() -> argparse.ArgumentParser:
     bmpc.add_argument("--clip-seconds", type=float, default=20.0, help="length of each clip")
     bmpc.add_argument("--workers", type=int, default=None, help="processes (default: all)")
     bmpc.set_defaults(func=_cmd_bench_mpc)
+
+
+def _add_bench_env_parser(bsub: _Subparsers) -> None:
+    """``mjx-async bench env``."""
     benv = bsub.add_parser(
         "env",
         help="env steps/s of the teacher and student envs beside raw MJX physics and C MuJoCo",
@@ -1250,6 +1327,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     benv.add_argument("--out", type=Path, default=None, help="also write the table here")
     benv.set_defaults(func=_cmd_bench_env)
+
+
+def _add_bench_ppo_parser(bsub: _Subparsers) -> None:
+    """``mjx-async bench ppo``."""
     bppo = bsub.add_parser(
         "ppo",
         help="one PPO iteration split into rollout and update, beside brax's PPO",
@@ -1292,6 +1373,10 @@ def build_parser() -> argparse.ArgumentParser:
         "explicit options still win",
     )
     bppo.set_defaults(func=_cmd_bench_ppo)
+
+
+def _add_bench_scaling_parser(bsub: _Subparsers) -> None:
+    """``mjx-async bench scaling``."""
     bscale = bsub.add_parser(
         "scaling",
         help="student distillation iteration on 1, 2, 4, 8 devices (data parallel)",
@@ -1327,6 +1412,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bscale.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
     bscale.set_defaults(func=_cmd_bench_scaling)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mjx-async`` parser: one ``_add_<command>_parser`` per sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="mjx-async",
+        description="Asynchronous sparse upper-body tracking for the Unitree G1 in MuJoCo MJX.",
+    )
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_quickstart_parser(sub)
+    _add_motions_parser(sub)
+    _add_mpc_parser(sub)
+    _add_train_parser(sub)
+    _add_export_parser(sub)
+    _add_eval_parser(sub)
+    _add_replot_parser(sub)
+    _add_select_ood_parser(sub)
+    bsub = _add_bench_parser(sub)
     from mjx_async.deploy.cli import add_parsers as add_deploy_parsers
 
     add_deploy_parsers(sub, bsub)  # deploy sim2sim / robot, bench deploy
