@@ -175,6 +175,24 @@ def test_default_checkpoints_hold_the_learner_and_a_resume_restarts_the_envs(
     assert all(np.isfinite(r["episode_return"]) for r in rows)
 
 
+def test_options_object_and_keywords_run_the_same(tmp_path: Path) -> None:
+    """``RunOptions`` and its fields given as keywords are one thing; keywords replace the
+    object's fields; an unknown keyword is a TypeError naming it."""
+    opts = runner.RunOptions(num_iterations=2, seed=3, progress=False, **LEARNER)
+    by_object = runner.run_training(_cfg(), PointMass(), tmp_path / "a", opts)
+    by_keywords = runner.run_training(
+        _cfg(), PointMass(), tmp_path / "b", num_iterations=2, seed=3, progress=False, **LEARNER
+    )
+    _assert_bitwise_equal(by_object.state.params, by_keywords.state.params)
+    assert [r["episode_return"] for r in by_object.history] == [
+        r["episode_return"] for r in by_keywords.history
+    ]
+    mixed = runner.run_training(_cfg(), PointMass(), tmp_path / "c", opts, num_iterations=1)
+    assert len(mixed.history) == 1
+    with pytest.raises(TypeError, match="num_iteration"):
+        runner.run_training(_cfg(), PointMass(), tmp_path / "d", num_iteration=1)
+
+
 def test_auto_keeps_a_small_env_state_and_leaves_out_a_large_one(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -374,39 +374,11 @@ def _distill_iteration_fn(
     return distill.make_distill_iteration(cfg, env, teacher, mesh)
 
 
-def run_training(
-    cfg: ppo.PPOConfig | distill.DistillConfig,
-    env: Any,
-    run_dir: str | os.PathLike[str],
-    *,
-    teacher: distill.Teacher | None = None,
-    resume: bool = False,
-    num_iterations: int | None = None,
-    seed: int = 0,
-    progress: bool = True,
-    checkpoint_every: int = 10,
-    keep_last: int = 3,
-    best_metric: str | None = "episode_return",
-    tensorboard: bool = True,
-    plots: bool = True,
-    plot_every_s: float = 60.0,
-    on_iteration: Callable[[int, dict[str, float]], None] | None = None,
-    allow_config_change: bool = False,
-    time_limit_s: float | None = None,
-    time_limit_from: float | None = None,
-    devices: sharding.DeviceSpec = 1,
-    checkpoint_env_state: bool | Literal["auto"] = "auto",
-    checkpoint_env_state_max_bytes: int | None = None,
-) -> RunResult:
-    """Train ``cfg`` on ``env`` in a host loop, with checkpoints and logs in ``run_dir``.
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How ``run_training`` runs and records a run: everything but what is trained.
 
-    Args:
-      cfg: a ``PPOConfig`` (PPO, e.g. the teacher) or a ``DistillConfig`` (the student:
-        distillation from ``teacher``, or student-scratch with ``teacher=None``).
-      env: an env following ``mjx_async.train.env_protocol.Env``.
-      teacher: the frozen teacher of a ``DistillConfig`` run (``None`` only when its
-        ``lambda_act`` stays 0); must be ``None`` for a ``PPOConfig``.
-      run_dir: the run folder (created).
+    Attributes:
       resume: continue from the latest readable checkpoint in ``run_dir`` (a fresh start
         if there is none). Without it, a ``run_dir`` that already holds checkpoints is
         refused.
@@ -457,6 +429,58 @@ def run_training(
       checkpoint_env_state_max_bytes: the largest env state ``"auto"`` stores, in bytes
         (>= 0; default ``None``: ``CHECKPOINT_ENV_STATE_MAX_BYTES``, 64 MiB). Lower it to
         keep checkpoints small, raise it for exact resumes of larger runs.
+    """
+
+    resume: bool = False
+    num_iterations: int | None = None
+    seed: int = 0
+    progress: bool = True
+    checkpoint_every: int = 10
+    keep_last: int = 3
+    best_metric: str | None = "episode_return"
+    tensorboard: bool = True
+    plots: bool = True
+    plot_every_s: float = 60.0
+    on_iteration: Callable[[int, dict[str, float]], None] | None = None
+    allow_config_change: bool = False
+    time_limit_s: float | None = None
+    time_limit_from: float | None = None
+    devices: sharding.DeviceSpec = 1
+    checkpoint_env_state: bool | Literal["auto"] = "auto"
+    checkpoint_env_state_max_bytes: int | None = None
+
+
+def _resolve_options(options: RunOptions | None, fields: dict[str, Any]) -> RunOptions:
+    """``options`` (default ``RunOptions()``) with ``fields`` in place of its own."""
+    names = {f.name for f in dataclasses.fields(RunOptions)}
+    unknown = sorted(set(fields) - names)
+    if unknown:
+        raise TypeError(f"run_training() got unexpected keyword argument(s) {unknown}")
+    base = RunOptions() if options is None else options
+    return dataclasses.replace(base, **fields) if fields else base
+
+
+def run_training(
+    cfg: ppo.PPOConfig | distill.DistillConfig,
+    env: Any,
+    run_dir: str | os.PathLike[str],
+    options: RunOptions | None = None,
+    *,
+    teacher: distill.Teacher | None = None,
+    **option_fields: Any,
+) -> RunResult:
+    """Train ``cfg`` on ``env`` in a host loop, with checkpoints and logs in ``run_dir``.
+
+    Args:
+      cfg: a ``PPOConfig`` (PPO, e.g. the teacher) or a ``DistillConfig`` (the student:
+        distillation from ``teacher``, or student-scratch with ``teacher=None``).
+      env: an env following ``mjx_async.train.env_protocol.Env``.
+      run_dir: the run folder (created).
+      options: how the run is run and recorded (``RunOptions``; default ``RunOptions()``).
+      teacher: the frozen teacher of a ``DistillConfig`` run (``None`` only when its
+        ``lambda_act`` stays 0); must be ``None`` for a ``PPOConfig``.
+      **option_fields: ``RunOptions`` fields by name, in place of those of ``options``
+        (``run_training(cfg, env, run_dir, resume=True, num_iterations=5)``).
 
     Returns:
       A ``RunResult``.
@@ -470,6 +494,8 @@ def run_training(
         passed over, saying so: ``newest_readable_checkpoint``), or the one resumed does
         not match the state.
     """
+    opts = _resolve_options(options, option_fields)
+    checkpoint_env_state = opts.checkpoint_env_state  # "auto" is decided below
     is_distill = isinstance(cfg, distill.DistillConfig)
     if not is_distill and not isinstance(cfg, ppo.PPOConfig):
         raise ConfigError(
@@ -478,25 +504,31 @@ def run_training(
     if not is_distill and teacher is not None:
         raise ConfigError("run_training teacher= is for a DistillConfig; cfg is a PPOConfig")
     ppo_cfg: ppo.PPOConfig = cfg.ppo if is_distill else cfg
-    total = ppo_cfg.num_iterations if num_iterations is None else num_iterations
+    total = ppo_cfg.num_iterations if opts.num_iterations is None else opts.num_iterations
     for name, value, lo in (
         ("num_iterations", total, 0),
-        ("checkpoint_every", checkpoint_every, 1),
-        ("keep_last", keep_last, 1),
-        ("seed", seed, 0),
+        ("checkpoint_every", opts.checkpoint_every, 1),
+        ("keep_last", opts.keep_last, 1),
+        ("seed", opts.seed, 0),
     ):
         if not isinstance(value, int) or isinstance(value, bool) or value < lo:
             raise ConfigError(f"run_training {name} must be an integer >= {lo}, got {value!r}")
-    if isinstance(plot_every_s, bool) or not (
-        isinstance(plot_every_s, (int, float)) and math.isfinite(plot_every_s) and plot_every_s >= 0
+    if isinstance(opts.plot_every_s, bool) or not (
+        isinstance(opts.plot_every_s, (int, float))
+        and math.isfinite(opts.plot_every_s)
+        and opts.plot_every_s >= 0
     ):
-        raise ConfigError(f"run_training plot_every_s must be >= 0 seconds, got {plot_every_s!r}")
-    if time_limit_s is not None and not time_limit_s > 0:
-        raise ConfigError(f"run_training time_limit_s must be > 0 seconds, got {time_limit_s!r}")
-    mesh = sharding.mesh_for(devices)
+        raise ConfigError(
+            f"run_training plot_every_s must be >= 0 seconds, got {opts.plot_every_s!r}"
+        )
+    if opts.time_limit_s is not None and not opts.time_limit_s > 0:
+        raise ConfigError(
+            f"run_training time_limit_s must be > 0 seconds, got {opts.time_limit_s!r}"
+        )
+    mesh = sharding.mesh_for(opts.devices)
     sharding.check_env_batch(ppo_cfg.num_envs, mesh, "ppo.num_envs" if is_distill else "num_envs")
     main_process = distributed.is_main_process()
-    progress = progress and main_process
+    progress = opts.progress and main_process
     from mjx_async.train import post
 
     if isinstance(cfg, post.PostConfig):  # post-training: ``teacher`` is the frozen pi_0
@@ -511,11 +543,11 @@ def run_training(
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     run_opts = {
-        "seed": seed,
+        "seed": opts.seed,
         "num_iterations": total,
-        "checkpoint_every": checkpoint_every,
-        "keep_last": keep_last,
-        "best_metric": best_metric,
+        "checkpoint_every": opts.checkpoint_every,
+        "keep_last": opts.keep_last,
+        "best_metric": opts.best_metric,
         "devices": sharding.num_devices(mesh),
         "checkpoint_env_state": checkpoint_env_state,
     }
@@ -526,8 +558,8 @@ def run_training(
         )
     env_state_max_bytes = (
         CHECKPOINT_ENV_STATE_MAX_BYTES
-        if checkpoint_env_state_max_bytes is None
-        else checkpoint_env_state_max_bytes
+        if opts.checkpoint_env_state_max_bytes is None
+        else opts.checkpoint_env_state_max_bytes
     )
     if (
         not isinstance(env_state_max_bytes, int)
@@ -536,7 +568,7 @@ def run_training(
     ):
         raise ConfigError(
             "run_training checkpoint_env_state_max_bytes must be an integer >= 0 bytes, got "
-            f"{checkpoint_env_state_max_bytes!r}"
+            f"{opts.checkpoint_env_state_max_bytes!r}"
         )
     if is_distill:
         run_opts["teacher"] = None if teacher is None else teacher.config
@@ -544,7 +576,7 @@ def run_training(
     parts = ("distill" if is_distill else "ppo", "env", "networks")
     steps_per_iteration = ppo_cfg.num_envs * ppo_cfg.num_steps
 
-    template = jax.eval_shape(init_fn, jax.random.PRNGKey(seed))
+    template = jax.eval_shape(init_fn, jax.random.PRNGKey(opts.seed))
     if checkpoint_env_state == "auto":
         env_bytes = env_state_bytes(template)
         checkpoint_env_state = env_bytes <= env_state_max_bytes
@@ -561,19 +593,19 @@ def run_training(
     # env steps done before this process's first iteration (a resume may change the batch)
     env_steps_offset = 0
     history: list[dict[str, float]] = []
-    if latest is not None and not resume:
+    if latest is not None and not opts.resume:
         raise ConfigError(
             f"run dir {run_dir} already holds checkpoints (latest {latest.name}); pass "
             "--resume to continue it, or choose a new run dir"
         )
-    if resume and latest is not None:
+    if opts.resume and latest is not None:
         latest, saved = newest_readable_checkpoint(run_dir, say=main_process)
         diff = [
             d
             for part in parts
             for d in ckpt.config_diff(saved.config.get(part), config[part], part)
         ]
-        if diff and not allow_config_change:
+        if diff and not opts.allow_config_change:
             raise ConfigError(
                 f"cannot resume {latest}: the config differs from the checkpoint's in "
                 f"{', '.join(diff)}; pass --allow-config-change to continue "
@@ -591,7 +623,9 @@ def run_training(
                 latest, learner_part(template), sharding.ENV_BATCHED_FIELDS, diff
             )
             # every env starts a fresh episode (keyed by the seed and the iteration)
-            fresh = jax.jit(init_fn)(jax.random.fold_in(jax.random.PRNGKey(seed), info.iteration))
+            fresh = jax.jit(init_fn)(
+                jax.random.fold_in(jax.random.PRNGKey(opts.seed), info.iteration)
+            )
             state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
             if progress:
                 why = "the batch changed" if has_env else f"{latest.name} holds no env state"
@@ -616,13 +650,13 @@ def run_training(
                 f"run_training: resuming {run_dir} from iteration {info.iteration}", file=sys.stderr
             )
     else:
-        if resume and progress:
+        if opts.resume and progress:
             print(f"run_training: nothing to resume in {run_dir}; starting fresh", file=sys.stderr)
         if mesh is None:
-            state = jax.jit(init_fn)(jax.random.PRNGKey(seed))
+            state = jax.jit(init_fn)(jax.random.PRNGKey(opts.seed))
         else:
             shardings = sharding.state_shardings(mesh, template)
-            state = jax.jit(init_fn, out_shardings=shardings)(jax.random.PRNGKey(seed))
+            state = jax.jit(init_fn, out_shardings=shardings)(jax.random.PRNGKey(opts.seed))
     if main_process:
         _write_json(run_dir / CONFIG_NAME, config)
 
@@ -633,10 +667,10 @@ def run_training(
     else:
         iteration_fn = _iteration_fn(cfg, env) if mesh is None else _iteration_fn(cfg, env, mesh)
     start = int(sharding.to_host(state.iteration))
-    last_ckpt = latest if resume else None
+    last_ckpt = latest if opts.resume else None
     last_plot_t: float | None = None  # perf_counter of the last checkpoint-time plot
     csv_log = _CsvLog(run_dir / CSV_NAME, history) if main_process else None
-    tb = _TensorBoard(run_dir / TB_DIR, tensorboard and main_process)
+    tb = _TensorBoard(run_dir / TB_DIR, opts.tensorboard and main_process)
     from tqdm import tqdm
 
     bar = tqdm(
@@ -648,7 +682,7 @@ def run_training(
         dynamic_ncols=True,
     )
     t_start = time.perf_counter()
-    t_limit0 = t_start if time_limit_from is None else time_limit_from
+    t_limit0 = t_start if opts.time_limit_from is None else opts.time_limit_from
     row: dict[str, float] = {}
     stopped_early = False
     try:
@@ -687,13 +721,13 @@ def run_training(
                 refresh=False,
             )
             out_of_time = False
-            if time_limit_s is not None:
+            if opts.time_limit_s is not None:
                 elapsed = time.perf_counter() - t_limit0
                 # the first iteration of a process includes the compile: no forecast from it
                 steady_dt = dt if it > start + 1 else 0.0
-                out_of_time = elapsed + steady_dt >= time_limit_s
+                out_of_time = elapsed + steady_dt >= opts.time_limit_s
                 out_of_time = distributed.agree(out_of_time)  # every process stops together
-            if it % checkpoint_every == 0 or it == total or out_of_time:
+            if it % opts.checkpoint_every == 0 or it == total or out_of_time:
                 leaf = _non_finite_leaf(state.params)
                 if leaf is not None:
                     raise TrainingDivergedError(
@@ -713,24 +747,26 @@ def run_training(
                         config=config,
                         metrics=values,
                         wall_time_s=row["wall_time_s"],
-                        keep_last=keep_last,
-                        best_metric=best_metric,
+                        keep_last=opts.keep_last,
+                        best_metric=opts.best_metric,
                     )
                     now = time.perf_counter()
-                    if plots and (last_plot_t is None or now - last_plot_t >= plot_every_s):
+                    if opts.plots and (
+                        last_plot_t is None or now - last_plot_t >= opts.plot_every_s
+                    ):
                         _plot_quietly(history, run_dir / PLOT_NAME)
                         last_plot_t = now
                 else:
                     last_ckpt = ckpt.checkpoint_path(run_dir, it)
-            if on_iteration is not None:
-                on_iteration(it, row)
+            if opts.on_iteration is not None:
+                opts.on_iteration(it, row)
             if out_of_time and it < total:
                 stopped_early = True
                 if progress:
                     print(
-                        f"run_training: time limit of {time_limit_s:.0f} s reached at iteration "
-                        f"{it}; checkpoint {last_ckpt.name if last_ckpt else '-'} written, "
-                        "resume to continue",
+                        f"run_training: time limit of {opts.time_limit_s:.0f} s reached at "
+                        f"iteration {it}; checkpoint {last_ckpt.name if last_ckpt else '-'} "
+                        "written, resume to continue",
                         file=sys.stderr,
                     )
                 break
@@ -739,7 +775,7 @@ def run_training(
         if csv_log is not None:
             csv_log.close()
         tb.close()
-    if plots and main_process:
+    if opts.plots and main_process:
         _plot_quietly(history, run_dir / PLOT_NAME)
     return RunResult(
         state=state,
