@@ -210,6 +210,50 @@ def _validate_scalar(value: float, name: str, positive: bool = False) -> float:
 # --------------------------------------------------------------------------- solver
 
 
+def _validated_inputs(
+    plan_bk: np.ndarray,
+    q_up_tk: np.ndarray,
+    tau_s: float,
+    up_b: np.ndarray | None,
+    height_target_m: float,
+) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
+    """``PlanCompleter.complete``'s inputs checked: the plan ``[H, 3, 7]`` (unit
+    quaternions), ``q_up_tk [17]``, ``tau_s > 0``, the height target and ``up_b [3]``
+    (default +z; non-zero).
+
+    Raises:
+      MpcError: a malformed input (names it).
+    """
+    plan = validate_plan(plan_bk)
+    q0 = _validate_vector(q_up_tk, "q_up_tk", NUM_UP)
+    tau_s = _validate_scalar(tau_s, "tau_s", positive=True)
+    height_target_m = _validate_scalar(height_target_m, "height_target_m")
+    up = np.array([0.0, 0.0, 1.0]) if up_b is None else _validate_vector(up_b, "up_b", 3)
+    if np.linalg.norm(up) < 1e-6:
+        raise MpcError(f"up_b: must be a non-zero direction, got {up}")
+    return plan, q0, tau_s, height_target_m, up
+
+
+@dataclasses.dataclass
+class _Rollout:
+    """What ``PlanCompleter._roll_out`` records (``H`` waypoints, ``S`` QP steps).
+
+    Attributes:
+      base_pose: [H, 7] base pose in ``b_{t_k}``. q_up: [H, 17] joints (rad).
+      kp_pose: [H, 3, 7] keypoint poses. step_dq: [S, 23] each step's displacement.
+      step_quat: [S + 1, 4] base orientation at the start of each step (and after the last).
+      qp_failures, collision_backtracks: counts over the steps.
+    """
+
+    base_pose: np.ndarray
+    q_up: np.ndarray
+    kp_pose: np.ndarray
+    step_dq: np.ndarray
+    step_quat: np.ndarray
+    qp_failures: int = 0
+    collision_backtracks: int = 0
+
+
 class PlanCompleter:
     """mink tasks and limits on the reduced G1 model, reused across plans.
 
@@ -366,97 +410,144 @@ class PlanCompleter:
         Raises:
           MpcError: malformed inputs.
         """
-        cfg = self.config
-        plan = validate_plan(plan_bk)
-        q0 = _validate_vector(q_up_tk, "q_up_tk", NUM_UP)
-        tau_s = _validate_scalar(tau_s, "tau_s", positive=True)
-        height_target_m = _validate_scalar(height_target_m, "height_target_m")
-        up = np.array([0.0, 0.0, 1.0]) if up_b is None else _validate_vector(up_b, "up_b", 3)
-        if np.linalg.norm(up) < 1e-6:
-            raise MpcError(f"up_b: must be a non-zero direction, got {up}")
-        horizon = plan.shape[0]
-        substeps = cfg.substeps
-        dt = tau_s / substeps
-        num_steps = (horizon - 1) * substeps
+        plan, q0, tau_s, height_target_m, up = _validated_inputs(
+            plan_bk, q_up_tk, tau_s, up_b, height_target_m
+        )
+        dt = tau_s / self.config.substeps
+        num_steps = (plan.shape[0] - 1) * self.config.substeps
+        q_start, initial_clip = self._start(q0, height_target_m, up, dt)
+        warm = self._warm_start(previous, previous_offset_s, tau_s, num_steps)
+        rollout = self._roll_out(plan, q_start, dt, warm)
+        return self._completion(plan, tau_s, rollout, initial_clip)
 
-        q_clipped = np.clip(q0, self.joint_range[:, 0], self.joint_range[:, 1])
-        initial_clip = float(np.max(np.abs(q_clipped - q0)))
-        qpos0 = self._identity_qpos(q_clipped)
-        configuration = self.configuration
-        configuration.update(qpos0)
+    def _start(
+        self, q_up_tk: np.ndarray, height_target_m: float, up_b: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, float]:
+        """Put the model at ``z(0) = [I, q_up(t_k)]`` (joints clipped into their limits) and
+        set the posture, height and collision targets of this plan.
+
+        Returns:
+          ``[17]`` the clipped joints (rad) and how far they were clipped (rad).
+        """
+        cfg = self.config
+        q_clipped = np.clip(q_up_tk, self.joint_range[:, 0], self.joint_range[:, 1])
+        initial_clip = float(np.max(np.abs(q_clipped - q_up_tk)))
+        self.configuration.update(self._identity_qpos(q_clipped))
         nominal = q_clipped if cfg.posture_reference == "initial" else home_upper_body()
         self.posture_task.set_target(self._identity_qpos(nominal))
-        self.height_task.set_target(height_target_m, up)
+        self.height_task.set_target(height_target_m, up_b)
         if self.collision_limit is not None:
             # mink bounds a step's displacement G dq by gain * (d - d_min) / dt: scale the
             # gain by dt so that one step closes at most the configured fraction of the gap.
             self.collision_limit.gain = cfg.collision_gap_fraction * dt
+        return q_clipped, initial_clip
 
-        warm = self._warm_start(previous, previous_offset_s, tau_s, num_steps)
+    def _roll_out(
+        self,
+        plan: np.ndarray,
+        q_start: np.ndarray,
+        dt: float,
+        warm: list[np.ndarray | None] | None,
+    ) -> _Rollout:
+        """Run the ``(H - 1) * substeps`` QP steps from the started state (``_start``),
+        recording the state at every waypoint and every step's solution.
 
-        base_pose = np.empty((horizon, 7))
-        q_up = np.empty((horizon, NUM_UP))
-        kp_pose = np.empty((horizon, NUM_KP, 7))
-        step_dq = np.zeros((num_steps, self.model.nv))
-        step_quat = np.empty((num_steps + 1, 4))
-        base_pose[0] = qpos0[:7]
-        q_up[0] = q_clipped
-        kp_pose[0] = self.keypoint_poses()
-        failures = 0
-        backtracks = 0
+        Args:
+          plan: ``[H, 3, 7]`` the validated plan in ``b_{t_k}``.
+          q_start: ``[17]`` the (clipped) joints at ``t_k`` (rad).
+          dt: QP step (s), ``tau / substeps``.
+          warm: per-step primal starts (``_warm_start``) or None.
+        """
+        substeps = self.config.substeps
+        horizon = plan.shape[0]
+        num_steps = (horizon - 1) * substeps
+        out = _Rollout(
+            base_pose=np.empty((horizon, 7)),
+            q_up=np.empty((horizon, NUM_UP)),
+            kp_pose=np.empty((horizon, NUM_KP, 7)),
+            step_dq=np.zeros((num_steps, self.model.nv)),
+            step_quat=np.empty((num_steps + 1, 4)),
+        )
+        out.base_pose[0] = self._identity_qpos(q_start)[:7]
+        out.q_up[0] = q_start
+        out.kp_pose[0] = self.keypoint_poses()
         last_dq: np.ndarray | None = None
-        data = configuration.data
+        data = self.configuration.data
         for j in range(num_steps):
-            step_quat[j] = data.qpos[3:7]
-            target = se3np.interpolate_waypoints(plan, (j + 1) / substeps)
-            for task, pose in zip(self.frame_tasks, target, strict=True):
-                task.set_target(mink.SE3(wxyz_xyz=np.concatenate([pose[3:], pose[:3]])))
+            out.step_quat[j] = data.qpos[3:7]
             initvals = warm[j] if warm is not None and warm[j] is not None else last_dq
-            try:
-                velocity = mink.solve_ik(
-                    configuration,
-                    self.tasks,
-                    dt,
-                    cfg.solver,
-                    damping=cfg.lm_damping,
-                    limits=self.limits,
-                    initvals=initvals if cfg.warm_start else None,
-                )
-            except mink.NoSolutionFound:
-                failures += 1
-                velocity = np.zeros(self.model.nv)
-            qpos_before = data.qpos.copy()
-            configuration.integrate_inplace(velocity, dt)
-            if self.collision_limit is not None and self._collision_violated(qpos_before):
-                velocity, cut = self._backtrack(qpos_before, velocity, dt)
-                backtracks += cut
-            dq = velocity * dt
-            step_dq[j] = dq
+            dq, failed, cuts = self._qp_step(plan, j, dt, initvals)
+            out.qp_failures += failed
+            out.collision_backtracks += cuts
+            out.step_dq[j] = dq
             last_dq = dq
             if (j + 1) % substeps == 0:
                 i = (j + 1) // substeps
-                base_pose[i] = data.qpos[:7]
-                q_up[i] = data.qpos[BASE_NQ:]
-                kp_pose[i] = self.keypoint_poses()
-        step_quat[num_steps] = data.qpos[3:7]
-        res_pos, res_rot = se3np.pose_residuals(plan, kp_pose)
+                out.base_pose[i] = data.qpos[:7]
+                out.q_up[i] = data.qpos[BASE_NQ:]
+                out.kp_pose[i] = self.keypoint_poses()
+        out.step_quat[num_steps] = data.qpos[3:7]
+        return out
+
+    def _qp_step(
+        self, plan: np.ndarray, step: int, dt: float, initvals: np.ndarray | None
+    ) -> tuple[np.ndarray, int, int]:
+        """One QP step toward the plan interpolated at the step's end time, integrated in
+        place (held on a solver failure, backtracked on a collision overshoot).
+
+        Returns:
+          ``[23]`` the step's tangent displacement ``velocity * dt``, 1 if the solver found
+          no solution (else 0), and the step halvings of the collision backtrack.
+        """
+        cfg = self.config
+        configuration = self.configuration
+        target = se3np.interpolate_waypoints(plan, (step + 1) / cfg.substeps)
+        for task, pose in zip(self.frame_tasks, target, strict=True):
+            task.set_target(mink.SE3(wxyz_xyz=np.concatenate([pose[3:], pose[:3]])))
+        failed = 0
+        try:
+            velocity = mink.solve_ik(
+                configuration,
+                self.tasks,
+                dt,
+                cfg.solver,
+                damping=cfg.lm_damping,
+                limits=self.limits,
+                initvals=initvals if cfg.warm_start else None,
+            )
+        except mink.NoSolutionFound:
+            failed = 1
+            velocity = np.zeros(self.model.nv)
+        qpos_before = configuration.data.qpos.copy()
+        configuration.integrate_inplace(velocity, dt)
+        cuts = 0
+        if self.collision_limit is not None and self._collision_violated(qpos_before):
+            velocity, cuts = self._backtrack(qpos_before, velocity, dt)
+        return velocity * dt, failed, cuts
+
+    def _completion(
+        self, plan: np.ndarray, tau_s: float, rollout: _Rollout, initial_clip: float
+    ) -> Completion:
+        """The ``Completion`` of a rollout: residuals against the plan and what is tracked."""
+        cfg = self.config
+        res_pos, res_rot = se3np.pose_residuals(plan, rollout.kp_pose)
         tracked = (res_pos <= cfg.tracked_position_tol_m) & (
             res_rot <= cfg.tracked_rotation_tol_rad
         )
         return Completion(
             tau_s=tau_s,
-            substeps=substeps,
+            substeps=cfg.substeps,
             plan_bk=plan,
-            base_pose_bk=base_pose,
-            q_up=q_up,
-            keypoint_pose_bk=kp_pose,
+            base_pose_bk=rollout.base_pose,
+            q_up=rollout.q_up,
+            keypoint_pose_bk=rollout.kp_pose,
             residual_pos_m=res_pos,
             residual_rot_rad=res_rot,
             tracked=tracked,
-            step_dq=step_dq,
-            step_base_quat=step_quat,
-            qp_failures=failures,
-            collision_backtracks=backtracks,
+            step_dq=rollout.step_dq,
+            step_base_quat=rollout.step_quat,
+            qp_failures=rollout.qp_failures,
+            collision_backtracks=rollout.collision_backtracks,
             initial_clip_rad=initial_clip,
         )
 
