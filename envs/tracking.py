@@ -212,7 +212,7 @@ class TrackingEnv:
         self._fixed_pace: Array | float | None = None
         self._jitter_steps = p.update_jitter_s / config.control_dt_s
         self._reward_terms = tuple(
-            (t.name, float(t.weight), t.param_dict()) for t in config.reward.terms
+            (t.name, float(t.weight), t.typed_params()) for t in config.reward.terms
         )
         #: ``((group, (term, ...)), ...)`` of a grouped reward, else ``()``.
         self.reward_groups: tuple[tuple[str, tuple[str, ...]], ...] = (
