@@ -10,6 +10,22 @@ from pathlib import Path
 DEFAULT_POLICY = Path("docs") / "results" / "policies" / "student.npz"
 
 
+def pace_arg(text: str) -> float:
+    """``--pace``: a number in [0.25, 2] (``messages.PACE_MIN`` / ``PACE_MAX``)."""
+    from mjx_async.deploy.messages import PACE_MAX, PACE_MIN, pace_ok
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not pace_ok(value):
+        raise argparse.ArgumentTypeError(
+            f"the pace must be a number in [{PACE_MIN:g}, {PACE_MAX:g}] (reference seconds "
+            f"per robot second), got {text!r}"
+        )
+    return value
+
+
 def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
     """Add ``deploy`` (to the top-level sub-commands) and ``deploy`` (to ``bench``)."""
     dep = sub.add_parser(
@@ -44,6 +60,16 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
     )
     s2s.add_argument("--jitter-ms", type=float, default=0.0, help="update interval jitter")
     s2s.add_argument("--drop-prob", type=float, default=0.0, help="probability of a lost plan")
+    s2s.add_argument(
+        "--pace",
+        type=pace_arg,
+        default=1.0,
+        metavar="S",
+        help="speed modulation: the planner plays the clip at S clip seconds per second "
+        "(0.25-2) and its plans carry S, so the runner's time index progresses at S; with "
+        "--compare-mjx the MJX evaluation runs at the same pace (a policy follows the pace "
+        "only if trained with one)",
+    )
     s2s.add_argument("--physics", choices=("faithful", "fast"), default="faithful")
     s2s.add_argument("--realtime", action="store_true", help="pace by the wall clock")
     s2s.add_argument("--max-seconds", type=float, default=None, help="cap per clip")
@@ -89,6 +115,15 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
     rob.add_argument("--plan-address", default="tcp://*:5601")
     rob.add_argument("--state-address", default="tcp://*:5602")
     rob.add_argument("--rate", type=float, default=1.0, help="planner:CLIP update rate")
+    rob.add_argument(
+        "--pace",
+        type=pace_arg,
+        default=None,
+        metavar="S",
+        help="speed modulation (0.25-2): the runner's time index progresses at S for every "
+        "plan, overriding the plans' own index_rate (default: each plan's, 1 for plans "
+        "without one); with --source planner:CLIP the planner also plays the clip at S",
+    )
     rob.add_argument("--ramp-s", type=float, default=3.0, help="start-up ramp to the default pose")
     rob.add_argument("--plan-timeout-s", type=float, default=3.0)
     rob.add_argument("--duration-s", type=float, default=None, help="default: until Ctrl-C")
@@ -137,7 +172,7 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
     if args.out is not None:
         s2s.sim2sim_report(
             args.policy, specs, rates, lats, args.out, physics=args.physics,
-            mjx=tuple(args.compare_mjx or ()), max_seconds=args.max_seconds,
+            mjx=tuple(args.compare_mjx or ()), max_seconds=args.max_seconds, pace=args.pace,
         )  # fmt: skip
         print(f"report: {args.out / 'report.md'}")
         return 0
@@ -151,6 +186,7 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
         physics=args.physics,
         realtime=args.realtime,
         seed=args.seed,
+        pace=args.pace,
     )
     runs = []
     try:
@@ -188,7 +224,8 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
     agg, _ = s2s.score(runs, g1.joint_range_rad)
     print(
         f"success {100 * agg['success_rate']:.1f} %, Pos_1s {agg['pos_1s_cm']:.2f} cm, "
-        f"Rot_1s {agg['rot_1s_deg']:.2f} deg ({rates[0]:g} Hz, {lats[0]:g} ms)"
+        f"Rot_1s {agg['rot_1s_deg']:.2f} deg ({rates[0]:g} Hz, {lats[0]:g} ms"
+        + (f", pace {args.pace:g})" if args.pace != 1.0 else ")")
     )
     if args.log is not None:
         print(f"log: {args.log}")
@@ -225,7 +262,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         ref = ClipReference(load_clip_spec(args.source[8:]), g1)
         source = PlannerSimulator(
             ref, g1, horizon=spec.horizon, tau_s=spec.tau_s, update_rate_hz=args.rate,
-            prime=False, clip_start_s=0.0,
+            prime=False, clip_start_s=0.0, pace=1.0 if args.pace is None else args.pace,
         )  # fmt: skip
     else:
         raise DeployError(f"--source {args.source!r}: zmq, mcap:FILE or planner:CLIP")
@@ -237,6 +274,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         duration_s=args.duration_s,
         safety=SafetyConfig(ramp_s=args.ramp_s, plan_timeout_s=args.plan_timeout_s),
         stop_on_fall=False,
+        pace=args.pace,
     )
     runner = Runner(
         policy, spec, robot, source, cfg, g1.joint_range_rad, g1.torque_limit_nm, log=log

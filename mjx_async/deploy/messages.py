@@ -5,7 +5,8 @@
 * ``JointCommand``: PD joint targets with their gains (what Unitree's LowCmd carries).
 * ``Plan``: one planner update ``T_k`` as the env defines it: ``plan_bk [H, 3, 7]`` in the
   robot's base frame at planning time ``b_{t_k}``, ``plan_error [3, 6]`` (``Delta T_k``),
-  the planning time ``t_k_s`` on the robot's clock, and for ASYNC-CA the guidance.
+  the planning time ``t_k_s`` on the robot's clock, the ``index_rate`` at which the
+  planner means its waypoints to be consumed (its pace), and for ASYNC-CA the guidance.
 
 ``check_plan`` returns ``None`` for a usable plan, else the reason it is rejected (the
 runner logs it and keeps its last good plan).
@@ -14,13 +15,43 @@ runner logs it and keeps its last good plan).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
+
+from mjx_async.errors import DeployError
 
 #: Quaternions of a plan must have a norm within this of 1.
 QUAT_NORM_TOL = 1e-3
 #: A plan's planning time may be this far ahead of the runner's clock (clock skew).
 FUTURE_TOL_S = 1e-3
+#: The range of a pace / index rate (reference seconds per robot second), as the env's
+#: ``PaceConfig``.
+PACE_MIN, PACE_MAX = 0.25, 2.0
+
+
+def pace_ok(value: object) -> bool:
+    """Whether ``value`` is a number in ``[PACE_MIN, PACE_MAX]``."""
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and PACE_MIN <= value <= PACE_MAX
+    )
+
+
+def check_pace(value: object, what: str) -> float:
+    """``value`` as a float if it is a pace in ``[PACE_MIN, PACE_MAX]``.
+
+    Raises:
+      DeployError: naming ``what`` (the option or field) and the value.
+    """
+    if not pace_ok(value):
+        raise DeployError(
+            f"{what} must be a pace in [{PACE_MIN:g}, {PACE_MAX:g}] (reference seconds per "
+            f"robot second), got {value!r}"
+        )
+    return float(value)  # type: ignore[arg-type]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +126,11 @@ class Plan:
       seq: sender's sequence number. source: sender's name.
       guidance_base_bk: [H, 7] ASYNC-CA base trajectory in ``b_{t_k}`` or ``None``.
       guidance_q_up_rad: [H, 17] ASYNC-CA upper-body joint reference or ``None``.
+      index_rate: the time index's progression the planner intends, in plan seconds per
+        robot second (its pace: waypoints ``tau`` apart in the clip's time, consumed in
+        ``H tau / index_rate`` s; ``i_hat = floor(index_rate n dt / tau)``), in
+        ``[PACE_MIN, PACE_MAX]``; 1 (the default, and for messages or recordings without
+        it) is the unpaced clock.
     """
 
     t_k_s: float
@@ -105,6 +141,7 @@ class Plan:
     source: str = ""
     guidance_base_bk: np.ndarray | None = None
     guidance_q_up_rad: np.ndarray | None = None
+    index_rate: float = 1.0
 
     @property
     def frame_s(self) -> float:
@@ -134,7 +171,8 @@ def check_plan(
     ``[3, 6]``; NaN / inf anywhere; a quaternion whose norm is off 1 by more than
     ``QUAT_NORM_TOL``; ``t_k_s`` or ``frame_time_s`` later than ``now_s`` (a timestamp
     from the future); ``t_k_s`` not later than the last accepted plan's (out of order or
-    repeated); missing or malformed guidance for a policy that reads it.
+    repeated); an ``index_rate`` that is not a number in ``[PACE_MIN, PACE_MAX]``; missing
+    or malformed guidance for a policy that reads it.
     """
     if not isinstance(plan, Plan):
         return f"not a Plan ({type(plan).__name__})"
@@ -167,6 +205,8 @@ def check_plan(
         return f"frame_time_s={f!r} is not finite or in the future (now {now_s:.4f})"
     if last_t_k_s is not None and t <= last_t_k_s:
         return f"t_k_s={t:.4f} is not after the cached plan's t_k_s={last_t_k_s:.4f} (out of order)"
+    if not pace_ok(plan.index_rate):
+        return f"index_rate={plan.index_rate!r} is not a pace in [{PACE_MIN:g}, {PACE_MAX:g}]"
     if needs_guidance:
         gb = _finite_array(plan.guidance_base_bk) if plan.guidance_base_bk is not None else None
         gq = _finite_array(plan.guidance_q_up_rad) if plan.guidance_q_up_rad is not None else None
@@ -188,7 +228,8 @@ def check_plan(
 #: ``{"t_k_s": float, "frame_time_s": float | null, "seq": int, "source": str,
 #: "horizon": H, "plan_bk": [H * 3 * 7 floats, row-major over (waypoint, keypoint,
 #: x y z qw qx qy qz)], "plan_error": [3 * 6 floats], "guidance_base_bk": [H * 7] | null,
-#: "guidance_q_up_rad": [H * 17] | null}``.
+#: "guidance_q_up_rad": [H * 17] | null, "index_rate": float}``; a message without
+#: ``index_rate`` (or with ``null``) reads as 1 (earlier recordings and planners).
 PLAN_JSON_KEYS: tuple[str, ...] = ("t_k_s", "plan_bk", "plan_error")
 
 
@@ -208,6 +249,7 @@ def plan_to_json(plan: Plan) -> dict[str, object]:
         "plan_error": _flat(plan.plan_error),
         "guidance_base_bk": _flat(plan.guidance_base_bk),
         "guidance_q_up_rad": _flat(plan.guidance_q_up_rad),
+        "index_rate": float(plan.index_rate),
     }
 
 
@@ -236,6 +278,7 @@ def plan_from_json(msg: object) -> Plan | str:
         if gq_a is not None and h > 0 and gq_a.size % h == 0:
             gq_a = gq_a.reshape(h, -1)
         ft = msg.get("frame_time_s")
+        rate = msg.get("index_rate")
         return Plan(
             t_k_s=float(msg["t_k_s"]),
             plan_bk=plan_bk,
@@ -245,6 +288,7 @@ def plan_from_json(msg: object) -> Plan | str:
             source=str(msg.get("source", "")),
             guidance_base_bk=gb_a,
             guidance_q_up_rad=gq_a,
+            index_rate=1.0 if rate is None else float(rate),
         )
     except (TypeError, ValueError) as e:
         return f"message fields are not numbers of the documented layout ({e})"

@@ -4,9 +4,10 @@
 
 * ``reset(prop)``: the env's reset: the proprioception history is ``prop`` repeated, the
   action history zeros;
-* ``observe(prop, cache, steps_since_update)``: the flat float32 observation in the
-  policy's segment order: ``proprio``, ``history`` (proprioception block, then action
-  block, oldest first), ``time_index`` (``i_hat / H``), ``task_plan`` (``[H, 3, 9]``),
+* ``observe(prop, cache, steps_since_update, index_rate)``: the flat float32 observation
+  in the policy's segment order: ``proprio``, ``history`` (proprioception block, then
+  action block, oldest first), ``time_index`` (``i_hat / H``, the index progressing at
+  ``index_rate``, the pace), ``task_plan`` (``[H, 3, 9]``),
   ``task_error`` (``[3, 6]``), and for ASYNC-CA ``guidance_base`` / ``guidance_joints``;
 * ``push(prop, action)``: after the step's action: ``prop`` (the one just observed) and
   the clipped action enter the history, as ``TrackingEnv._advance`` does.
@@ -40,10 +41,28 @@ def proprioception(state: RobotState) -> np.ndarray:
     ).astype(np.float32)
 
 
-def time_index(steps_since_update: int, control_dt_s: float, tau_s: float, horizon: int) -> int:
-    """``i_hat = floor(n dt / tau)`` saturated at ``H - 1`` (``mjx_async.planner.time_index``,
-    with its guard for exact multiples)."""
-    raw = math.floor(np.float32(steps_since_update) * np.float32(control_dt_s / tau_s) + 1e-6)
+def time_index(
+    steps_since_update: int,
+    control_dt_s: float,
+    tau_s: float,
+    horizon: int,
+    index_rate: float = 1.0,
+) -> int:
+    """``i_hat = floor(index_rate n dt / tau)`` saturated at ``H - 1``.
+
+    The env's arithmetic in float32: ``plan_steps`` (``n`` times the cache's
+    ``index_rate``, the pace) into ``mjx_async.planner.time_index`` (with its guard for
+    exact multiples). ``index_rate = 1`` is the unpaced index, bit for bit (``n * 1`` is
+    exact in float32).
+
+    Args:
+      steps_since_update: ``n``, control steps since the plan's ``t_k``.
+      control_dt_s / tau_s: control step and waypoint spacing (s).
+      horizon: ``H`` waypoints.
+      index_rate: plan seconds per robot second (``Plan.index_rate``).
+    """
+    plan_steps = np.float32(steps_since_update) * np.float32(index_rate)
+    raw = math.floor(plan_steps * np.float32(control_dt_s / tau_s) + np.float32(1e-6))
     return int(min(max(raw, 0), horizon - 1))
 
 
@@ -104,8 +123,21 @@ class ObservationBuilder:
     def action_history(self) -> np.ndarray:
         return self._act_hist.copy()
 
-    def observe(self, prop: np.ndarray, feats: PlanFeatures, steps_since_update: int) -> np.ndarray:
-        """The flat observation ``[O]`` float32 (segments in the policy's order)."""
+    def observe(
+        self,
+        prop: np.ndarray,
+        feats: PlanFeatures,
+        steps_since_update: int,
+        index_rate: float = 1.0,
+    ) -> np.ndarray:
+        """The flat observation ``[O]`` float32 (segments in the policy's order).
+
+        Args:
+          prop: ``[2 J + 6]`` proprioception now (``proprioception``).
+          feats: the cached plan's features.
+          steps_since_update: ``n``, control steps since the plan's ``t_k``.
+          index_rate: the time index's rate (the pace; ``time_index``).
+        """
         s = self.spec
         parts: list[np.ndarray] = []
         for name in s.segments:
@@ -115,7 +147,9 @@ class ObservationBuilder:
                 parts.append(self._prop_hist.reshape(-1))
                 parts.append(self._act_hist.reshape(-1))
             elif name == "time_index":
-                i_hat = time_index(steps_since_update, s.control_dt_s, s.tau_s, s.horizon)
+                i_hat = time_index(
+                    steps_since_update, s.control_dt_s, s.tau_s, s.horizon, index_rate
+                )
                 parts.append(np.array([np.float32(i_hat) / np.float32(s.horizon)], np.float32))
             elif name == "task_plan":
                 parts.append(feats.task_plan)

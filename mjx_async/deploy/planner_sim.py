@@ -10,7 +10,10 @@ builds (``envs.plan_cache.update_cache`` with ``mjx_async.planner``):
 
 with reference keypoints between frames interpolated as ``motion.bank.frame_interval``
 does (lerp + slerp, times within ``FRAME_SNAP`` of a frame snap to it, clamped to the
-clip). Tests check the result against the env's cache to float32 precision.
+clip). ``make_plan_at_time`` is the same plan made at a clip time between frames: the
+env's ``new_cache`` with a ``PaceState`` (a paced planner, whose clip clock runs at its
+pace; the plan carries the pace as its ``index_rate``). Tests check both against the env's
+cache to float32 precision.
 """
 
 from __future__ import annotations
@@ -76,6 +79,12 @@ class ClipReference:
         kp0, kp1 = self.keypoint_pose_w[i0], self.keypoint_pose_w[i1]
         return gnp.se3_interpolate(kp0, kp1, np.broadcast_to(a[..., None], kp0.shape[:-1]))
 
+    def root_at(self, t_s: float) -> np.ndarray:
+        """Reference pelvis pose at clip time ``t_s``: ``[7]`` (lerp + slerp between frames,
+        as ``motion.bank.bank_frame_at_time``)."""
+        i0, i1, a = self.frame_interval(np.asarray(t_s))
+        return gnp.se3_interpolate(self.root_pose_w[i0], self.root_pose_w[i1], a)
+
     def frame_at(self, t_s: float) -> int:
         """Index of the frame at clip time ``t_s`` (rounded, clamped)."""
         return int(np.clip(round(t_s * self.fps), 0, self.num_frames - 1))
@@ -99,9 +108,52 @@ def make_plan(
     t_ref = frame_k / ref.fps + tau_s * np.arange(horizon)
     future = ref.keypoints_at(t_ref)  # [H, 3, 7]
     kp_tk = ref.keypoint_pose_w[frame_k]
+    root_tk = ref.root_pose_w[frame_k]
+    return _plan(future, kp_tk, root_tk, robot_kp_b, t_k_s, frame_time_s, seq, source, 1.0)
+
+
+def make_plan_at_time(
+    ref: ClipReference,
+    clip_time_s: float,
+    robot_kp_b: np.ndarray,
+    *,
+    horizon: int,
+    tau_s: float,
+    t_k_s: float,
+    index_rate: float,
+    frame_time_s: float | None = None,
+    seq: int = 0,
+    source: str = "planner_sim",
+) -> Plan:
+    """The plan made at clip time ``clip_time_s`` (s from the clip's first frame, clamped
+    into the clip) for a robot whose keypoints in its base frame are ``robot_kp_b [3, 7]``:
+    the reference at ``clip_time_s`` and its waypoints at ``clip_time_s + i tau``
+    interpolated between frames, as the env's ``new_cache`` with a ``PaceState`` makes it.
+    ``index_rate`` (the planner's pace) goes with the plan (``Plan.index_rate``);
+    ``t_k_s`` is the planning time on the robot's clock."""
+    t_k = max(float(clip_time_s), 0.0)
+    future = ref.keypoints_at(t_k + tau_s * np.arange(horizon))  # [H, 3, 7]
+    kp_tk = ref.keypoints_at(np.asarray(t_k))
+    root_tk = ref.root_at(t_k)
+    return _plan(future, kp_tk, root_tk, robot_kp_b, t_k_s, frame_time_s, seq, source, index_rate)
+
+
+def _plan(
+    future: np.ndarray,
+    kp_tk: np.ndarray,
+    root_tk: np.ndarray,
+    robot_kp_b: np.ndarray,
+    t_k_s: float,
+    frame_time_s: float | None,
+    seq: int,
+    source: str,
+    index_rate: float,
+) -> Plan:
+    """eqs. 1-3 from the reference keypoints ``future [H, 3, 7]`` and ``kp_tk [3, 7]`` and
+    pelvis ``root_tk [7]`` at planning time (world), and the robot's ``robot_kp_b``."""
     rel = gnp.se3_relative(kp_tk[None], future)
     plan_bk = gnp.se3_compose(np.asarray(robot_kp_b)[None], rel)
-    ref_kp_b = gnp.se3_relative(ref.root_pose_w[frame_k][None], kp_tk)
+    ref_kp_b = gnp.se3_relative(root_tk[None], kp_tk)
     err = dg.se3_error(ref_kp_b, robot_kp_b)
     return Plan(
         t_k_s=float(t_k_s),
@@ -110,6 +162,7 @@ def make_plan(
         frame_time_s=frame_time_s,
         seq=seq,
         source=source,
+        index_rate=float(index_rate),
     )
 
 

@@ -16,7 +16,9 @@ Each control step ``j`` at ``t = j dt`` (``Runner.step``):
    the first plan), ``policy``, ``hold`` (no plan for ``plan_timeout_s``: ramp from the
    last target to the default pose; state stale: keep the last target), ``stop``;
 6. in ``policy`` mode the observation (``ObservationBuilder``: ``n_t = round((t - t_k) /
-   dt)``) goes through ``NumpyPolicy``; the clipped action gives the targets
+   dt)``, the time index ``floor(r n_t dt / tau)`` at the index rate ``r``: the cached
+   plan's ``index_rate``, its planner's pace, unless ``RunnerConfig.pace`` overrides it)
+   goes through ``NumpyPolicy``; the clipped action gives the targets
    ``default + action_scale * action`` and enters the history;
 7. targets are clamped (``safety.clamp_targets``) and sent with the export's kp / kd.
 
@@ -37,7 +39,14 @@ from mjx_async import geometry_np as gnp
 from mjx_async.deploy import geometry as dg
 from mjx_async.deploy.clock import Clock, RealClock, SimClock
 from mjx_async.deploy.log import ERROR, INFO, WARNING, DeployLog
-from mjx_async.deploy.messages import JointCommand, Plan, RobotState, check_plan, plan_to_json
+from mjx_async.deploy.messages import (
+    JointCommand,
+    Plan,
+    RobotState,
+    check_pace,
+    check_plan,
+    plan_to_json,
+)
 from mjx_async.deploy.observation import (
     ObservationBuilder,
     PlanFeatures,
@@ -65,6 +74,10 @@ class RunnerConfig:
       safety: the ``SafetyConfig``.
       stop_on_fall: stop when the pelvis is below ``fall_height_m`` (simulation).
       fall_height_m: the env's ``TerminationConfig.fall_height_m``.
+      pace: the time index's rate (plan seconds per robot second, in [0.25, 2]) for every
+        plan, overriding the plans' own ``index_rate``; ``None`` (the default): each
+        cached plan's ``index_rate`` (1 for plans that carry none). A policy follows the
+        pace only if it was trained with one (``EnvConfig.pace``).
     """
 
     realtime: bool = False
@@ -72,6 +85,11 @@ class RunnerConfig:
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
     stop_on_fall: bool = True
     fall_height_m: float = 0.35
+    pace: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.pace is not None:
+            check_pace(self.pace, "RunnerConfig.pace")
 
 
 @dataclasses.dataclass
@@ -116,6 +134,9 @@ class Runner:
       log: the MCAP log, or ``None``.
       reference: the clip the planner tracks (simulation metrics), or ``None``.
       clip_start_s: clip time at robot time 0.
+      clip_pace: the reference's clip seconds per robot second (the planner simulator's
+        pace): the local metrics compare the robot with the clip at ``clip_start_s +
+        clip_pace t`` (between frames interpolated when it is not 1).
       keypoints_w: callable giving the robot's world keypoints ``[3, 7]`` (simulation).
       record_obs: keep every observation in ``records.obs`` (tests).
       on_step: called as ``on_step(runner, t)`` after every control step (a viewer's sync,
@@ -134,6 +155,7 @@ class Runner:
         log: DeployLog | None = None,
         reference: ClipReference | None = None,
         clip_start_s: float = 0.0,
+        clip_pace: float = 1.0,
         keypoints_w: Any = None,
         record_obs: bool = False,
         on_step: Any = None,
@@ -142,6 +164,7 @@ class Runner:
         self.policy, self.spec, self.robot, self.source = policy, spec, robot, source
         self.cfg, self.log, self.reference = config, log, reference
         self.clip_start_s = clip_start_s
+        self.clip_pace = check_pace(clip_pace, "Runner.clip_pace")
         self.keypoints_w = keypoints_w
         self.record_obs = record_obs
         self.dt = spec.control_dt_s
@@ -226,6 +249,14 @@ class Runner:
         assert self.cache is not None
         return round((t - self.cache.plan.t_k_s) / self.dt)
 
+    @property
+    def index_rate(self) -> float:
+        """The time index's rate now: ``RunnerConfig.pace`` if set, else the cached plan's
+        ``index_rate`` (1 before the first plan)."""
+        if self.cfg.pace is not None:
+            return float(self.cfg.pace)
+        return 1.0 if self.cache is None else float(self.cache.plan.index_rate)
+
     # ------------------------------------------------------------------ metrics
 
     def _metrics(self, t: float, state: RobotState, j: int) -> dict[str, float]:
@@ -237,7 +268,7 @@ class Runner:
         n = self.steps_since_update(t)
         out["steps_since_update"] = n
         if self.cache_base_w is not None:
-            i_hat = time_index(n, self.dt, self.spec.tau_s, self.spec.horizon)
+            i_hat = time_index(n, self.dt, self.spec.tau_s, self.spec.horizon, self.index_rate)
             ref = np.asarray(self.cache.plan.plan_bk[i_hat], np.float64)
             rob = gnp.se3_relative(self.cache_base_w[None], kp_w)
             out["planning_pos_err_m"] = float(
@@ -247,10 +278,14 @@ class Runner:
                 np.mean(dg.quat_angle_between(ref[:, 3:], rob[:, 3:]))
             )
         if self.reference is not None:
-            f = self.reference.frame_at(t + self.clip_start_s)
-            rr = gnp.se3_relative(
-                self.reference.root_pose_w[f][None], self.reference.keypoint_pose_w[f]
-            )
+            ref = self.reference
+            if self.clip_pace == 1.0:
+                f = ref.frame_at(t + self.clip_start_s)
+                root_r, kp_r = ref.root_pose_w[f], ref.keypoint_pose_w[f]
+            else:
+                c = self.clip_start_s + self.clip_pace * t
+                root_r, kp_r = ref.root_at(c), ref.keypoints_at(np.asarray(c))
+            rr = gnp.se3_relative(root_r[None], kp_r)
             rb = gnp.se3_relative(base[None], kp_w)
             out["local_pos_err_m"] = float(np.mean(np.linalg.norm(rr[:, :3] - rb[:, :3], axis=-1)))
             out["local_rot_err_rad"] = float(np.mean(dg.quat_angle_between(rr[:, 3:], rb[:, 3:])))
@@ -318,7 +353,9 @@ class Runner:
             if self.needs_reset or not self.builder.ready:
                 self.builder.reset(prop)
                 self.needs_reset = False
-            obs = self.builder.observe(prop, self.cache, self.steps_since_update(t))
+            obs = self.builder.observe(
+                prop, self.cache, self.steps_since_update(t), self.index_rate
+            )
             out = self.policy.forward(obs)
             t_policy = time.perf_counter() - c0
             a = np.clip(out.action, -self.spec.action_clip, self.spec.action_clip).astype(

@@ -9,6 +9,11 @@ state after control step ``t + 1`` against the plan its action was chosen agains
 ``compare_mjx`` evaluates the same clips in the MJX env (JAX; a lab comparison, not part
 of the runner) for the report.
 
+At a pace ``s`` (``SimSettings.pace``) the planner simulator plays the clip at ``s``
+clip seconds per robot second, its plans carry ``s`` as their index rate (the runner's
+time index progresses at ``s``), and a run lasts ``ceil((length - 1) / s)`` control steps
+(the clip played to its end), as ``EvalSettings(pace=s)`` runs the MJX evaluation.
+
 Clips: a path to a motion file (any format ``motion.io.load_motion`` reads; resampled to
 50 Hz), or a built-in procedural clip ``KIND:SEED:DURATION_S`` (generated once, in a child
 process, into ``cache_dir``).
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -29,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from mjx_async.deploy.log import DeployLog
+from mjx_async.deploy.messages import check_pace
 from mjx_async.deploy.planner_sim import ClipReference, initial_state
 from mjx_async.deploy.policy import PolicySpec, load_checked_policy
 from mjx_async.deploy.robots import SimRobot, load_sim_robot_model
@@ -92,6 +99,8 @@ class SimSettings:
       physics: C MuJoCo preset of the robot (``faithful`` / ``fast``).
       realtime: pace by the wall clock.
       seed: the planner's random stream.
+      pace: the reference's pace (clip seconds per robot second, in [0.25, 2]; see the
+        module docstring). A policy follows it only if it was trained with one.
     """
 
     update_rate_hz: float = 1.0
@@ -102,6 +111,17 @@ class SimSettings:
     physics: str = "faithful"
     realtime: bool = False
     seed: int = 0
+    pace: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_pace(self.pace, "SimSettings.pace")
+
+
+def run_steps(num_frames: int, pace: float = 1.0) -> int:
+    """Control steps of a run over a clip of ``num_frames`` frames at ``pace``:
+    ``ceil((num_frames - 1) / pace)`` (``eval.rollout``'s rule; ``num_frames - 1`` at 1)."""
+    frames = num_frames - 1
+    return frames if pace == 1.0 else math.ceil(frames / pace - 1e-6)
 
 
 @dataclasses.dataclass
@@ -147,8 +167,9 @@ def run_clip(
         latency_s=settings.latency_s,
         frame=settings.frame,
         seed=settings.seed,
+        pace=settings.pace,
     )
-    duration = (ref.num_frames - 1) * spec.control_dt_s
+    duration = run_steps(ref.num_frames, settings.pace) * spec.control_dt_s
     if max_seconds is not None:
         duration = min(duration, max_seconds)
     cfg = RunnerConfig(
@@ -167,6 +188,7 @@ def run_clip(
         g1.torque_limit_nm,
         log=log,
         reference=ref,
+        clip_pace=settings.pace,
         keypoints_w=robot.keypoints_w,
         on_step=_chain(points.append if points is not None else None, on_step),
     )
@@ -234,12 +256,13 @@ def compare_mjx(
     simulator: str = "mjx",
     max_seconds: float | None = None,
 ) -> tuple[dict, list[dict]]:
-    """The MJX evaluation (``eval.rollout``) of the same clips, rate and latency: JAX.
+    """The MJX evaluation (``eval.rollout``) of the same clips, rate, latency and pace: JAX.
 
     ``simulator``: ``mjx`` (the ``fast`` preset the student was trained in) or ``c_mujoco``
-    (the env's JAX logic over C MuJoCo of ``settings.physics``).
+    (the env's JAX logic over C MuJoCo of ``settings.physics``). A pace other than 1 runs
+    in an env with one (``EnvConfig.pace``) at ``EvalSettings(pace=settings.pace)``.
     """
-    from mjx_async.envs.config import PlannerConfig, student_config
+    from mjx_async.envs.config import PaceConfig, PlannerConfig, student_config
     from mjx_async.envs.physics import physics_preset
     from mjx_async.envs.registry import make_env
     from mjx_async.eval import metrics as mt
@@ -257,9 +280,14 @@ def compare_mjx(
         physics=physics,
         planner=PlannerConfig(update_rate_hz=settings.update_rate_hz, latency_steps=lat),
     )
+    pace = None
+    if settings.pace != 1.0:
+        pace = settings.pace
+        cfg = dataclasses.replace(cfg, pace=PaceConfig(low=pace, high=pace))
     env = make_env("async3pt", MotionBank.from_clips(list(clips)), cfg)
     steps = None if max_seconds is None else round(max_seconds / 0.02)
-    rec = evaluate(env, npz_policy(policy_path), EvalSettings(num_envs=len(clips), max_steps=steps))
+    es = EvalSettings(num_envs=len(clips), max_steps=steps, pace=pace)
+    rec = evaluate(env, npz_policy(policy_path), es)
     per = mt.evaluate_rollouts(rec.rollout_batch())
     return mt.aggregate(per), mt.per_clip_table(per, [c.name for c in clips])
 
@@ -279,9 +307,12 @@ def sim2sim_report(
     max_seconds: float | None = None,
     cache_dir: str | os.PathLike[str] = DEFAULT_CACHE,
     progress: Any = print,
+    pace: float = 1.0,
 ) -> dict[str, Any]:
-    """Runner vs MJX evaluation over clips, rates and latencies: ``out/results.json`` and
+    """Runner vs MJX evaluation over clips, rates and latencies at one ``pace`` (both
+    sides: ``SimSettings.pace``, ``compare_mjx``): ``out/results.json`` and
     ``out/report.md``; returns the results."""
+    check_pace(pace, "sim2sim_report(pace=...)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     clips = [load_clip_spec(s, cache_dir) for s in clip_specs]
@@ -290,7 +321,9 @@ def sim2sim_report(
     rows: list[dict[str, Any]] = []
     for rate in rates_hz:
         for lat in latencies_ms:
-            st = SimSettings(update_rate_hz=rate, latency_s=lat / 1000.0, physics=physics)
+            st = SimSettings(
+                update_rate_hz=rate, latency_s=lat / 1000.0, physics=physics, pace=pace
+            )
             runs = [run_clip(policy, spec, c, st, max_seconds=max_seconds) for c in clips]
             agg, per_clip = score(runs, g1.joint_range_rad)
             row = {"rate_hz": rate, "latency_ms": lat, "method": f"runner (C MuJoCo {physics})"}
@@ -310,6 +343,7 @@ def sim2sim_report(
         "clips": list(clip_specs),
         "physics": physics,
         "max_seconds": max_seconds,
+        "pace": pace,
         "rows": rows,
     }
     (out / "results.json").write_text(json.dumps(results, indent=1, default=float))
@@ -338,6 +372,7 @@ def _markdown(res: dict[str, Any]) -> str:
         "",
         f"Policy `{res['policy']}`; clips {', '.join(f'`{c}`' for c in res['clips'])}; robot "
         f"physics C MuJoCo `{res['physics']}`"
+        + (f"; pace {res['pace']:g}" if res.get("pace", 1.0) != 1.0 else "")
         + (f"; first {res['max_seconds']:g} s of each clip" if res["max_seconds"] else "")
         + ".",
         "",

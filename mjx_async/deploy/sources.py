@@ -7,7 +7,8 @@ robot's keypoints at planning time). Sources:
 * ``PlannerSimulator``: the env's planner model over a motion clip (``planner_sim``):
   updates at ``update_rate_hz`` (0.5-10 Hz) with uniform jitter, dropped updates and a
   latency; plans built from the reference at ``t_k`` and the robot's keypoints at arrival
-  (``frame="arrival"``, the env's model) or at ``t_k`` (``frame="planning"``);
+  (``frame="arrival"``, the env's model) or at ``t_k`` (``frame="planning"``); with a
+  ``pace`` the clip's clock runs at the pace while plans keep the wall-clock schedule;
 * ``McapPlanReplay``: the ``/deploy/plan`` messages of an MCAP file (a runner log, or a
   teleoperation recording in the same layout), re-timed to the run's clock;
 * ``ZmqPlanSource``: plans published by another program over ZeroMQ (JSON layout of
@@ -31,8 +32,14 @@ import numpy as np
 
 from mjx_async.deploy.clock import Clock
 from mjx_async.deploy.kinematics import KeypointKinematics
-from mjx_async.deploy.messages import Plan, RobotState, plan_from_json, state_to_json
-from mjx_async.deploy.planner_sim import ClipReference, make_plan
+from mjx_async.deploy.messages import (
+    Plan,
+    RobotState,
+    check_pace,
+    plan_from_json,
+    state_to_json,
+)
+from mjx_async.deploy.planner_sim import ClipReference, make_plan, make_plan_at_time
 from mjx_async.errors import DeployError
 from mjx_async.robot import G1
 
@@ -109,6 +116,13 @@ class PlannerSimulator(PlanSource):
       prime: deliver the plan the env's reset has (reference at ``max(-latency, 0)``,
         already ``latency`` old) at robot time 0, so a run starts like an env episode.
       seed: jitter / drop random stream.
+      pace: reference seconds per robot second, in [0.25, 2]: the clip time at robot time
+        ``t`` is ``clip_start_s + pace t`` (``clip_time``). Each plan is made from that
+        clock (planning time ``t_k`` on the robot's clock, reference at ``clip_time(t_k)``,
+        waypoints ``tau`` apart in clip time, between frames interpolated: the env's
+        ``new_cache`` with a ``PaceState``) and carries ``index_rate = pace``; the updates
+        keep the robot clock's schedule (rate, jitter, drops, latency). 1: the unpaced
+        planner (plans at the reference's frames, ``make_plan``).
     """
 
     name = "planner_sim"
@@ -129,8 +143,10 @@ class PlannerSimulator(PlanSource):
         clip_start_s: float = 0.0,
         prime: bool = True,
         seed: int = 0,
+        pace: float = 1.0,
     ) -> None:
         super().__init__()
+        self.pace = check_pace(pace, "PlannerSimulator.pace")
         if not 0.5 <= update_rate_hz <= 10.0:
             raise DeployError(
                 f"PlannerSimulator.update_rate_hz must be in [0.5, 10], got {update_rate_hz}"
@@ -156,6 +172,10 @@ class PlannerSimulator(PlanSource):
         self._lock = threading.Lock()
         self.sent = 0
         self.dropped = 0
+
+    def clip_time(self, t_s: float) -> float:
+        """The clip's time (s) at robot time ``t_s``: ``clip_start_s + pace t_s``."""
+        return self.clip_start_s + self.pace * t_s
 
     def on_state(self, state: RobotState) -> None:
         with self._lock:
@@ -193,6 +213,19 @@ class PlannerSimulator(PlanSource):
         if state is None:
             return None
         kp_b = self.kin.keypoints_b(state.joint_pos_rad)
+        if self.pace != 1.0:
+            return make_plan_at_time(
+                self.ref,
+                self.clip_time(t_k),
+                kp_b,
+                horizon=self.horizon,
+                tau_s=self.tau_s,
+                t_k_s=t_k,
+                index_rate=self.pace,
+                frame_time_s=state.time_s,
+                seq=seq,
+                source=self.name,
+            )
         frame_k = self.ref.frame_at(t_k + self.clip_start_s)
         return make_plan(
             self.ref,
@@ -217,7 +250,7 @@ class PlannerSimulator(PlanSource):
             if not clock.wait_until(arrival, token):
                 return
             t_k = arrival - latency
-            if t_k + self.clip_start_s > self.ref.duration_s + 1e-9:
+            if self.clip_time(t_k) > self.ref.duration_s + 1e-9:
                 return  # the clip is over: no more plans
             primed = first and self.prime
             first = False
