@@ -65,7 +65,7 @@ def test_decoupled_reward_splits_the_async_ca_terms() -> None:
 
 
 def test_group_penalties_cover_their_joints_and_sum_to_the_whole_body() -> None:
-    from mjx_async.envs.rewards import REWARD_TERMS, joint_group_indices
+    from mjx_async.envs.rewards import REWARD_TERMS, joint_group_indices, term_params
     from mjx_async.robot import JOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
     upper = tuple(JOINT_NAMES.index(n) for n in UPPER_BODY_JOINT_NAMES)
@@ -86,8 +86,10 @@ def test_group_penalties_cover_their_joints_and_sum_to_the_whole_body() -> None:
     )
     before = SimpleNamespace(last_action=jax.random.normal(k[2], (29,)))
     after = SimpleNamespace(last_action=jax.random.normal(k[3], (29,)), robot=robot)
-    params = {"soft_fraction": 0.95}
+    given = {"joint_limit": {"soft_fraction": 0.95}}
     for name in ("action_rate", "joint_limit", "torque"):
+        params = term_params(name, given.get(name, {}))
+        assert term_params(f"{name}_lower_body", given.get(name, {})) == params
         whole = REWARD_TERMS[name](consts, before, after, params)
         lo = REWARD_TERMS[f"{name}_lower_body"](consts, before, after, params)
         up = REWARD_TERMS[f"{name}_upper_body"](consts, before, after, params)
@@ -96,8 +98,9 @@ def test_group_penalties_cover_their_joints_and_sum_to_the_whole_body() -> None:
     # a lower-body term reads only leg joints: moving an arm leaves it unchanged
     moved = SimpleNamespace(last_action=after.last_action.at[upper[3]].add(5.0), robot=robot)
     for group, same in (("lower_body", True), ("upper_body", False)):
-        a = REWARD_TERMS[f"action_rate_{group}"](consts, before, after, params)
-        b = REWARD_TERMS[f"action_rate_{group}"](consts, before, moved, params)
+        none = term_params(f"action_rate_{group}")
+        a = REWARD_TERMS[f"action_rate_{group}"](consts, before, after, none)
+        b = REWARD_TERMS[f"action_rate_{group}"](consts, before, moved, none)
         assert (float(a) == float(b)) is same
 
 
