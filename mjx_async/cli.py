@@ -426,13 +426,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from mjx_async.cli_post import run as run_post
 
         return run_post(args)
-    if args.from_policy is not None:
-        from mjx_async.errors import ConfigError
-
-        raise ConfigError(f"train {args.task} takes no --from (that is for train post)")
-
     from mjx_async.errors import ConfigError
     from mjx_async.train import distributed, presets
+
+    if args.from_policy is not None and presets.TASKS[args.task].algorithm != "distill":
+        raise ConfigError(
+            f"train {args.task} takes no --from (a student task warm-starts from a "
+            "pretrained student; train post post-trains one)"
+        )
 
     if args.devices != "1":
         distributed.nvlink_multicast_off()  # before the GPU backend and NCCL start
@@ -481,6 +482,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     teacher, teacher_ckpt = None, None
     if args.teacher is not None:
         teacher, teacher_ckpt = _load_teacher(Path(args.teacher), env)
+    warm = None
+    if args.from_policy is not None and not (args.resume and latest is not None):
+        warm = _load_warm_start(args.from_policy, cfg, env)
     run.mkdir(parents=True, exist_ok=True)
     record = {
         "task": args.task,
@@ -495,7 +499,46 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "teacher_run": None if args.teacher is None else str(Path(args.teacher).resolve()),
         "teacher_checkpoint": None if teacher_ckpt is None else str(teacher_ckpt.resolve()),
     }
-    return _train_with_record(cfg, env, run, teacher, record, args, started, args.task)
+    if args.from_policy is not None:
+        old_from = old.get("warm_start") if record_path.is_file() else None
+        record["warm_start"] = old_from or (None if warm is None else warm.source)
+    return _train_with_record(
+        cfg, env, run, teacher, record, args, started, args.task, warm_start=warm
+    )
+
+
+def _load_warm_start(path: Path, cfg: object, env: object) -> object:
+    """The pretrained student a fresh student run starts from (``--from``): loaded and
+    checked against the env (``post.load_pretrained``) and against the task's student
+    architecture; nothing is written.
+
+    Raises:
+      ConfigError: not a student, another observation layout, or another architecture
+        (naming the fields that differ).
+    """
+    import dataclasses
+
+    from mjx_async.errors import ConfigError
+    from mjx_async.train import decoupled, distill, post
+
+    if not isinstance(cfg, distill.DistillConfig) or isinstance(
+        cfg, post.PostConfig | decoupled.DecoupledConfig
+    ):
+        raise ConfigError(f"--from: a {type(cfg).__name__} run cannot warm-start from a student")
+    frozen, arch = post.load_pretrained(path, env)
+    want = dataclasses.replace(cfg.student, init_log_std=0.0)
+    got = dataclasses.replace(arch, init_log_std=0.0)
+    if got != want:
+        diff = [
+            f"{f.name}: {getattr(got, f.name)!r} (--from) vs {getattr(want, f.name)!r}"
+            for f in dataclasses.fields(want)
+            if getattr(got, f.name) != getattr(want, f.name)
+        ]
+        raise ConfigError(
+            f"--from {path}: its student architecture differs from the task's ({'; '.join(diff)})"
+        )
+    print(f"train: warm start from {frozen.source}")
+    return frozen
 
 
 def _train_with_record(
@@ -507,10 +550,12 @@ def _train_with_record(
     args: argparse.Namespace,
     started: float,
     label: str,
+    warm_start: object = None,
 ) -> int:
     """``run_training`` with the ``train`` command's options, writing ``record`` to
     ``RUN/train.json`` once the first iteration is trained (a refused run keeps the old
-    record), then the one-line summary; shared by every ``train`` task."""
+    record), then the one-line summary; shared by every ``train`` task. ``warm_start``:
+    ``RunOptions.warm_start``."""
     import json
 
     from mjx_async.train.runner import run_training
@@ -542,6 +587,7 @@ def _train_with_record(
             args.checkpoint_env_state, "auto"
         ),
         checkpoint_env_state_max_bytes=args.checkpoint_env_state_max_bytes,
+        warm_start=warm_start,
     )
     last = result.history[-1] if result.history else {}
     print(
@@ -1162,7 +1208,9 @@ def _add_train_parser(sub: _Subparsers) -> None:
         default=None,
         metavar="POLICY",
         help="post: the pretrained student pi_0 (its run folder, a checkpoint, or its "
-        "`mjx-async export` npz); its env is used",
+        "`mjx-async export` npz); its env is used. A student task: start a fresh run from "
+        "that student (policy, estimator, normaliser, critic where it fits; fresh Adam), "
+        "e.g. to fine-tune it with --set env.pace.low=0.5 --set env.pace.high=1.5",
     )
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(

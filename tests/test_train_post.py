@@ -421,3 +421,57 @@ def test_train_post_end_to_end_resume_and_export(tiny_motions: Path, tmp_path: P
     )
     action = policy.action(np.zeros(policy.obs_size, np.float32))
     assert action.shape == (29,) and np.all(np.isfinite(action))
+
+
+# ----------------------------------------------------------------------------- warm start
+
+
+def test_a_student_run_warm_started_from_a_student_starts_at_its_parameters(
+    g1: Any, tmp_path: Path
+) -> None:
+    """``RunOptions.warm_start``: a fresh distillation run begins at the pretrained
+    student's networks and normaliser (fresh Adam moments), trains on from there, and a
+    resume ignores the warm start (its checkpoint holds the state)."""
+    env = _synth_env(g1)
+    cfg = _synth_post_cfg()
+    dcfg = ds.DistillConfig(ppo=cfg.ppo, student=cfg.student)
+    frozen = _frozen(cfg, env)
+    state = post.warm_state(ds.init(dcfg, env, None, jax.random.PRNGKey(0)), frozen)
+    assert _bytes(state.params.student) == _bytes(frozen.params)
+    assert _bytes(state.normalizer) == _bytes(frozen.normalizer)
+    assert all(not np.any(np.asarray(m)) for m in jax.tree_util.tree_leaves(state.opt_state.mu))
+    kw: dict[str, Any] = dict(
+        teacher=ds.random_teacher(jax.random.PRNGKey(7), 18, 29, hidden=(16,), mean_scale=1.0),
+        progress=False,
+        checkpoint_every=1,
+        tensorboard=False,
+        plots=False,
+        warm_start=frozen,
+    )
+    run = runner.run_training(dcfg, env, tmp_path / "w", num_iterations=1, **kw)
+    cold = runner.run_training(
+        dcfg, env, tmp_path / "c", num_iterations=1, **{**kw, "warm_start": None}
+    )
+    assert _bytes(run.state.params.student) != _bytes(cold.state.params.student)
+    resumed = runner.run_training(dcfg, env, tmp_path / "w", resume=True, num_iterations=2, **kw)
+    assert int(resumed.state.iteration) == 2
+
+
+def test_train_from_is_for_student_tasks_with_the_same_architecture(
+    tiny_motions: Path, tmp_path: Path, capsys
+) -> None:
+    from mjx_async.cli import main
+
+    teacher = str(POLICIES / "teacher.npz")
+    common = ["--preset", "quick", "--motions", str(tiny_motions), "--out", str(tmp_path / "r")]
+    argv = ["train", "teacher", *common, "--from", str(POLICIES / "student.npz")]
+    assert main(argv) == 2
+    assert "takes no --from" in capsys.readouterr().err
+    argv = ["train", "student", *common, "--teacher", teacher, "--from", teacher]
+    assert main(argv) == 2
+    assert "not a student" in capsys.readouterr().err
+    # the committed student has the paper preset's architecture, not the quick one's
+    argv = ["train", "student", *common, "--teacher", teacher]
+    assert main([*argv, "--from", str(POLICIES / "student.npz")]) == 2
+    assert "architecture differs" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -353,7 +353,14 @@ def check_env(env: Env, frozen: FrozenPolicy, cfg: PostConfig) -> None:
 def init(cfg: PostConfig, env: Env, frozen: FrozenPolicy, key: jax.Array) -> distill.DistillState:
     """``distill.init`` with ``pi_1 = pi_0`` (params, log-std, normaliser) and ``pi_0``'s
     critic when it has one of the config's shape."""
-    state = distill.init(cfg, env, None, key)
+    return warm_state(distill.init(cfg, env, None, key), frozen)
+
+
+def warm_state(state: distill.DistillState, frozen: FrozenPolicy) -> distill.DistillState:
+    """``state`` (a fresh distillation state) starting from the pretrained ``frozen``: its
+    student (policy, log-std, encoder, estimator), its normaliser and its critic when that
+    has the state's shapes (else the fresh one); fresh Adam moments. Copies, never
+    ``frozen``'s buffers."""
     value = state.params.value
     if frozen.value is not None and jax.tree_util.tree_structure(
         frozen.value

@@ -456,6 +456,11 @@ class RunOptions:
     devices: sharding.DeviceSpec = 1
     checkpoint_env_state: bool | Literal["auto"] = "auto"
     checkpoint_env_state_max_bytes: int | None = None
+    #: A pretrained student (``post.FrozenPolicy``, from ``post.load_pretrained``) that a
+    #: fresh distillation run starts from (``post.warm_state``: its policy, estimator,
+    #: normaliser and, where it fits, critic; fresh Adam moments). Ignored on resume, whose
+    #: checkpoint holds the state.
+    warm_start: Any = None
 
 
 def _resolve_options(options: RunOptions | None, fields: dict[str, Any]) -> RunOptions:
@@ -548,6 +553,9 @@ def run_training(
     elif is_distill:
         distill.check_env(env, teacher, cfg)
         init_fn = functools.partial(distill.init, cfg, env, teacher)
+        if opts.warm_start is not None:
+            cold, pretrained = init_fn, opts.warm_start
+            init_fn = lambda key: post.warm_state(cold(key), pretrained)  # noqa: E731
     else:
         ppo.check_env(env)
         init_fn = functools.partial(ppo.init, cfg, env)
