@@ -110,6 +110,27 @@ def bench_batch(
     return out
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s ``model name``), else the platform's."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _load_average() -> str:
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except OSError:
+        return "unknown"
+
+
 def run_bench(
     num_plans: int = 200,
     num_clips: int = 8,
@@ -124,8 +145,8 @@ def run_bench(
     receding = bench_receding(clip_seconds)
     batch = bench_batch(num_clips, clip_seconds, workers=workers)
     lines = [
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"python {platform.python_version()}",
+        f"machine: {cpu_model()}, {os.cpu_count()} cores, load average "
+        f"{_load_average()}, python {platform.python_version()}",
         f"single plan (H={single['horizon']}, {single['qp_per_plan']} QPs, one core, "
         f"{single['plans']} synthetic plans): median {single['median_ms']:.2f} ms, "
         f"p90 {single['p90_ms']:.2f} ms ({single['per_qp_ms']:.3f} ms per QP); "
