@@ -56,6 +56,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -508,6 +510,7 @@ class Evaluator:
 
         self._chunk_fn = jax.jit(chunk)
         self._reset_fn = jax.jit(reset)
+        self._ran = False  # the first run compiles (progress says so)
 
     def _check_rates(self, time_index_rate: float, update_rate_hz: float | None) -> None:
         EvalSettings(time_index_rate=time_index_rate, update_rate_hz=update_rate_hz)  # ranges
@@ -592,6 +595,7 @@ class Evaluator:
         update_rate_hz: float | None = None,
         pace: float | None = None,
         policy: EvalPolicy | None = None,
+        progress: Callable[[str], None] | None = None,
     ) -> EvalRecord:
         """Evaluate every clip; returns the host ``EvalRecord``.
 
@@ -599,7 +603,8 @@ class Evaluator:
         for this run without a new compile (``None``: the settings' own). ``policy``
         evaluates another policy of the same compiled program (``shares_program``) in the
         same way: its arrays replace the evaluator's own (``None``: the evaluator's
-        policy).
+        policy). ``progress`` is called with a line when the first batch starts compiling
+        and after each batch of clips.
 
         Raises:
           ConfigError: a rate out of range, a time-index rate for an env without the time
@@ -637,6 +642,11 @@ class Evaluator:
         total = int(clip_steps.max())
         key_ids = self.clip_ids if self.key_ids is None else self.key_ids
         parts: list[dict[str, np.ndarray]] = []
+        say = progress or (lambda _: None)
+        num_batches = -(-len(self.clip_ids) // B)
+        t_run = time.perf_counter()
+        if not self._ran:
+            say(f"compiling the evaluation ({num_batches} batch(es) of {B} clips to run) ...")
         for start in range(0, len(self.clip_ids), B):
             pos = np.arange(start, min(start + B, len(self.clip_ids)))
             real = len(pos)
@@ -671,6 +681,13 @@ class Evaluator:
                 for key in chunks[0]
             }
             parts.append(batch)
+            done = start // B + 1
+            if num_batches > 1:
+                say(
+                    f"batch {done}/{num_batches} done ({start + real} of "
+                    f"{len(self.clip_ids)} clips, {time.perf_counter() - t_run:.0f} s)"
+                )
+        self._ran = True
         fields: dict[str, np.ndarray] = {}
         for key in parts[0]:
             arrs = []

@@ -593,6 +593,7 @@ def _run_row(
             time_index_rate=row.time_index_rate,
             update_rate_hz=row.update_rate_hz,
             pace=row.pace,
+            progress=lambda line: say(f"[{suite.name}] {row.label}: {line}"),
             policy=policy,
         )
     except (PolicyLoadError, ConfigError) as e:

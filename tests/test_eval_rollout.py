@@ -313,3 +313,17 @@ def test_exports_of_one_architecture_share_one_compile(env, tmp_path: Path) -> N
         assert not ev.shares_program(other)
         with pytest.raises(ConfigError, match="does not share the compiled evaluation"):
             ev.run(policy=other)
+
+
+def test_progress_says_when_it_compiles_and_after_each_batch(env) -> None:
+    """Three clips in batches of two: a compile line on the first run only, then one line
+    per batch (the program is the ``hold`` fixture's, a persistent-cache hit)."""
+    ev = Evaluator(env, hold_policy(), SETTINGS, clip_ids=[0, 1, 0])
+    lines: list[str] = []
+    ev.run(progress=lines.append)
+    assert lines[0].startswith("compiling the evaluation (2 batch(es) of 2 clips")
+    assert [x.split(" (")[0] for x in lines[1:]] == ["batch 1/2 done", "batch 2/2 done"]
+    assert "3 of 3 clips" in lines[2]
+    again: list[str] = []
+    ev.run(progress=again.append)
+    assert [x.split(" (")[0] for x in again] == ["batch 1/2 done", "batch 2/2 done"]

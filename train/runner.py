@@ -700,6 +700,8 @@ def run_training(
         desc=parts[0],
         dynamic_ncols=True,
     )
+    if start < total:  # the bar would sit at its start for the whole first compile
+        bar.set_postfix_str("compiling the first iteration (minutes on a CPU) ...")
     t_start = time.perf_counter()
     t_limit0 = t_start if opts.time_limit_from is None else opts.time_limit_from
     row: dict[str, float] = {}
