@@ -37,10 +37,16 @@ from typing import Any, Protocol
 import numpy as np
 
 from mjx_async.fileio import atomic_savez
-from mjx_async.numpy_policy import ACTIVATIONS, FORMAT_VERSION, NumpyPolicy, PolicyFormatError
+from mjx_async.numpy_policy import (
+    ACTIVATIONS,
+    FORMAT_VERSION,
+    NORMALIZER_EPS,
+    NumpyPolicy,
+    PolicyFormatError,
+)
 
-#: ``eps`` of ``mjx_async.train.normalizer.normalize`` as the PPO trainer calls it.
-NORMALIZER_EPS = 1e-8
+# NORMALIZER_EPS is defined with the deployment normaliser (numpy_policy) and stays
+# importable from here as ``mjx_async.export.NORMALIZER_EPS``.
 
 Layers = list[tuple[np.ndarray, np.ndarray]]
 

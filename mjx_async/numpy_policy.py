@@ -105,6 +105,10 @@ READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 ACTIVATIONS: tuple[str, ...] = ("elu", "tanh", "relu")
 POLICY_KINDS: tuple[str, ...] = ("mlp", "student", "decoupled")
 ENCODER_KINDS: tuple[str, ...] = ("mlp", "conv")
+#: ``eps`` of the observation normaliser ``clip((obs - mean) / sqrt(var + eps))``: the
+#: default of ``mjx_async.train.normalizer.normalize`` (training) and the ``obs_eps`` that
+#: export writes (deployment). Defined here, in the core, so both layers share one value.
+NORMALIZER_EPS = 1e-8
 SCALAR_KEYS: tuple[str, ...] = (
     "format_version",
     "activation",

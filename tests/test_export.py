@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjx_async import numpy_policy
 from mjx_async.export import NORMALIZER_EPS, ExportError, ExportMetadata, export_policy
 from mjx_async.numpy_policy import FORMAT_VERSION, NumpyPolicy, PolicyFormatError, load_policy
 from mjx_async.train import checkpoint as ckpt
@@ -143,6 +144,7 @@ def test_exported_fields(exported: tuple[Path, np.ndarray, np.ndarray]) -> None:
 
 def test_normalizer_eps_matches_the_trainer() -> None:
     assert inspect.signature(normalize).parameters["eps"].default == NORMALIZER_EPS
+    assert numpy_policy.NORMALIZER_EPS is NORMALIZER_EPS  # one definition, re-exported
 
 
 def test_export_from_a_checkpoint_file_equals_export_from_the_state(tmp_path: Path) -> None:

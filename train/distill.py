@@ -52,8 +52,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_async.errors import ConfigError
-from mjx_async.export import NORMALIZER_EPS
-from mjx_async.numpy_policy import NumpyPolicy
+from mjx_async.numpy_policy import NORMALIZER_EPS, NumpyPolicy
 from mjx_async.pytree import pytree_dataclass, static_field
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, ppo, rollout_common, sharding

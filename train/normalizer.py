@@ -15,6 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mjx_async.numpy_policy import NORMALIZER_EPS
 from mjx_async.pytree import pytree_dataclass
 
 
@@ -61,7 +62,7 @@ def normalizer_update(state: NormalizerState, batch: jax.Array) -> NormalizerSta
 
 
 def normalize(
-    state: NormalizerState, x: jax.Array, clip: float = 5.0, eps: float = 1e-8
+    state: NormalizerState, x: jax.Array, clip: float = 5.0, eps: float = NORMALIZER_EPS
 ) -> jax.Array:
     """``(x - mean) / sqrt(var + eps)`` clipped to ``[-clip, clip]``; ``x [..., D]``."""
     z = (x - state.mean) / jnp.sqrt(state.var + eps)
