@@ -6,9 +6,9 @@ An ``EvalPolicy`` is bound to an env (``policy.bind(env)``) to give a JAX-tracea
 
 * a JAX training run folder of ``mjx-async train`` (or one of its ``checkpoints/*.npz``):
   the latest checkpoint's deterministic action (the Gaussian mean). A PPO run (the
-  teacher) acts on its normalised observation with ``train.networks.policy_apply``; a
-  distillation run (the ASYNC-3PT student, or student-from-scratch) with
-  ``train.distill.student_forward`` (history encoder + estimator + policy). The run's
+  teacher), a distillation run (the ASYNC-3PT student, or student-from-scratch) or a
+  Decoupled run acts through ``train.inference.make_inference_fn`` (the one builder of
+  a trained policy's action, on its normalised observation). The run's
   ``train.json`` / ``config.json`` give its env name, env config and task;
 * an exported ``.npz`` policy, loaded with ``mjx_async.numpy_policy.load_policy`` and run
   on the host through ``jax.pure_callback`` (exactly the NumPy deployment code; slower),
@@ -391,7 +391,8 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
             import jax
 
             from mjx_async.train import decoupled
-            from mjx_async.train.normalizer import normalize, normalizer_init
+            from mjx_async.train.inference import make_inference_fn
+            from mjx_async.train.normalizer import normalizer_init
 
             try:
                 networks = decoupled.network_config(cfg, env)
@@ -401,12 +402,9 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
             params = _fill(arrays, "params", like, file)
             norm = _fill(arrays, "normalizer", normalizer_init(env.observation_size), file)
             p = cfg.ppo
-
-            def act(obs: Any) -> Any:
-                x = normalize(norm, obs, clip=p.obs_clip) if p.normalize_obs else obs
-                return decoupled.decoupled_mean(networks, params, x)
-
-            return act
+            return make_inference_fn(
+                networks, params, norm, normalize_obs=p.normalize_obs, obs_clip=p.obs_clip
+            )
 
     elif is_distill:
 
@@ -415,7 +413,8 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
 
             from mjx_async.train import distill
             from mjx_async.train import networks as nets
-            from mjx_async.train.normalizer import normalize, normalizer_init
+            from mjx_async.train.inference import make_inference_fn
+            from mjx_async.train.normalizer import normalizer_init
 
             try:
                 net = distill.network_config(cfg, env)
@@ -429,12 +428,9 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
             )
             norm = _fill(arrays, "normalizer", normalizer_init(env.observation_size), file)
             p = cfg.ppo
-
-            def act(obs: Any) -> Any:
-                x = normalize(norm, obs, clip=p.obs_clip) if p.normalize_obs else obs
-                return distill.student_forward(net, params, x).mean
-
-            return act
+            return make_inference_fn(
+                net, params, norm, normalize_obs=p.normalize_obs, obs_clip=p.obs_clip
+            )
 
     else:
         cfg = config_from_json(info.config["ppo"], f"{file}: ppo")
@@ -444,19 +440,17 @@ def run_policy(path: str | os.PathLike[str]) -> EvalPolicy:
 
             from mjx_async.train import networks as nets
             from mjx_async.train import ppo
-            from mjx_async.train.normalizer import normalize, normalizer_init
+            from mjx_async.train.inference import make_inference_fn
+            from mjx_async.train.normalizer import normalizer_init
 
             net = ppo.network_config(cfg, int(env.observation_size), int(env.action_size))
             params = _fill(
                 arrays, "params.policy", nets.policy_init(jax.random.PRNGKey(0), net.policy), file
             )
             norm = _fill(arrays, "normalizer", normalizer_init(env.observation_size), file)
-
-            def act(obs: Any) -> Any:
-                x = normalize(norm, obs, clip=cfg.obs_clip) if cfg.normalize_obs else obs
-                return nets.policy_apply(net.policy, params, x)[0]
-
-            return act
+            return make_inference_fn(
+                net.policy, params, norm, normalize_obs=cfg.normalize_obs, obs_clip=cfg.obs_clip
+            )
 
     return EvalPolicy(
         name=run.name,

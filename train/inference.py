@@ -1,0 +1,72 @@
+"""One builder of a trained policy's deterministic action, as brax's ``make_inference_fn``.
+
+``make_inference_fn(network, params, normalizer, normalize_obs=..., obs_clip=...)`` gives
+``act(obs [..., O]) -> mean action [..., A]`` (JAX-traceable) for each network this
+package trains, chosen by the type of ``network``:
+
+* ``networks.PolicyConfig`` with ``networks.PolicyParams``: a PPO policy (the teacher):
+  ``networks.policy_apply``'s mean;
+* ``distill.StudentNetworks`` with ``networks.StudentParams``: a distilled student
+  (history encoder + estimator + policy): ``distill.student_forward``'s mean;
+* ``decoupled.DecoupledNetworks`` with ``decoupled.DecoupledParams``: a Decoupled
+  (two-module) student: ``decoupled.decoupled_mean``.
+
+The raw observation is first normalised with the run's statistics
+(``normalizer.normalize(normalizer, obs, clip=obs_clip)``) when ``normalize_obs`` is set,
+as in training. The exported npz (``mjx_async.export``) holds the same arrays for the
+NumPy forward of ``mjx_async.numpy_policy``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+
+from mjx_async.errors import ConfigError
+from mjx_async.train import decoupled, distill
+from mjx_async.train import networks as nets
+from mjx_async.train.normalizer import NormalizerState, normalize
+
+InferenceFn = Callable[[jax.Array], jax.Array]
+#: The network descriptions ``make_inference_fn`` takes.
+PolicyNetwork = nets.PolicyConfig | distill.StudentNetworks | decoupled.DecoupledNetworks
+
+
+def _mean_fn(network: PolicyNetwork, params: Any) -> InferenceFn:
+    """``x [..., O] -> mean [..., A]`` of ``network`` on the (normalised) observation."""
+    if isinstance(network, nets.PolicyConfig):
+        return lambda x: nets.policy_apply(network, params, x)[0]
+    if isinstance(network, distill.StudentNetworks):
+        return lambda x: distill.student_forward(network, params, x).mean
+    if isinstance(network, decoupled.DecoupledNetworks):
+        return lambda x: decoupled.decoupled_mean(network, params, x)
+    raise ConfigError(
+        f"make_inference_fn: no inference for a {type(network).__name__} network "
+        "(a PolicyConfig, StudentNetworks or DecoupledNetworks)"
+    )
+
+
+def make_inference_fn(
+    network: PolicyNetwork,
+    params: Any,
+    normalizer: NormalizerState,
+    *,
+    normalize_obs: bool,
+    obs_clip: float,
+) -> InferenceFn:
+    """``act(obs [..., O]) -> [..., A]``: the deterministic action (the Gaussian mean) of
+    ``network`` with ``params``, on ``obs`` normalised by ``normalizer`` (clipped to
+    ``obs_clip``) when ``normalize_obs`` is set.
+
+    Raises:
+      ConfigError: ``network`` is none of the kinds above.
+    """
+    mean = _mean_fn(network, params)
+
+    def act(obs: jax.Array) -> jax.Array:
+        x = normalize(normalizer, obs, clip=obs_clip) if normalize_obs else obs
+        return mean(x)
+
+    return act
