@@ -346,9 +346,9 @@ def test_train_post_cli_refuses_bad_input_before_writing(
     argv = [*base, "--from", student, "--motions", str(tiny_motions), "--guidance", str(tmp_path)]
     assert main(argv) == 2
     assert "guidance" in capsys.readouterr().err
-    argv = ["train", "student", "--preset", "quick", "--out", str(out), "--from", student]
+    argv = ["train", "teacher", "--preset", "quick", "--out", str(out), "--from", student]
     assert main(argv) == 2
-    assert "takes no --from" in capsys.readouterr().err
+    assert "takes no --from" in capsys.readouterr().err  # a student task warm-starts
     assert not out.exists()
 
 
