@@ -64,7 +64,7 @@ def plan_steps(cache: PlanCache, offset: ArrayLike = 0) -> Array:
     time index (``i_hat``, the continuous ``u_t``) is computed from. ``[]``, int32 without
     an index rate, float32 with one."""
     n = cache.steps_since_update + jnp.asarray(offset, jnp.int32)
-    if getattr(cache, "index_rate", None) is None:
+    if cache.index_rate is None:
         return n
     return n.astype(jnp.float32) * cache.index_rate
 

@@ -320,7 +320,10 @@ def test_reference_fallback_equals_the_files_reference_fields(folder, bank, g1) 
 
 def _cache(n: int, base_pose_w, valid: bool = True):
     return SimpleNamespace(
-        steps_since_update=jnp.int32(n), base_pose_w=jnp.asarray(base_pose_w), valid=valid
+        steps_since_update=jnp.int32(n),
+        base_pose_w=jnp.asarray(base_pose_w),
+        valid=valid,
+        index_rate=None,
     )
 
 

@@ -364,6 +364,7 @@ def _record(t: int = T, n: int = 2) -> SimpleNamespace:
             plan_bk=tile(ep.plan_bk),
             base_pose_w=tile(ep.plan_base_pose_w),
             steps_since_update=tile(ssu),
+            index_rate=None,
         ),
         metrics=SimpleNamespace(
             planning_pos_err_m=tile(0.01 * np.ones(t)),

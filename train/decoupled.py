@@ -62,8 +62,8 @@ from mjx_async.pytree import pytree_dataclass
 from mjx_async.robot import JOINT_NAMES, UPPER_BODY_JOINT_NAMES
 from mjx_async.train import distill, optim, ppo, rollout_common, sharding
 from mjx_async.train import networks as nets
-from mjx_async.train.env_protocol import Env, init_reset_sampler
-from mjx_async.train.normalizer import normalize, normalizer_init, normalizer_update
+from mjx_async.train.env_protocol import Env
+from mjx_async.train.normalizer import normalize, normalizer_update
 
 #: The two modules, in the order of every ``[..., M]`` axis of this module.
 MODULES: tuple[str, ...] = ("lower", "upper")
@@ -554,20 +554,7 @@ def init(
             policy = p.student.policy.replace(log_std=tea[np.asarray(m.joint_index)])
             changes[name] = p.replace(student=p.student.replace(policy=policy))
         params = params.replace(**changes)
-    n = cfg.ppo.num_envs
-    return distill.DistillState(
-        params=params,
-        opt_state=optim.adam_init(params),
-        normalizer=normalizer_init(env.observation_size),
-        env_state=jax.vmap(env.reset)(jax.random.split(k_env, n)),
-        episode_return=jnp.zeros((n,), jnp.float32),
-        episode_length=jnp.zeros((n,), jnp.int32),
-        lr=jnp.asarray(cfg.ppo.learning_rate, jnp.float32),
-        iteration=jnp.zeros((), jnp.int32),
-        env_steps=jnp.zeros((), jnp.int32),
-        key=key,
-        reset_sampler=init_reset_sampler(env),
-    )
+    return distill.fresh_state(cfg, env, params, key, k_env)
 
 
 def rollout(

@@ -770,6 +770,14 @@ def init(cfg: DistillConfig, env: Env, teacher: Teacher | None, key: jax.Array) 
             )
         student = student.replace(policy=student.policy.replace(log_std=tea_log_std))
     params = StudentActorCriticParams(student=student, value=nets.value_init(k_val, net.value))
+    return fresh_state(cfg, env, params, key, k_env)
+
+
+def fresh_state(
+    cfg: DistillConfig, env: Env, params: Any, key: jax.Array, k_env: jax.Array
+) -> DistillState:
+    """A distillation state at iteration 0 around ``params``: fresh Adam moments and
+    normaliser, ``cfg.ppo.num_envs`` envs reset from ``k_env``, ``key`` for what follows."""
     n = cfg.ppo.num_envs
     return DistillState(
         params=params,
