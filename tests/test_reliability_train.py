@@ -225,3 +225,50 @@ def test_train_resume_with_a_corrupt_metrics_csv_writes_nothing(tmp_path: Path, 
     assert f"{run / runner.CSV_NAME}: line 3, column 'iteration' is not a number" in err
     assert not (run / "motions").exists()
     assert tree_digest(tmp_path) == before
+
+
+def _drop_saved_field(run: Path, part: str, field: str) -> None:
+    """Remove ``field`` from the ``part`` view of every checkpoint's saved config, as a run
+    saved before the field was added to its config class."""
+    paths = sorted(ckpt.checkpoint_dir(run).glob("ckpt_*.npz"))
+    assert paths
+    for path in paths:
+        with np.load(path) as f:
+            arrays = dict(f)
+        meta = json.loads(arrays["__meta__"].tobytes().decode("utf-8"))
+        del meta["config"][part][field]
+        arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode("utf-8"), np.uint8)
+        np.savez(path, **arrays)
+        assert field not in ckpt.read_info(path).config[part]
+
+
+def _field_at_default(cfg: object) -> str:
+    import dataclasses
+
+    for f in dataclasses.fields(cfg):
+        if f.default is not dataclasses.MISSING and getattr(cfg, f.name) == f.default:
+            return f.name
+    raise AssertionError("no field at its default")
+
+
+def test_field_added_since_the_save_at_its_default_is_no_change(run2: Path) -> None:
+    name = _field_at_default(_cfg())
+    _drop_saved_field(run2, "ppo", name)
+    out = runner.run_training(_cfg(), PointMass(), run2, resume=True, **KW)
+    assert int(out.state.iteration) == 3
+
+
+def test_field_added_since_the_save_off_its_default_is_named(run2: Path) -> None:
+    import dataclasses
+
+    cfg = _cfg()
+    name = _field_at_default(cfg)
+    default = getattr(cfg, name)
+    changed = not default if isinstance(default, bool) else default / 2
+    _drop_saved_field(run2, "ppo", name)
+    before = tree_digest(run2)
+    with pytest.raises(ConfigError, match=f"ppo.{name}"):
+        runner.run_training(
+            dataclasses.replace(cfg, **{name: changed}), PointMass(), run2, resume=True, **KW
+        )
+    assert tree_digest(run2) == before

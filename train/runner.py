@@ -622,7 +622,9 @@ def run_training(
         diff = [
             d
             for part in parts
-            for d in ckpt.config_diff(saved.config.get(part), config[part], part)
+            for d in ckpt.config_diff(
+                upgraded_config_view(saved.config.get(part), part), config[part], part
+            )
         ]
         if diff and not opts.allow_config_change:
             raise ConfigError(
@@ -853,6 +855,21 @@ def _load_naming_changes(
             f"{e}; the config fields changed since the checkpoint ({', '.join(diff)}) change "
             "the state's shapes, so it cannot continue with them"
         ) from e
+
+
+def upgraded_config_view(saved: Any, where: str) -> Any:
+    """A checkpoint's config view as this version writes it: a field added to a config
+    class since the run was saved (absent from ``saved``) takes its default, which keeps
+    the old behaviour, so a resume does not count it as a change. A view that does not
+    rebuild (not a config dataclass, or an unknown class) is returned as it is."""
+    if not (isinstance(saved, dict) and "__class__" in saved):
+        return saved
+    from mjx_async.train.presets import config_from_json
+
+    try:
+        return ckpt.config_to_json(config_from_json(saved, where))
+    except ConfigError:
+        return saved
 
 
 def env_state_bytes(state: Any) -> int:

@@ -16,6 +16,11 @@
 # the call is cut off). At the end the run folder (without its motions) is packed into
 # $OUT/RUN.tgz.part-* by tools/gpu_runs/device_pack_run.sh (15 MiB parts; the latest checkpoint
 # alone if the whole run would not come back).
+#
+# TRAIN_MOTIONS (space-separated folders) replaces the default training set (the procedural
+# clips, generated only when listed, and the carried g1_moves / twist2_walk): e.g. the OOD
+# clips of a post-training run. GUIDANCE=1 completes MPC guidance for a task whose name does
+# not say it reads guidance (`post` from an ASYNC-CA student); GUIDANCE=0 skips it.
 set -uo pipefail
 task=$1; run=$2; minutes=$3; shift 3
 t0=$(date +%s)
@@ -28,19 +33,26 @@ source tools/gpu_runs/device_env.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
 mkdir -p .device_runs
 # the same CLI as tools/gpu_runs/device_eval.sh: all cores, and clips already written are kept
-python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
-  2>&1 | tr '\r' '\n' | tail -3 || exit 1
+read -r -a motions <<< "${TRAIN_MOTIONS:-/tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk}"
+if [[ " ${motions[*]} " == *" /tmp/motions/procedural "* ]]; then
+  python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
+    2>&1 | tr '\r' '\n' | tail -3 || exit 1
+fi
 # Tasks whose env reads MPC guidance: complete every training clip's plans on all cores
 # on a grid finer than the planner (GUIDANCE_RATE, default 10 Hz, a whole multiple of the
 # env planner's rate: envs.guidance.load_guidance_for; finished clips are kept on a
 # warm machine) and train on them.
 guidance=()
-case "$task" in
-  student-ca*)
+want_guidance=${GUIDANCE:-}
+if [ -z "$want_guidance" ]; then
+  case "$task" in student-ca*|student-decoupled) want_guidance=1 ;; *) want_guidance=0 ;; esac
+fi
+case "$want_guidance" in
+  1)
     g0=$(date +%s)
     gdir=/tmp/guidance/${GUIDANCE_RATE:-10}hz
     python3 -P -m mjx_async.cli mpc complete --plan-rate "${GUIDANCE_RATE:-10}" --out "$gdir" \
-      --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
+      --motions "${motions[@]}" \
       2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -4 || exit 1
     echo "device_train: guidance at ${GUIDANCE_RATE:-10} Hz in $(( $(date +%s) - g0 )) s on $(nproc) cores"
     guidance=(--guidance "$gdir")
@@ -53,7 +65,7 @@ echo "device_train: set-up took $(( $(date +%s) - t0 )) s; training gets ${left_
 if [ "$left_s" -lt 60 ]; then echo "device_train: no time left to train"; exit 1; fi
 timeout -k 10 -s INT $(( left_s + 20 )) python3 -P -m mjx_async.cli train "$task" \
   --preset paper --out .device_runs/"$run" \
-  --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
+  --motions "${motions[@]}" \
   --time-limit "$(python3 -c "print($left_s / 60)")" --keep-last 1 "${guidance[@]}" "${resume[@]}" "$@" 2>&1 \
   | stdbuf -oL tr "\r" "\n" | grep --line-buffered -v "it/s\]$"
 rc=${PIPESTATUS[0]}
