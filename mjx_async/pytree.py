@@ -37,3 +37,10 @@ def pytree_dataclass(cls: type[T]) -> type[T]:
     if not hasattr(cls, "replace"):
         cls.replace = _replace  # type: ignore[attr-defined]
     return cls
+
+
+def fields_of(obj: Any) -> dict[str, Any]:
+    """``{field name: value}`` of a dataclass instance, shallow (``dataclasses.asdict``
+    without its recursion and deep copies): to build an extension of a pytree dataclass
+    from an instance of its base."""
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}

@@ -114,7 +114,7 @@ def check_distill(out: dict[str, Any], _: Path) -> None:
     state1, metrics1 = distill.make_distill_iteration(cfg, env, teacher)(state1)
     state4, metrics4 = distill.make_distill_iteration(cfg, env, teacher, mesh)(state4)
     out.update(_compare(state1, metrics1, state4, metrics4))
-    out["action_loss"] = float(metrics1.update.action_loss)
+    out["action_loss"] = float(metrics1.update.parts.action_loss)
 
 
 def _run(run_dir: Path, devices: Any, total: int, resume: bool = False) -> runner.RunResult:

@@ -18,8 +18,8 @@ from mjx_async import numpy_policy
 from mjx_async.export import NORMALIZER_EPS, ExportError, ExportMetadata, export_policy
 from mjx_async.numpy_policy import FORMAT_VERSION, NumpyPolicy, PolicyFormatError, load_policy
 from mjx_async.train import checkpoint as ckpt
-from mjx_async.train import networks as nets
 from mjx_async.train import ppo
+from mjx_async.train.inference import make_inference_fn
 from mjx_async.train.normalizer import normalize, normalizer_update
 from mjx_async.train.toy import PointMass, point_mass_ppo_config
 
@@ -66,12 +66,16 @@ def _trained_like_state(cfg: ppo.PPOConfig) -> tuple[ppo.TrainState, np.ndarray]
 
 
 def _jax_mean(cfg: ppo.PPOConfig, state: ppo.TrainState, raw: np.ndarray) -> np.ndarray:
+    """The training-format forward (``make_inference_fn``) of the run's policy."""
     net = ppo.network_config(cfg, 6, 2)
-    obs = jnp.asarray(raw)
-    if cfg.normalize_obs:
-        obs = normalize(state.normalizer, obs, clip=cfg.obs_clip)  # as ppo.rollout does
-    mean, _ = nets.policy_apply(net.policy, state.params.policy, obs)
-    return np.asarray(mean)
+    act = make_inference_fn(
+        net.policy,
+        state.params.policy,
+        state.normalizer,
+        normalize_obs=cfg.normalize_obs,
+        obs_clip=cfg.obs_clip,
+    )
+    return np.asarray(act(jnp.asarray(raw)))
 
 
 @pytest.fixture(scope="module")

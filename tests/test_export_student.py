@@ -22,6 +22,7 @@ from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import checkpoint as ckpt
 from mjx_async.train import distill, ppo
 from mjx_async.train import networks as nets
+from mjx_async.train.inference import make_inference_fn
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
@@ -131,6 +132,15 @@ def test_numpy_student_matches_jax(
     state, raw = _state(net, seed=3)
     want = _jax_forward(cfg, net, state, raw)
     assert np.std(np.asarray(want.mean)) > 0.1  # not a near-zero policy
+    # the training-format forward is make_inference_fn's
+    act = make_inference_fn(
+        net,
+        state.params.student,
+        state.normalizer,
+        normalize_obs=cfg.ppo.normalize_obs,
+        obs_clip=cfg.ppo.obs_clip,
+    )
+    np.testing.assert_array_equal(np.asarray(act(jnp.asarray(raw))), np.asarray(want.mean))
     policy = load_policy(
         export_student_policy(state, cfg, net, tmp_path / "p.npz", metadata=_metadata())
     )

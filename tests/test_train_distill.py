@@ -4,6 +4,7 @@ learning check, and one compiled iteration on the real ASYNC-3PT TrackingEnv."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -17,6 +18,7 @@ from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import distill as ds
 from mjx_async.train import networks as nets
 from mjx_async.train import ppo
+from mjx_async.train.inference import make_inference_fn
 from mjx_async.train.normalizer import normalizer_init, normalizer_update
 
 # ----------------------------------------------------------------------------- synthetic env
@@ -280,6 +282,36 @@ def test_distill_loss_composes_its_terms(synth) -> None:
     np.testing.assert_allclose(float(total - t0), 2.0 * float(parts.action_loss), rtol=1e-5)
 
 
+def test_distill_loss_and_its_gradient_are_the_hand_composed_ones_bitwise(synth) -> None:
+    """``distill_loss`` (``ppo.loss_parts`` plus the imitation terms) and its gradient equal,
+    bit for bit, the module docstring's loss composed here from the pure pieces."""
+    cfg, _, net, params, mb = synth
+    cfg = dataclasses.replace(
+        cfg, rl_coef=0.7, ppo=dataclasses.replace(cfg.ppo, ent_coef=0.01, vf_coef=0.3)
+    )
+    p = cfg.ppo
+
+    def by_hand(prm: Any) -> jax.Array:
+        out = ds.student_forward(net, prm.student, mb.obs)
+        log_prob = nets.gaussian_log_prob(out.mean, out.log_std, mb.action)
+        adv = (mb.advantage - jnp.mean(mb.advantage)) / (jnp.std(mb.advantage) + 1e-8)
+        pg, _ = ppo.policy_loss(log_prob, mb.log_prob, adv, p.clip_eps)
+        values = nets.value_apply(net.value, prm.value, mb.obs)
+        vl = ppo.value_loss(values, mb.value, mb.target, p.value_clip_eps)
+        ent = ppo.entropy_bonus(out.log_std)
+        act = ds.action_loss(out.mean, mb.teacher_action)
+        se = ds.estimator_loss(out.estimate, mb.estimator_target, 1.0, 1.0, 1.0)
+        return cfg.rl_coef * (pg - p.ent_coef * ent) + p.vf_coef * vl + 2.0 * act + 3.0 * se.total
+
+    want, g_want = jax.value_and_grad(by_hand)(params)
+    got, g_got = jax.value_and_grad(lambda prm: ds.distill_loss(cfg, net, prm, mb, 2.0, 3.0)[0])(
+        params
+    )
+    assert np.asarray(got).tobytes() == np.asarray(want).tobytes()
+    for a, b in zip(jax.tree.leaves(g_got), jax.tree.leaves(g_want), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def _grads(cfg, net, params, mb, lam_act, lam_se):
     return jax.grad(lambda p: ds.distill_loss(cfg, net, p, mb, lam_act, lam_se)[0])(params)
 
@@ -372,6 +404,20 @@ def test_teacher_from_ppo_uses_its_normalizer() -> None:
     )
 
 
+def test_teacher_acts_through_make_inference_fn() -> None:
+    """``teacher_action`` is ``inference.make_inference_fn`` of the teacher's policy and
+    frozen normaliser, bit for bit, normalising or not."""
+    teacher = _synth_teacher()
+    raw = 3.0 * jax.random.normal(jax.random.PRNGKey(9), (7, 18)) + 1.0
+    teacher = teacher.replace(normalizer=normalizer_update(teacher.normalizer, raw))
+    for normalize_obs in (True, False):
+        t = teacher.replace(normalize_obs=normalize_obs, obs_clip=2.0)
+        act = make_inference_fn(
+            t.config, t.params, t.normalizer, normalize_obs=normalize_obs, obs_clip=2.0
+        )
+        np.testing.assert_array_equal(np.asarray(ds.teacher_action(t, raw)), np.asarray(act(raw)))
+
+
 @dataclasses.dataclass
 class SimpleState:
     params: Any
@@ -411,7 +457,7 @@ def test_distillation_reduces_action_gap(synth_runs, seed: int) -> None:
 
 def test_train_vmaps_over_seeds(synth_runs) -> None:
     states, metrics = synth_runs["distill"]
-    assert metrics.update.action_loss.shape == (2, 30)
+    assert metrics.update.parts.action_loss.shape == (2, 30)
     assert states.env_state.obs.shape == (2, 16, 17)
     np.testing.assert_array_equal(np.asarray(states.iteration), [30, 30])
     w = states.params.student.policy.mean[0].w
@@ -436,8 +482,32 @@ def test_without_imitation_the_gap_stays(synth_runs) -> None:
         strict=True,
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_allclose(np.asarray(m.update.lambda_act), 0.0)
+    np.testing.assert_allclose(np.asarray(m.update.parts.lambda_act), 0.0)
     assert int(state.env_steps) == 30 * 16 * 8 and int(state.iteration) == 30
+
+
+def committed_log_names(run: str) -> list[str]:
+    """The columns of a committed run's ``metrics.csv`` that a run of an env without reward
+    terms, terminations or reset sampler logs besides the runner's own."""
+    from mjx_async.train import runner
+
+    csv = Path(__file__).parents[1] / "docs/results/checkpoints" / run / runner.CSV_NAME
+    header = csv.read_text().splitlines()[0].split(",")
+    return [
+        n
+        for n in header
+        if n not in runner.CSV_COLUMNS and "/" not in n and not n.startswith("reset_")
+    ]
+
+
+def test_logged_names_are_those_of_the_committed_student_run(synth_runs) -> None:
+    """A distillation iteration logs the names, in order, of the committed student run's
+    metrics.csv (plots, reports and resumed runs read them by name)."""
+    from mjx_async.train import runner
+
+    _, m = synth_runs["scratch"]
+    names = list(runner.flatten_metrics(jax.tree.map(lambda x: x[0], m)))
+    assert names == committed_log_names("student")
 
 
 def test_student_scratch_runs_without_a_teacher(synth_runs) -> None:
@@ -449,7 +519,9 @@ def test_student_scratch_runs_without_a_teacher(synth_runs) -> None:
         state, m = iteration(state)
     _, ref_m = synth_runs["scratch"]
     np.testing.assert_allclose(
-        np.asarray(m.update.policy_loss), np.asarray(ref_m.update.policy_loss[2]), rtol=1e-5
+        np.asarray(m.update.parts.policy_loss),
+        np.asarray(ref_m.update.parts.policy_loss[2]),
+        rtol=1e-5,
     )
     assert float(m.rollout.action_mse) == 0.0
     assert int(state.iteration) == 3
@@ -525,5 +597,6 @@ def test_distill_iteration_on_tracking_env(tracking_env) -> None:
     for leaf in jax.tree.leaves((metrics, state.params)):
         assert bool(jnp.all(jnp.isfinite(leaf)))
     assert float(metrics.rollout.action_mse) > 0.0
-    assert float(metrics.update.estimator_loss) > 0.0
-    np.testing.assert_allclose(float(metrics.update.lambda_act), 0.75, rtol=1e-6)  # iteration 1
+    assert float(metrics.update.parts.estimator_loss) > 0.0
+    lambda_act = float(metrics.update.parts.lambda_act)
+    np.testing.assert_allclose(lambda_act, 0.75, rtol=1e-6)  # iteration 1

@@ -20,7 +20,8 @@ from mjx_async.errors import ConfigError
 from mjx_async.train import distill as ds
 from mjx_async.train import networks as nets
 from mjx_async.train import post, ppo, runner
-from mjx_async.train.normalizer import normalizer_init
+from mjx_async.train.inference import make_inference_fn
+from mjx_async.train.normalizer import normalize, normalizer_init, normalizer_update
 
 POLICIES = Path(__file__).parents[1] / "docs/results/policies"
 ACTION_SCALE = 0.25
@@ -180,27 +181,30 @@ def _bytes(tree: Any) -> list[bytes]:
     return [np.asarray(x).tobytes() for x in jax.tree_util.tree_leaves(jax.device_get(tree))]
 
 
+def _post_minibatch(b: int = 6) -> post.PostMinibatch:
+    k = jax.random.split(jax.random.PRNGKey(5), 8)
+    return post.PostMinibatch(
+        base=ds.DistillMinibatch(
+            obs=jax.random.normal(k[0], (b, 17)),
+            action=jax.random.normal(k[1], (b, 29)),
+            log_prob=jax.random.normal(k[2], (b,)) - 30.0,
+            value=jax.random.normal(k[3], (b,)),
+            advantage=jax.random.normal(k[4], (b,)),
+            target=jax.random.normal(k[5], (b,)),
+            teacher_action=jnp.zeros((b, 29)),
+            estimator_target=jax.random.normal(k[6], (b, 10)),
+        ),
+        raw_obs=jax.random.normal(k[7], (b, 17)),
+    )
+
+
 def test_gradients_flow_only_into_pi_1_and_the_gate_freezes_the_actor(g1: Any) -> None:
     env = _synth_env(g1)
     cfg = _synth_post_cfg()
     frozen = _frozen(cfg, env)
     net = ds.network_config(cfg, env)
     fk = post.guidance_fk(cfg, env)
-    k = jax.random.split(jax.random.PRNGKey(5), 8)
-    B = 6
-    mb = post.PostMinibatch(
-        base=ds.DistillMinibatch(
-            obs=jax.random.normal(k[0], (B, 17)),
-            action=jax.random.normal(k[1], (B, 29)),
-            log_prob=jax.random.normal(k[2], (B,)) - 30.0,
-            value=jax.random.normal(k[3], (B,)),
-            advantage=jax.random.normal(k[4], (B,)),
-            target=jax.random.normal(k[5], (B,)),
-            teacher_action=jnp.zeros((B, 29)),
-            estimator_target=jax.random.normal(k[6], (B, 10)),
-        ),
-        raw_obs=jax.random.normal(k[7], (B, 17)),
-    )
+    mb = _post_minibatch()
     # pi_1 != pi_0 so that both self-guidance terms have a gradient
     student = nets.student_init(jax.random.PRNGKey(9), net.student)
     params = ds.StudentActorCriticParams(
@@ -213,15 +217,90 @@ def test_gradients_flow_only_into_pi_1_and_the_gate_freezes_the_actor(g1: Any) -
     g_params, g_frozen = jax.grad(loss, argnums=(0, 1))(params, frozen, 1.0)
     assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree_util.tree_leaves(g_frozen))
     assert any(float(jnp.max(jnp.abs(x))) > 0.0 for x in jax.tree_util.tree_leaves(g_params))
-    sg = post.self_guidance(fk, frozen, net, student, mb.base.obs, mb.raw_obs)
-    assert float(sg.action) > 0.0 and float(sg.fk) > 0.0
+    _, parts = post.post_loss(cfg, net, fk, frozen, params, mb, 1.0, 1.0, 1.0)
+    assert float(parts.action_loss) > 0.0 and float(parts.fk_loss) > 0.0
     # with the same parameters (pi_1 = pi_0) and the same observation both losses are 0
-    same = post.self_guidance(fk, frozen, net, frozen.params, mb.raw_obs, mb.raw_obs)
-    assert float(same.action) == 0.0 and float(same.fk) == 0.0
+    same_mb = mb.replace(base=mb.base.replace(obs=mb.raw_obs))
+    same = params.replace(student=frozen.params)
+    _, parts = post.post_loss(cfg, net, fk, frozen, same, same_mb, 1.0, 1.0, 1.0)
+    assert float(parts.action_loss) == 0.0 and float(parts.fk_loss) == 0.0
     # critic warm-up: the actor's gradient is exactly zero, the critic's is not
     g_warm = jax.grad(loss)(params, frozen, 0.0)
     assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree_util.tree_leaves(g_warm.student))
     assert any(float(jnp.max(jnp.abs(x))) > 0.0 for x in jax.tree_util.tree_leaves(g_warm.value))
+
+
+def test_pi_0_acts_through_make_inference_fn(g1: Any) -> None:
+    """``frozen_action`` is ``inference.make_inference_fn`` of pi_0's student and frozen
+    normaliser, bit for bit, normalising or not."""
+    env = _synth_env(g1)
+    frozen = _frozen(_synth_post_cfg(), env)
+    raw = 3.0 * jax.random.normal(jax.random.PRNGKey(4), (7, 17)) + 1.0
+    frozen = frozen.replace(normalizer=normalizer_update(frozen.normalizer, raw))
+    for normalize_obs in (True, False):
+        f = frozen.replace(normalize_obs=normalize_obs, obs_clip=2.0)
+        act = make_inference_fn(
+            f.config, f.params, f.normalizer, normalize_obs=normalize_obs, obs_clip=2.0
+        )
+        np.testing.assert_array_equal(np.asarray(post.frozen_action(f, raw)), np.asarray(act(raw)))
+
+
+def test_post_loss_and_its_gradient_are_the_hand_composed_ones_bitwise(g1: Any) -> None:
+    """``post_loss`` (built on ``distill.loss_parts`` and ``ppo.loss_parts``) and its
+    gradient equal, bit for bit, the module docstring's loss composed here from the pure
+    pieces (PPO's clipped surrogate, value loss and entropy, ``L_act``, ``L_fk``, ``L_se``),
+    with the mean's uses in this order: ``L_act``, ``L_fk``, the log-probability."""
+    env = _synth_env(g1)
+    cfg = _synth_post_cfg(rl_coef=0.8, lambda_fk=0.6)
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, ent_coef=0.01, vf_coef=0.3))
+    frozen = _frozen(cfg, env)
+    raw = jax.random.normal(jax.random.PRNGKey(8), (20, 17)) * 2.0 + 1.0
+    frozen = frozen.replace(normalizer=normalizer_update(frozen.normalizer, raw))
+    net = ds.network_config(cfg, env)
+    fk = post.guidance_fk(cfg, env)
+    mb = _post_minibatch()
+    params = ds.StudentActorCriticParams(
+        student=nets.student_init(jax.random.PRNGKey(9), net.student),
+        value=nets.value_init(jax.random.PRNGKey(1), net.value),
+    )
+    p = cfg.ppo
+    lam_act, lam_se, gate = 0.7, 0.3, 1.0
+
+    def by_hand(prm: Any) -> jax.Array:
+        b = mb.base
+        out = ds.student_forward(net, prm.student, b.obs)
+        x0 = normalize(frozen.normalizer, mb.raw_obs, clip=frozen.obs_clip)
+        a0 = jax.lax.stop_gradient(ds.student_forward(frozen.config, frozen.params, x0).mean)
+        act = ds.action_loss(out.mean, a0)
+        fkl = post.fk_loss(fk, out.mean, a0)
+        log_prob = nets.gaussian_log_prob(out.mean, out.log_std, b.action)
+        adv = (b.advantage - jnp.mean(b.advantage)) / (jnp.std(b.advantage) + 1e-8)
+        pg, _ = ppo.policy_loss(log_prob, b.log_prob, adv, p.clip_eps)
+        values = nets.value_apply(net.value, prm.value, b.obs)
+        vl = ppo.value_loss(values, b.value, b.target, p.value_clip_eps)
+        ent = ppo.entropy_bonus(out.log_std)
+        se = ds.estimator_loss(
+            out.estimate,
+            b.estimator_target,
+            cfg.frame_pos_weight,
+            cfg.frame_rot_weight,
+            cfg.height_weight,
+        )
+        actor = (
+            cfg.rl_coef * (pg - p.ent_coef * ent)
+            + lam_act * act
+            + cfg.lambda_fk * fkl
+            + lam_se * se.total
+        )
+        return gate * actor + p.vf_coef * vl
+
+    def loss(prm: Any) -> jax.Array:
+        return post.post_loss(cfg, net, fk, frozen, prm, mb, lam_act, lam_se, gate)[0]
+
+    want, g_want = jax.value_and_grad(by_hand)(params)
+    got, g_got = jax.value_and_grad(loss)(params)
+    assert _bytes(got) == _bytes(want)
+    assert _bytes(g_got) == _bytes(g_want)
 
 
 def test_post_run_warms_the_critic_then_fine_tunes_and_resumes_exactly(

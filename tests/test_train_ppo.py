@@ -244,7 +244,7 @@ def test_train_vmaps_over_seeds() -> None:
     train = ppo.make_train(cfg, PointMass())
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     states, metrics = jax.jit(jax.vmap(train))(keys)
-    assert metrics.update.policy_loss.shape == (2, _SMALL.num_iterations)
+    assert metrics.update.parts.policy_loss.shape == (2, _SMALL.num_iterations)
     assert states.env_state.obs.shape == (2, _SMALL.num_envs, 6)
     assert states.params.policy.log_std.shape == (2, 2)
     assert bool(jnp.all(jnp.isfinite(metrics.update.total_loss)))

@@ -461,9 +461,20 @@ def test_flatten_metrics_names_every_field(straight: runner.RunResult) -> None:
     # as ``reward/<term>``, ``termination/<term>``: test_train_ppo.py checks those)
     groups = ("reset_sampler", "reward_terms", "terminations")
     fields = [f.name for f in dataclasses.fields(ppo.RolloutStats) if f.name not in groups]
-    fields += [f.name for f in dataclasses.fields(ppo.UpdateMetrics)]
+    fields += [f.name for f in dataclasses.fields(ppo.UpdateMetrics) if f.name != "parts"]
+    fields += [f.name for f in dataclasses.fields(ppo.LossParts)]
     for name in fields:
         assert name in straight.history[0], name
+
+
+def test_logged_names_are_those_of_the_committed_teacher_run(straight: runner.RunResult) -> None:
+    """A PPO run logs the names, in order, of the committed teacher run's metrics.csv
+    (besides its env's reward terms, terminations and reset sampler, which PointMass has
+    not)."""
+    from test_train_distill import committed_log_names
+
+    names = [n for n in straight.history[0] if n not in runner.CSV_COLUMNS]
+    assert names == committed_log_names("teacher")
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -789,7 +800,8 @@ def test_nan_at_a_checkpoint_iteration_is_not_saved(
     def poisoned(state: ppo.TrainState) -> tuple[ppo.TrainState, ppo.IterationMetrics]:
         state, metrics = real(state)
         if int(state.iteration) == 2:
-            update = metrics.update.replace(approx_kl=jnp.asarray(jnp.inf))
+            parts = metrics.update.parts.replace(approx_kl=jnp.asarray(jnp.inf))
+            update = metrics.update.replace(parts=parts)
             metrics = metrics.replace(update=update)
         return state, metrics
 

@@ -447,7 +447,10 @@ class DecoupledMinibatch:
 @pytree_dataclass
 class ModuleLossParts:
     """One module's loss and its terms (all ``[]``; ``unclipped_grad_norm`` is filled in by
-    ``update``)."""
+    ``update``): the values of ``distill.DistillLossParts`` (``kl`` is its ``approx_kl``)
+    under the names the training log has for them (``update/lower/kl``, ...; a
+    ``DistillLossParts`` here would add ``lambda_*`` / ``approx_kl`` leaves that collide
+    with the update's own and rename them)."""
 
     loss: jax.Array
     policy_loss: jax.Array
@@ -702,58 +705,43 @@ def module_loss(
     lambda_act: jax.Array | float,
     lambda_se: jax.Array | float,
 ) -> tuple[jax.Array, ModuleLossParts, jax.Array]:
-    """One module's loss on a minibatch ``[B, ...]`` (module docstring): its actions
-    ``mb.action[:, joint_index]``, its ``column`` of ``log_prob`` / ``value`` /
-    ``advantage`` / ``target``, and the teacher's actions of its joints.
+    """One module's loss on a minibatch ``[B, ...]`` (module docstring): the distillation
+    loss (``distill.loss_parts``, ``distill.total_loss``) of its student and critic on
+    its observation, its actions ``mb.action[:, joint_index]``, its ``column`` of
+    ``log_prob`` / ``value`` / ``advantage`` / ``target``, and the teacher's actions of
+    its joints.
 
     Returns:
       ``(loss [], parts, log_prob [B])`` (``log_prob``: the module's Gaussian at its
       actions under ``params``).
     """
-    p = cfg.ppo
     idx = np.asarray(module.joint_index)
-    x = select_obs(module, mb.obs)
-    out = distill.student_forward(module.net, params.student, x)
-    log_prob = nets.gaussian_log_prob(out.mean, out.log_std, mb.action[..., idx])
-    old = mb.log_prob[..., column]
-    adv = mb.advantage[..., column]
-    if p.normalize_advantages:
-        adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
-    pg, clip_fraction = ppo.policy_loss(log_prob, old, adv, p.clip_eps)
-    values = nets.value_apply(module.net.value, params.value, x)
-    vl = ppo.value_loss(values, mb.value[..., column], mb.target[..., column], p.value_clip_eps)
-    ent = ppo.entropy_bonus(out.log_std)
-    act = distill.action_loss(out.mean, mb.teacher_action[..., idx])
-    zero = jnp.zeros((), jnp.float32)
-    if out.estimate.shape[-1]:
-        se = distill.estimator_loss(
-            out.estimate,
-            mb.estimator_target,
-            cfg.frame_pos_weight,
-            cfg.frame_rot_weight,
-            cfg.height_weight,
-        )
-    else:
-        se = distill.EstimatorLoss(total=zero, frame_pos=zero, frame_rot=zero, height=zero)
-    loss = (
-        cfg.rl_coef * (pg - p.ent_coef * ent)
-        + p.vf_coef * vl
-        + lambda_act * act
-        + lambda_se * se.total
+    own = distill.DistillMinibatch(
+        obs=select_obs(module, mb.obs),
+        action=mb.action[..., idx],
+        log_prob=mb.log_prob[..., column],
+        value=mb.value[..., column],
+        advantage=mb.advantage[..., column],
+        target=mb.target[..., column],
+        teacher_action=mb.teacher_action[..., idx],
+        estimator_target=mb.estimator_target,
     )
+    terms, _, log_prob = distill.loss_parts(cfg, module.net, params, own, lambda_act, lambda_se)
+    loss = distill.total_loss(cfg, terms)
+    # the logged names of a module's terms (update/<module>/kl, ...) are ModuleLossParts'
     parts = ModuleLossParts(
         loss=loss,
-        policy_loss=pg,
-        value_loss=vl,
-        entropy=ent,
-        kl=ppo.approx_kl(log_prob, old),
-        clip_fraction=clip_fraction,
-        action_loss=act,
-        estimator_loss=se.total,
-        frame_pos_loss=se.frame_pos,
-        frame_rot_loss=se.frame_rot,
-        height_loss=se.height,
-        unclipped_grad_norm=zero,
+        policy_loss=terms.policy_loss,
+        value_loss=terms.value_loss,
+        entropy=terms.entropy,
+        kl=terms.approx_kl,
+        clip_fraction=terms.clip_fraction,
+        action_loss=terms.action_loss,
+        estimator_loss=terms.estimator_loss,
+        frame_pos_loss=terms.frame_pos_loss,
+        frame_rot_loss=terms.frame_rot_loss,
+        height_loss=terms.height_loss,
+        unclipped_grad_norm=jnp.zeros((), jnp.float32),
     )
     return loss, parts, log_prob
 

@@ -33,7 +33,13 @@ Structure mirrors ``ppo.py`` so one host runner can drive either::
     iteration = make_distill_iteration(cfg, env, teacher)   # jitted, donates its state
 
 and shares its parts: the rollout loop and episode bookkeeping (``rollout_common``), the
-PPO loss terms, GAE, ``ppo.sgd_epochs``, ``ppo.initial_lr`` and ``ppo.unalias``.
+pytrees it extends (``DistillTransition`` / ``DistillMinibatch`` / ``DistillLossParts``
+are ``ppo.Transition`` / ``ppo.Minibatch`` / ``ppo.LossParts`` plus the labels and the
+imitation terms), the PPO terms of the loss (``ppo.loss_parts``), GAE
+(``ppo.flat_minibatch``), the update metrics (``ppo.UpdateMetrics``), ``ppo.sgd_epochs``,
+``ppo.initial_lr`` and ``ppo.unalias``. ``loss_parts`` / ``total_loss`` are in turn the
+loss of each Decoupled module and the base of post-training's. The frozen teacher acts
+through ``inference.make_inference_fn``.
 
 The student observation is one flat vector ``[head, history, tail]``; ``ObsLayout`` says
 where the history sits (TrackingEnv: ``head`` = proprioception 64, ``history`` = 25 x 64
@@ -53,7 +59,7 @@ import jax.numpy as jnp
 
 from mjx_async.errors import ConfigError
 from mjx_async.numpy_policy import NORMALIZER_EPS, NumpyPolicy
-from mjx_async.pytree import pytree_dataclass, static_field
+from mjx_async.pytree import fields_of, pytree_dataclass, static_field
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, ppo, rollout_common, sharding
 from mjx_async.train.env_protocol import Env, init_reset_sampler
@@ -294,12 +300,18 @@ def random_teacher(
 
 def teacher_action(teacher: Teacher, teacher_obs: jax.Array) -> jax.Array:
     """The teacher's mean action ``[..., A]`` from raw ``teacher_obs [..., O_tea]``
-    (no gradient)."""
-    x = teacher_obs.astype(jnp.float32)
-    if teacher.normalize_obs:
-        x = normalize(teacher.normalizer, x, clip=teacher.obs_clip)
-    mean, _ = nets.policy_apply(teacher.config, teacher.params, x)
-    return jax.lax.stop_gradient(mean)
+    (no gradient): ``inference.make_inference_fn`` of its policy and frozen normaliser."""
+    # inference imports this module (the student kinds): import it when first called
+    from mjx_async.train.inference import make_inference_fn
+
+    act = make_inference_fn(
+        teacher.config,
+        teacher.params,
+        teacher.normalizer,
+        normalize_obs=teacher.normalize_obs,
+        obs_clip=teacher.obs_clip,
+    )
+    return jax.lax.stop_gradient(act(teacher_obs.astype(jnp.float32)))
 
 
 # ----------------------------------------------------------------------------- config
@@ -611,26 +623,15 @@ class DistillState:
 
 
 @pytree_dataclass
-class DistillTransition:
-    """A rollout, time-major: ``ppo.Transition``'s fields plus the labels.
+class DistillTransition(ppo.Transition):
+    """A rollout, time-major: ``ppo.Transition`` (the student's observations, actions,
+    log-probabilities, values, rewards, ends and bootstrap values) plus the labels.
 
     Attributes:
-      obs / raw_obs: student observations, normalised / raw ``[T, N, O]``.
-      action: sampled student actions ``[T, N, A]``. log_prob, value: ``[T, N]``.
-      reward, terminated, truncated, bootstrap_value: ``[T, N]``.
       teacher_action: the teacher's label at each visited state ``[T, N, A]``.
       estimator_target: frame drift + height targets ``[T, N, 10]``.
     """
 
-    obs: jax.Array
-    raw_obs: jax.Array
-    action: jax.Array
-    log_prob: jax.Array
-    value: jax.Array
-    reward: jax.Array
-    terminated: jax.Array
-    truncated: jax.Array
-    bootstrap_value: jax.Array
     teacher_action: jax.Array
     estimator_target: jax.Array
 
@@ -657,45 +658,26 @@ class DistillRolloutStats:
 
 
 @pytree_dataclass
-class DistillMinibatch:
-    """Flat samples for ``distill_loss`` (``[B, ...]``)."""
+class DistillMinibatch(ppo.Minibatch):
+    """Flat samples for ``distill_loss`` (``[B, ...]``): ``ppo.Minibatch`` plus the
+    labels ``teacher_action [B, A]`` and ``estimator_target [B, 10]``."""
 
-    obs: jax.Array
-    action: jax.Array
-    log_prob: jax.Array
-    value: jax.Array
-    advantage: jax.Array
-    target: jax.Array
     teacher_action: jax.Array
     estimator_target: jax.Array
 
 
 @pytree_dataclass
-class DistillLossParts:
-    """The terms of ``distill_loss`` (all ``[]``, unweighted)."""
+class DistillLossParts(ppo.LossParts):
+    """The terms of ``distill_loss`` (all ``[]``): PPO's (``ppo.LossParts``), the
+    unweighted imitation terms and the imitation weights that the loss applied.
 
-    policy_loss: jax.Array
-    value_loss: jax.Array
-    entropy: jax.Array
-    approx_kl: jax.Array
-    clip_fraction: jax.Array
-    action_loss: jax.Array
-    estimator_loss: jax.Array
-    frame_pos_loss: jax.Array
-    frame_rot_loss: jax.Array
-    height_loss: jax.Array
+    Attributes:
+      action_loss: ``L_act``.
+      estimator_loss: ``L_se`` (its parts weighted by the config's part weights).
+      frame_pos_loss / frame_rot_loss / height_loss: ``L_se``'s unweighted parts.
+      lambda_act / lambda_se: the weights of ``L_act`` / ``L_se`` (``weights_at``).
+    """
 
-
-@pytree_dataclass
-class DistillUpdateMetrics:
-    """Means over all minibatch steps of one update (all ``[]``)."""
-
-    total_loss: jax.Array
-    policy_loss: jax.Array
-    value_loss: jax.Array
-    entropy: jax.Array
-    approx_kl: jax.Array
-    clip_fraction: jax.Array
     action_loss: jax.Array
     estimator_loss: jax.Array
     frame_pos_loss: jax.Array
@@ -703,16 +685,15 @@ class DistillUpdateMetrics:
     height_loss: jax.Array
     lambda_act: jax.Array
     lambda_se: jax.Array
-    grad_norm: jax.Array
-    lr: jax.Array
 
 
 @pytree_dataclass
 class DistillIterationMetrics:
-    """One iteration's rollout statistics and update metrics."""
+    """One iteration's rollout statistics and update metrics (``ppo.UpdateMetrics`` with
+    ``DistillLossParts``)."""
 
     rollout: DistillRolloutStats
-    update: DistillUpdateMetrics
+    update: ppo.UpdateMetrics
 
 
 # ----------------------------------------------------------------------------- steps
@@ -873,30 +854,33 @@ def rollout(
     return new_state, batch, stats
 
 
-def distill_loss(
+def loss_parts(
     cfg: DistillConfig,
     net: StudentNetworks,
     params: StudentActorCriticParams,
     mb: DistillMinibatch,
     lambda_act: jax.Array | float,
     lambda_se: jax.Array | float,
-) -> tuple[jax.Array, DistillLossParts]:
-    """Total loss of one minibatch ``[M, ...]`` and its parts.
+) -> tuple[DistillLossParts, nets.StudentOutput, jax.Array]:
+    """The terms of a student's loss on a minibatch ``[B, ...]``: the PPO terms
+    (``ppo.loss_parts`` of the student's Gaussian and critic), ``L_act`` against
+    ``mb.teacher_action`` and ``L_se`` against ``mb.estimator_target`` (0 without an
+    estimator head), with the weights ``lambda_act`` / ``lambda_se``.
 
-    ``total = rl_coef * (L_clip - ent_coef * H) + vf_coef * L_value + lambda_act * L_act
-    + lambda_se * L_se`` (see the module docstring).
+    Shared by ``distill_loss``, each Decoupled module (``decoupled.module_loss``) and
+    post-training (``post.post_loss``, whose labels are ``pi_0``'s actions).
+
+    Returns:
+      ``(parts, out, log_prob)``: the terms, the student's ``StudentOutput`` on ``mb.obs``
+      and the log-probability ``[B]`` of ``mb.action`` under it.
     """
-    p = cfg.ppo
     out = student_forward(net, params.student, mb.obs)
-    log_prob = nets.gaussian_log_prob(out.mean, out.log_std, mb.action)
-    adv = mb.advantage
-    if p.normalize_advantages:
-        adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
-    pg, clip_fraction = ppo.policy_loss(log_prob, mb.log_prob, adv, p.clip_eps)
-    values = nets.value_apply(net.value, params.value, mb.obs)
-    vl = ppo.value_loss(values, mb.value, mb.target, p.value_clip_eps)
-    ent = ppo.entropy_bonus(out.log_std)
+    # The mean is read by L_act, then the PPO terms (then post_loss's L_fk): the backward
+    # pass adds the cotangents of its uses in reverse, so this order sets their rounding.
     act = action_loss(out.mean, mb.teacher_action)
+    log_prob = nets.gaussian_log_prob(out.mean, out.log_std, mb.action)
+    values = nets.value_apply(net.value, params.value, mb.obs)
+    rl = ppo.loss_parts(cfg.ppo, mb, log_prob, values, out.log_std)
     if out.estimate.shape[-1]:
         se = estimator_loss(
             out.estimate,
@@ -908,77 +892,56 @@ def distill_loss(
     else:  # a student without the estimator head has no L_se
         zero = jnp.zeros((), jnp.float32)
         se = EstimatorLoss(total=zero, frame_pos=zero, frame_rot=zero, height=zero)
-    total = (
-        cfg.rl_coef * (pg - p.ent_coef * ent)
-        + p.vf_coef * vl
-        + lambda_act * act
-        + lambda_se * se.total
-    )
     parts = DistillLossParts(
-        policy_loss=pg,
-        value_loss=vl,
-        entropy=ent,
-        approx_kl=ppo.approx_kl(log_prob, mb.log_prob),
-        clip_fraction=clip_fraction,
+        **fields_of(rl),
         action_loss=act,
         estimator_loss=se.total,
         frame_pos_loss=se.frame_pos,
         frame_rot_loss=se.frame_rot,
         height_loss=se.height,
+        lambda_act=jnp.asarray(lambda_act, jnp.float32),
+        lambda_se=jnp.asarray(lambda_se, jnp.float32),
     )
-    return total, parts
+    return parts, out, log_prob
+
+
+def total_loss(cfg: DistillConfig, parts: DistillLossParts) -> jax.Array:
+    """``rl_coef * (L_clip - ent_coef * H) + vf_coef * L_value + lambda_act * L_act
+    + lambda_se * L_se`` of ``parts`` (the module docstring's ``L``)."""
+    p = cfg.ppo
+    return (
+        cfg.rl_coef * (parts.policy_loss - p.ent_coef * parts.entropy)
+        + p.vf_coef * parts.value_loss
+        + parts.lambda_act * parts.action_loss
+        + parts.lambda_se * parts.estimator_loss
+    )
+
+
+def distill_loss(
+    cfg: DistillConfig,
+    net: StudentNetworks,
+    params: StudentActorCriticParams,
+    mb: DistillMinibatch,
+    lambda_act: jax.Array | float,
+    lambda_se: jax.Array | float,
+) -> tuple[jax.Array, DistillLossParts]:
+    """Total loss of one minibatch ``[M, ...]`` (``total_loss``) and its parts
+    (``loss_parts``)."""
+    parts, _, _ = loss_parts(cfg, net, params, mb, lambda_act, lambda_se)
+    return total_loss(cfg, parts), parts
 
 
 def flat_minibatch(cfg: DistillConfig, batch: DistillTransition) -> DistillMinibatch:
-    """GAE over a rollout ``[T, N, ...]``, then its samples flattened to ``[T * N, ...]``."""
-    p = cfg.ppo
-    advantages, returns = ppo.gae(
-        batch.reward * p.reward_scale,
-        batch.value,
-        batch.bootstrap_value,
-        batch.terminated,
-        batch.truncated,
-        p.gamma,
-        p.gae_lambda,
-    )
-    flat = DistillMinibatch(
-        obs=batch.obs,
-        action=batch.action,
-        log_prob=batch.log_prob,
-        value=batch.value,
-        advantage=advantages,
-        target=returns,
-        teacher_action=batch.teacher_action,
-        estimator_target=batch.estimator_target,
-    )
-    return jax.tree_util.tree_map(lambda x: x.reshape((p.batch_size, *x.shape[2:])), flat)
+    """GAE over a rollout ``[T, N, ...]``, then its samples flattened to ``[T * N, ...]``
+    (``ppo.flat_minibatch`` and the labels)."""
 
+    def flat(x: jax.Array) -> jax.Array:
+        return x.reshape((cfg.ppo.batch_size, *x.shape[2:]))
 
-def update_metrics(
-    total: jax.Array,
-    parts: DistillLossParts,
-    lambda_act: jax.Array,
-    lambda_se: jax.Array,
-    grad_norm: jax.Array,
-    lr: jax.Array,
-) -> DistillUpdateMetrics:
-    """The logged ``DistillUpdateMetrics`` of one Adam step."""
-    return DistillUpdateMetrics(
-        total_loss=total,
-        policy_loss=parts.policy_loss,
-        value_loss=parts.value_loss,
-        entropy=parts.entropy,
-        approx_kl=parts.approx_kl,
-        clip_fraction=parts.clip_fraction,
-        action_loss=parts.action_loss,
-        estimator_loss=parts.estimator_loss,
-        frame_pos_loss=parts.frame_pos_loss,
-        frame_rot_loss=parts.frame_rot_loss,
-        height_loss=parts.height_loss,
-        lambda_act=lambda_act,
-        lambda_se=lambda_se,
-        grad_norm=grad_norm,
-        lr=lr,
+    return DistillMinibatch(
+        **fields_of(ppo.flat_minibatch(cfg.ppo, batch)),
+        teacher_action=flat(batch.teacher_action),
+        estimator_target=flat(batch.estimator_target),
     )
 
 
@@ -988,7 +951,7 @@ def update(
     state: DistillState,
     batch: DistillTransition,
     mesh: jax.sharding.Mesh | None = None,
-) -> tuple[DistillState, DistillUpdateMetrics]:
+) -> tuple[DistillState, ppo.UpdateMetrics]:
     """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``distill_loss``.
 
     ``lambda_act`` / ``lambda_se`` are ``weights_at(cfg, state.iteration)``; the learning
@@ -1002,17 +965,11 @@ def update(
     grad_fn = jax.value_and_grad(
         lambda prm, mb: distill_loss(cfg, net, prm, mb, lam_act, lam_se), has_aux=True
     )
-
-    def metrics_of(
-        total: jax.Array, parts: DistillLossParts, grad_norm: jax.Array, lr: jax.Array
-    ) -> DistillUpdateMetrics:
-        return update_metrics(total, parts, lam_act, lam_se, grad_norm, lr)
-
     key, k_epochs = jax.random.split(state.key)
     params, opt_state, lr, metrics = ppo.sgd_epochs(
         p,
         grad_fn,
-        metrics_of,
+        ppo.UpdateMetrics,
         state.params,
         state.opt_state,
         ppo.initial_lr(p, state.iteration, state.lr),

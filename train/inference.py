@@ -13,8 +13,25 @@ package trains, chosen by the type of ``network``:
 
 The raw observation is first normalised with the run's statistics
 (``normalizer.normalize(normalizer, obs, clip=obs_clip)``) when ``normalize_obs`` is set,
-as in training. The exported npz (``mjx_async.export``) holds the same arrays for the
-NumPy forward of ``mjx_async.numpy_policy``.
+as in training.
+
+Which forward serves what. There are two, one per format of the weights:
+
+* training-format parameters (the pytrees above, from a training state or checkpoint):
+  this builder, whose means are the training forwards themselves. It serves eval's
+  checkpoint policies (``eval.policies.run_policy``), the frozen teacher of distillation
+  (``distill.teacher_action``) and the frozen ``pi_0`` of post-training
+  (``post.frozen_action``). An exported npz that training reads back (a teacher npz,
+  ``distill.teacher_from_export``; a student npz as ``pi_0``, ``post.load_pretrained``) is
+  first converted into these pytrees and then acts through this builder too;
+* the exported npz (``mjx_async.export``, the deployment format):
+  ``mjx_async.numpy_policy.NumpyPolicy.forward``, one array-module-generic forward: NumPy
+  on the robot-side runner and in sim2sim (no JAX), and in eval's ``--npz-forward numpy``
+  (host callback); ``jax.numpy`` (``xp=jnp``) in eval's ``--npz-forward jax``
+  (``eval.policies.npz_policy``, traced into the jitted rollout). It lives in the core and
+  imports no JAX, so it cannot call this builder; the parity tests
+  (``tests/test_export.py``, ``tests/test_export_student.py``, ``tests/test_inference.py``)
+  hold the two to the same numbers.
 """
 
 from __future__ import annotations

@@ -48,11 +48,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_async.errors import ConfigError, MjxAsyncError
-from mjx_async.pytree import pytree_dataclass, static_field
+from mjx_async.pytree import fields_of, pytree_dataclass, static_field
 from mjx_async.train import distill, optim, ppo, sharding
 from mjx_async.train import networks as nets
 from mjx_async.train.env_protocol import Env
-from mjx_async.train.normalizer import NormalizerState, normalize, normalizer_update
+from mjx_async.train.inference import make_inference_fn
+from mjx_async.train.normalizer import NormalizerState, normalizer_update
 
 #: Default FK-guided bodies: legs (upweighted) then torso and arms.
 LOWER_BODIES: tuple[str, ...] = (
@@ -207,12 +208,16 @@ class FrozenPolicy:
 
 
 def frozen_action(frozen: FrozenPolicy, raw_obs: jax.Array) -> jax.Array:
-    """``a0 [..., A]``: ``pi_0``'s mean on raw student observations (no gradient)."""
-    frozen = jax.lax.stop_gradient(frozen)
-    x = raw_obs.astype(jnp.float32)
-    if frozen.normalize_obs:
-        x = normalize(frozen.normalizer, x, clip=frozen.obs_clip)
-    return jax.lax.stop_gradient(distill.student_forward(frozen.config, frozen.params, x).mean)
+    """``a0 [..., A]``: ``pi_0``'s mean on raw student observations (no gradient):
+    ``inference.make_inference_fn`` of its student and frozen normaliser."""
+    act = make_inference_fn(
+        frozen.config,
+        frozen.params,
+        frozen.normalizer,
+        normalize_obs=frozen.normalize_obs,
+        obs_clip=frozen.obs_clip,
+    )
+    return jax.lax.stop_gradient(act(raw_obs.astype(jnp.float32)))
 
 
 # ----------------------------------------------------------------------------- FK guidance
@@ -303,32 +308,6 @@ def fk_loss(fk: GuidanceFK, a1: jax.Array, a0: jax.Array) -> jax.Array:
     return jnp.mean(jnp.sum(per * fk.weights, axis=-1))
 
 
-@pytree_dataclass
-class SelfGuidance:
-    """The two self-guidance losses of a minibatch (``[]`` each) and ``pi_1``'s output."""
-
-    action: jax.Array
-    fk: jax.Array
-    out: Any
-
-
-def self_guidance(
-    fk: GuidanceFK,
-    frozen: FrozenPolicy,
-    net: distill.StudentNetworks,
-    student: nets.StudentParams,
-    obs: jax.Array,
-    raw_obs: jax.Array,
-) -> SelfGuidance:
-    """``L_act`` and ``L_fk`` of ``pi_1`` (``student`` on normalised ``obs [B, O]``) against
-    ``pi_0`` (on ``raw_obs [B, O]`` with its own normaliser)."""
-    out = distill.student_forward(net, student, obs)
-    a0 = frozen_action(frozen, raw_obs)
-    return SelfGuidance(
-        action=distill.action_loss(out.mean, a0), fk=fk_loss(fk, out.mean, a0), out=out
-    )
-
-
 # ----------------------------------------------------------------------------- steps
 
 
@@ -393,16 +372,14 @@ class PostMinibatch:
 
 
 @pytree_dataclass
-class PostLossParts:
-    """``distill.DistillLossParts`` plus ``fk_loss`` and the actor gate (all ``[]``)."""
+class PostLossParts(distill.DistillLossParts):
+    """The terms of ``post_loss`` (all ``[]``): ``distill.DistillLossParts`` (its
+    ``action_loss`` is ``L_act`` against ``pi_0``'s actions), ``L_fk``, its weight and the
+    actor gate."""
 
-    distill: distill.DistillLossParts
     fk_loss: jax.Array
+    lambda_fk: jax.Array
     actor_gate: jax.Array
-
-    @property
-    def approx_kl(self) -> jax.Array:
-        return self.distill.approx_kl
 
 
 def post_loss(
@@ -416,69 +393,37 @@ def post_loss(
     lambda_se: jax.Array | float,
     gate: jax.Array | float,
 ) -> tuple[jax.Array, PostLossParts]:
-    """Total loss of one minibatch and its parts (module docstring)."""
-    p, b = cfg.ppo, mb.base
-    sg = self_guidance(fk, frozen, net, params.student, b.obs, mb.raw_obs)
-    out = sg.out
-    log_prob = nets.gaussian_log_prob(out.mean, out.log_std, b.action)
-    adv = b.advantage
-    if p.normalize_advantages:
-        adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
-    pg, clip_fraction = ppo.policy_loss(log_prob, b.log_prob, adv, p.clip_eps)
-    values = nets.value_apply(net.value, params.value, b.obs)
-    vl = ppo.value_loss(values, b.value, b.target, p.value_clip_eps)
-    ent = ppo.entropy_bonus(out.log_std)
-    if out.estimate.shape[-1]:
-        se = distill.estimator_loss(
-            out.estimate,
-            b.estimator_target,
-            cfg.frame_pos_weight,
-            cfg.frame_rot_weight,
-            cfg.height_weight,
-        )
-    else:
-        zero = jnp.zeros((), jnp.float32)
-        se = distill.EstimatorLoss(total=zero, frame_pos=zero, frame_rot=zero, height=zero)
+    """Total loss of one minibatch and its parts (module docstring): the distillation
+    terms (``distill.loss_parts``) of ``pi_1`` labelled by ``pi_0`` (``frozen_action``
+    on ``mb.raw_obs``), plus ``L_fk`` between the two means."""
+    p = cfg.ppo
+    a0 = frozen_action(frozen, mb.raw_obs)
+    terms, out, _ = distill.loss_parts(
+        cfg, net, params, mb.base.replace(teacher_action=a0), lambda_act, lambda_se
+    )
+    parts = PostLossParts(
+        **fields_of(terms),
+        fk_loss=fk_loss(fk, out.mean, a0),
+        lambda_fk=jnp.asarray(cfg.lambda_fk, jnp.float32),
+        actor_gate=jnp.asarray(gate, jnp.float32),
+    )
     actor = (
-        cfg.rl_coef * (pg - p.ent_coef * ent)
-        + lambda_act * sg.action
-        + cfg.lambda_fk * sg.fk
-        + lambda_se * se.total
+        cfg.rl_coef * (parts.policy_loss - p.ent_coef * parts.entropy)
+        + parts.lambda_act * parts.action_loss
+        + parts.lambda_fk * parts.fk_loss
+        + parts.lambda_se * parts.estimator_loss
     )
-    total = gate * actor + p.vf_coef * vl
-    parts = distill.DistillLossParts(
-        policy_loss=pg,
-        value_loss=vl,
-        entropy=ent,
-        approx_kl=ppo.approx_kl(log_prob, b.log_prob),
-        clip_fraction=clip_fraction,
-        action_loss=sg.action,
-        estimator_loss=se.total,
-        frame_pos_loss=se.frame_pos,
-        frame_rot_loss=se.frame_rot,
-        height_loss=se.height,
-    )
-    return total, PostLossParts(
-        distill=parts, fk_loss=sg.fk, actor_gate=jnp.asarray(gate, jnp.float32)
-    )
-
-
-@pytree_dataclass
-class PostUpdateMetrics:
-    """``distill.DistillUpdateMetrics`` plus ``fk_loss``, ``lambda_fk`` and ``actor_gate``."""
-
-    distill: distill.DistillUpdateMetrics
-    fk_loss: jax.Array
-    lambda_fk: jax.Array
-    actor_gate: jax.Array
+    total = parts.actor_gate * actor + p.vf_coef * parts.value_loss
+    return total, parts
 
 
 @pytree_dataclass
 class PostIterationMetrics:
-    """One iteration's rollout statistics and update metrics."""
+    """One iteration's rollout statistics and update metrics (``ppo.UpdateMetrics`` with
+    ``PostLossParts``)."""
 
     rollout: distill.DistillRolloutStats
-    update: PostUpdateMetrics
+    update: ppo.UpdateMetrics
 
 
 def actor_gate(cfg: PostConfig, iteration: jax.Array | int) -> jax.Array:
@@ -504,7 +449,7 @@ def update(
     state: distill.DistillState,
     batch: distill.DistillTransition,
     mesh: jax.sharding.Mesh | None = None,
-) -> tuple[distill.DistillState, PostUpdateMetrics]:
+) -> tuple[distill.DistillState, ppo.UpdateMetrics]:
     """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``post_loss``."""
     p = cfg.ppo
     net = distill.network_config(cfg, env)
@@ -518,22 +463,11 @@ def update(
         lambda prm, mb: post_loss(cfg, net, fk, frozen, prm, mb, lam_act, lam_se, gate),
         has_aux=True,
     )
-
-    def metrics_of(
-        total: jax.Array, parts: PostLossParts, grad_norm: jax.Array, lr: jax.Array
-    ) -> PostUpdateMetrics:
-        return PostUpdateMetrics(
-            distill=distill.update_metrics(total, parts.distill, lam_act, lam_se, grad_norm, lr),
-            fk_loss=parts.fk_loss,
-            lambda_fk=jnp.asarray(cfg.lambda_fk, jnp.float32),
-            actor_gate=gate,
-        )
-
     key, k_epochs = jax.random.split(state.key)
     params, opt_state, lr, metrics = ppo.sgd_epochs(
         p,
         grad_fn,
-        metrics_of,
+        ppo.UpdateMetrics,
         state.params,
         state.opt_state,
         ppo.initial_lr(p, state.iteration, state.lr),

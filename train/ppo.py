@@ -23,9 +23,12 @@ reset sampling) is stepped with ``env.batch_step``; its reset sampler rides in
 ``TrainState.reset_sampler`` (checkpointed with the rest) and its statistics in
 ``RolloutStats.reset_sampler``.
 
-Shared with distillation (``distill.py``): the rollout loop and episode bookkeeping
-(``rollout_common``, which also defines ``RolloutStats``), the SGD loop ``sgd_epochs``,
-``initial_lr`` and ``unalias``.
+Shared with distillation (``distill.py``, and through it the Decoupled baseline and
+post-training): the rollout loop and episode bookkeeping (``rollout_common``, which also
+defines ``RolloutStats``), the rollout and minibatch pytrees (``Transition``,
+``Minibatch``, which theirs extend), GAE and flattening (``flat_minibatch``), the PPO terms
+of a loss (``loss_parts`` -> ``LossParts``, which their loss parts extend), the update
+metrics (``UpdateMetrics``), the SGD loop ``sgd_epochs``, ``initial_lr`` and ``unalias``.
 """
 
 from __future__ import annotations
@@ -413,28 +416,6 @@ class Transition:
 
 
 @pytree_dataclass
-class UpdateMetrics:
-    """Means over all minibatch steps of one update (all ``[]``)."""
-
-    total_loss: jax.Array
-    policy_loss: jax.Array
-    value_loss: jax.Array
-    entropy: jax.Array
-    approx_kl: jax.Array
-    clip_fraction: jax.Array
-    grad_norm: jax.Array
-    lr: jax.Array
-
-
-@pytree_dataclass
-class IterationMetrics:
-    """One iteration's rollout statistics and update metrics."""
-
-    rollout: RolloutStats
-    update: UpdateMetrics
-
-
-@pytree_dataclass
 class Minibatch:
     """Flattened samples for the PPO loss (``[B, ...]`` or ``[M, ...]`` per minibatch).
 
@@ -457,13 +438,46 @@ class Minibatch:
 
 @pytree_dataclass
 class LossParts:
-    """The terms of ``ppo_loss`` (all ``[]``)."""
+    """The PPO terms of one minibatch (all ``[]``, unweighted; ``loss_parts``).
+
+    The losses built on PPO extend it with their own terms (``distill.DistillLossParts``,
+    ``post.PostLossParts``); ``sgd_epochs`` reads ``approx_kl`` of any of them.
+    """
 
     policy_loss: jax.Array
     value_loss: jax.Array
     entropy: jax.Array
     approx_kl: jax.Array
     clip_fraction: jax.Array
+
+
+@pytree_dataclass
+class UpdateMetrics:
+    """Means over all minibatch steps of one update (all ``[]``).
+
+    The one update-metrics type of PPO, distillation and post-training: ``parts`` is the
+    loss's ``LossParts`` (or its extension, e.g. ``distill.DistillLossParts``). The runner
+    logs every leaf by its field name (``total_loss``, ``policy_loss``, ..., ``lr``).
+
+    Attributes:
+      total_loss: the minimised loss.
+      parts: its terms.
+      grad_norm: global norm of the gradient before clipping.
+      lr: the learning rate of the step.
+    """
+
+    total_loss: jax.Array
+    parts: LossParts
+    grad_norm: jax.Array
+    lr: jax.Array
+
+
+@pytree_dataclass
+class IterationMetrics:
+    """One iteration's rollout statistics and update metrics."""
+
+    rollout: RolloutStats
+    update: UpdateMetrics
 
 
 # ----------------------------------------------------------------------------- steps
@@ -558,31 +572,53 @@ def rollout(
     return new_state, batch, stats
 
 
+def loss_parts(
+    cfg: PPOConfig,
+    mb: Minibatch,
+    log_prob: jax.Array,
+    values: jax.Array,
+    log_std: jax.Array,
+) -> LossParts:
+    """The PPO terms of a minibatch, shared by every loss trained with PPO (``ppo_loss``,
+    ``distill.distill_loss`` and through it the Decoupled modules, ``post.post_loss``).
+
+    The advantages ``mb.advantage`` are standardised over the minibatch when
+    ``cfg.normalize_advantages``; then ``policy_loss`` (clipped surrogate and clip fraction,
+    ``cfg.clip_eps``), ``value_loss`` (``cfg.value_clip_eps``), ``entropy_bonus`` and
+    ``approx_kl``, all against the rollout's ``mb.log_prob`` / ``mb.value`` / ``mb.target``.
+
+    Args:
+      mb: the minibatch (a ``Minibatch`` or an extension of it) ``[B, ...]``.
+      log_prob: log-probability of ``mb.action`` under the current policy ``[B]``.
+      values: the current critic's values ``[B]``.
+      log_std: the current policy's log-std ``[B, A]`` (or ``[A]``).
+    """
+    adv = mb.advantage
+    if cfg.normalize_advantages:
+        adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
+    pg, clip_fraction = policy_loss(log_prob, mb.log_prob, adv, cfg.clip_eps)
+    return LossParts(
+        policy_loss=pg,
+        value_loss=value_loss(values, mb.value, mb.target, cfg.value_clip_eps),
+        entropy=entropy_bonus(log_std),
+        approx_kl=approx_kl(log_prob, mb.log_prob),
+        clip_fraction=clip_fraction,
+    )
+
+
 def ppo_loss(
     cfg: PPOConfig, net: ActorCriticConfig, params: ActorCriticParams, mb: Minibatch
 ) -> tuple[jax.Array, LossParts]:
-    """Total PPO loss of one minibatch ``[M, ...]`` and its parts.
+    """Total PPO loss of one minibatch ``[M, ...]`` and its parts (``loss_parts``).
 
     ``total = policy_loss + vf_coef * value_loss - ent_coef * entropy``.
     """
     mean, log_std = nets.policy_apply(net.policy, params.policy, mb.obs)
     log_prob = nets.gaussian_log_prob(mean, log_std, mb.action)
-    adv = mb.advantage
-    if cfg.normalize_advantages:
-        adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
-    pg, clip_fraction = policy_loss(log_prob, mb.log_prob, adv, cfg.clip_eps)
     values = nets.value_apply(net.value, params.value, mb.obs)
-    vl = value_loss(values, mb.value, mb.target, cfg.value_clip_eps)
-    ent = entropy_bonus(log_std)
-    total = pg + cfg.vf_coef * vl - cfg.ent_coef * ent
-    out = LossParts(
-        policy_loss=pg,
-        value_loss=vl,
-        entropy=ent,
-        approx_kl=approx_kl(log_prob, mb.log_prob),
-        clip_fraction=clip_fraction,
-    )
-    return total, out
+    parts = loss_parts(cfg, mb, log_prob, values, log_std)
+    total = parts.policy_loss + cfg.vf_coef * parts.value_loss - cfg.ent_coef * parts.entropy
+    return total, parts
 
 
 def initial_lr(cfg: PPOConfig, iteration: jax.Array, lr_state: jax.Array) -> jax.Array:
@@ -655,22 +691,10 @@ def sgd_epochs(
     return params, opt_state, lr, jax.tree_util.tree_map(jnp.mean, metrics)
 
 
-def update(
-    cfg: PPOConfig,
-    env: Env,
-    state: TrainState,
-    batch: Transition,
-    mesh: jax.sharding.Mesh | None = None,
-) -> tuple[TrainState, UpdateMetrics]:
-    """GAE, then ``num_epochs`` epochs of ``num_minibatches`` Adam steps on the PPO loss.
-
-    Each epoch draws a fresh permutation of the ``num_envs * num_steps`` samples. The
-    learning rate comes from ``cfg.lr_schedule``: a function of ``state.iteration`` for
-    ``constant`` / ``linear`` / ``cosine``, adapted after every minibatch from its
-    approximate KL for ``adaptive_kl``. Does not touch the normaliser or the envs. ``mesh``:
-    split each minibatch across its devices (``sgd_epochs``).
-    """
-    net = network_config(cfg, env.observation_size, env.action_size)
+def flat_minibatch(cfg: PPOConfig, batch: Transition) -> Minibatch:
+    """GAE over a rollout ``[T, N, ...]`` (rewards times ``cfg.reward_scale``), then its
+    samples flattened to ``[T * N, ...]`` (the PPO fields of any rollout built on
+    ``Transition``, e.g. ``distill.DistillTransition``)."""
     advantages, returns = gae(
         batch.reward * cfg.reward_scale,
         batch.value,
@@ -688,27 +712,33 @@ def update(
         advantage=advantages,
         target=returns,
     )
-    flat = jax.tree_util.tree_map(lambda x: x.reshape((cfg.batch_size, *x.shape[2:])), flat)
+    return jax.tree_util.tree_map(lambda x: x.reshape((cfg.batch_size, *x.shape[2:])), flat)
 
+
+def update(
+    cfg: PPOConfig,
+    env: Env,
+    state: TrainState,
+    batch: Transition,
+    mesh: jax.sharding.Mesh | None = None,
+) -> tuple[TrainState, UpdateMetrics]:
+    """GAE, then ``num_epochs`` epochs of ``num_minibatches`` Adam steps on the PPO loss.
+
+    Each epoch draws a fresh permutation of the ``num_envs * num_steps`` samples. The
+    learning rate comes from ``cfg.lr_schedule``: a function of ``state.iteration`` for
+    ``constant`` / ``linear`` / ``cosine``, adapted after every minibatch from its
+    approximate KL for ``adaptive_kl``. Does not touch the normaliser or the envs. ``mesh``:
+    split each minibatch across its devices (``sgd_epochs``).
+    """
+    net = network_config(cfg, env.observation_size, env.action_size)
+    flat = flat_minibatch(cfg, batch)
     grad_fn = jax.value_and_grad(functools.partial(ppo_loss, cfg, net), has_aux=True)
-
-    def metrics_of(total: jax.Array, parts: LossParts, grad_norm: jax.Array, lr: jax.Array):
-        return UpdateMetrics(
-            total_loss=total,
-            policy_loss=parts.policy_loss,
-            value_loss=parts.value_loss,
-            entropy=parts.entropy,
-            approx_kl=parts.approx_kl,
-            clip_fraction=parts.clip_fraction,
-            grad_norm=grad_norm,
-            lr=lr,
-        )
 
     key, k_epochs = jax.random.split(state.key)
     params, opt_state, lr, metrics = sgd_epochs(
         cfg,
         grad_fn,
-        metrics_of,
+        UpdateMetrics,
         state.params,
         state.opt_state,
         initial_lr(cfg, state.iteration, state.lr),
