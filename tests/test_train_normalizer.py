@@ -7,7 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_async.train.normalizer import normalize, normalizer_init, normalizer_update
+from mjx_async.train.normalizer import (
+    normalize,
+    normalizer_from_moments,
+    normalizer_init,
+    normalizer_update,
+)
 
 
 def test_batches_match_numpy_mean_and_var() -> None:
@@ -57,3 +62,17 @@ def test_normalizer_is_a_pytree() -> None:
     stacked = jax.vmap(lambda b: normalizer_update(normalizer_init(2), b))(jnp.ones((4, 3, 2)))
     assert stacked.mean.shape == (4, 2)
     assert float(stacked.count[0]) == pytest.approx(3.0)
+
+
+def test_statistics_from_exported_moments_normalise_as_the_run_did() -> None:
+    """An export keeps the mean and variance; ``normalizer_from_moments`` brings them back
+    as statistics that normalise as the run's own, to float rounding."""
+    rng = np.random.default_rng(1)
+    data = rng.normal(loc=[3.0, -1.0], scale=[2.0, 0.1], size=(50, 2)).astype(np.float32)
+    state = normalizer_update(normalizer_init(2), jnp.asarray(data))
+    back = normalizer_from_moments(np.asarray(state.mean), np.asarray(state.var))
+    np.testing.assert_array_equal(np.asarray(back.var), np.asarray(state.var))
+    x = jnp.asarray(data[:5] * 1.5)
+    np.testing.assert_allclose(
+        np.asarray(normalize(back, x)), np.asarray(normalize(state, x)), rtol=1e-6, atol=1e-6
+    )

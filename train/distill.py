@@ -66,6 +66,7 @@ from mjx_async.train.env_protocol import Env, init_reset_sampler
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
+    normalizer_from_moments,
     normalizer_init,
     normalizer_update,
 )
@@ -264,18 +265,10 @@ def teacher_from_export(
         )
     hidden = tuple(int(w.shape[1]) for w in policy.weights[:-1])
     config = nets.PolicyConfig(observation_size, action_size, hidden, policy.activation)
-    mean = tuple(
-        nets.DenseParams(w=jnp.asarray(w, jnp.float32), b=jnp.asarray(b, jnp.float32))
-        for w, b in zip(policy.weights, policy.biases, strict=True)
-    )
-    normalizer = NormalizerState(
-        count=jnp.ones((), jnp.float32),
-        mean=jnp.asarray(policy.obs_mean, jnp.float32),
-        m2=jnp.asarray(policy.obs_var, jnp.float32),
-    )
+    mean = nets.mlp_params(policy.weights, policy.biases)
     return Teacher(
         params=nets.PolicyParams(mean=mean, log_std=jnp.asarray(policy.log_std, jnp.float32)),
-        normalizer=normalizer,
+        normalizer=normalizer_from_moments(policy.obs_mean, policy.obs_var),
         config=config,
         normalize_obs=bool(policy.obs_normalize),
         obs_clip=float(policy.obs_clip),

@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass
@@ -71,6 +72,15 @@ class DenseParams:
 
 
 MLPParams = tuple[DenseParams, ...]
+
+
+def mlp_params(weights: Sequence[ArrayLike], biases: Sequence[ArrayLike]) -> MLPParams:
+    """float32 ``MLPParams`` of per-layer ``w [in, out]`` / ``b [out]`` arrays (an exported
+    npz's layers, ``NumpyPolicy.weights`` / ``biases``, back into the training pytree)."""
+    return tuple(
+        DenseParams(w=jnp.asarray(w, jnp.float32), b=jnp.asarray(b, jnp.float32))
+        for w, b in zip(weights, biases, strict=True)
+    )
 
 
 @dataclasses.dataclass(frozen=True)

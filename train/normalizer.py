@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from mjx_async.numpy_policy import NORMALIZER_EPS
 from mjx_async.pytree import pytree_dataclass
@@ -45,6 +46,17 @@ def normalizer_init(size: int) -> NormalizerState:
         count=jnp.zeros((), jnp.float32),
         mean=jnp.zeros((size,), jnp.float32),
         m2=jnp.zeros((size,), jnp.float32),
+    )
+
+
+def normalizer_from_moments(mean: ArrayLike, var: ArrayLike) -> NormalizerState:
+    """Statistics that normalise as ``mean [D]`` / ``var [D]`` do: ``count = 1``,
+    ``m2 = var`` (an exported npz's ``obs_mean`` / ``obs_var`` back into the training
+    pytree; equal to the run's own statistics up to float rounding)."""
+    return NormalizerState(
+        count=jnp.ones((), jnp.float32),
+        mean=jnp.asarray(mean, jnp.float32),
+        m2=jnp.asarray(var, jnp.float32),
     )
 
 

@@ -53,7 +53,11 @@ from mjx_async.train import distill, optim, ppo, sharding
 from mjx_async.train import networks as nets
 from mjx_async.train.env_protocol import Env
 from mjx_async.train.inference import make_inference_fn
-from mjx_async.train.normalizer import NormalizerState, normalizer_update
+from mjx_async.train.normalizer import (
+    NormalizerState,
+    normalizer_from_moments,
+    normalizer_update,
+)
 
 #: Default FK-guided bodies: legs (upweighted) then torso and arms.
 LOWER_BODIES: tuple[str, ...] = (
@@ -558,13 +562,6 @@ def _arch_from_export(policy: Any, init_log_std: float) -> distill.StudentArch:
     )
 
 
-def _dense(ws: Any, bs: Any) -> tuple[nets.DenseParams, ...]:
-    return tuple(
-        nets.DenseParams(w=jnp.asarray(w, jnp.float32), b=jnp.asarray(b, jnp.float32))
-        for w, b in zip(ws, bs, strict=True)
-    )
-
-
 def load_pretrained(path: Path, env: Any) -> tuple[FrozenPolicy, distill.StudentArch]:
     """``pi_0`` from a student npz export, a distillation checkpoint file or a student run
     folder (its latest checkpoint), checked against ``env``'s observation.
@@ -611,23 +608,18 @@ def load_pretrained(path: Path, env: Any) -> tuple[FrozenPolicy, distill.Student
                 nets.ConvParams(w=jnp.asarray(w, jnp.float32), b=jnp.asarray(b, jnp.float32))
                 for w, b in zip(s.conv_weights, s.conv_biases, strict=True)
             ),
-            encoder=_dense(s.encoder_weights, s.encoder_biases),
-            estimator=_dense(s.estimator_weights, s.estimator_biases),
+            encoder=nets.mlp_params(s.encoder_weights, s.encoder_biases),
+            estimator=nets.mlp_params(s.estimator_weights, s.estimator_biases),
             policy=nets.PolicyParams(
-                mean=_dense(policy.weights, policy.biases),
+                mean=nets.mlp_params(policy.weights, policy.biases),
                 log_std=jnp.asarray(policy.log_std, jnp.float32),
             ),
         )
         like = nets.student_init(jax.random.PRNGKey(0), net.student)
         _check_like(where, params, like)
-        normalizer = NormalizerState(
-            count=jnp.ones((), jnp.float32),
-            mean=jnp.asarray(policy.obs_mean, jnp.float32),
-            m2=jnp.asarray(policy.obs_var, jnp.float32),
-        )
         frozen = FrozenPolicy(
             params=params,
-            normalizer=normalizer,
+            normalizer=normalizer_from_moments(policy.obs_mean, policy.obs_var),
             value=None,
             config=net,
             normalize_obs=bool(policy.obs_normalize),
