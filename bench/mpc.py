@@ -60,7 +60,7 @@ def bench_single(num_plans: int = 200, seed: int = 0, config: MpcConfig | None =
 
 
 def bench_receding(
-    duration_s: float = 20.0, plan_rate_hz: float = 10.0, config: MpcConfig | None = None
+    duration_s: float = 20.0, update_rate_hz: float = 10.0, config: MpcConfig | None = None
 ) -> dict:
     """Median ms per plan along one synthetic clip, warm start on / off."""
     from mjx_async.mpc.batches import complete_clip
@@ -69,7 +69,7 @@ def bench_receding(
     job = synthetic_clip_job(0, duration_s, Path("unused.npz"))
     out = {}
     for warm in (True, False):
-        settings = BatchSettings(dataclasses.replace(config, warm_start=warm), plan_rate_hz)
+        settings = BatchSettings(dataclasses.replace(config, warm_start=warm), update_rate_hz)
         complete_clip(job, settings)  # warm-up (process-level caches)
         arrays = complete_clip(job, settings)
         key = "warm" if warm else "cold"
@@ -85,14 +85,14 @@ def bench_receding(
 def bench_batch(
     num_clips: int = 8,
     duration_s: float = 20.0,
-    plan_rate_hz: float = 10.0,
+    update_rate_hz: float = 10.0,
     workers: int | None = None,
     config: MpcConfig | None = None,
 ) -> dict:
     """Plans per second over synthetic clips, on ``workers`` processes and on one."""
     config = MpcConfig() if config is None else config
     workers = (os.cpu_count() or 1) if workers is None else workers
-    settings = BatchSettings(config, plan_rate_hz)
+    settings = BatchSettings(config, update_rate_hz)
     out: dict = {"clips": num_clips, "workers": workers}
     for label, n in (("all_cores", workers), ("one_worker", 1)):
         with tempfile.TemporaryDirectory() as tmp:

@@ -21,6 +21,12 @@ from typing import Any, Literal
 
 from mjx_async.envs.physics import PhysicsConfig, physics_preset, whole_ratio
 from mjx_async.errors import ConfigError
+from mjx_async.planner_timing import (
+    HORIZON,
+    UPDATE_RATE_HZ,
+    WAYPOINT_RATE_HZ,
+    tau_s_from_waypoint_rate,
+)
 
 ObservationSet = Literal["teacher", "student", "async_ca"]
 OBSERVATION_SETS: tuple[str, ...] = ("teacher", "student", "async_ca")
@@ -42,6 +48,8 @@ def _check_int(owner: str, field: str, value: int, lo: int) -> None:
 class PlannerConfig:
     """The simulated asynchronous planner (paper Sec. IV-A).
 
+    The timing fields' defaults are ``mjx_async.planner_timing``'s.
+
     Attributes:
       update_rate_hz: plan updates per second, in [0.5, 10] (ignored if ``synchronous``).
       synchronous: refresh the plan every control step (the synchronous baseline).
@@ -54,10 +62,10 @@ class PlannerConfig:
       drop_prob: probability that a scheduled update is lost (the stale plan is kept).
     """
 
-    update_rate_hz: float = 1.0
+    update_rate_hz: float = UPDATE_RATE_HZ
     synchronous: bool = False
-    horizon: int = 20
-    waypoint_rate_hz: float = 20.0
+    horizon: int = HORIZON
+    waypoint_rate_hz: float = WAYPOINT_RATE_HZ
     update_jitter_s: float = 0.0
     latency_steps: int = 0
     drop_prob: float = 0.0
@@ -74,8 +82,8 @@ class PlannerConfig:
 
     @property
     def tau_s(self) -> float:
-        """Waypoint spacing ``tau`` (s)."""
-        return 1.0 / self.waypoint_rate_hz
+        """Waypoint spacing ``tau = 1 / nu`` (s)."""
+        return tau_s_from_waypoint_rate(self.waypoint_rate_hz)
 
     def update_period_steps(self, control_dt_s: float) -> int:
         """Nominal control steps between updates (1 when synchronous)."""

@@ -8,7 +8,7 @@ comes from one of two sources, named by ``TrackingEnv.guidance_source``:
 * ``"mpc"``: a ``GuidanceBank`` of precomputed MPC completions (``mjx-async mpc
   complete`` folders, layout in ``mjx_async.guidance_file``), read by
   ``load_guidance_bank``: one file per clip of the ``MotionBank`` (matched by clip name),
-  plans on the grid ``t_k = k / plan_rate_hz`` of the clip's 50 Hz timeline, packed into
+  plans on the grid ``t_k = k / update_rate_hz`` of the clip's 50 Hz timeline, packed into
   padded arrays ``[num_clips, max_plans, H, ...]`` with their planning frames;
 * ``"reference (no MPC guidance given)"`` (``SOURCE_REFERENCE``): the motion's own pelvis
   and upper-body joints, from the ``MotionBank`` at ``t_{k,i}``, in the reference pelvis
@@ -55,6 +55,7 @@ from mjx_async import geometry as geo
 from mjx_async import guidance_file
 from mjx_async.errors import ConfigError
 from mjx_async.motion.bank import MotionBank, bank_frame_at_time
+from mjx_async.planner_timing import HORIZON, TAU_S, UPDATE_RATE_HZ
 from mjx_async.pytree import pytree_dataclass, static_field
 
 #: Format tag of ``mpc complete`` files (defined in ``mjx_async.guidance_file``).
@@ -96,7 +97,8 @@ class GuidanceBank:
       q_up: [N, K, H, 17] completed upper-body joints (rad).
       plan_frame: [N, K] int32 50 Hz frame of each planning time; padding is int32 max.
       num_plans: [N] int32 plans of each clip.
-      plan_rate_hz, tau_s, horizon: the planner grid (static).
+      update_rate_hz, tau_s, horizon: the planner grid (static): its plans per second,
+        waypoint spacing (s) and waypoints per plan.
       names: [N] clip names, the bank's order (static).
       files: [N] the file each clip was read from (static, for messages).
     """
@@ -105,9 +107,9 @@ class GuidanceBank:
     q_up: Array
     plan_frame: Array
     num_plans: Array
-    plan_rate_hz: float = static_field(default=1.0)
-    tau_s: float = static_field(default=0.05)
-    horizon: int = static_field(default=20)
+    update_rate_hz: float = static_field(default=UPDATE_RATE_HZ)
+    tau_s: float = static_field(default=TAU_S)
+    horizon: int = static_field(default=HORIZON)
     names: tuple[str, ...] = static_field(default=())
     files: tuple[str, ...] = static_field(default=())
 
@@ -140,7 +142,7 @@ def load_guidance_bank(
     | Mapping[str, Sequence[str | os.PathLike[str]]],
     bank: MotionBank,
     *,
-    plan_rate_hz: float,
+    update_rate_hz: float,
     horizon: int,
     tau_s: float,
 ) -> GuidanceBank:
@@ -155,11 +157,11 @@ def load_guidance_bank(
       folders: one folder or several (searched together; a clip in two is an error), or a
         mapping ``{prefix: folders}`` for a bank whose clips are named ``prefix/clip``
         (an evaluation's joint bank of several motion sets): the files of those folders
-        then match ``prefix/<clip_name>``. Files of other plan rates are skipped, so one
+        then match ``prefix/<clip_name>``. Files of other update rates are skipped, so one
         folder may hold the completions of several rates.
       bank: the env's motion bank.
-      plan_rate_hz, horizon, tau_s: the env planner's (``PlannerConfig.update_rate_hz``,
-        ``horizon``, ``tau_s``).
+      update_rate_hz, horizon, tau_s: the guidance grid to read (``PlannerConfig.
+        update_rate_hz`` or a whole multiple of it, ``horizon``, ``tau_s``).
 
     Raises:
       GuidanceError: no files, a missing clip, a clip found twice, other settings, wrong
@@ -182,8 +184,8 @@ def load_guidance_bank(
         for path in sorted(d.glob("*.npz")):
             data = _read(path)
             name = prefix + str(_need(data, "clip_name", path))
-            rate = float(_need(data, "plan_rate_hz", path))
-            if abs(rate - float(plan_rate_hz)) > 1e-6 * max(1.0, abs(float(plan_rate_hz))):
+            rate = float(_need(data, "update_rate_hz", path))
+            if abs(rate - float(update_rate_hz)) > 1e-6 * max(1.0, abs(float(update_rate_hz))):
                 other_rate.setdefault(name, (path, data))  # another rate's completion
                 continue
             if name in by_name:
@@ -212,7 +214,7 @@ def load_guidance_bank(
     for c, name in enumerate(bank.names):
         path, data = by_name[name]
         expected = {
-            "plan_rate_hz": (plan_rate_hz, "the env planner's update_rate_hz"),
+            "update_rate_hz": (update_rate_hz, "the env planner's update_rate_hz"),
             "tau_s": (tau_s, "the env planner's waypoint spacing tau_s"),
             "horizon": (horizon, "the env planner's horizon"),
             "timeline_fps": (bank.fps, "the MotionBank's fps"),
@@ -241,7 +243,7 @@ def load_guidance_bank(
             np.stack([pad(p[1].astype(np.int32), _NO_PLAN) for p in per_clip]), jnp.int32
         ),
         num_plans=jnp.asarray([p[1].shape[0] for p in per_clip], jnp.int32),
-        plan_rate_hz=float(plan_rate_hz),
+        update_rate_hz=float(update_rate_hz),
         tau_s=float(tau_s),
         horizon=int(horizon),
         names=tuple(bank.names),
@@ -262,7 +264,7 @@ def guidance_rates(
     | Sequence[str | os.PathLike[str]]
     | Mapping[str, Sequence[str | os.PathLike[str]]],
 ) -> list[float]:
-    """The plan rates (Hz) of the guidance files in ``folders``, ascending."""
+    """The update rates (Hz) of the guidance files in ``folders``, ascending."""
     if isinstance(folders, str | os.PathLike):
         folders = [folders]
     dirs = (
@@ -275,7 +277,7 @@ def guidance_rates(
         if not d.is_dir():
             raise GuidanceError(f"{d}: guidance folder does not exist")
         for path in d.glob("*.npz"):
-            rates.add(float(_read(path, ["plan_rate_hz"])["plan_rate_hz"]))
+            rates.add(float(_read(path, ["update_rate_hz"])["update_rate_hz"]))
     return sorted(rates)
 
 
@@ -305,10 +307,10 @@ def load_guidance_for(
         raise GuidanceError(
             f"guidance in {folders} is completed at {rates} Hz; the env's planner updates at "
             f"{p.update_rate_hz:g} Hz: complete the clips at a whole multiple of it "
-            "(`mjx-async mpc complete --plan-rate 10` serves 0.5, 1, 2, 5 and 10 Hz)"
+            "(`mjx-async mpc complete --update-rate 10` serves 0.5, 1, 2, 5 and 10 Hz)"
         )
     rate = serving[-1] if serving else p.update_rate_hz
-    return load_guidance_bank(folders, bank, plan_rate_hz=rate, horizon=p.horizon, tau_s=p.tau_s)
+    return load_guidance_bank(folders, bank, update_rate_hz=rate, horizon=p.horizon, tau_s=p.tau_s)
 
 
 def config_uses_guidance(config: object) -> bool:

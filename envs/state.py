@@ -13,6 +13,7 @@ from jax import Array
 
 from mjx_async.envs.plan_cache import PlanCache
 from mjx_async.motion.bank import MotionFrame
+from mjx_async.planner_timing import HORIZON, WAYPOINT_RATE_HZ
 from mjx_async.pytree import pytree_dataclass, static_field
 
 
@@ -35,8 +36,8 @@ class EnvConstants:
     torque_limit_nm: Array
     default_joint_pos_rad: Array
     control_dt_s: float = static_field(default=0.02)
-    waypoint_rate_hz: float = static_field(default=20.0)
-    horizon: int = static_field(default=20)
+    waypoint_rate_hz: float = static_field(default=WAYPOINT_RATE_HZ)
+    horizon: int = static_field(default=HORIZON)
     upper_body_joints: tuple[int, ...] = static_field(default=())
 
 

@@ -256,9 +256,9 @@ class TrackingEnv:
             )
         if p.synchronous:
             raise ConfigError("guidance needs an asynchronous planner (synchronous=True)")
-        if not guide_lib.grid_serves_rate(guidance.plan_rate_hz, p.update_rate_hz):
+        if not guide_lib.grid_serves_rate(guidance.update_rate_hz, p.update_rate_hz):
             raise ConfigError(
-                f"guidance was completed at {guidance.plan_rate_hz:g} Hz, not a whole multiple "
+                f"guidance was completed at {guidance.update_rate_hz:g} Hz, not a whole multiple "
                 f"of the env's PlannerConfig.update_rate_hz={p.update_rate_hz:g}"
             )
         for field, got, want in (

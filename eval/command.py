@@ -279,7 +279,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="[NAME=]DIR",
         help="MPC guidance for the rows whose env reads it (ASYNC-CA, Decoupled): a folder "
         "of `mjx-async mpc complete` files of motion set NAME (a bare DIR: the only set), "
-        "repeatable; a folder may hold several plan rates, each row reads its own. Without "
+        "repeatable; a folder may hold several update rates, each row reads its own. Without "
         "it those rows are 'not available' (they never fall back to the clips' own base and "
         "joints)",
     )

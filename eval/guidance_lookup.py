@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from mjx_async.errors import ConfigError
+from mjx_async.planner_timing import UPDATE_RATE_HZ
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +52,7 @@ class LookupErrorRow:
     mpc_base_rot_deg: float
 
 
-def _files_by_clip(folder: Path, rate_hz: float) -> dict[str, dict[str, np.ndarray]]:
+def _files_by_clip(folder: Path, update_rate_hz: float) -> dict[str, dict[str, np.ndarray]]:
     from mjx_async.mpc.batches import load_guidance
 
     if not folder.is_dir():
@@ -59,10 +60,10 @@ def _files_by_clip(folder: Path, rate_hz: float) -> dict[str, dict[str, np.ndarr
     out = {}
     for path in sorted(folder.glob("*.npz")):
         data = load_guidance(path)
-        if abs(float(data["plan_rate_hz"]) - rate_hz) < 1e-9:
+        if abs(float(data["update_rate_hz"]) - update_rate_hz) < 1e-9:
             out[str(data["clip_name"])] = data
     if not out:
-        raise ConfigError(f"{folder}: no guidance files at {rate_hz:g} Hz")
+        raise ConfigError(f"{folder}: no guidance files at {update_rate_hz:g} Hz")
     return out
 
 
@@ -78,7 +79,7 @@ def lookup_error(
     coarse: str | os.PathLike[str],
     fine: str | os.PathLike[str],
     *,
-    coarse_rate_hz: float = 1.0,
+    coarse_rate_hz: float = UPDATE_RATE_HZ,
     fine_rate_hz: float = 10.0,
     clips: Sequence[str] | None = None,
 ) -> list[LookupErrorRow]:

@@ -514,7 +514,7 @@ def _run_row(
 ) -> list[RowResult]:
     """Evaluate one row on every motion set at once; one ``RowResult`` per set.
 
-    A row whose env reads guidance gets the ``guidance`` files of its plan rate for every
+    A row whose env reads guidance gets the ``guidance`` files of its update rate for every
     motion set (its env is built at that rate), or is not available.
 
     ``envs`` caches the envs of the suite; ``evaluator`` holds the last compiled
@@ -553,7 +553,7 @@ def _run_row(
             if missing:
                 return unavailable(
                     f"its env reads MPC guidance: pass --guidance NAME=DIR for motion set(s) "
-                    f"{missing} (`mjx-async mpc complete --motions SET --plan-rate R --out "
+                    f"{missing} (`mjx-async mpc complete --motions SET --update-rate R --out "
                     "DIR`)",
                     policy.source,
                 )

@@ -13,6 +13,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from mjx_async.planner_timing import (
+    HORIZON,
+    UPDATE_RATE_HZ,
+    WAYPOINT_RATE_HZ,
+    tau_s_from_waypoint_rate,
+    waypoint_rate_from_tau_s,
+)
+
 DEFAULT_QUICKSTART_DIR = Path("runs") / "quickstart"
 
 
@@ -138,7 +146,8 @@ def _cmd_mpc_complete(args: argparse.Namespace) -> int:
     files = _motion_files(args.motions)
     check_inputs_apart(files, args.out)
     clips = [load_motion(f, fmt=args.format, default_fps=args.fps, dof=args.dof) for f in files]
-    settings = BatchSettings(MpcConfig(), args.plan_rate, args.horizon, args.tau)
+    tau_s = tau_s_from_waypoint_rate(args.waypoint_rate_hz)
+    settings = BatchSettings(MpcConfig(), args.update_rate_hz, args.horizon, tau_s)
     done = complete_clips(clips, args.out, settings, workers=args.workers, overwrite=args.overwrite)
     for row in sorted(done, key=lambda r: str(r["clip"])):
         print(
@@ -399,7 +408,7 @@ def _check_guidance_source(env: object, args: argparse.Namespace) -> None:
     if source == SOURCE_REFERENCE and not args.reference_guidance:
         raise ConfigError(
             f"train {args.task}: the env reads MPC guidance and none was given; pass "
-            "--guidance DIR (folders of `mjx-async mpc complete --plan-rate R` files for "
+            "--guidance DIR (folders of `mjx-async mpc complete --update-rate R` files for "
             "every training clip, R the env planner's update_rate_hz), or "
             "--reference-guidance to train on the clips' own base and joints (privileged)"
         )
@@ -802,8 +811,9 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
         if found and not (subset / found[0].name).exists():
             shutil.copyfile(found[0], subset / found[0].name)
     guidance = out / "guidance"
-    print(f"[2/{stages}] MPC completion of their 1 Hz plans (mink QP) -> {guidance}")
-    argv = ["mpc", "complete", "--motions", str(subset), "--plan-rate", "1"]
+    rate = f"{UPDATE_RATE_HZ:g}"
+    print(f"[2/{stages}] MPC completion of their {rate} Hz plans (mink QP) -> {guidance}")
+    argv = ["mpc", "complete", "--motions", str(subset), "--update-rate", rate]
     if main([*argv, "--out", str(guidance)]) != 0:
         return 2
     student = QUICKSTART_POLICIES / "student.npz"
@@ -1039,6 +1049,76 @@ def _add_mpc_parser(sub: _Subparsers) -> None:
     _add_mpc_plot_parser(psub)
 
 
+def _positive_number(text: str) -> float:
+    """A finite number > 0 (a rate in Hz or a spacing in s)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+class _TauAsWaypointRate(argparse.Action):
+    """``--tau S``: a waypoint spacing (s), stored as the waypoint rate ``1 / S`` (Hz)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: object,
+        option_string: str | None = None,
+    ) -> None:
+        setattr(namespace, self.dest, waypoint_rate_from_tau_s(float(values)))  # type: ignore[arg-type]
+
+
+def _add_mpc_timing(p: argparse.ArgumentParser) -> None:
+    """The planner timing of ``mpc complete`` (names and defaults: ``mjx_async.
+    planner_timing``): ``--update-rate HZ`` (old name ``--plan-rate``, an alias) into
+    ``args.update_rate_hz``, ``--horizon H`` into ``args.horizon`` and ``--waypoint-rate
+    HZ`` (or ``--tau S``, converted to ``1 / S``) into ``args.waypoint_rate_hz``."""
+    p.add_argument(
+        "--update-rate",
+        "--plan-rate",
+        dest="update_rate_hz",
+        type=float,
+        required=True,
+        metavar="HZ",
+        help="plan updates per second (Hz): plans are completed on the grid t_k = k / HZ, "
+        "which serves an env planner updating at HZ or at any rate HZ is a whole multiple "
+        "of (10 serves 0.5, 1, 2, 5 and 10 Hz); --plan-rate is its old name, kept as an "
+        "alias",
+    )
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=HORIZON,
+        metavar="H",
+        help="waypoints per plan (default %(default)s; the env planner's horizon)",
+    )
+    spacing = p.add_mutually_exclusive_group()
+    spacing.add_argument(
+        "--waypoint-rate",
+        dest="waypoint_rate_hz",
+        type=_positive_number,
+        default=WAYPOINT_RATE_HZ,
+        metavar="HZ",
+        help="waypoints per second of a plan, nu = 1 / tau (default %(default)g; the env "
+        "planner's waypoint_rate_hz)",
+    )
+    spacing.add_argument(
+        "--tau",
+        dest="waypoint_rate_hz",
+        type=_positive_number,
+        action=_TauAsWaypointRate,
+        default=argparse.SUPPRESS,
+        metavar="S",
+        help="the same as a waypoint spacing in seconds, tau = 1 / --waypoint-rate (an "
+        "alias kept for older scripts: --tau 0.05 is --waypoint-rate 20)",
+    )
+
+
 def _add_mpc_complete_parser(psub: _Subparsers) -> None:
     """``mjx-async mpc complete``."""
     comp = psub.add_parser(
@@ -1051,11 +1131,9 @@ def _add_mpc_complete_parser(psub: _Subparsers) -> None:
     comp.add_argument(
         "--motions", type=Path, nargs="+", required=True, help="motion files or folders"
     )
-    comp.add_argument("--plan-rate", type=float, required=True, help="planning rate (Hz)")
+    _add_mpc_timing(comp)
     comp.add_argument("--out", type=Path, required=True, help="output folder")
     _add_source_format(comp)
-    comp.add_argument("--horizon", type=int, default=20, help="waypoints per plan")
-    comp.add_argument("--tau", type=float, default=0.05, help="waypoint spacing (s)")
     comp.add_argument("--workers", type=int, default=None, help="processes (default: all)")
     comp.add_argument(
         "--overwrite", action="store_true", help="recompute files written with other settings"
@@ -1089,7 +1167,12 @@ def _add_mpc_lookup_error_parser(psub: _Subparsers) -> None:
     )
     look.add_argument("coarse", type=Path, help="guidance folder of the env's grid")
     look.add_argument("fine", type=Path, help="guidance folder of the same clips, finer rate")
-    look.add_argument("--coarse-rate", type=float, default=1.0, help="coarse grid rate (Hz)")
+    look.add_argument(
+        "--coarse-rate",
+        type=float,
+        default=UPDATE_RATE_HZ,
+        help="coarse grid rate (Hz): the env planner's update rate (default %(default)g)",
+    )
     look.add_argument("--fine-rate", type=float, default=10.0, help="fine grid rate (Hz)")
     look.set_defaults(func=_cmd_mpc_lookup_error)
 

@@ -5,6 +5,9 @@ the ASYNC-CA env (``mjx_async.envs.guidance``), the MPC's accuracy and plot tool
 evaluation's lookup study read them. All of them use this module: ``FORMAT`` and the key
 names below, ``read_guidance_file`` (the npz read and the format check) and
 ``check_guidance_file`` (the layout, and optionally the planner settings a reader needs).
+Files written before a key was renamed carry its old name (``RENAMED_KEYS``);
+``read_guidance_file`` returns it under the current one, so every reader sees the names
+below.
 
 Layout (``<out>/<clip file name>.npz``, format ``FORMAT``; ``K`` plans, ``H`` waypoints,
 float32 unless noted; frames: ``bk`` = the reference pelvis frame at ``t_k``, ``w`` = the
@@ -17,7 +20,7 @@ format                  str              ``"mjx_async.mpc_guidance/1"``
 clip_name, clip_source  str              the clip
 timeline_fps            float64          50.0: the clip timeline ``plan_frame`` indexes
 timeline_num_frames     int64            frames of the clip at ``timeline_fps``
-plan_rate_hz, tau_s     float64          planning-time grid rate, waypoint spacing (s)
+update_rate_hz, tau_s   float64          grid plans per second (Hz), waypoint spacing (s)
 horizon                 int64            ``H``
 joint_names             [17] str         ``robot.UPPER_BODY_JOINT_NAMES``
 keypoint_names          [3] str          ``robot.KEYPOINT_NAMES``
@@ -44,7 +47,7 @@ ref_base_pose_bk        [K, H, 7]        the reference's own pelvis in ``b_{t_k}
 ref_q_up                [K, H, 17]       the reference's own upper-body joints (eval only)
 ======================  ===============  ==================================================
 
-An env on the same timeline reads plan ``k`` at ``t_k`` (``k = floor(t * plan_rate_hz)``
+An env on the same timeline reads plan ``k`` at ``t_k`` (``k = floor(t * update_rate_hz)``
 when its planner runs on this grid) and the waypoint ``i = i_hat`` of ``base_pose_bk`` /
 ``q_up``; ``ref_*`` are the clip's own values, for evaluating the completion, never inputs.
 """
@@ -54,6 +57,7 @@ from __future__ import annotations
 import os
 from collections.abc import Collection, Mapping
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -74,7 +78,7 @@ HEADER_KEYS: tuple[str, ...] = (
     "clip_source",
     "timeline_fps",
     "timeline_num_frames",
-    "plan_rate_hz",
+    "update_rate_hz",
     "tau_s",
     "horizon",
     "joint_names",
@@ -106,7 +110,7 @@ PLAN_KEYS: tuple[str, ...] = (
 )
 #: The planner grid a file was completed on: what a reader must match.
 GRID_KEYS: tuple[str, ...] = (
-    "plan_rate_hz",
+    "update_rate_hz",
     "tau_s",
     "horizon",
     "timeline_fps",
@@ -114,6 +118,10 @@ GRID_KEYS: tuple[str, ...] = (
 )
 #: The completed guidance an env reads (``[K, H, 7]`` base poses, ``[K, H, 17]`` joints).
 GUIDANCE_KEYS: tuple[str, ...] = ("base_pose_bk", "q_up")
+#: Keys that files of this format carried under an older name, ``{old: current}``: the
+#: planning-time grid rate was ``plan_rate_hz`` before the planner's update rate had one
+#: name (``mjx_async.planner_timing``). Read under the current name; never written.
+RENAMED_KEYS: Mapping[str, str] = MappingProxyType({"plan_rate_hz": "update_rate_hz"})
 
 
 def read_guidance_file(
@@ -124,7 +132,8 @@ def read_guidance_file(
     keys: Collection[str] | None = None,
     hint: str = "",
 ) -> dict[str, np.ndarray]:
-    """A guidance file's arrays (all of them, or only ``keys`` and the format tag).
+    """A guidance file's arrays (all of them, or only ``keys`` and the format tag), under
+    the current key names (``RENAMED_KEYS``: a file written with an old name reads the same).
 
     Args:
       path: the file.
@@ -148,6 +157,7 @@ def read_guidance_file(
         what="guidance file",
         hint=hint,
         keys=None if keys is None else ["format", *(k for k in keys if k != "format")],
+        renamed=RENAMED_KEYS,
     )
     tag = data.get("format")
     found = str(tag) if tag is not None and tag.shape == () else "?"

@@ -22,10 +22,12 @@ from jax.typing import ArrayLike
 
 from mjx_async import geometry as geo
 
-#: Paper defaults: 20 waypoints at 20 Hz (a 0.95 s horizon), updated at 1 Hz.
-HORIZON = 20
-WAYPOINT_RATE_HZ = 20.0
-UPDATE_RATE_HZ = 1.0
+# The planner's timing defaults (paper: 20 waypoints at 20 Hz, a 0.95 s horizon, updated at
+# 1 Hz), defined once in the JAX-free ``mjx_async.planner_timing``.
+from mjx_async.planner_timing import HORIZON as HORIZON
+from mjx_async.planner_timing import TAU_S as TAU_S
+from mjx_async.planner_timing import UPDATE_RATE_HZ as UPDATE_RATE_HZ
+from mjx_async.planner_timing import WAYPOINT_RATE_HZ as WAYPOINT_RATE_HZ
 
 
 def waypoint_times_s(t_k_s: ArrayLike, horizon: int, tau_s: float) -> Array:
@@ -114,8 +116,8 @@ def interpolate_plan(plan: ArrayLike, u: ArrayLike) -> Array:
 
 
 def continuous_index(
-    steps_since_update: ArrayLike, control_dt_s: float, rate_hz: float, horizon: int
+    steps_since_update: ArrayLike, control_dt_s: float, waypoint_rate_hz: float, horizon: int
 ) -> Array:
-    """``u_t = clip(n_t * dt * nu, 0, H - 1)`` (Appendix B)."""
+    """``u_t = clip(n_t * dt * nu, 0, H - 1)`` (Appendix B; ``nu = waypoint_rate_hz``)."""
     n = jnp.asarray(steps_since_update)
-    return jnp.clip(n * control_dt_s * rate_hz, 0.0, horizon - 1.0)
+    return jnp.clip(n * control_dt_s * waypoint_rate_hz, 0.0, horizon - 1.0)

@@ -21,7 +21,7 @@ import math
 import os
 import re
 import zipfile
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -209,6 +209,20 @@ def npz_keys(
     return list(members)
 
 
+def _current_keys(
+    members: dict[str, zipfile.ZipInfo], renamed: Mapping[str, str]
+) -> dict[str, zipfile.ZipInfo]:
+    """``members`` with every old key of ``renamed`` replaced by its current key, in the
+    archive's order (an old key whose current key is also a member is dropped)."""
+    out: dict[str, zipfile.ZipInfo] = {}
+    for key, info in members.items():
+        current = renamed.get(key, key)
+        if current != key and current in members:
+            continue
+        out[current] = info
+    return out
+
+
 def read_npz(
     path: str | os.PathLike[str],
     *,
@@ -217,6 +231,7 @@ def read_npz(
     hint: str = "",
     keys: Collection[str] | None = None,
     max_bytes: int = MAX_NPZ_BYTES,
+    renamed: Mapping[str, str] | None = None,
 ) -> dict[str, np.ndarray]:
     """Every array of an npz file (``{name: array}``), checked before it is allocated.
 
@@ -227,6 +242,9 @@ def read_npz(
       hint: what the user can do, appended to messages.
       keys: read only these members (others are left unread); a missing one is an error.
       max_bytes: cap on the array bytes the read members may declare in all.
+      renamed: ``{old key: current key}`` of a format whose keys were renamed: a member
+        stored under an old key is read (and ``keys`` finds it) under its current key; a
+        file that holds both keeps the current one.
     Returns:
       the arrays, in the archive's order, writable, in native layout.
     Raises:
@@ -237,6 +255,8 @@ def read_npz(
     """
     path = Path(path)
     zf, members = _open_members(path, error, what, hint)
+    if renamed:
+        members = _current_keys(members, renamed)
     with zf:
         if keys is not None:
             missing = [k for k in keys if k not in members]

@@ -2,8 +2,8 @@
 
 ``complete_clips`` takes whole clips, resamples each to the control timeline (50 Hz,
 ``motion.resample``, the ``MotionBank`` timeline), builds the sparse plan an env would see
-at every planning time of a grid (``t_k = k / plan_rate_hz``, ``k = 0 .. floor(duration *
-plan_rate_hz)``), completes it with ``PlanCompleter`` (each plan may warm-start from the
+at every planning time of a grid (``t_k = k / update_rate_hz``, ``k = 0 .. floor(duration *
+update_rate_hz)``), completes it with ``PlanCompleter`` (each plan may warm-start from the
 previous one, ``MpcConfig.warm_start``) and writes one guidance file per clip. The plans
 of each clip are cut into chunks of consecutive plans (``CHUNK_PLANS``) that run in
 parallel on all cores (spawned processes, one ``PlanCompleter`` each), with a progress
@@ -18,8 +18,9 @@ frame at ``t_k``. Keypoints and root poses between 50 Hz frames are interpolated
 (``waypoint_valid`` says which). The initial state is the reference's upper-body joints at
 ``t_k``, the up direction its gravity (``up_b = R_w_bk^T e_z``), the height target 0.
 
-Resume: a clip whose file exists with the same format, config, plan rate, horizon and
-spacing is skipped; each file is written atomically (``<name>.npz.tmp`` then rename), so
+Resume: a clip whose file exists with the same format, config, update rate, horizon and
+spacing is skipped (a file written with an older key name, ``guidance_file.RENAMED_KEYS``,
+counts as the same); each file is written atomically (``<name>.npz.tmp`` then rename), so
 an interrupted run leaves only whole files (its stale ``*.tmp`` files are removed). A file
 written with different settings is an error unless ``overwrite=True``; one this command
 wrote that cannot be read any more is recomputed. Only files this command wrote are ever
@@ -49,6 +50,7 @@ import numpy as np
 from mjx_async import geometry_np as se3np
 from mjx_async import guidance_file
 from mjx_async.fileio import atomic_savez
+from mjx_async.planner_timing import HORIZON, TAU_S
 from mjx_async.robot import KEYPOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
 from .config import GuidanceReadError, MpcConfig, MpcError
@@ -60,7 +62,7 @@ TIMELINE_FPS = guidance_file.TIMELINE_FPS
 #: Plans per worker task (consecutive plans of one clip).
 CHUNK_PLANS = 64
 #: Keys compared to decide whether an existing file can be kept.
-_SETTINGS_KEYS = ("format", "config_json", "plan_rate_hz", "horizon", "tau_s")
+_SETTINGS_KEYS = ("format", "config_json", "update_rate_hz", "horizon", "tau_s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,15 +115,22 @@ class ClipJob:
 
 @dataclasses.dataclass(frozen=True)
 class BatchSettings:
-    """What every plan of a batch shares."""
+    """What every plan of a batch shares (defaults: ``mjx_async.planner_timing``'s).
+
+    Attributes:
+      config: the MPC.
+      update_rate_hz: plans per second of the grid ``t_k = k / update_rate_hz`` (Hz).
+      horizon: waypoints per plan ``H``.
+      tau_s: waypoint spacing (s), ``1 / waypoint_rate_hz``.
+    """
 
     config: MpcConfig
-    plan_rate_hz: float
-    horizon: int = 20
-    tau_s: float = 0.05
+    update_rate_hz: float
+    horizon: int = HORIZON
+    tau_s: float = TAU_S
 
     def __post_init__(self) -> None:
-        for field in ("plan_rate_hz", "tau_s"):
+        for field in ("update_rate_hz", "tau_s"):
             value = getattr(self, field)
             if not np.isfinite(value) or value <= 0.0:
                 raise MpcError(f"{field}: must be finite and > 0, got {value!r}")
@@ -129,14 +138,14 @@ class BatchSettings:
             raise MpcError(f"horizon: must be an integer >= 2, got {self.horizon!r}")
 
 
-def plan_times_s(duration_s: float, plan_rate_hz: float) -> np.ndarray:
-    """``[K]`` planning times ``k / plan_rate_hz`` for ``k = 0 .. floor(duration * rate)``."""
-    num = int(np.floor(duration_s * plan_rate_hz + 1e-6)) + 1
-    return np.arange(num, dtype=np.float64) / plan_rate_hz
+def plan_times_s(duration_s: float, update_rate_hz: float) -> np.ndarray:
+    """``[K]`` planning times ``k / update_rate_hz`` for ``k = 0 .. floor(duration * rate)``."""
+    num = int(np.floor(duration_s * update_rate_hz + 1e-6)) + 1
+    return np.arange(num, dtype=np.float64) / update_rate_hz
 
 
-def num_plans(job: ClipJob, plan_rate_hz: float) -> int:
-    return int(plan_times_s(job.duration_s, plan_rate_hz).shape[0])
+def num_plans(job: ClipJob, update_rate_hz: float) -> int:
+    return int(plan_times_s(job.duration_s, update_rate_hz).shape[0])
 
 
 def _frame_index(times_s: np.ndarray, last: int) -> np.ndarray:
@@ -148,7 +157,7 @@ def _frame_index(times_s: np.ndarray, last: int) -> np.ndarray:
 
 def _frames_needed(job: ClipJob, settings: BatchSettings, start: int, stop: int) -> tuple[int, int]:
     """First and last clip frame read by plans ``start .. stop - 1``."""
-    t_k = plan_times_s(job.duration_s, settings.plan_rate_hz)[start:stop]
+    t_k = plan_times_s(job.duration_s, settings.update_rate_hz)[start:stop]
     last = job.num_frames - 1
     lo = int(np.floor(_frame_index(t_k[:1], last)[0]))
     hi_time = t_k[-1] + settings.tau_s * (settings.horizon - 1)
@@ -225,7 +234,7 @@ def clip_plans(
     from mjx_async.robot import load_g1
 
     up_idx = load_g1().upper_body_joint_idx
-    t_k = plan_times_s(job.duration_s, settings.plan_rate_hz)[start:stop]
+    t_k = plan_times_s(job.duration_s, settings.update_rate_hz)[start:stop]
     kp_w, root_w = _clip_fk(job)
     last = job.num_frames - 1
     at = functools.partial(_at_times, first_frame=job.first_frame, last_frame=last)
@@ -286,7 +295,7 @@ def complete_clip(
             tau_s=settings.tau_s,
             up_b=inputs["up_bk"][k],
             previous=previous,
-            previous_offset_s=1.0 / settings.plan_rate_hz,
+            previous_offset_s=1.0 / settings.update_rate_hz,
         )
         out["solve_time_s"][k] = time.perf_counter() - begin
         for key in (
@@ -322,7 +331,7 @@ def _file_arrays(
         "clip_source": np.array(job.source),
         "timeline_fps": np.array(TIMELINE_FPS),
         "timeline_num_frames": np.array(job.num_frames, dtype=np.int64),
-        "plan_rate_hz": np.array(float(settings.plan_rate_hz)),
+        "update_rate_hz": np.array(float(settings.update_rate_hz)),
         "tau_s": np.array(float(settings.tau_s)),
         "horizon": np.array(settings.horizon, dtype=np.int64),
         "joint_names": np.array(UPPER_BODY_JOINT_NAMES),
@@ -435,7 +444,7 @@ def complete_clips(
     Args:
       clips: ``MotionClip`` objects (any rate; resampled to 50 Hz).
       out_dir: output folder (created).
-      settings: plan rate, horizon, spacing and MPC config.
+      settings: update rate, horizon, spacing and MPC config.
       workers: processes (default: all cores; 1 runs in this process).
       overwrite: recompute files written with different settings instead of failing.
       progress: show a tqdm bar over plans.
@@ -503,7 +512,7 @@ def complete_jobs(
                 )
             if match is False and not overwrite:
                 raise MpcError(
-                    f"{job.out_path}: written with other settings (config, plan rate, horizon, "
+                    f"{job.out_path}: written with other settings (config, update rate, horizon, "
                     "tau or clip length); use another --out folder or --overwrite"
                 )
         todo[job.name] = job
@@ -518,12 +527,12 @@ def complete_jobs(
     chunk_plans = max(1, int(chunk_plans))
     tasks: list[tuple[ClipJob, int, int]] = []
     for job in sorted(todo.values(), key=lambda j: -j.num_frames):
-        total = num_plans(job, settings.plan_rate_hz)
+        total = num_plans(job, settings.update_rate_hz)
         for start in range(0, total, chunk_plans):
             stop = min(start + chunk_plans, total)
             lo, hi = _frames_needed(job, settings, start, stop)
             tasks.append((job.slice_frames(lo, hi), start, stop))
-    pending = {name: num_plans(job, settings.plan_rate_hz) for name, job in todo.items()}
+    pending = {name: num_plans(job, settings.update_rate_hz) for name, job in todo.items()}
     parts: dict[str, dict[int, dict[str, np.ndarray]]] = {name: {} for name in todo}
     workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     from tqdm import tqdm

@@ -50,6 +50,7 @@ import mujoco
 import numpy as np
 
 from mjx_async import geometry_np as se3np
+from mjx_async.planner_timing import TAU_S
 from mjx_async.robot import KEYPOINT_NAMES, KEYPOINT_SITE_NAMES, ROOT_BODY, UPPER_BODY_JOINT_NAMES
 
 from .config import MpcConfig, MpcError
@@ -58,8 +59,6 @@ from .tasks import BaseHeightTask, TangentDampingTask
 
 #: Largest accepted deviation of a plan quaternion's norm from 1 (then renormalized).
 PLAN_QUAT_NORM_TOL = 1e-3
-#: Default waypoint spacing (s): 20 Hz, the paper's plans.
-DEFAULT_TAU_S = 0.05
 NUM_UP = len(UPPER_BODY_JOINT_NAMES)
 NUM_KP = len(KEYPOINT_NAMES)
 #: Slack (m) of the post-step self-collision check (below mink's own tolerances).
@@ -387,7 +386,7 @@ class PlanCompleter:
         plan_bk: np.ndarray,
         q_up_tk: np.ndarray,
         *,
-        tau_s: float = DEFAULT_TAU_S,
+        tau_s: float = TAU_S,
         up_b: np.ndarray | None = None,
         height_target_m: float = 0.0,
         previous: Completion | None = None,
@@ -398,7 +397,7 @@ class PlanCompleter:
         Args:
           plan_bk: ``[H, 3, 7]`` sparse plan in ``b_{t_k}`` (head, left hand, right hand).
           q_up_tk: ``[17]`` upper-body joints at ``t_k`` (clipped into the joint limits).
-          tau_s: waypoint spacing (s).
+          tau_s: waypoint spacing (s; default ``planner_timing.TAU_S``).
           up_b: ``[3]`` world up in ``b_{t_k}`` (minus the projected gravity); default
             the base z axis.
           height_target_m: base height change to aim for, along ``up_b`` (m); 0 keeps

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_async import geometry_np as se3np
+from mjx_async.planner_timing import TAU_S
 from mjx_async.robot import KEYPOINT_NAMES, UPPER_BODY_JOINT_NAMES
 
 from .batches import load_guidance
@@ -52,7 +53,7 @@ def plot_completion(
     q_up: np.ndarray,
     path: str | os.PathLike[str],
     *,
-    tau_s: float = 0.05,
+    tau_s: float = TAU_S,
     ref_base_pose_bk: np.ndarray | None = None,
     title: str = "",
 ) -> Path:

@@ -16,9 +16,10 @@ import dataclasses
 import numpy as np
 
 from mjx_async import geometry_np as se3np
+from mjx_async.planner_timing import HORIZON, TAU_S
 from mjx_async.robot import UPPER_BODY_JOINT_NAMES
 
-from .completion import DEFAULT_TAU_S, NUM_UP, PlanCompleter
+from .completion import NUM_UP, PlanCompleter
 from .model import home_upper_body, upper_body_limits
 
 #: Shoulder roll offsets that lift the arms away from the trunk (left +, right -).
@@ -50,8 +51,8 @@ def synthetic_plan(
     completer: PlanCompleter,
     rng: np.random.Generator,
     *,
-    horizon: int = 20,
-    tau_s: float = DEFAULT_TAU_S,
+    horizon: int = HORIZON,
+    tau_s: float = TAU_S,
     base_speed_m_s: float = 0.4,
     base_turn_rad_s: float = 0.5,
     joint_amplitude_rad: float = 0.35,

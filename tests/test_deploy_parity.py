@@ -121,9 +121,9 @@ def _updates(host) -> list[int]:
     return [0] + [j for j in range(1, len(ssu)) if ssu[j] <= ssu[j - 1]]
 
 
-def _check_runner(env, policy, spec, host, *, plan_rate: float, runner_pace: float | None):
+def _check_runner(env, policy, spec, host, *, index_rate: float, runner_pace: float | None):
     """Step the runner on the env's states and plans (each plan sent with ``index_rate =
-    plan_rate``); its observation must equal the env's, the time index exactly."""
+    index_rate``); its observation must equal the env's, the time index exactly."""
     updates = _updates(host)
     assert len(updates) >= 4  # several plan updates inside the window
     robot = EnvMirror(env.robot.joint_names)
@@ -150,7 +150,7 @@ def _check_runner(env, policy, spec, host, *, plan_rate: float, runner_pace: flo
                         plan_error=np.asarray(s.cache.plan_error, np.float64),
                         frame_time_s=t,
                         seq=j,
-                        index_rate=plan_rate,
+                        index_rate=index_rate,
                     )
                 )
             runner.step(j, t)
@@ -168,7 +168,7 @@ def _check_runner(env, policy, spec, host, *, plan_rate: float, runner_pace: flo
 
 def test_runner_observation_equals_env(setup) -> None:
     _, env, policy, spec, host = setup
-    _check_runner(env, policy, spec, host, plan_rate=1.0, runner_pace=None)
+    _check_runner(env, policy, spec, host, index_rate=1.0, runner_pace=None)
 
 
 @pytest.mark.parametrize("how", ["plan_index_rate", "runner_override"])
@@ -183,9 +183,9 @@ def test_runner_observation_equals_paced_env(paced, how: str) -> None:
     args = (0.02, spec.tau_s, spec.horizon)
     assert any(time_index(n, *args, PACE) != time_index(n, *args) for n in ssu)
     if how == "plan_index_rate":
-        _check_runner(env, policy, spec, host, plan_rate=float(rate), runner_pace=None)
+        _check_runner(env, policy, spec, host, index_rate=float(rate), runner_pace=None)
     else:
-        _check_runner(env, policy, spec, host, plan_rate=1.0, runner_pace=PACE)
+        _check_runner(env, policy, spec, host, index_rate=1.0, runner_pace=PACE)
 
 
 def test_planner_simulator_plans_equal_env_cache(setup) -> None:

@@ -79,7 +79,7 @@ def _rewrite(src: Path, dst: Path, **changes) -> Path:
 
 
 def _load(folder, bank, **kw):
-    args = {"plan_rate_hz": 1.0, "horizon": H, "tau_s": TAU, **kw}
+    args = {"update_rate_hz": 1.0, "horizon": H, "tau_s": TAU, **kw}
     return gd.load_guidance_bank(folder, bank, **args)
 
 
@@ -152,7 +152,10 @@ def test_loader_accepts_several_folders_and_ignores_other_clips(folder, clips, t
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"plan_rate_hz": 2.0}, r"plan_rate_hz = 1 does not match the env planner's update_rate"),
+        (
+            {"update_rate_hz": 2.0},
+            r"update_rate_hz = 1 does not match the env planner's update_rate",
+        ),
         ({"horizon": 10}, r"horizon = 20 does not match the env planner's horizon \(10\)"),
         ({"tau_s": 0.02}, r"tau_s = 0.05 does not match the env planner's waypoint spacing"),
     ],
@@ -171,6 +174,43 @@ def test_loader_for_an_env_config(folder, bank, gbank) -> None:
     two = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, update_rate_hz=2.0))
     with pytest.raises(gd.GuidanceError, match=r"completed at \[1.0\] Hz; .* updates at 2 Hz"):
         gd.load_guidance_for(folder, bank, two)
+
+
+def _old_format_copy(src: Path, dst: Path) -> Path:
+    """Copy guidance file ``src`` into folder ``dst`` as files were written before the grid
+    rate had the planner's name: ``plan_rate_hz`` instead of ``update_rate_hz``."""
+    dst.mkdir(parents=True, exist_ok=True)
+    with np.load(src, allow_pickle=False) as z:
+        data = {("plan_rate_hz" if k == "update_rate_hz" else k): z[k] for k in z.files}
+    np.savez(dst / src.name, **data)
+    return dst / src.name
+
+
+def test_files_with_the_old_rate_key_read_the_same(folder, clips, bank, gbank, tmp_path) -> None:
+    """Files that carry ``plan_rate_hz`` (written before the rename) read under the current
+    name everywhere: the reader, the env's loader and rate scan, and ``mpc complete``'s
+    resume, which keeps them instead of calling them other settings."""
+    old_dir = tmp_path / "old"
+    paths = [_old_format_copy(p, old_dir) for p in sorted(folder.glob("*.npz"))]
+    with np.load(paths[0]) as z:
+        assert "plan_rate_hz" in z.files and "update_rate_hz" not in z.files
+    data = guidance_file.read_guidance_file(paths[0])
+    assert float(data["update_rate_hz"]) == 1.0 and "plan_rate_hz" not in data
+    some = guidance_file.read_guidance_file(paths[0], keys=["update_rate_hz"])
+    assert set(some) == {"format", "update_rate_hz"}
+    assert float(batches.load_guidance(paths[0])["update_rate_hz"]) == 1.0
+    assert gd.guidance_rates(old_dir) == [1.0]
+    old = _load(old_dir, bank)
+    assert (old.update_rate_hz, old.names) == (gbank.update_rate_hz, gbank.names)
+    for field in ("plan_frame", "num_plans", "base_pose_bk", "q_up"):
+        np.testing.assert_array_equal(getattr(old, field), getattr(gbank, field))
+    with pytest.raises(gd.GuidanceError, match=r"update_rate_hz = 1 does not match .*\(2\)"):
+        _load(old_dir, bank, update_rate_hz=2.0)
+    settings = batches.BatchSettings(MpcConfig(), 1.0, horizon=H, tau_s=TAU)
+    jobs = [batches.make_job(c, old_dir) for c in clips]
+    assert batches.complete_jobs(jobs, settings, workers=1, progress=False) == []  # all kept
+    with np.load(paths[0]) as z:
+        assert "plan_rate_hz" in z.files  # not rewritten
 
 
 def test_loader_rejects_missing_clips(folder, clips) -> None:
@@ -472,15 +512,15 @@ def test_loader_maps_prefixed_sets_and_picks_the_rate(folder, clips, tmp_path) -
         [dataclasses.replace(c, name=f"procedural/{c.name}") for c in clips]
     )
     one = _load({"procedural": [both]}, joint)
-    two = _load({"procedural": [both]}, joint, plan_rate_hz=2.0)
+    two = _load({"procedural": [both]}, joint, update_rate_hz=2.0)
     assert one.names == joint.names and two.names == joint.names
     np.testing.assert_array_equal(one.num_plans, [2, 3])  # 1.5 s, 2.0 s at 1 Hz
     np.testing.assert_array_equal(two.num_plans, [4, 5])  # at 2 Hz: t_k = 0 ... 1.5 (, 2.0)
-    assert two.plan_rate_hz == 2.0
+    assert two.update_rate_hz == 2.0
     with pytest.raises(gd.GuidanceError, match=r"missing \['procedural/"):
         _load([both], joint)  # unprefixed files do not match set-qualified names
-    with pytest.raises(gd.GuidanceError, match=r"plan_rate_hz = 1 does not match.*\(5\)"):
-        _load({"procedural": [folder]}, joint, plan_rate_hz=5.0)
+    with pytest.raises(gd.GuidanceError, match=r"update_rate_hz = 1 does not match.*\(5\)"):
+        _load({"procedural": [folder]}, joint, update_rate_hz=5.0)
 
 
 def test_the_finest_serving_grid_is_taken(folder, clips, bank, tmp_path) -> None:
@@ -490,7 +530,7 @@ def test_the_finest_serving_grid_is_taken(folder, clips, bank, tmp_path) -> None
     both = _two_rate_folder(folder, clips, tmp_path)
     assert gd.guidance_rates(both) == [1.0, 2.0]
     g = gd.load_guidance_for(both, bank, async_ca_config())
-    assert g.plan_rate_hz == 2.0
+    assert g.update_rate_hz == 2.0
     np.testing.assert_array_equal(g.num_plans, [4, 5])
     env = make_env("async_ca", bank, async_ca_config(), guidance=g)
     assert env.guidance_source == gd.SOURCE_MPC

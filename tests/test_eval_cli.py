@@ -258,8 +258,10 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     out = tmp_path / "report"
     # MPC guidance for the ASYNC-CA row (not available until its slot is filled below)
     guidance = tmp_path / "guidance"
-    mpc = ["mpc", "complete", "--motions", str(clips), "--plan-rate", "1", "--out", str(guidance)]
-    assert main([*mpc, "--horizon", "60", "--tau", "0.02", "--workers", "1"]) == 0  # ENV_SETS
+    mpc = ["mpc", "complete", "--motions", str(clips), "--update-rate", "1", "--out", str(guidance)]
+    assert (
+        main([*mpc, "--horizon", "60", "--waypoint-rate", "50", "--workers", "1"]) == 0
+    )  # ENV_SETS
     argv = ["eval", "--policy", "async3pt=hold", "--policy", "sync=hold", "--suite", "ood"]
     argv += ["--out", str(out)]
     argv += ["--motions", f"first={clips}", "--motions", f"second={clips}", "--mcap"]

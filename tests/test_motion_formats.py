@@ -463,7 +463,7 @@ def test_cli_fps_over_a_mix_for_info_import_and_mpc_complete(tmp_path, clip, cap
     assert load_clip(tmp_path / "clips" / "a_csv.npz").fps == 60.0
     assert load_clip(tmp_path / "clips" / "b_pkl.npz").fps == FPS
     capsys.readouterr()
-    args = ["mpc", "complete", "--motions", str(csv), str(pkl), "--plan-rate", "5", "--fps", "60"]
+    args = ["mpc", "complete", "--motions", str(csv), str(pkl), "--update-rate", "5", "--fps", "60"]
     assert main([*args, "--out", str(tmp_path / "guid"), "--workers", "1"]) == 0
     assert "2 clip(s) completed" in capsys.readouterr().out
     assert (
@@ -473,7 +473,7 @@ def test_cli_fps_over_a_mix_for_info_import_and_mpc_complete(tmp_path, clip, cap
                 "complete",
                 "--motions",
                 str(csv),
-                "--plan-rate",
+                "--update-rate",
                 "5",
                 "--out",
                 str(tmp_path / "g2"),

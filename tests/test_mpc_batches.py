@@ -105,7 +105,7 @@ def test_guidance_file_layout(serial_dir, settings):
     assert data["tracked"].dtype == bool
     np.testing.assert_allclose(data["plan_time_s"], np.arange(k) / RATE_HZ)
     np.testing.assert_array_equal(data["plan_frame"], np.arange(k) * 25)
-    assert float(data["plan_rate_hz"]) == RATE_HZ and int(data["horizon"]) == h
+    assert float(data["update_rate_hz"]) == RATE_HZ and int(data["horizon"]) == h
     assert MpcConfig.from_json(str(data["config_json"])) == settings.config
     valid = data["waypoint_valid"]
     assert np.mean(data["residual_pos_m"][valid]) < 0.005
@@ -197,7 +197,7 @@ def test_cli_complete_accuracy_plot(tmp_path, capsys):
     clip = MotionClip("cli_clip", 50.0, job.root_pos_w, job.root_quat_w, job.joint_pos)
     save_clip(clip, tmp_path / "motions" / "cli_clip.npz")
     out = tmp_path / "guidance"
-    args = ["mpc", "complete", "--motions", str(tmp_path / "motions"), "--plan-rate", "1"]
+    args = ["mpc", "complete", "--motions", str(tmp_path / "motions"), "--update-rate", "1"]
     assert main([*args, "--out", str(out), "--workers", "1"]) == 0
     assert "1 clip(s) completed" in capsys.readouterr().out
     assert main([*args, "--out", str(out), "--workers", "1"]) == 0
@@ -207,8 +207,8 @@ def test_cli_complete_accuracy_plot(tmp_path, capsys):
     png = tmp_path / "p.png"
     assert main(["mpc", "plot", str(out / "cli_clip.npz"), "--plan", "1", "--out", str(png)]) == 0
     assert png.is_file()
-    assert main([*args, "--out", str(out), "--plan-rate", "-1"]) == 2
-    assert "plan_rate_hz" in capsys.readouterr().err
+    assert main([*args, "--out", str(out), "--update-rate", "-1"]) == 2
+    assert "update_rate_hz" in capsys.readouterr().err
 
 
 @pytest.mark.real_data

@@ -184,6 +184,21 @@ def test_a_half_written_guidance_file_is_recomputed_on_resume(tmp_path):
     np.testing.assert_array_equal(again["q_up"], good["q_up"])
 
 
+def test_renamed_keys_are_read_under_their_current_name(tmp_path):
+    old, both = tmp_path / "old.npz", tmp_path / "both.npz"
+    np.savez(old, a=np.arange(3), before=np.array(1.0))
+    np.savez(both, before=np.array(1.0), after=np.array(2.0))
+    renamed = {"before": "after"}
+    got = read_npz(old, renamed=renamed)
+    assert list(got) == ["a", "after"] and float(got["after"]) == 1.0
+    assert list(read_npz(old, keys=["after"], renamed=renamed)) == ["after"]
+    got = read_npz(both, renamed=renamed)
+    assert list(got) == ["after"] and float(got["after"]) == 2.0  # the current key wins
+    assert list(read_npz(old)) == ["a", "before"]  # without ``renamed``: as stored
+    with pytest.raises(FileFormatError, match="no entry 'before'"):
+        read_npz(old, keys=["before"], renamed=renamed)
+
+
 def test_read_json_object(tmp_path):
     p = tmp_path / "r.json"
     for text, match in (

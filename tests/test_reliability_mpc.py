@@ -35,7 +35,7 @@ def _motions(folder: Path, names=("clip_a",)) -> Path:
 
 
 def _complete(motions: Path, out: Path, *extra: str) -> int:
-    argv = ["mpc", "complete", "--motions", str(motions), "--plan-rate", str(RATE_HZ)]
+    argv = ["mpc", "complete", "--motions", str(motions), "--update-rate", str(RATE_HZ)]
     return main([*argv, "--out", str(out), "--workers", "1", *extra])
 
 

@@ -183,7 +183,7 @@ def test_export_with_a_corrupt_train_json_names_it(tmp_path: Path, capsys) -> No
         ["replot", "{out}"],
         ["motions", "plot", "{run}/clip.npz", "--out", "{out}/clip.png"],
         ["mpc", "plot", "{run}/guidance.npz", "--out", "{out}/plan.png"],
-        ["mpc", "complete", "--motions", "{run}", "--plan-rate", "1", "--out", "{out}/g"],
+        ["mpc", "complete", "--motions", "{run}", "--update-rate", "1", "--out", "{out}/g"],
     ],
 )
 def test_unwritable_outputs_are_refused_before_any_work(tmp_path: Path, capsys, argv) -> None:

@@ -22,6 +22,7 @@ def bench_deploy(
     from mjx_async.deploy.policy import load_checked_policy
     from mjx_async.deploy.robots import SimRobot, load_sim_robot_model
     from mjx_async.deploy.sim2sim import SimSettings, load_clip_spec, run_clip
+    from mjx_async.planner_timing import UPDATE_RATE_HZ
 
     g1 = load_sim_robot_model("faithful")
     policy, spec = load_checked_policy(policy_path, g1.joint_names)
@@ -55,7 +56,7 @@ def bench_deploy(
         "policy_step_steps": int(warm.size),
     }
     if realtime_seconds > 0:
-        st = SimSettings(update_rate_hz=1.0, realtime=True)
+        st = SimSettings(update_rate_hz=UPDATE_RATE_HZ, realtime=True)
         run = run_clip(policy, spec, clip, st, max_seconds=realtime_seconds)
         late = np.asarray(run.result.records.loop_lateness_s[1:])
         out.update(

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from mjx_async.planner_timing import UPDATE_RATE_HZ
+
 DEFAULT_POLICY = Path("docs") / "results" / "policies" / "student.npz"
 
 
@@ -41,7 +43,7 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
         help="the runner on the in-process C MuJoCo G1 with the planner simulator",
         description="Each clip from its first frame, as the MJX evaluation runs it; prints "
         "success / Pos_1s / Rot_1s (mjx_async.eval.metrics). With --out: a report over every "
-        "--rate x --latency-ms (and --compare-mjx: the MJX evaluation of the same clips).",
+        "--update-rate x --latency-ms (and --compare-mjx: the MJX evaluation of the same clips).",
     )
     s2s.add_argument("--policy", type=Path, default=DEFAULT_POLICY, help="exported student npz")
     s2s.add_argument(
@@ -54,7 +56,17 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
     s2s.add_argument(
         "--suite", choices=("builtin",), default=None, help="the built-in clip set instead"
     )
-    s2s.add_argument("--rate", type=float, action="append", default=None, help="plan rate (Hz)")
+    s2s.add_argument(
+        "--update-rate",
+        "--rate",
+        dest="update_rate_hz",
+        type=float,
+        action="append",
+        default=None,
+        metavar="HZ",
+        help=f"plan updates per second of the planner simulator (repeatable; default "
+        f"{UPDATE_RATE_HZ:g}); --rate is its old name, kept as an alias",
+    )
     s2s.add_argument(
         "--latency-ms", type=float, action="append", default=None, help="plan latency (ms)"
     )
@@ -114,7 +126,16 @@ def add_parsers(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsers
     )
     rob.add_argument("--plan-address", default="tcp://*:5601")
     rob.add_argument("--state-address", default="tcp://*:5602")
-    rob.add_argument("--rate", type=float, default=1.0, help="planner:CLIP update rate")
+    rob.add_argument(
+        "--update-rate",
+        "--rate",
+        dest="update_rate_hz",
+        type=float,
+        default=UPDATE_RATE_HZ,
+        metavar="HZ",
+        help="plan updates per second of --source planner:CLIP (default %(default)g); "
+        "--rate is its old name, kept as an alias",
+    )
     rob.add_argument(
         "--pace",
         type=pace_arg,
@@ -167,7 +188,7 @@ def cmd_sim2sim(args: argparse.Namespace) -> int:
 
         hook = PassiveViewer()  # refuses without a display, before any work
     specs = _clip_specs(args)
-    rates = args.rate or [1.0]
+    rates = args.update_rate_hz or [UPDATE_RATE_HZ]
     lats = args.latency_ms or [0.0]
     if args.out is not None:
         s2s.sim2sim_report(
@@ -261,7 +282,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
         ref = ClipReference(load_clip_spec(args.source[8:]), g1)
         source = PlannerSimulator(
-            ref, g1, horizon=spec.horizon, tau_s=spec.tau_s, update_rate_hz=args.rate,
+            ref, g1, horizon=spec.horizon, tau_s=spec.tau_s, update_rate_hz=args.update_rate_hz,
             prime=False, clip_start_s=0.0, pace=1.0 if args.pace is None else args.pace,
         )  # fmt: skip
     else:

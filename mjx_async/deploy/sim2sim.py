@@ -45,6 +45,7 @@ from mjx_async.deploy.sources import PlannerSimulator
 from mjx_async.errors import DeployError
 from mjx_async.motion.clip import MotionClip
 from mjx_async.numpy_policy import NumpyPolicy
+from mjx_async.planner_timing import UPDATE_RATE_HZ
 
 #: The built-in clips of ``deploy sim2sim --suite builtin``.
 BUILTIN_SUITE: tuple[str, ...] = (
@@ -103,7 +104,7 @@ class SimSettings:
         module docstring). A policy follows it only if it was trained with one.
     """
 
-    update_rate_hz: float = 1.0
+    update_rate_hz: float = UPDATE_RATE_HZ
     latency_s: float = 0.0
     jitter_s: float = 0.0
     drop_prob: float = 0.0

@@ -41,6 +41,7 @@ from mjx_async.deploy.messages import (
 )
 from mjx_async.deploy.planner_sim import ClipReference, make_plan, make_plan_at_time
 from mjx_async.errors import DeployError
+from mjx_async.planner_timing import UPDATE_RATE_HZ
 from mjx_async.robot import G1
 
 #: Topic of the plans in a runner log (schema ``mjx_async.DeployPlan``).
@@ -105,7 +106,8 @@ class PlannerSimulator(PlanSource):
       clip_ref: the clip's reference poses (``ClipReference``).
       robot: the G1 constants (keypoint FK of the robot state).
       horizon / tau_s: plan waypoints and spacing (the policy's).
-      update_rate_hz: nominal update rate, in [0.5, 10] Hz.
+      update_rate_hz: nominal plan updates per second, in [0.5, 10] Hz (default
+        ``planner_timing.UPDATE_RATE_HZ``).
       control_dt_s: the update interval is a whole number of these (as in the env).
       jitter_s: each interval is ``1 / rate + U(-jitter, jitter)``, rounded to control
         steps, at least one step.
@@ -134,7 +136,7 @@ class PlannerSimulator(PlanSource):
         *,
         horizon: int,
         tau_s: float,
-        update_rate_hz: float = 1.0,
+        update_rate_hz: float = UPDATE_RATE_HZ,
         control_dt_s: float = 0.02,
         jitter_s: float = 0.0,
         drop_prob: float = 0.0,

@@ -86,7 +86,7 @@ for pair in "${pairs[@]}"; do
   if [ "$guided" = 1 ]; then
     for set_dir in "${sets[@]}"; do
       name=${set_dir%%=*}; dir=${set_dir#*=}; g0=$(date +%s)
-      python3 -P -m mjx_async.cli mpc complete --plan-rate 10 --motions "$dir" \
+      python3 -P -m mjx_async.cli mpc complete --update-rate 10 --motions "$dir" \
         --out /tmp/guidance_eval/"$name" 2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -1 \
         || exit 1
       echo "device_eval: 10 Hz guidance of $name in $(( $(date +%s) - g0 )) s"

@@ -39,7 +39,7 @@ case "$task" in
   student-ca*)
     g0=$(date +%s)
     gdir=/tmp/guidance/${GUIDANCE_RATE:-10}hz
-    python3 -P -m mjx_async.cli mpc complete --plan-rate "${GUIDANCE_RATE:-10}" --out "$gdir" \
+    python3 -P -m mjx_async.cli mpc complete --update-rate "${GUIDANCE_RATE:-10}" --out "$gdir" \
       --motions /tmp/motions/procedural .train_motions/g1_moves .train_motions/twist2_walk \
       2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -4 || exit 1
     echo "device_train: guidance at ${GUIDANCE_RATE:-10} Hz in $(( $(date +%s) - g0 )) s on $(nproc) cores"
