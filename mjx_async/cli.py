@@ -12,6 +12,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from mjx_async.planner_timing import (
     HORIZON,
@@ -1067,10 +1068,10 @@ class _TauAsWaypointRate(argparse.Action):
         self,
         parser: argparse.ArgumentParser,
         namespace: argparse.Namespace,
-        values: object,
+        values: Any,
         option_string: str | None = None,
     ) -> None:
-        setattr(namespace, self.dest, waypoint_rate_from_tau_s(float(values)))  # type: ignore[arg-type]
+        setattr(namespace, self.dest, waypoint_rate_from_tau_s(values))
 
 
 def _add_mpc_timing(p: argparse.ArgumentParser) -> None:
