@@ -51,7 +51,7 @@ case "$want_guidance" in
   1)
     g0=$(date +%s)
     gdir=/tmp/guidance/${GUIDANCE_RATE:-10}hz
-    python3 -P -m mjx_async.cli mpc complete --plan-rate "${GUIDANCE_RATE:-10}" --out "$gdir" \
+    python3 -P -m mjx_async.cli mpc complete --update-rate "${GUIDANCE_RATE:-10}" --out "$gdir" \
       --motions "${motions[@]}" \
       2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -4 || exit 1
     echo "device_train: guidance at ${GUIDANCE_RATE:-10} Hz in $(( $(date +%s) - g0 )) s on $(nproc) cores"
