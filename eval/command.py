@@ -92,7 +92,7 @@ def platform_description() -> str:
 
 
 def resume_key(
-    args: argparse.Namespace, suite_name: str, motion_sets: dict[str, str], settings: Any
+    args: argparse.Namespace, suite_name: str, motion_sets: Mapping[str, Any], settings: Any
 ) -> dict[str, Any]:
     """What must match for ``--resume`` to keep a report's finished rows (as JSON values)."""
     return json.loads(
@@ -262,7 +262,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="a training run folder, a checkpoint file, an exported .npz, 'hold' (default "
         "pose) or 'replay' (kinematic reference replay); SLOT=P fills one row slot of the "
         "suite (teacher, sync, async3pt_scratch, async3pt, async3pt_no_time_index, "
-        "decoupled, async_ca_no_estimator, async_ca); repeatable",
+        "decoupled, async_ca_no_estimator, async_ca; the ood suite's post-trained "
+        "students: async_ca_post_sg, async_ca_post_nosg, async3pt_post); repeatable",
     )
     p.add_argument(
         "--motions",
@@ -271,6 +272,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="[NAME=]DIR",
         help="folder of internal npz clips, repeatable (NAME=DIR names the set, e.g. for the "
         "ood suite); default: the built-in procedural set written into REPORT/motions",
+    )
+    p.add_argument(
+        "--motions-list",
+        action="append",
+        default=[],
+        metavar="[NAME=]LIST",
+        help="a motion set given as a list of clip names: a CSV with a 'clip' column (such "
+        "as docs/results/ood_selection/ood1.csv), a JSON list (ood1.json) or a text file "
+        "of one name a line; the clips are the files of --motions-pool named after them. "
+        "A bare LIST names the set after the file (ood1.csv: ood1). Repeatable, and "
+        "combines with --motions. A list naming a clip the pool lacks is refused before "
+        "anything is written",
+    )
+    p.add_argument(
+        "--motions-pool",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="folder of internal npz clips in which --motions-list finds its clips "
+        "(repeatable; a clip must be in exactly one)",
     )
     p.add_argument(
         "--guidance",
@@ -374,6 +395,7 @@ def run(args: argparse.Namespace) -> int:
         default_motions,
         get_suite,
         parse_motion_args,
+        parse_motion_lists,
         run_suite,
     )
     from mjx_async.outputs import check_output_dir
@@ -396,8 +418,16 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--mcap-clips must be >= 1, got {args.mcap_clips}")
     if args.mcap_clips is not None and not args.mcap:
         raise ConfigError("--mcap-clips needs --mcap (it limits the MCAP logs of each row)")
-    if args.motions:
-        motion_sets = parse_motion_args(args.motions)
+    lists = getattr(args, "motions_list", None) or []
+    pools = getattr(args, "motions_pool", None) or []
+    if pools and not lists:
+        raise ConfigError("--motions-pool is where --motions-list finds its clips: give a list")
+    if args.motions or lists:
+        motion_sets: dict[str, Any] = dict(parse_motion_args(args.motions))
+        for name, listed in parse_motion_lists(lists, pools).items():
+            if name in motion_sets:
+                raise ConfigError(f"--motions-list: set name {name!r} is also a --motions set")
+            motion_sets[name] = listed
     else:
         n = args.max_clips or DEFAULT_EVAL_CLIPS
         folder = Path(args.out) / "motions"

@@ -119,6 +119,20 @@ def markdown_table(result: Any) -> str:
             "\n-: no successful rollout in that row; errors and margins are means over "
             "successful rollouts only.\n"
         )
+    refs = {
+        r.motion_set: str(r.aggregate["ratio_reference"])
+        for r in result.rows
+        if r.available and r.aggregate.get("ratio_reference")
+    }
+    if refs and set(mt.RATIO_FIELDS) & set(cols):
+        if len(set(refs.values())) == 1:
+            where = f"{next(iter(refs.values()))} on every set"
+        else:
+            where = "; ".join(f"{ref} on {name}" for name, ref in refs.items())
+        text += (
+            f"\nRatios: Pos_1s and Rot_1s over those of the reference row of the same motion "
+            f"set ({where}).\n"
+        )
     if notes:
         text += "\nNot available:\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     return text
@@ -269,12 +283,12 @@ def write_episode_logs(
     return paths
 
 
-def render_episode(record: Any, i: int, path: str | os.PathLike[str], fps: float = 25.0) -> Path:
-    """An mp4 of rollout ``i`` (the reference keypoints as red markers)."""
-    from mjx_async.render import render_qpos_frames, select_gl_backend, write_video
+def episode_qpos(record: Any, i: int, fps: float = 25.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(qpos [F, nq], reference keypoints [F, 3, 3], frame rate)`` of rollout ``i`` of a
+    record, one frame every ``round(1 / (fps dt))`` control steps, up to its last finite
+    robot state (a rollout that falls ends there)."""
     from mjx_async.robot import load_g1
 
-    select_gl_backend()
     g1 = load_g1()
     f = record.episode_fields(i)
     stride = max(1, round(1.0 / (fps * record.control_dt_s)))
@@ -287,8 +301,17 @@ def render_episode(record: Any, i: int, path: str | os.PathLike[str], fps: float
     qpos[:, :7] = root[:n]
     qpos[:, np.asarray(g1.joint_qpos_adr)] = f["robot.joint_pos"][::stride][:n]
     markers = f["ref.keypoint_pose_w"][::stride][:n, :, :3]
+    return qpos, markers, 1.0 / (stride * record.control_dt_s)
+
+
+def render_episode(record: Any, i: int, path: str | os.PathLike[str], fps: float = 25.0) -> Path:
+    """An mp4 of rollout ``i`` (the reference keypoints as red markers)."""
+    from mjx_async.render import render_qpos_frames, select_gl_backend, write_video
+
+    select_gl_backend()
+    qpos, markers, rate = episode_qpos(record, i, fps)
     frames = render_qpos_frames(qpos, markers_w=markers)
-    return write_video(frames, path, fps=1.0 / (stride * record.control_dt_s))
+    return write_video(frames, path, fps=rate)
 
 
 # --------------------------------------------------------------------------- report
@@ -337,6 +360,7 @@ def row_record(r: Any, files: _RowFiles, out: Path) -> dict[str, Any]:
         "clip_names": list(_clip_names(r)),
         "success": _success(r).tolist(),
         "interval_curve": [np.asarray(a).tolist() for a in _interval_curve(r)],
+        "interval_errors": getattr(r, "interval_errors", None),
         "files": {
             "per_clip": rel(files.per_clip) if files.per_clip is not None else None,
             "mcap": None if files.mcap is None else [rel(p) for p in files.mcap],
@@ -346,13 +370,14 @@ def row_record(r: Any, files: _RowFiles, out: Path) -> dict[str, Any]:
     }
 
 
-def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
+def _plots(result: Any, out: Path) -> list[tuple[str, Path, str]]:
+    """The report's plots: ``(title, file, note)`` each (``note`` may be empty)."""
     done = [r for r in result.rows if r.available]
     if not done:
         return []
     multi = len(result.motion_sets) > 1
     name = (lambda r: f"{r.label} [{r.motion_set}]") if multi else (lambda r: r.label)
-    made: list[tuple[str, Path]] = []
+    made: list[tuple[str, Path, str]] = []
     # Rows whose interval columns the table shows as "/" (they see the dense reference)
     # have no interval error to plot either.
     interval_rows = [r for r in done if not r.row.reference_only]
@@ -365,6 +390,7 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
                     out / "plots" / "interval_error.png",
                     panels=[r.motion_set for r in interval_rows] if multi else None,
                 ),
+                "",
             )
         )
     made.append(
@@ -374,6 +400,7 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
                 [(name(r), _clip_names(r), _success(r)) for r in done],
                 out / "plots" / "per_clip_success.png",
             ),
+            "",
         )
     )
     suite = result.suite
@@ -396,27 +423,197 @@ def _plots(result: Any, out: Path) -> list[tuple[str, Path]]:
                 suite.title,
                 groups=slots if len(set(slots)) > 1 else None,
             )
-            made.append((f"Sweep ({set_name})", p))
+            made.append((f"Sweep ({set_name})", p, ""))
     if suite.name == "ood":
-        groups = list(result.motion_sets)
-        panels: dict[str, dict[str, list[float]]] = {}
-        for key in ("success_rate", "pos_1s_ratio", "rot_1s_ratio", "joint_limit_margin"):
-            header, scale, _ = COLUMNS[key]
-            by_label: dict[str, list[float]] = {}
-            for label in dict.fromkeys(r.label for r in done):
-                vals = []
-                for g in groups:
-                    hit = [r for r in done if r.label == label and r.motion_set == g]
-                    vals.append(scale * float(hit[0].aggregate.get(key, np.nan)) if hit else np.nan)
-                by_label[label] = vals
-            panels[header] = by_label
-        made.append(
-            (
-                "Per motion set",
-                plots.plot_bars(groups, panels, out / "plots" / "ood.png", suite.title),
-            )
-        )
+        made.extend(_ood_plots(result, done, out))
     return made
+
+
+def ood_style(row: Any, suite: Any) -> str:
+    """How the ``ood`` figures draw a suite row (``plots.OOD_STYLES``): ``"post"`` for a
+    post-trained row, ``"zero_shot"`` for a row some post-trained row started from,
+    ``"baseline"`` for the others."""
+    if getattr(row, "post_from", None):
+        return "post"
+    if row.slot in {r.post_from for r in suite.rows if getattr(r, "post_from", None)}:
+        return "zero_shot"
+    return "baseline"
+
+
+def _group(row: Any) -> str:
+    return getattr(row, "group", None) or row.label
+
+
+def _float(d: Mapping[str, Any], key: str) -> float:
+    try:
+        return float(d.get(key, np.nan))
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _ood_plots(result: Any, done: Sequence[Any], out: Path) -> list[tuple[str, Path, str]]:
+    """The ``ood`` suite's figures: the Fig. 5 summary and, per motion set, the Fig. 7
+    error distributions of each family with a zero-shot and a post-trained row."""
+    from mjx_async.eval.suites import OOD_REFERENCE_SLOT
+
+    suite = result.suite
+    sets = list(result.motion_sets)
+    by_key = {(r.motion_set, r.label): r for r in done}
+    rows = [row for row in suite.rows if any(r.label == row.label for r in done)]
+    refs = {
+        s: next((r for r in done if r.motion_set == s and r.row.slot == OOD_REFERENCE_SLOT), None)
+        for s in sets
+    }
+    ref_label = next((r.label for r in refs.values() if r is not None), None)
+    entries = []
+    for row in rows:
+        vals: dict[str, list[float]] = {k: [] for k, _, _ in plots.OOD_PANELS}
+        for s in sets:
+            r = by_key.get((s, row.label))
+            a = r.aggregate if r is not None else {}
+            ref = refs[s]
+            vals["success"].append(100.0 * _float(a, "success_rate"))
+            for key, metric in (("pos_ratio", "pos_1s_cm"), ("rot_ratio", "rot_1s_deg")):
+                vals[key].append(
+                    _float(a, metric) / _float(ref.aggregate, metric)
+                    if ref is not None and _float(ref.aggregate, metric) > 0
+                    else float("nan")
+                )
+            vals["margin"].append(_float(a, "joint_limit_margin"))
+        entries.append(plots.OodEntry(row.label, _group(row), ood_style(row, suite), vals))
+    wanted = next((r.label for r in suite.rows if r.slot == OOD_REFERENCE_SLOT), "the reference")
+    if ref_label is None:
+        note = (
+            f"Pos_1s / Rot_1s ratios not drawn: no '{wanted}' row was evaluated (pass "
+            f"--policy {OOD_REFERENCE_SLOT}=PATH); the table's ratio columns use "
+            "another reference row"
+        )
+    else:
+        missing = [s for s in sets if refs[s] is None]
+        note = f"ratios over '{ref_label}'" + (
+            f"; not drawn on {', '.join(missing)} (no such row there)" if missing else ""
+        )
+    panel_notes = {} if ref_label is not None else {"pos_ratio": f"no '{wanted}' row"}
+    panel_notes.setdefault("rot_ratio", panel_notes.get("pos_ratio", ""))
+    made = [
+        (
+            "OOD summary (paper Fig. 5): success, normalised interval errors, joint margin",
+            plots.plot_ood_summary(
+                sets,
+                entries,
+                out / "plots" / "ood_summary.png",
+                reference=ref_label,
+                notes={k: v for k, v in panel_notes.items() if v},
+                title=suite.title,
+            ),
+            note,
+        )
+    ]
+    for s in sets:
+        families, unit, how = _error_families(suite, [r for r in done if r.motion_set == s])
+        if not families:
+            continue
+        p = plots.plot_error_distributions(
+            families,
+            out / "plots" / f"ood_errors_{slug(s)}.png",
+            unit=unit,
+            title=f"{s}: interval errors before / after post-training",
+        )
+        made.append((f"Error distributions before / after post-training ({s}, Fig. 7)", p, how))
+    return made
+
+
+def _error_families(
+    suite: Any, rows: Sequence[Any]
+) -> tuple[list[tuple[str, str, list[plots.ErrorSamples]]], str, str]:
+    """The families of one motion set's evaluated rows with a zero-shot row and at least
+    one post-trained row: ``(families, unit, note)``. Each family's samples are taken on
+    the clips every one of its rows completed (else, when there is none, each row's own
+    successful clips, said in its note): one per asynchronous interval when every row
+    kept them (``RowResult.interval_errors``), else one per clip."""
+    by_slot = {r.row.slot: r for r in rows}
+    picked: list[tuple[str, list[Any]]] = []
+    for base in dict.fromkeys(r.post_from for r in suite.rows if r.post_from):
+        zero = by_slot.get(base)
+        posts = [by_slot[r.slot] for r in suite.rows if r.post_from == base and r.slot in by_slot]
+        if zero is not None and posts:
+            picked.append((_group(zero.row), [zero, *posts]))
+    if not picked:
+        return [], "interval", ""
+    per_interval = all(r.interval_errors is not None for _, fam in picked for r in fam)
+    unit = "interval" if per_interval else "clip"
+    families = []
+    for group, fam in picked:
+        ok = [{c for c, s in zip(_clip_names(r), _success(r), strict=True) if s} for r in fam]
+        common = set.intersection(*ok)
+        clip_sets = [common] * len(fam) if common else ok
+        note = (
+            f"{len(common)} clip(s) every row completes"
+            if common
+            else "no clip every row completes: each row's own"
+        )
+        samples = [
+            plots.ErrorSamples(
+                r.label.removeprefix(f"{group} ") or r.label,
+                ood_style(r.row, suite),
+                *_samples(r, c, per_interval),
+            )
+            for r, c in zip(fam, clip_sets, strict=True)
+        ]
+        families.append((group, note, samples))
+    how = (
+        f"one sample per {unit} of the successful rollouts (errors of a fall are not "
+        "defined), on the clips every row of the family completes"
+    )
+    return families, unit, how
+
+
+def _samples(r: Any, clips: set[str], per_interval: bool) -> tuple[list[float], list[float]]:
+    """``(pos_cm, rot_deg)`` of row ``r`` on ``clips``: per interval or per clip."""
+    if per_interval:
+        d = r.interval_errors
+        keep = [i for i, c in enumerate(d["clip"]) if c in clips]
+        return [d["pos_1s_cm"][i] for i in keep], [d["rot_1s_deg"][i] for i in keep]
+    keep_rows = [c for c in r.per_clip if str(c.get("clip")) in clips]
+    return (
+        [_float(c, "pos_1s_cm") for c in keep_rows],
+        [_float(c, "rot_1s_deg") for c in keep_rows],
+    )
+
+
+def post_training_table(result: Any) -> str:
+    """Before / after post-training: for each motion set and post-trained row that ran,
+    its zero-shot row's value, its own and the change, for success, ``Pos_1s``, ``Rot_1s``,
+    the joint-limit margin and the lower-body metrics. On the OOD sets this is the gain;
+    on the original (procedural) set, forgetting. Empty when no pair ran."""
+    keys = ("success_rate", "pos_1s_cm", "rot_1s_deg", "joint_limit_margin")
+    keys += tuple(k for k in mt.LOWER_BODY_FIELDS if k in COLUMNS)
+    lines = []
+    for r in result.rows:
+        base = getattr(r.row, "post_from", None)
+        if not base or not r.available:
+            continue
+        zero = next(
+            (z for z in result.rows if z.motion_set == r.motion_set and z.row.slot == base), None
+        )
+        if zero is None or not zero.available:
+            continue
+        cells = [r.motion_set, r.label, zero.label]
+        for k in keys:
+            before, after = _float(zero.aggregate, k), _float(r.aggregate, k)
+            scale, dec = COLUMNS[k][1], COLUMNS[k][2]
+            if math.isfinite(before) and math.isfinite(after):
+                cells.append(
+                    f"{scale * before:.{dec}f} -> {scale * after:.{dec}f} "
+                    f"({scale * (after - before):+.{dec}f})"
+                )
+            else:
+                cells.append(f"{format_value(k, before)} -> {format_value(k, after)}")
+        lines.append("| " + " | ".join(cells) + " |")
+    if not lines:
+        return ""
+    head = ["Motion set", "Post-trained", "from (zero-shot)", *(COLUMNS[k][0] for k in keys)]
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *lines]) + "\n"
 
 
 @dataclasses.dataclass
@@ -454,8 +651,25 @@ def _saved_row(d: Mapping[str, Any], row: Any, out: Path) -> tuple[Any, _RowFile
         clip_names=tuple(d["clip_names"]),
         success=np.asarray(d["success"], bool),
         interval_curve=tuple(np.asarray(a, np.float64) for a in d["interval_curve"]),
+        interval_errors=_saved_samples(d.get("interval_errors")),
     )
     return res, files
+
+
+def _saved_samples(d: Any) -> dict[str, list[Any]] | None:
+    """A saved row's ``interval_errors`` (``None`` when it has none or they are malformed:
+    the error distributions then fall back to its per-clip errors)."""
+    keys = ("clip", "pos_1s_cm", "rot_1s_deg")
+    if not isinstance(d, Mapping) or not all(isinstance(d.get(k), list) for k in keys):
+        return None
+    if len({len(d[k]) for k in keys}) != 1:
+        return None
+    nan = float("nan")
+    return {
+        "clip": [str(c) for c in d["clip"]],
+        "pos_1s_cm": [nan if v is None else float(v) for v in d["pos_1s_cm"]],
+        "rot_1s_deg": [nan if v is None else float(v) for v in d["rot_1s_deg"]],
+    }
 
 
 class ReportWriter:
@@ -643,10 +857,24 @@ class ReportWriter:
                 "",
                 loco,
             ]
+        post = post_training_table(result)
+        if post:
+            lines += [
+                "## Before / after post-training",
+                "",
+                "Each post-trained row against the zero-shot row it was post-trained from, on "
+                "the same motion set (zero-shot -> post-trained (change)). On the OOD sets "
+                "this is what post-training gained; on the original training set (e.g. "
+                "`procedural`) it is what it forgot.",
+                "",
+                post,
+            ]
         if made:
             lines += ["## Plots", ""]
-            for title, p in made:
-                lines += [f"### {title}", "", f"![{title}]({rel(p)})", ""]
+            for title, p, note in made:
+                lines += [f"### {title}", ""]
+                lines += [note, ""] if note else []
+                lines += [f"![{title}]({rel(p)})", ""]
         if per_clip_links:
             lines += ["## Per-clip results", ""]
             lines += [f"- {label}: [{rel(p)}]({rel(p)})" for label, p in per_clip_links]

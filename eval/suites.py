@@ -18,18 +18,28 @@ Suites (``SUITES``):
 * ``speed``: ASYNC-3PT and ASYNC-CA with the reference's pace at 0.5x ... 1.5x: the clip,
   the planner's clock and the time index all run at the pace (``EnvConfig.pace``), plans
   at 2 Hz (speed and stride vs pace).
-* ``ood``: ASYNC-CA, ASYNC-3PT and the synchronous baseline on each motion set: success,
-  drift ratio (``Pos_1s`` / ``Rot_1s`` over ASYNC-CA's, or the first available row's) and
-  joint-limit margin.
+* ``ood``: the OOD post-training experiment (paper Sec. V-D, Fig. 5): ASYNC-CA zero-shot,
+  ASYNC-CA post-trained with and without self-guidance, ASYNC-3PT zero-shot and
+  post-trained (sparse reference only), and the synchronous baseline under asynchronous
+  updates, on each motion set: success, drift ratio (``Pos_1s`` / ``Rot_1s`` over the
+  post-trained ASYNC-CA row's, else ASYNC-CA zero-shot's, else the first available row's),
+  the errors, the joint-limit margin and the lower-body metrics. A post-trained row names
+  the slot it was post-trained from (``SuiteRow.post_from``): the report pairs them (the
+  before / after table, the error distributions).
 
-Every row runs on every motion set given (``--motions NAME=DIR``, repeatable); the
-``ood`` suite is the one meant for several sets.
+Every row runs on every motion set given (``--motions NAME=DIR``, or ``--motions-list
+NAME=LIST`` with ``--motions-pool DIR``: the clips a list names, ``MotionList``;
+repeatable); the ``ood`` suite is the one meant for several sets (``ood1``, ``ood2`` and,
+to see forgetting, the original ``procedural`` set).
 
 Policy slots: ``teacher``, ``sync`` (one synchronous tracker for W.SC and W.ASC),
 ``async3pt_scratch``, ``async3pt``, ``async3pt_no_time_index``, ``decoupled``,
-``async_ca_no_estimator``, ``async_ca``. A bare ``--policy PATH`` fills the rows of its
-own kind (a student run fills ``async3pt``, a teacher run ``teacher``, ...); a scripted
-policy (``hold``, ``replay``) or one of unknown kind fills every row.
+``async_ca_no_estimator``, ``async_ca``, and the post-trained students of the ``ood``
+suite ``async_ca_post_sg``, ``async_ca_post_nosg``, ``async3pt_post`` (``POST_SLOTS``). A
+bare ``--policy PATH`` fills the rows of its own kind (a student run fills ``async3pt``, a
+teacher run ``teacher``, a post-trained student the zero-shot slot of its env, ...; the
+post-trained slots are only filled by name); a scripted policy (``hold``, ``replay``) or
+one of unknown kind fills every row.
 
 The env config of a row is the policy run's saved env config when the run was trained
 on the row's env, else the registry default; then ``--set env.FIELD=VALUE`` overrides,
@@ -69,6 +79,10 @@ class SuiteRow:
         time index all run at it (``None``: 1, the env's own clock).
       reference_only: interval metrics are not meaningful (shown as "/").
       x: the sweep value of this row (rate), ``None`` outside sweeps.
+      post_from: for a post-trained row, the slot of the zero-shot policy it was
+        post-trained from (the report pairs the two rows); ``None`` otherwise.
+      group: the policy family the plots colour alike (``"ASYNC-CA"``); ``None``: the
+        label.
     """
 
     label: str
@@ -79,17 +93,24 @@ class SuiteRow:
     pace: float | None = None
     reference_only: bool = False
     x: float | None = None
+    post_from: str | None = None
+    group: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class Suite:
-    """A named experiment: rows and the table columns shown (``report.COLUMNS`` keys)."""
+    """A named experiment: rows and the table columns shown (``report.COLUMNS`` keys).
+
+    ``ratio_slots``: the slots whose row is the drift ratios' reference on a motion set,
+    in order of preference (the first that ran; else the set's first available row).
+    """
 
     name: str
     title: str
     rows: tuple[SuiteRow, ...]
     columns: tuple[str, ...]
     x_label: str | None = None
+    ratio_slots: tuple[str, ...] = ("async_ca",)
 
 
 #: Table I: success and every error (``metrics.ERROR_FIELDS``).
@@ -115,6 +136,11 @@ SPEED_RATES = (0.5, 0.75, 1.0, 1.25, 1.5)
 SPEED_UPDATE_RATE_HZ = 2.0
 #: The speed suite's policies: (label, slot, env).
 SPEED_POLICIES = (("ASYNC-3PT", "async3pt", "async3pt"), ("ASYNC-CA", "async_ca", "async_ca"))
+#: Slots of the ``ood`` suite's post-trained students (``train post``): ASYNC-CA with and
+#: without self-guidance (``lambda_act`` / ``lambda_fk`` 0), ASYNC-3PT (sparse reference).
+POST_SLOTS: tuple[str, ...] = ("async_ca_post_sg", "async_ca_post_nosg", "async3pt_post")
+#: The row every ``ood`` figure normalises the interval errors to (paper Fig. 5b).
+OOD_REFERENCE_SLOT = "async_ca_post_sg"
 
 
 def _suites() -> dict[str, Suite]:
@@ -163,15 +189,34 @@ def _suites() -> dict[str, Suite]:
         SPEED_COLUMNS,
         x_label="pace (time-index progression rate)",
     )
+    ca, pt = "ASYNC-CA", "ASYNC-3PT"
     ood = Suite(
         "ood",
-        "OOD motion sets: success, drift ratio and joint-limit margin",
+        "OOD post-training: success, drift ratio, joint-limit margin and lower body",
         (
-            SuiteRow("ASYNC-CA", "async_ca", "async_ca"),
-            SuiteRow("ASYNC-3PT", "async3pt", "async3pt"),
-            SuiteRow("Baseline (Sync W.ASC)", "sync", "sync_wasc"),
+            SuiteRow(f"{ca} zero-shot", "async_ca", "async_ca", group=ca),
+            SuiteRow(
+                f"{ca} post-trained w. SG",
+                "async_ca_post_sg",
+                "async_ca",
+                post_from="async_ca",
+                group=ca,
+            ),
+            SuiteRow(
+                f"{ca} post-trained w.o. SG",
+                "async_ca_post_nosg",
+                "async_ca",
+                post_from="async_ca",
+                group=ca,
+            ),
+            SuiteRow(f"{pt} zero-shot", "async3pt", "async3pt", group=pt),
+            SuiteRow(
+                f"{pt} post-trained", "async3pt_post", "async3pt", post_from="async3pt", group=pt
+            ),
+            SuiteRow("Baseline (Sync W.ASC)", "sync", "sync_wasc", group="Baseline"),
         ),
         OOD_COLUMNS,
+        ratio_slots=(OOD_REFERENCE_SLOT, "async_ca"),
     )
     return {s.name: s for s in (table1, table2, replan, speed, ood)}
 
@@ -205,6 +250,10 @@ class RowResult:
         ``plots.interval_error_curve`` of the record. They are what the report needs
         beside ``aggregate`` and ``per_clip``, so a row restored from a report folder
         (``eval --resume``, ``record`` None) is reported like one just evaluated.
+      interval_errors: ``interval_error_samples`` of the record: one ``Pos_1s`` /
+        ``Rot_1s`` value per asynchronous interval of the successful rollouts, with its
+        clip (the error distributions of the ``ood`` report); ``None`` for a row saved
+        before they were kept.
     """
 
     row: SuiteRow
@@ -221,6 +270,7 @@ class RowResult:
     clip_names: tuple[str, ...] = ()
     success: Any = None
     interval_curve: Any = None
+    interval_errors: dict[str, list[Any]] | None = None
 
     @property
     def label(self) -> str:
@@ -276,6 +326,40 @@ def summarize_record(record: Any) -> tuple[Any, dict[str, float], list[dict[str,
         for k, v in extra.items():
             r[k] = mean_ok(v, sel & ok)
     return per, agg, rows
+
+
+#: Decimals kept of each interval error sample (cm, deg) in a report's saved rows.
+SAMPLE_DECIMALS = 3
+
+
+def interval_error_samples(record: Any, success: np.ndarray) -> dict[str, list[Any]]:
+    """Every asynchronous interval of the successful rollouts of ``record``: ``{"clip":
+    [names], "pos_1s_cm": [...], "rot_1s_deg": [...]}``, one entry per interval (its mean
+    planning-frame error over its valid steps, as ``Pos_1s`` / ``Rot_1s`` average them
+    per rollout; ``SAMPLE_DECIMALS`` decimals)."""
+    batch = record.rollout_batch()
+    ok = np.asarray(success, bool)
+    names: list[str] = []
+    pos: list[float] = []
+    rot: list[float] = []
+    for i in np.flatnonzero(ok):
+        sel = slice(i, i + 1)
+        ids = mt.interval_ids(batch.steps_since_update[sel], batch.valid[sel])[0]
+        keep = ids >= 0
+        if not keep.any():
+            continue
+        k = ids[keep]
+        counts = np.bincount(k)
+        for err, scale, out in (
+            (batch.planning_pos_err_m, 100.0, pos),
+            (batch.planning_rot_err_rad, 180.0 / np.pi, rot),
+        ):
+            e = np.asarray(err[i], np.float64)
+            e = e.mean(axis=-1) if e.ndim > 1 else e
+            means = np.bincount(k, weights=e[keep]) / np.maximum(counts, 1)
+            out.extend(np.round(scale * means[counts > 0], SAMPLE_DECIMALS).tolist())
+        names.extend([str(record.clip_names[i])] * int((counts > 0).sum()))
+    return {"clip": names, "pos_1s_cm": pos, "rot_1s_deg": rot}
 
 
 def _env_entries() -> Mapping[str, Any]:
@@ -361,7 +445,7 @@ def run_suite(
     suite: Suite,
     named: Mapping[str, str],
     default: str | None,
-    motion_sets: Mapping[str, str | os.PathLike[str]],
+    motion_sets: Mapping[str, MotionSource],
     settings: Any,
     *,
     env_sets: Sequence[str] = (),
@@ -382,7 +466,8 @@ def run_suite(
       suite: the ``Suite``.
       named: slot -> policy spec (``policies.load_policy_spec``).
       default: the bare policy spec, or ``None``.
-      motion_sets: name -> folder of internal npz clips.
+      motion_sets: name -> folder of internal npz clips, or a ``MotionList`` (the clips a
+        list names in a pool folder).
       settings: ``rollout.EvalSettings`` (a row's ``time_index_rate`` / ``update_rate_hz``
         replace its own).
       env_sets: ``env.FIELD=VALUE`` overrides of every row's env config.
@@ -453,13 +538,13 @@ def run_suite(
             )
         if on_row is not None:
             results = in_set_order()
-            _add_drift_ratios(results)
+            _add_drift_ratios(results, suite.ratio_slots)
             on_row(SuiteResult(suite, results, sets, settings, rows_total=total))
     if evaluator:
         evaluator.clear()
         release_compiled()
     results = in_set_order()
-    _add_drift_ratios(results)
+    _add_drift_ratios(results, suite.ratio_slots)
     return SuiteResult(suite, results, sets, settings, rows_total=total)
 
 
@@ -476,15 +561,16 @@ class _JointSets:
     names: tuple[str, ...]
 
     @classmethod
-    def load(
-        cls, motion_sets: Mapping[str, str | os.PathLike[str]], max_clips: int | None
-    ) -> _JointSets:
+    def load(cls, motion_sets: Mapping[str, MotionSource], max_clips: int | None) -> _JointSets:
         from mjx_async.motion.bank import MotionBank
         from mjx_async.motion.io import load_motion_dir
 
         clips, set_of, index, names = [], [], [], []
         for k, (set_name, folder) in enumerate(motion_sets.items()):
-            loaded = list(load_motion_dir(folder))[:max_clips]
+            if isinstance(folder, MotionList):
+                loaded = folder.load(max_clips)
+            else:
+                loaded = list(load_motion_dir(folder))[:max_clips]
             for i, clip in enumerate(loaded):
                 clips.append(dataclasses.replace(clip, name=f"{set_name}/{clip.name}"))
                 set_of.append(k)
@@ -611,6 +697,7 @@ def _run_row(
         res.clip_names = tuple(res.record.clip_names)
         res.success = np.asarray(res.per_rollout.success, bool)
         res.interval_curve = interval_error_curve(res.record, res.success)
+        res.interval_errors = interval_error_samples(res.record, res.success)
         a = res.aggregate
         say(
             f"[{suite.name}] {row.label} ({name}): success {100 * a['success_rate']:.1f}%"
@@ -638,9 +725,10 @@ def release_compiled() -> None:
     jax.clear_caches()
 
 
-def _add_drift_ratios(results: list[RowResult]) -> None:
+def _add_drift_ratios(results: list[RowResult], ratio_slots: Sequence[str] = ("async_ca",)) -> None:
     """``pos_1s_ratio`` / ``rot_1s_ratio`` of each available row against the reference row
-    of its motion set: ASYNC-CA if it ran, else the first available row."""
+    of its motion set: the first of ``ratio_slots`` (the suite's) that ran, else the first
+    available row; ``ratio_reference`` names it."""
     by_set: dict[str, list[RowResult]] = {}
     for r in results:
         by_set.setdefault(r.motion_set, []).append(r)
@@ -648,7 +736,8 @@ def _add_drift_ratios(results: list[RowResult]) -> None:
         ok = [r for r in rows if r.available]
         if not ok:
             continue
-        ref = next((r for r in ok if r.row.slot == "async_ca"), ok[0])
+        preferred = [r for slot in ratio_slots for r in ok if r.row.slot == slot]
+        ref = preferred[0] if preferred else ok[0]
         for r in ok:
             for m in ("pos_1s", "rot_1s"):
                 unit = "cm" if m == "pos_1s" else "deg"
@@ -688,4 +777,172 @@ def parse_motion_args(specs: Sequence[str]) -> dict[str, str]:
         if not Path(folder).is_dir():
             raise MotionError(f"--motions {spec}: {folder} is not a folder")
         out[key] = folder
+    return out
+
+
+#: Largest clip list read (bytes): a list names clips, it is never large.
+MAX_LIST_BYTES = 1 << 20
+
+
+def load_clip_list(path: str | os.PathLike[str]) -> tuple[str, ...]:
+    """The clip names of a list file, in its order: a CSV with a ``clip`` column (such as
+    ``select-ood``'s ``ood1.csv``), a JSON object whose ``clips`` are names or objects with
+    a ``clip`` (``ood1.json``) or a JSON array of names, or a text file of one name a line
+    (``#`` comments and blank lines skipped).
+
+    Raises:
+      MotionError: naming the list, when it cannot be read, names no clip, or names one
+        twice.
+    """
+    import csv
+    import io
+    import json
+
+    path = Path(path)
+    where = f"--motions-list {path}"
+    try:
+        if path.stat().st_size > MAX_LIST_BYTES:
+            raise MotionError(f"{where}: over {MAX_LIST_BYTES} bytes, not a clip list")
+        text = path.read_bytes().decode("utf-8-sig")
+    except FileNotFoundError:
+        raise MotionError(f"{where}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise MotionError(f"{where}: cannot read it ({e})") from None
+    suffix = path.suffix.lower()
+    names: list[str] = []
+    if suffix == ".csv":
+        reader = csv.DictReader(io.StringIO(text))
+        if "clip" not in (reader.fieldnames or ()):
+            raise MotionError(
+                f"{where}: a CSV list needs a 'clip' column (its header: {reader.fieldnames})"
+            )
+        names = [str(r["clip"] or "").strip() for r in reader]
+    elif suffix == ".json":
+        try:
+            doc = json.loads(text)
+        except (ValueError, RecursionError) as e:
+            raise MotionError(f"{where}: not valid JSON ({e})") from None
+        items = doc.get("clips") if isinstance(doc, dict) else doc
+        if not isinstance(items, list):
+            raise MotionError(f"{where}: a JSON list is an array of names or has 'clips'")
+        for item in items:
+            name = item.get("clip") if isinstance(item, dict) else item
+            if not isinstance(name, str):
+                raise MotionError(f"{where}: {item!r} is not a clip name")
+            names.append(name.strip())
+    else:
+        for line in text.splitlines():
+            line = line.split("#", 1)[0].strip()
+            if line:
+                names.append(line)
+    if any(not n for n in names):
+        raise MotionError(f"{where}: an entry has an empty clip name")
+    if not names:
+        raise MotionError(f"{where}: names no clip")
+    seen: set[str] = set()
+    for n in names:
+        if n in seen:
+            raise MotionError(f"{where}: clip {n!r} is named twice")
+        seen.add(n)
+    return tuple(names)
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionList:
+    """A motion set given as a list of clip names (``--motions-list``): the clips of the
+    pool folders (``--motions-pool``) that the list names, in the list's order.
+
+    Attributes:
+      list_path: the list file. names: its clip names. files: the clip file of each.
+      pools: the folders searched.
+    """
+
+    list_path: Path
+    names: tuple[str, ...]
+    files: tuple[Path, ...]
+    pools: tuple[Path, ...]
+
+    def __str__(self) -> str:
+        pools = ", ".join(str(p) for p in self.pools)
+        return f"{self.list_path} ({len(self.names)} clips of {pools})"
+
+    def load(self, max_clips: int | None = None) -> list[Any]:
+        """The first ``max_clips`` clips (``MotionClip``), each checked to carry its
+        listed name (``MotionError`` naming the list, the clip and the file if not)."""
+        from mjx_async.motion.clip import load_clip
+
+        out = []
+        for name, f in list(zip(self.names, self.files, strict=True))[:max_clips]:
+            clip = load_clip(f)
+            if clip.name != name:
+                raise MotionError(
+                    f"--motions-list {self.list_path}: clip {name!r} is {f}, which holds the "
+                    f"clip {clip.name!r}"
+                )
+            out.append(clip)
+        return out
+
+
+#: What a motion set is given as: a folder of internal npz clips, or a ``MotionList``.
+MotionSource = str | os.PathLike[str] | MotionList
+
+
+def find_listed_clips(
+    list_path: str | os.PathLike[str], pools: Sequence[str | os.PathLike[str]]
+) -> MotionList:
+    """The ``MotionList`` of a list file, each of its clips found in exactly one pool
+    folder as ``motion.io.clip_file_name(name)`` (or ``NAME.npz``).
+
+    Raises:
+      MotionError: naming the list and the clip, for a clip no pool holds or two pools
+        hold; or a pool that is not a folder; or a list that cannot be read.
+    """
+    from mjx_async.motion.io import clip_file_name
+
+    list_path = Path(list_path)
+    folders = tuple(Path(p) for p in pools)
+    if not folders:
+        raise MotionError(
+            f"--motions-list {list_path}: give the folder of the clips it names with "
+            "--motions-pool DIR (e.g. the clips imported with `mjx-async motions import`)"
+        )
+    for p in folders:
+        if not p.is_dir():
+            raise MotionError(f"--motions-pool {p}: not a folder")
+    names = load_clip_list(list_path)
+    files: list[Path] = []
+    for name in names:
+        stems = dict.fromkeys((clip_file_name(name), f"{name}.npz"))
+        hits = [p / s for p in folders for s in stems if (p / s).is_file()]
+        if not hits:
+            where = ", ".join(str(p) for p in folders)
+            raise MotionError(
+                f"--motions-list {list_path}: clip {name!r} is not in the pool ({where} "
+                f"holds no {next(iter(stems))})"
+            )
+        if len({h.parent for h in hits}) > 1:
+            raise MotionError(
+                f"--motions-list {list_path}: clip {name!r} is in two pools: {hits[0]} and "
+                f"{hits[1]}"
+            )
+        files.append(hits[0])
+    return MotionList(list_path, names, tuple(files), folders)
+
+
+def parse_motion_lists(
+    specs: Sequence[str], pools: Sequence[str | os.PathLike[str]]
+) -> dict[str, MotionList]:
+    """``--motions-list [NAME=]LIST`` values -> ``{set name: MotionList}`` (a bare LIST
+    is named after its file, ``ood1.csv`` -> ``ood1``); every clip is looked up in
+    ``pools`` here, before anything is evaluated or written (``find_listed_clips``)."""
+    out: dict[str, MotionList] = {}
+    for spec in specs:
+        name, sep, rest = spec.partition("=")
+        if sep and name and os.sep not in name:
+            key, path = name, rest
+        else:
+            key, path = Path(spec).stem or spec, spec
+        if key in out:
+            raise ConfigError(f"--motions-list: set name {key!r} is given twice")
+        out[key] = find_listed_clips(path, pools)
     return out

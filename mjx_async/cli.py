@@ -755,6 +755,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_eval_video(args: argparse.Namespace) -> int:
+    from mjx_async.eval.compare_video import run
+
+    return run(args)
+
+
 def _cmd_replot(args: argparse.Namespace) -> int:
     from mjx_async.eval.report import rewrite_report
     from mjx_async.outputs import check_output_dir
@@ -1297,6 +1303,23 @@ def _add_eval_parser(sub: _Subparsers) -> None:
     ev.set_defaults(func=_cmd_eval)
 
 
+def _add_eval_video_parser(sub: _Subparsers) -> None:
+    """``mjx-async eval-video``."""
+    video = sub.add_parser(
+        "eval-video",
+        help="one clip tracked by up to three policies, rendered side by side in one video",
+        description="Evaluate each --policy on one clip as `mjx-async eval` does (one "
+        "deterministic rollout from its first frame), render each rollout offscreen "
+        "(MuJoCo's renderer through EGL or OSMesa) and tile them left to right under their "
+        "labels into one mp4 or gif, e.g. a zero-shot and two post-trained students "
+        "(mjx_async.eval.compare_video; docs/evaluation.md).",
+    )
+    from mjx_async.eval.compare_video import add_arguments as _add_video_arguments
+
+    _add_video_arguments(video)
+    video.set_defaults(func=_cmd_eval_video)
+
+
 def _add_replot_parser(sub: _Subparsers) -> None:
     """``mjx-async replot``."""
     replot = sub.add_parser(
@@ -1492,6 +1515,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_parser(sub)
     _add_export_parser(sub)
     _add_eval_parser(sub)
+    _add_eval_video_parser(sub)
     _add_replot_parser(sub)
     _add_select_ood_parser(sub)
     bsub = _add_bench_parser(sub)

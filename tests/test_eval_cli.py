@@ -225,11 +225,12 @@ def test_eval_end_to_end_on_the_default_data(tmp_path: Path, monkeypatch, capsys
 def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     tmp_path: Path, monkeypatch, capsys
 ) -> None:
-    """The ood suite on two motion sets, where the second row's evaluation (both sets at
-    once) works and the third's dies: the first two rows of each set (one not available,
-    one evaluated) are on disk as a partial report, with the evaluated row's per-clip CSVs
-    and MCAP logs (``--mcap-clips 1``: the first episode of each row), and its compiled code
-    was released before the next evaluation."""
+    """The ood suite on two motion sets, where the first evaluated row (ASYNC-3PT
+    zero-shot, both sets at once) works and the next one's (the baseline) dies: the first
+    five rows of each set (four not available, one evaluated) are on disk as a partial
+    report, with the evaluated row's per-clip CSVs and MCAP logs (``--mcap-clips 1``: the
+    first episode of each row), and its compiled code was released before the next
+    evaluation."""
     import json
 
     import jax
@@ -269,33 +270,41 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
         argv += ["--set", s]
     with pytest.raises(RuntimeError, match="simulated"):
         main(argv)
-    assert "stopped after 4 finished row(s)" in capsys.readouterr().err
+    assert "stopped after 10 finished row(s)" in capsys.readouterr().err
     assert released == [1]  # after the one evaluated row, before the next evaluation
     with (out / "aggregate.csv").open() as f:
         rows = [(r["motion_set"], r["method"], r["status"]) for r in csv.DictReader(f)]
+    na = "not available"
     assert rows == [
-        ("first", "ASYNC-CA", "not available"),
-        ("first", "ASYNC-3PT", "ok"),
-        ("second", "ASYNC-CA", "not available"),
-        ("second", "ASYNC-3PT", "ok"),
+        (name, method, status)
+        for name in ("first", "second")
+        for method, status in (
+            ("ASYNC-CA zero-shot", na),
+            ("ASYNC-CA post-trained w. SG", na),
+            ("ASYNC-CA post-trained w.o. SG", na),
+            ("ASYNC-3PT zero-shot", "ok"),
+            ("ASYNC-3PT post-trained", na),
+        )
     ]
     index = (out / "index.md").read_text()
-    assert "Partial report: 4 of 6 rows finished." in index
+    assert "Partial report: 10 of 12 rows finished." in index
+    assert "pass --policy async3pt_post=PATH" in index  # an empty post-trained slot
     results = json.loads((out / "results.json").read_text())
-    assert (results["complete"], results["rows_done"], results["rows_total"]) == (False, 4, 6)
-    assert results["rows"][1]["num_rollouts"] == 2.0
+    assert (results["complete"], results["rows_done"], results["rows_total"]) == (False, 10, 12)
     assert results["rows"][3]["num_rollouts"] == 2.0
+    assert results["rows"][8]["num_rollouts"] == 2.0
+    pt = "async_3pt_zero_shot"
     for name in ("first", "second"):
-        with (out / "per_clip" / f"{name}__async_3pt.csv").open() as f:
+        with (out / "per_clip" / f"{name}__{pt}.csv").open() as f:
             clips_rows = list(csv.DictReader(f))
         assert [r["clip"] for r in clips_rows] == ["reach_000", "walk_straight_001"]
         assert [r["clip_idx"] for r in clips_rows] == ["0", "1"]  # indices in its own set
-        logs = sorted(p.name for p in (out / "mcap" / f"{name}__async_3pt").iterdir())
+        logs = sorted(p.name for p in (out / "mcap" / f"{name}__{pt}").iterdir())
         assert logs == ["reach_000.mcap"]  # the first of the row's two episodes
     # the same clips, keyed alike: the two sets' rollouts are the same
-    with (out / "per_clip" / "first__async_3pt.csv").open() as f:
+    with (out / "per_clip" / f"first__{pt}.csv").open() as f:
         first = list(csv.DictReader(f))
-    with (out / "per_clip" / "second__async_3pt.csv").open() as f:
+    with (out / "per_clip" / f"second__{pt}.csv").open() as f:
         assert list(csv.DictReader(f)) == first
     assert not (out / "per_clip" / "first__baseline_sync_w_asc.csv").exists()
 
@@ -312,52 +321,55 @@ def test_a_suite_that_stops_part_way_keeps_its_finished_rows(
     monkeypatch.setattr(
         rollout.Evaluator, "run", lambda self, **r: (calls.append(1), real_run(self, **r))[1]
     )
-    kept_csv = (out / "per_clip" / "first__async_3pt.csv").read_text()
+    kept_csv = (out / "per_clip" / f"first__{pt}.csv").read_text()
     assert main([*argv, "--resume"]) == 0
     stdout = capsys.readouterr().out
     assert "resuming" in stdout and "2 finished row result(s) found" in stdout
-    assert "[ood] ASYNC-3PT: kept from the report being resumed" in stdout
+    assert "[ood] ASYNC-3PT zero-shot: kept from the report being resumed" in stdout
     assert len(calls) == 1  # Baseline (Sync W.ASC) only
     with (out / "aggregate.csv").open() as f:
         rows = [(r["motion_set"], r["method"], r["status"]) for r in csv.DictReader(f)]
-    assert rows == [
-        (name, method, status)
-        for name in ("first", "second")
-        for method, status in (
-            ("ASYNC-CA", "not available"),
-            ("ASYNC-3PT", "ok"),
-            ("Baseline (Sync W.ASC)", "ok"),
-        )
+    assert [(m, s) for _, m, s in rows[:6]] == [
+        ("ASYNC-CA zero-shot", na),
+        ("ASYNC-CA post-trained w. SG", na),
+        ("ASYNC-CA post-trained w.o. SG", na),
+        ("ASYNC-3PT zero-shot", "ok"),
+        ("ASYNC-3PT post-trained", na),
+        ("Baseline (Sync W.ASC)", "ok"),
     ]
+    assert rows[6:] == [("second", m, s) for _, m, s in rows[:6]]
     results = json.loads((out / "results.json").read_text())
-    assert (results["complete"], results["rows_done"]) == (True, 6)
+    assert (results["complete"], results["rows_done"]) == (True, 12)
     assert "Partial report" not in (out / "index.md").read_text()
-    assert (out / "per_clip" / "first__async_3pt.csv").read_text() == kept_csv
-    assert (out / "mcap" / "first__async_3pt" / "reach_000.mcap").is_file()
+    assert (out / "per_clip" / f"first__{pt}.csv").read_text() == kept_csv
+    assert (out / "mcap" / f"first__{pt}" / "reach_000.mcap").is_file()
     assert (out / "per_clip" / "second__baseline_sync_w_asc.csv").is_file()
+    assert (out / "plots" / "ood_summary.png").is_file()
     # a resume may add a policy slot: only the new slot's row runs, the others are kept;
     # dropping a slot keeps the rest and runs nothing
     calls.clear()
     assert main([*argv, "--policy", "async_ca=hold", "--resume"]) == 0
     stdout = capsys.readouterr().out
     assert len(calls) == 1 and "3 finished row result(s) found" not in stdout
-    assert "[ood] ASYNC-3PT: kept" in stdout and "[ood] Baseline (Sync W.ASC): kept" in stdout
-    assert "[ood] ASYNC-CA: kept" not in stdout
+    assert "[ood] ASYNC-3PT zero-shot: kept" in stdout
+    assert "[ood] Baseline (Sync W.ASC): kept" in stdout
+    assert "[ood] ASYNC-CA zero-shot: kept" not in stdout
     with (out / "aggregate.csv").open() as f:
-        assert [r["status"] for r in csv.DictReader(f)] == ["ok"] * 6
-    assert (out / "per_clip" / "first__async_3pt.csv").read_text() == kept_csv
+        got = [r["status"] for r in csv.DictReader(f)]
+    assert got == ["ok", na, na, "ok", na, "ok"] * 2
+    assert (out / "per_clip" / f"first__{pt}.csv").read_text() == kept_csv
     calls.clear()
     at = argv.index("sync=hold")
     fewer = argv[: at - 1] + argv[at + 1 :]  # without "--policy sync=hold"
     assert main([*fewer, "--policy", "async_ca=hold", "--resume"]) == 0
     assert calls == []
     with (out / "aggregate.csv").open() as f:
-        got = [(r["method"], r["status"]) for r in csv.DictReader(f)][:3]
-    assert got == [
-        ("ASYNC-CA", "ok"),
-        ("ASYNC-3PT", "ok"),
-        ("Baseline (Sync W.ASC)", "not available"),
+        got = [(r["method"], r["status"]) for r in csv.DictReader(f)][:6]
+    assert [g for g in got if g[1] == "ok"] == [
+        ("ASYNC-CA zero-shot", "ok"),
+        ("ASYNC-3PT zero-shot", "ok"),
     ]
+    assert got[-1] == ("Baseline (Sync W.ASC)", na)
 
 
 def test_the_replan_sweep_compiles_one_evaluation_per_motion_set(

@@ -206,7 +206,7 @@ def test_select_ood_end_to_end_then_the_ood_suite_runs_on_the_lists(
     assert main(ev) == 0
     with open(report / "aggregate.csv", newline="") as f:
         agg = list(csv.DictReader(f))
-    mine = [r for r in agg if r["method"] == "ASYNC-3PT"]
+    mine = [r for r in agg if r["method"] == "ASYNC-3PT zero-shot"]
     assert sorted(r["motion_set"] for r in mine) == ["ood1", "ood2"]
     assert all(r["status"] == "ok" for r in mine)
     for r in mine:
