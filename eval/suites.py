@@ -143,6 +143,20 @@ POST_SLOTS: tuple[str, ...] = ("async_ca_post_sg", "async_ca_post_nosg", "async3
 OOD_REFERENCE_SLOT = "async_ca_post_sg"
 
 
+def post_slot(env_name: str | None, name: str = "") -> str:
+    """The ``ood`` suite slot of a post-trained student by its env (the ``env`` of its
+    run or export metadata) and file name: ASYNC-CA (``async_ca``) is
+    ``async_ca_post_nosg`` when the name says ``nosg`` (the ablation without
+    self-guidance, e.g. ``student_ca_post_nosg.npz``), else ``async_ca_post_sg``;
+    anything else ``async3pt_post``. An export does not record whether self-guidance was
+    on (its run's ``config.json`` does: ``lambda_act`` and ``lambda_fk`` both 0 is the
+    ablation), so its name must say it."""
+    if env_name == "async_ca":
+        flat = name.lower().replace("-", "_")
+        return "async_ca_post_nosg" if "nosg" in flat or "no_sg" in flat else "async_ca_post_sg"
+    return "async3pt_post"
+
+
 def _suites() -> dict[str, Suite]:
     table1 = Suite(
         "table1",
