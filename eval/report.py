@@ -360,7 +360,7 @@ def row_record(r: Any, files: _RowFiles, out: Path) -> dict[str, Any]:
         "clip_names": list(_clip_names(r)),
         "success": _success(r).tolist(),
         "interval_curve": [np.asarray(a).tolist() for a in _interval_curve(r)],
-        "interval_errors": getattr(r, "interval_errors", None),
+        "interval_errors": pack_samples(getattr(r, "interval_errors", None)),
         "files": {
             "per_clip": rel(files.per_clip) if files.per_clip is not None else None,
             "mcap": None if files.mcap is None else [rel(p) for p in files.mcap],
@@ -656,17 +656,51 @@ def _saved_row(d: Mapping[str, Any], row: Any, out: Path) -> tuple[Any, _RowFile
     return res, files
 
 
+def pack_samples(d: Mapping[str, Sequence[Any]] | None) -> dict[str, list[Any]] | None:
+    """``RowResult.interval_errors`` as a saved row keeps them: each sample's clip as an
+    index into ``clips`` (the distinct names), the errors as they are."""
+    if d is None:
+        return None
+    names = list(dict.fromkeys(str(c) for c in d["clip"]))
+    at = {n: i for i, n in enumerate(names)}
+    return {
+        "clips": names,
+        "clip": [at[str(c)] for c in d["clip"]],
+        "pos_1s_cm": [float(v) for v in d["pos_1s_cm"]],
+        "rot_1s_deg": [float(v) for v in d["rot_1s_deg"]],
+    }
+
+
+def row_json(saved: Mapping[str, Any]) -> str:
+    """A saved row as JSON text: one item a line (``indent=1``), except its
+    ``interval_errors``, written on one line (thousands of numbers in a GPU report)."""
+    rest = {k: v for k, v in saved.items() if k != "interval_errors"}
+    text = json.dumps(rest, indent=1, default=_json_default)
+    samples = saved.get("interval_errors")
+    if samples is None or not rest:
+        return json.dumps(dict(saved), indent=1, default=_json_default)
+    one_line = json.dumps(samples, separators=(",", ":"), default=_json_default)
+    assert text.endswith("\n}")
+    return f'{text[:-2]},\n "interval_errors": {one_line}\n}}'
+
+
 def _saved_samples(d: Any) -> dict[str, list[Any]] | None:
-    """A saved row's ``interval_errors`` (``None`` when it has none or they are malformed:
-    the error distributions then fall back to its per-clip errors)."""
+    """A saved row's ``interval_errors`` (``pack_samples``) as ``RowResult`` holds them;
+    ``None`` when it has none or they are malformed: the error distributions then fall
+    back to the row's per-clip errors."""
     keys = ("clip", "pos_1s_cm", "rot_1s_deg")
     if not isinstance(d, Mapping) or not all(isinstance(d.get(k), list) for k in keys):
         return None
     if len({len(d[k]) for k in keys}) != 1:
         return None
+    names = d.get("clips")
+    try:
+        clips = [str(c) if names is None else str(names[int(c)]) for c in d["clip"]]
+    except (TypeError, ValueError, IndexError):
+        return None
     nan = float("nan")
     return {
-        "clip": [str(c) for c in d["clip"]],
+        "clip": clips,
         "pos_1s_cm": [nan if v is None else float(v) for v in d["pos_1s_cm"]],
         "rot_1s_deg": [nan if v is None else float(v) for v in d["rot_1s_deg"]],
     }
@@ -759,10 +793,7 @@ class ReportWriter:
         (self.out / ROWS_DIR).mkdir(parents=True, exist_ok=True)
         key = self.row_keys.get(r.label, self.resume_key)
         saved = {**row_record(r, files, self.out), "resume_key": key}
-        _write_text(
-            self.out / ROWS_DIR / f"{s}.json",
-            json.dumps(saved, indent=1, default=_json_default),
-        )
+        _write_text(self.out / ROWS_DIR / f"{s}.json", row_json(saved))
         return files
 
     def update(self, result: Any) -> Path:

@@ -343,7 +343,7 @@ def summarize_record(record: Any) -> tuple[Any, dict[str, float], list[dict[str,
 
 
 #: Decimals kept of each interval error sample (cm, deg) in a report's saved rows.
-SAMPLE_DECIMALS = 3
+SAMPLE_DECIMALS = 2
 
 
 def interval_error_samples(record: Any, success: np.ndarray) -> dict[str, list[Any]]:

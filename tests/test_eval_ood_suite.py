@@ -29,6 +29,7 @@ from mjx_async.eval.suites import (
     interval_error_samples,
     load_clip_list,
     parse_motion_lists,
+    post_slot,
     select_policy,
 )
 
@@ -67,6 +68,17 @@ def test_ood_rows_slots_and_pairs() -> None:
     assert select_policy(post_row, {"async3pt_post": student}, None)[0] is student
     # the other suites keep their labels (table1's ASYNC-CA row is its zero-shot one)
     assert [r.label for r in SUITES["table1"].rows][-1] == "ASYNC-CA"
+
+
+def test_post_slot_of_an_export_by_env_and_name() -> None:
+    assert post_slot("async_ca", "student_ca_post_sg") == "async_ca_post_sg"
+    assert post_slot("async_ca", "student_ca_post_nosg") == "async_ca_post_nosg"
+    assert post_slot("async_ca", "ca-post-no-sg") == "async_ca_post_nosg"
+    assert post_slot("async3pt", "student_post") == "async3pt_post"
+    assert post_slot(None) == "async3pt_post"
+    assert {post_slot("async_ca", n) for n in ("x", "nosg")} | {post_slot("async3pt")} == set(
+        POST_SLOTS
+    )
 
 
 def test_rows_without_a_policy_are_not_available(tmp_path: Path) -> None:
@@ -328,8 +340,12 @@ def test_ood_report_writes_fig5_fig7_and_the_before_after_table(tmp_path: Path) 
     table = (out / "table.md").read_text()
     assert "| ood1 | ASYNC-CA zero-shot | 50.00 | 2.00 | 2.00 |" in table
     # the saved rows keep the interval samples; a replot draws the same figures
-    saved = json.loads((out / "rows" / "ood1__async_ca_zero_shot.json").read_text())
-    assert saved["interval_errors"]["clip"] == ["c0"] * 5 + ["c2"] * 5
+    text_row = (out / "rows" / "ood1__async_ca_zero_shot.json").read_text()
+    saved = json.loads(text_row)
+    assert saved["interval_errors"]["clips"] == ["c0", "c2"]
+    assert saved["interval_errors"]["clip"] == [0] * 5 + [1] * 5
+    assert len(text_row.splitlines()[-2]) > 100  # the samples on one line
+    assert saved["label"] == "ASYNC-CA zero-shot" and "resume_key" in saved
     (out / "plots" / "ood_summary.png").unlink()
     assert "one sample per interval" in report.rewrite_report(out).read_text()
     assert (out / "plots" / "ood_summary.png").is_file()

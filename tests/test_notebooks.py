@@ -75,15 +75,18 @@ def test_mujoco_gl_is_set_before_anything_imports_mujoco(path):
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_output_names_are_joined_to_a_folder(path):
-    """A file name literal (``"x.png"``) only as the right side of ``folder / "x.png"``:
-    nothing is written into the working directory (notebooks/ under Jupyter)."""
+    """A file name literal (``"x.png"``, or the end of an f-string ``f"{name}.png"``) only
+    as the right side of ``folder / "x.png"``: nothing is written into the working
+    directory (notebooks/ under Jupyter)."""
     for i, source in enumerate(_code_cells(path)):
         tree = ast.parse(_python(source))
-        joined = {
-            id(n.right)
+        rights = [
+            n.right
             for n in ast.walk(tree)
             if isinstance(n, ast.BinOp) and isinstance(n.op, ast.Div)
-        }
+        ]
+        joined = {id(r) for r in rights}
+        joined |= {id(c) for r in rights if isinstance(r, ast.JoinedStr) for c in r.values}
         for n in ast.walk(tree):
             if (
                 isinstance(n, ast.Constant)
