@@ -563,7 +563,8 @@ def _error_families(
         families.append((group, note, samples))
     how = (
         f"one sample per {unit} of the successful rollouts (errors of a fall are not "
-        "defined), on the clips every row of the family completes"
+        "defined), on the clips every row of the family completes (each family's title "
+        "says how many)"
     )
     return families, unit, how
 
