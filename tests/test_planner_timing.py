@@ -104,7 +104,8 @@ def test_cli_defaults_are_the_planners() -> None:
     look = parser.parse_args(["mpc", "lookup-error", "coarse", "fine"])
     assert look.coarse_rate == UPDATE_RATE_HZ
     assert parser.parse_args(["deploy", "robot"]).update_rate_hz == UPDATE_RATE_HZ
-    assert parser.parse_args(["deploy", "sim2sim"]).update_rate_hz is None  # one at the default
+    # no --update-rate: cmd_sim2sim runs the one rate UPDATE_RATE_HZ
+    assert parser.parse_args(["deploy", "sim2sim"]).update_rate_hz is None
 
 
 @pytest.mark.parametrize(
