@@ -639,7 +639,7 @@ _OBS_DESCRIPTIONS: dict[str, str] = {
     "repeated), then actions [history_len, J] (the clipped policy outputs before "
     "action_scale, the newest is the last action applied; zeros at reset), each block "
     "flattened row-major",
-    "time_index": "i_hat / H, i_hat = floor((t - t_k) / waypoint_dt_s) saturated at H - 1 "
+    "time_index": "i_hat / H, i_hat = floor((t - t_k) / tau_s) saturated at H - 1 "
     "(t_k: time of the cached plan)",
     "task_plan": "cached plan T_k in the base frame at planning time b_{t_k}: [H, 3, 9] "
     "(waypoint, keypoint head / left_hand / right_hand, position 3 (m) + rot6d 6 = first "
@@ -712,8 +712,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         kd=robot.kd,
         obs_segments=tuple((t, OBS_TERMS[t].size(env)) for t in terms),
         control_dt_s=c.control_dt_s,
-        planner_horizon=c.planner.horizon,
-        waypoint_dt_s=c.planner.tau_s,
+        horizon=c.planner.horizon,
+        tau_s=c.planner.tau_s,
         extra={
             "robot": "unitree_g1",
             "task": record["task"],

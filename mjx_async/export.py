@@ -122,8 +122,8 @@ class ExportMetadata:
       kd: PD damping, scalar or ``[A]``.
       obs_segments: ``((name, size), ...)`` in observation order; sizes sum to ``O``.
       control_dt_s: control period (e.g. 0.02 for 50 Hz).
-      planner_horizon: waypoints per plan ``H`` (0 if not applicable).
-      waypoint_dt_s: waypoint spacing ``tau`` (0 if not applicable).
+      horizon: the planner's waypoints per plan ``H`` (0 if not applicable).
+      tau_s: the planner's waypoint spacing ``tau`` in s (0 if not applicable).
       extra: any further JSON-compatible metadata (robot name, git hash, ...).
       obs_descriptions: ``{segment name: text}``: how to build each segment (content,
         frame, order); written to ``obs_layout_json`` (optional).
@@ -140,8 +140,8 @@ class ExportMetadata:
     kd: float | Sequence[float] | np.ndarray
     obs_segments: tuple[tuple[str, int], ...]
     control_dt_s: float
-    planner_horizon: int = 0
-    waypoint_dt_s: float = 0.0
+    horizon: int = 0
+    tau_s: float = 0.0
     extra: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     obs_descriptions: Mapping[str, str] = dataclasses.field(default_factory=dict)
     history_block_names: tuple[str, ...] = ()
@@ -353,7 +353,7 @@ def _common_arrays(
             f"ExportMetadata.joint_names has {len(metadata.joint_names)} names, the policy "
             f"has {action_size} actions"
         )
-    for name in ("control_dt_s", "waypoint_dt_s"):
+    for name in ("control_dt_s", "tau_s"):
         v = getattr(metadata, name)
         if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
             raise ExportError(f"ExportMetadata.{name} must be a finite number >= 0, got {v!r}")
@@ -385,8 +385,8 @@ def _common_arrays(
         "obs_segment_sizes": np.asarray([int(s) for _, s in metadata.obs_segments], np.int64),
         "obs_layout_json": np.asarray(_obs_layout_json(metadata, layout)),
         "control_dt_s": np.asarray(metadata.control_dt_s, np.float64),
-        "planner_horizon": np.asarray(int(metadata.planner_horizon), np.int64),
-        "waypoint_dt_s": np.asarray(metadata.waypoint_dt_s, np.float64),
+        "horizon": np.asarray(int(metadata.horizon), np.int64),
+        "tau_s": np.asarray(metadata.tau_s, np.float64),
         "metadata_json": np.asarray(json.dumps(dict(metadata.extra), sort_keys=True)),
     }
     _put_layers(arrays, "layer", policy)

@@ -35,7 +35,8 @@ policy layers, ``A`` actions, ``O`` observation features, ``S`` observation segm
 * ``obs_layout_json`` str ``[]`` (version >= 2): a JSON object documenting the flat
   observation for a robot-side program (``segments`` with ``start`` / ``stop`` / ``size``
   / ``part`` / ``description``, and for a student the ``history`` blocks and their order);
-* ``control_dt_s []``, ``planner_horizon []`` int, ``waypoint_dt_s []``;
+* ``control_dt_s []``; ``horizon []`` int and ``tau_s []``: the planner's waypoints per
+  plan and waypoint spacing (s) (``mjx_async.planner_timing``; 0 without a planner);
 * ``metadata_json`` str ``[]``: free-form extra metadata (JSON object).
 
 Further keys of a ``student`` file (``policy_kind == "student"``); the network is
@@ -84,7 +85,13 @@ flat observation ``O`` and its normaliser, ``log_std`` of all joints) with
 
 The action is each part's mean action on its features, put at its joints.
 
-This module imports only NumPy and ``mjx_async.errors``.
+Files written before a key was renamed carry its old name (``RENAMED_KEYS``: ``horizon``
+was ``planner_horizon``, ``tau_s`` was ``waypoint_dt_s``, also in a ``decoupled`` part);
+they read under the current names (``from_arrays`` and ``load``), and a file holding both
+names of a key with different values is refused.
+
+This module imports only NumPy and ``mjx_async.errors`` (and, to read, ``mjx_async.readers``,
+itself NumPy-only).
 """
 
 from __future__ import annotations
@@ -94,6 +101,7 @@ import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -117,9 +125,15 @@ SCALAR_KEYS: tuple[str, ...] = (
     "obs_clip",
     "obs_eps",
     "control_dt_s",
-    "planner_horizon",
-    "waypoint_dt_s",
+    "horizon",
+    "tau_s",
     "metadata_json",
+)
+#: Keys that files of this format carried under an older name, ``{old: current}``: the
+#: planner's horizon and waypoint spacing before they had one name each
+#: (``mjx_async.planner_timing``). Read under the current name; never written.
+RENAMED_KEYS: Mapping[str, str] = MappingProxyType(
+    {"planner_horizon": "horizon", "waypoint_dt_s": "tau_s"}
 )
 #: Scalar keys added in version 2 (every kind).
 SCALAR_KEYS_V2: tuple[str, ...] = ("policy_kind", "obs_layout_json")
@@ -564,8 +578,8 @@ def _check_values(arrays: Mapping[str, np.ndarray], fail: Any) -> None:
     if bool(arrays["obs_normalize"]):
         below("obs_clip", 0.0, strict=True)
     below("control_dt_s", 0.0, strict=True)
-    below("waypoint_dt_s", 0.0, strict=False)  # 0: no planner
-    below("planner_horizon", 0.0, strict=False)
+    below("tau_s", 0.0, strict=False)  # 0: no planner
+    below("horizon", 0.0, strict=False)
     below("kp", 0.0, strict=False)
     below("kd", 0.0, strict=False)
 
@@ -591,8 +605,8 @@ class NumpyPolicy:
       kd: ``[A]``.
       obs_segments: ``((name, size), ...)`` in observation order.
       control_dt_s: control period.
-      planner_horizon: waypoints per plan ``H``.
-      waypoint_dt_s: waypoint spacing ``tau``.
+      horizon: the planner's waypoints per plan ``H``.
+      tau_s: the planner's waypoint spacing ``tau`` (s).
       metadata: free-form extra metadata.
       kind: ``mlp``, ``student`` or ``decoupled``.
       student: the history encoder and estimator of a ``student`` (else ``None``).
@@ -618,8 +632,8 @@ class NumpyPolicy:
     kd: np.ndarray
     obs_segments: tuple[tuple[str, int], ...]
     control_dt_s: float
-    planner_horizon: int
-    waypoint_dt_s: float
+    horizon: int
+    tau_s: float
     metadata: dict[str, Any]
     kind: str = "mlp"
     student: StudentNetwork | None = None
@@ -654,11 +668,16 @@ class NumpyPolicy:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], source: str = "<arrays>") -> NumpyPolicy:
-        """Build from the npz's ``{key: array}`` (validated like ``load``)."""
+        """Build from the npz's ``{key: array}`` (validated like ``load``; old key names of
+        ``RENAMED_KEYS`` read under the current ones)."""
+        from mjx_async.readers import current_keys
 
         def fail(msg: str) -> PolicyFormatError:
             return PolicyFormatError(f"policy {source}: {msg}")
 
+        arrays = current_keys(
+            arrays, RENAMED_KEYS, error=PolicyFormatError, where=f"policy {source}"
+        )
         if "format_version" not in arrays:
             raise fail("missing key 'format_version'")
         version_arr = np.asarray(arrays["format_version"])
@@ -756,8 +775,8 @@ class NumpyPolicy:
             kd=np.asarray(arrays["kd"], np.float32),
             obs_segments=segments,
             control_dt_s=float(arrays["control_dt_s"]),
-            planner_horizon=int(arrays["planner_horizon"]),
-            waypoint_dt_s=float(arrays["waypoint_dt_s"]),
+            horizon=int(arrays["horizon"]),
+            tau_s=float(arrays["tau_s"]),
             metadata=metadata,
             kind=kind,
             student=student,

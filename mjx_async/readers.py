@@ -209,18 +209,63 @@ def npz_keys(
     return list(members)
 
 
+def _shown(a: np.ndarray) -> str:
+    return repr(a.tolist()) if a.size <= 8 else f"{a.dtype} {list(a.shape)}"
+
+
+def _renamed_key_conflict(old: str, current: str, old_value: Any, value: Any) -> str | None:
+    """Why a format holding a key under both its old name ``old`` and its current name
+    ``current`` cannot be read (the two values differ), or ``None`` (they are equal: the
+    current one is read)."""
+    a, b = np.asarray(old_value), np.asarray(value)
+    if a.shape == b.shape and np.array_equal(a, b):
+        return None
+    return (
+        f"holds both '{old}' (the older name of '{current}') and '{current}', with different "
+        f"values ({_shown(a)} and {_shown(b)}); keep one of them"
+    )
+
+
+def current_keys(
+    arrays: Mapping[str, np.ndarray],
+    renamed: Mapping[str, str],
+    *,
+    error: type[Exception] = FileFormatError,
+    where: str = "arrays",
+) -> dict[str, np.ndarray]:
+    """``arrays`` with every old key of ``renamed`` (``{old key: current key}``) under its
+    current key, in order: what ``read_npz(renamed=...)`` does for a file, for arrays already
+    in memory. Both keys with equal values keep the current one.
+
+    Raises:
+      error: both keys with different values (``where`` starts the message)."""
+    out: dict[str, np.ndarray] = {}
+    for key, value in arrays.items():
+        current = renamed.get(key, key)
+        if current != key and current in arrays:
+            why = _renamed_key_conflict(key, current, value, arrays[current])
+            if why is not None:
+                raise error(f"{where}: {why}")
+            continue
+        out[current] = value
+    return out
+
+
 def _current_keys(
     members: dict[str, zipfile.ZipInfo], renamed: Mapping[str, str]
-) -> dict[str, zipfile.ZipInfo]:
+) -> tuple[dict[str, zipfile.ZipInfo], dict[str, tuple[str, zipfile.ZipInfo]]]:
     """``members`` with every old key of ``renamed`` replaced by its current key, in the
-    archive's order (an old key whose current key is also a member is dropped)."""
+    archive's order, and ``{current key: (old key, its member)}`` of the old keys whose
+    current key is also a member (left out of the first; read to compare)."""
     out: dict[str, zipfile.ZipInfo] = {}
+    shadowed: dict[str, tuple[str, zipfile.ZipInfo]] = {}
     for key, info in members.items():
         current = renamed.get(key, key)
         if current != key and current in members:
+            shadowed[current] = (key, info)
             continue
         out[current] = info
-    return out
+    return out, shadowed
 
 
 def read_npz(
@@ -244,19 +289,20 @@ def read_npz(
       max_bytes: cap on the array bytes the read members may declare in all.
       renamed: ``{old key: current key}`` of a format whose keys were renamed: a member
         stored under an old key is read (and ``keys`` finds it) under its current key; a
-        file that holds both keeps the current one.
+        file that holds both keys reads the current one if the two are equal.
     Returns:
       the arrays, in the archive's order, writable, in native layout.
     Raises:
       error: missing file, corrupt or truncated archive (bad zip structure, CRC mismatch),
         a member that is not a ``.npy`` of a plain dtype, a header whose declared size
-        does not match the member or exceeds ``max_bytes``. The message names the file
-        and the member.
+        does not match the member or exceeds ``max_bytes``, an old and a current key of
+        ``renamed`` with different values. The message names the file and the member.
     """
     path = Path(path)
     zf, members = _open_members(path, error, what, hint)
+    shadowed: dict[str, tuple[str, zipfile.ZipInfo]] = {}
     if renamed:
-        members = _current_keys(members, renamed)
+        members, shadowed = _current_keys(members, renamed)
     with zf:
         if keys is not None:
             missing = [k for k in keys if k not in members]
@@ -267,9 +313,10 @@ def read_npz(
             archive_bytes = path.stat().st_size
         except OSError as exc:
             raise _fail(error, path, what, f"cannot stat ({exc})", None, hint) from None
-        out: dict[str, np.ndarray] = {}
         budget = max_bytes
-        for key, info in members.items():
+
+        def read(info: zipfile.ZipInfo) -> np.ndarray:
+            nonlocal budget
             try:
                 arr = _read_member(zf, info, budget, archive_bytes)
             except _BadMemberError as exc:
@@ -284,7 +331,16 @@ def read_npz(
                     hint,
                 ) from None
             budget -= arr.nbytes
-            out[key] = arr
+            return arr
+
+        out: dict[str, np.ndarray] = {}
+        for key, info in members.items():
+            out[key] = read(info)
+            if key in shadowed:
+                old, old_info = shadowed[key]
+                why = _renamed_key_conflict(old, key, read(old_info), out[key])
+                if why is not None:
+                    raise error(f"{path}: {what} {why}")
     return out
 
 

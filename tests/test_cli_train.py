@@ -308,7 +308,7 @@ def test_train_resume_export_end_to_end(tiny_motions: Path, tmp_path: Path, caps
     np.testing.assert_allclose(policy.kp, g1.kp, rtol=1e-6)
     np.testing.assert_allclose(policy.default_pose, g1.default_joint_pos_rad, rtol=1e-6)
     assert policy.control_dt_s == pytest.approx(0.02)
-    assert policy.planner_horizon == 20 and policy.waypoint_dt_s == pytest.approx(0.05)
+    assert policy.horizon == 20 and policy.tau_s == pytest.approx(0.05)
     names = [n for n, _ in policy.obs_segments]
     assert names == ["proprio", "future_bodies", "privileged", "last_action"]
     assert policy.metadata["iteration"] == 4 and policy.metadata["task"] == "teacher"

@@ -234,6 +234,7 @@ def test_sim2sim_report_at_a_pace(tmp_path) -> None:
         "runner (C MuJoCo faithful)",
         "eval, C MuJoCo faithful",
     ]
+    assert [r["update_rate_hz"] for r in res["rows"]] == [2.0, 2.0]
     runner, env = (r["aggregate"] for r in res["rows"])
     for a in (runner, env):
         assert a["success_rate"] == 1.0 and np.isfinite(a["rot_1s_deg"])

@@ -60,8 +60,8 @@ def _fake_completion(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
-def _write_folder(clips, folder: Path, rate_hz: float = 1.0) -> Path:
-    settings = batches.BatchSettings(MpcConfig(), rate_hz, horizon=H, tau_s=TAU)
+def _write_folder(clips, folder: Path, update_rate_hz: float = 1.0) -> Path:
+    settings = batches.BatchSettings(MpcConfig(), update_rate_hz, horizon=H, tau_s=TAU)
     for clip in clips:
         job = batches.make_job(clip, folder)
         batches.write_clip(job, settings, _fake_completion(batches.clip_plans(job, settings)))
@@ -495,7 +495,7 @@ def _two_rate_folder(folder: Path, clips, tmp_path: Path) -> Path:
     both = tmp_path / "both"
     for p in folder.glob("*.npz"):
         _rewrite(p, both)
-    _write_folder(clips, tmp_path / "two_hz", rate_hz=2.0)
+    _write_folder(clips, tmp_path / "two_hz", update_rate_hz=2.0)
     for p in (tmp_path / "two_hz").glob("*.npz"):
         (both / f"{p.stem}_2hz.npz").write_bytes(p.read_bytes())
     return both
@@ -551,8 +551,8 @@ def test_lookup_error_is_zero_on_the_grid_and_grows_off_it(clips, tmp_path) -> N
     its base error grows with the offset (the reach clip moves its pelvis)."""
     from mjx_async.eval.guidance_lookup import lookup_error, markdown_table
 
-    coarse = _write_folder(clips, tmp_path / "c", rate_hz=1.0)
-    fine = _write_folder(clips, tmp_path / "f", rate_hz=5.0)
+    coarse = _write_folder(clips, tmp_path / "c", update_rate_hz=1.0)
+    fine = _write_folder(clips, tmp_path / "f", update_rate_hz=5.0)
     rows = lookup_error(coarse, fine, coarse_rate_hz=1.0, fine_rate_hz=5.0)
     assert [round(r.offset_s, 1) for r in rows] == [0.0, 0.2, 0.4, 0.6, 0.8]
     assert rows[0].base_pos_cm < 1e-4 and rows[0].q_up_deg < 1e-4

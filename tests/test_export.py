@@ -35,8 +35,8 @@ def _metadata(**changes: object) -> ExportMetadata:
         kd=(1.0, 2.0),
         obs_segments=(("pos_m", 2), ("vel_mps", 2), ("target_offset_m", 2)),
         control_dt_s=0.1,
-        planner_horizon=20,
-        waypoint_dt_s=0.1,
+        horizon=20,
+        tau_s=0.1,
         extra={"env": "PointMass"},
     )
     return dataclasses.replace(base, **changes)
@@ -121,7 +121,7 @@ def test_exported_fields(exported: tuple[Path, np.ndarray, np.ndarray]) -> None:
     np.testing.assert_array_equal(p.kp, [40.0, 40.0])
     np.testing.assert_array_equal(p.kd, [1.0, 2.0])
     assert p.obs_segments == m.obs_segments
-    assert (p.control_dt_s, p.planner_horizon, p.waypoint_dt_s) == (0.1, 20, 0.1)
+    assert (p.control_dt_s, p.horizon, p.tau_s) == (0.1, 20, 0.1)
     assert p.metadata == {"env": "PointMass"}
     assert p.activation == "elu" and len(p.weights) == 3
     assert (p.obs_size, p.action_size) == (6, 2)
@@ -252,6 +252,65 @@ def test_version_1_teacher_files_still_load(
     np.testing.assert_array_equal(new.assemble_obs(parts), raw)
     with pytest.raises(PolicyFormatError, match=r"missing segments \['vel_mps'\]"):
         new.assemble_obs({"pos_m": raw[:, :2], "target_offset_m": raw[:, 4:]})
+
+
+#: The planner timing keys of files written before they had one name each.
+OLD_TIMING_KEYS = {"horizon": "planner_horizon", "tau_s": "waypoint_dt_s"}
+COMMITTED_POLICIES = sorted((Path(__file__).parents[1] / "docs/results/policies").glob("*.npz"))
+
+
+def _rewritten(src: Path, dst: Path, rename: dict[str, str], **extra: np.ndarray) -> Path:
+    """``src``'s arrays saved to ``dst`` with the keys of ``rename`` renamed, plus ``extra``."""
+    with np.load(src, allow_pickle=False) as data:
+        arrays = {rename.get(k, k): data[k] for k in data.files}
+    np.savez(dst, **arrays, **extra)
+    return dst
+
+
+def test_a_file_with_the_old_timing_key_names_loads_as_one_with_the_new(
+    exported: tuple[Path, np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    path, raw, _ = exported
+    with np.load(path) as data:
+        assert {"horizon", "tau_s"} <= set(data.files)
+        assert not {"planner_horizon", "waypoint_dt_s"} & set(data.files)  # never written
+    old = _rewritten(path, tmp_path / "old.npz", OLD_TIMING_KEYS)
+    with np.load(old) as data:
+        assert "planner_horizon" in data.files and "horizon" not in data.files
+    new_policy, old_policy = NumpyPolicy.load(path), NumpyPolicy.load(old)
+    assert (old_policy.horizon, old_policy.tau_s) == (new_policy.horizon, new_policy.tau_s)
+    assert (old_policy.horizon, old_policy.tau_s) == (20, 0.1)
+    np.testing.assert_array_equal(old_policy.action(raw), new_policy.action(raw))
+    # both names with equal values read too
+    same = {"planner_horizon": np.asarray(20, np.int64), "waypoint_dt_s": np.asarray(0.1)}
+    both = NumpyPolicy.load(_rewritten(path, tmp_path / "both.npz", {}, **same))
+    assert (both.horizon, both.tau_s) == (20, 0.1)
+
+
+def test_both_names_of_a_timing_key_with_different_values_are_refused(
+    exported: tuple[Path, np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    path, _, _ = exported
+    bad = _rewritten(path, tmp_path / "both.npz", {}, waypoint_dt_s=np.asarray(0.05))
+    match = r"both 'waypoint_dt_s' \(the older name of 'tau_s'\) and 'tau_s', with different"
+    with pytest.raises(PolicyFormatError, match=match):
+        NumpyPolicy.load(bad)
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["planner_horizon"] = np.asarray(10, np.int64)
+    with pytest.raises(PolicyFormatError, match=r"'planner_horizon' .* \(10 and 20\)"):
+        NumpyPolicy.from_arrays(arrays)
+
+
+@pytest.mark.parametrize("path", COMMITTED_POLICIES, ids=lambda p: p.name)  # none: skipped
+def test_committed_exports_load_under_the_current_timing_names(path: Path) -> None:
+    """The committed exports (written with the old key names, not rewritten) load."""
+    with np.load(path, allow_pickle=False) as data:
+        key = {new: new if new in data.files else old for new, old in OLD_TIMING_KEYS.items()}
+        horizon, tau_s = int(data[key["horizon"]]), float(data[key["tau_s"]])
+    policy = NumpyPolicy.load(path)
+    assert (policy.horizon, policy.tau_s) == (horizon, tau_s)
+    assert horizon > 0 and tau_s > 0
 
 
 def test_export_rejects_mismatching_metadata(tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mjx_async.errors import FileFormatError, MjxAsyncError, MotionFormatError
-from mjx_async.readers import npz_keys, read_json_object, read_npz
+from mjx_async.readers import current_keys, npz_keys, read_json_object, read_npz
 
 ARRAYS = {
     "a": np.arange(12.0).reshape(3, 4),
@@ -185,18 +185,39 @@ def test_a_half_written_guidance_file_is_recomputed_on_resume(tmp_path):
 
 
 def test_renamed_keys_are_read_under_their_current_name(tmp_path):
-    old, both = tmp_path / "old.npz", tmp_path / "both.npz"
+    old, same, both = tmp_path / "old.npz", tmp_path / "same.npz", tmp_path / "both.npz"
     np.savez(old, a=np.arange(3), before=np.array(1.0))
+    np.savez(same, before=np.array(2), after=np.array(2.0))
     np.savez(both, before=np.array(1.0), after=np.array(2.0))
     renamed = {"before": "after"}
     got = read_npz(old, renamed=renamed)
     assert list(got) == ["a", "after"] and float(got["after"]) == 1.0
     assert list(read_npz(old, keys=["after"], renamed=renamed)) == ["after"]
-    got = read_npz(both, renamed=renamed)
-    assert list(got) == ["after"] and float(got["after"]) == 2.0  # the current key wins
+    got = read_npz(same, renamed=renamed)
+    assert list(got) == ["after"] and got["after"].dtype == np.float64  # equal: the current
     assert list(read_npz(old)) == ["a", "before"]  # without ``renamed``: as stored
     with pytest.raises(FileFormatError, match="no entry 'before'"):
         read_npz(old, keys=["before"], renamed=renamed)
+    conflict = r"both 'before' \(the older name of 'after'\) and 'after', with different values"
+    for keys in (None, ["after"]):
+        with pytest.raises(FileFormatError, match=rf"both\.npz: file holds {conflict} \(1\.0 and"):
+            read_npz(both, renamed=renamed, keys=keys)
+    assert list(read_npz(both, renamed=renamed, keys=[])) == []  # not read: not compared
+
+
+def test_current_keys_renames_arrays_in_memory():
+    renamed = {"before": "after"}
+    got = current_keys({"a": np.arange(2), "before": np.array(1.0)}, renamed)
+    assert list(got) == ["a", "after"] and float(got["after"]) == 1.0
+    same = {"after": np.array(2.0), "before": np.array(2.0)}
+    assert list(current_keys(same, renamed)) == ["after"]
+    with pytest.raises(ValueError, match=r"^here: holds both 'before' .* \(1\.0 and 2\.0\)"):
+        current_keys(
+            {"before": np.array(1.0), "after": np.array(2.0)},
+            renamed,
+            error=ValueError,
+            where="here",
+        )
 
 
 def test_read_json_object(tmp_path):

@@ -323,6 +323,19 @@ def test_action_assembly_by_hand_numpy_and_jax_agree(tmp_path: Path) -> None:
     with pytest.raises(PolicyFormatError, match="another part drives"):
         NumpyPolicy.from_arrays(bad)
 
+    # a file written with the old timing key names (top level and parts) reads the same
+    old_names = {"horizon": "planner_horizon", "tau_s": "waypoint_dt_s"}
+    old = {}
+    for key, value in arrays.items():
+        prefix, dot, name = key.rpartition(".")
+        old[f"{prefix}{dot}{old_names.get(name, name)}"] = value
+    assert {"planner_horizon", "lower.waypoint_dt_s"} <= set(old) and "lower.tau_s" not in old
+    read = NumpyPolicy.from_arrays(old)
+    assert (read.horizon, read.tau_s) == (policy.horizon, policy.tau_s)
+    for got, want in zip(read.parts, policy.parts, strict=True):
+        assert (got.policy.horizon, got.policy.tau_s) == (want.policy.horizon, want.policy.tau_s)
+    np.testing.assert_array_equal(read.action(np.asarray(raw)), policy.action(np.asarray(raw)))
+
 
 # ----------------------------------------------------------------------------- the loss
 

@@ -106,7 +106,7 @@ def check_policy(
             "policy_kind is not 'student' or 'decoupled' (the runner needs the history layout)"
         )
     J = len(joint_names)
-    H = int(policy.planner_horizon)
+    H = int(policy.horizon)
     L = student.layout.history_len
     want = {
         "proprio": 2 * J + 6,
@@ -130,7 +130,7 @@ def check_policy(
         segments=names,
         history_len=L,
         horizon=H,
-        tau_s=float(policy.waypoint_dt_s),
+        tau_s=float(policy.tau_s),
         control_dt_s=float(policy.control_dt_s),
         action_clip=clip,
         uses_time_index="time_index" in names,

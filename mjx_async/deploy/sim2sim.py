@@ -327,7 +327,8 @@ def sim2sim_report(
             )
             runs = [run_clip(policy, spec, c, st, max_seconds=max_seconds) for c in clips]
             agg, per_clip = score(runs, g1.joint_range_rad)
-            row = {"rate_hz": rate, "latency_ms": lat, "method": f"runner (C MuJoCo {physics})"}
+            method = f"runner (C MuJoCo {physics})"
+            row = {"update_rate_hz": rate, "latency_ms": lat, "method": method}
             row.update({"aggregate": agg, "per_clip": per_clip})
             row["seconds"] = sum(r.seconds for r in runs)
             rows.append(row)
@@ -335,7 +336,7 @@ def sim2sim_report(
             for sim in mjx:
                 agg, per_clip = compare_mjx(policy_path, clips, st, sim, max_seconds)
                 label = "MJX eval (fast preset)" if sim == "mjx" else f"eval, C MuJoCo {physics}"
-                row = {"rate_hz": rate, "latency_ms": lat, "method": label}
+                row = {"update_rate_hz": rate, "latency_ms": lat, "method": label}
                 row.update({"aggregate": agg, "per_clip": per_clip})
                 rows.append(row)
                 progress(_line(row))
@@ -361,7 +362,7 @@ def _fmt(x: float, pct: bool = False) -> str:
 def _line(row: dict[str, Any]) -> str:
     a = row["aggregate"]
     return (
-        f"{row['rate_hz']:g} Hz, {row['latency_ms']:g} ms, {row['method']}: success "
+        f"{row['update_rate_hz']:g} Hz, {row['latency_ms']:g} ms, {row['method']}: success "
         f"{_fmt(a['success_rate'], True)} %, Pos_1s {_fmt(a['pos_1s_cm'])} cm, Rot_1s "
         f"{_fmt(a['rot_1s_deg'])} deg"
     )
@@ -384,7 +385,7 @@ def _markdown(res: dict[str, Any]) -> str:
     for r in res["rows"]:
         a = r["aggregate"]
         lines.append(
-            f"| {r['rate_hz']:g} | {r['latency_ms']:g} | {r['method']} | "
+            f"| {r['update_rate_hz']:g} | {r['latency_ms']:g} | {r['method']} | "
             f"{_fmt(a['success_rate'], True)} | {_fmt(a['pos_1s_cm'])} | {_fmt(a['rot_1s_deg'])} | "
             f"{_fmt(a['pos_loc_cm'])} | {_fmt(a['rot_loc_deg'])} |"
         )
@@ -394,7 +395,7 @@ def _markdown(res: dict[str, Any]) -> str:
     for r in res["rows"]:
         for c in r["per_clip"]:
             lines.append(
-                f"| {r['rate_hz']:g} | {r['latency_ms']:g} | {r['method']} | {c['clip']} | "
+                f"| {r['update_rate_hz']:g} | {r['latency_ms']:g} | {r['method']} | {c['clip']} | "
                 f"{int(c['num_success'])}/{int(c['num_rollouts'])} | {_fmt(c['pos_1s_cm'])} | "
                 f"{_fmt(c['rot_1s_deg'])} |"
             )
