@@ -11,9 +11,11 @@ Reads the npz that ``mjx_async.export`` writes (``export_policy`` for a teacher 
     tau = policy.pd_torque(q_target_rad, q_rad, qd_radps)  # kp (target - q) - kd qd
     obs = policy.assemble_obs({"proprio": ..., "history": ..., ...})  # segment order
 
-Versions: ``FORMAT_VERSION`` (2) is written; files of every version in
+Versions: ``FORMAT_VERSION`` (3) is written; files of every version in
 ``READABLE_VERSIONS`` load (version 1 files are the teacher MLP format without the
-``policy_kind`` and ``obs_layout_json`` keys).
+``policy_kind`` and ``obs_layout_json`` keys; version 2 files name the planner's horizon
+and waypoint spacing ``planner_horizon`` and ``waypoint_dt_s``, version 3 ``horizon`` and
+``tau_s``, so a reader that knows only version 2 refuses a version 3 file by its version).
 
 The file is a plain npz (loaded with ``allow_pickle=False``). Keys of every file (``L``
 policy layers, ``A`` actions, ``O`` observation features, ``S`` observation segments):
@@ -108,8 +110,8 @@ import numpy as np
 
 from mjx_async.errors import MjxAsyncError
 
-FORMAT_VERSION = 2
-READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+FORMAT_VERSION = 3
+READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3)
 ACTIVATIONS: tuple[str, ...] = ("elu", "tanh", "relu")
 POLICY_KINDS: tuple[str, ...] = ("mlp", "student", "decoupled")
 ENCODER_KINDS: tuple[str, ...] = ("mlp", "conv")
@@ -702,7 +704,7 @@ class NumpyPolicy:
         if version < 2 and "encoder_kind" in arrays:
             raise fail(
                 "format_version 1 holds MLP policies only, but this file has student keys "
-                "('encoder_kind'); a student file is format_version 2"
+                "('encoder_kind'); a student file is format_version 2 or later"
             )
         kind = str(arrays["policy_kind"]) if version >= 2 else "mlp"
         if kind not in POLICY_KINDS:

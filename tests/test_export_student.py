@@ -276,8 +276,11 @@ def test_bad_student_files_give_clear_errors(exported, tmp_path: Path) -> None:
         ({"drop": "encoder_0_w"}, r"missing key 'encoder_0_w'"),
         ({"drop": "obs_history_len"}, r"missing key 'obs_history_len' \(policy_kind 'student'\)"),
         ({"drop": "estimator_num_layers"}, r"missing key 'estimator_num_layers'"),
-        ({"drop": "policy_kind"}, r"missing key 'policy_kind' \(format_version 2\)"),
-        ({"format_version": np.asarray(99)}, r"format_version 99, this runner reads 1, 2"),
+        (
+            {"drop": "policy_kind"},
+            rf"missing key 'policy_kind' \(format_version {FORMAT_VERSION}\)",
+        ),
+        ({"format_version": np.asarray(99)}, r"format_version 99, this runner reads 1, 2, 3"),
         ({"format_version": np.asarray(1)}, r"format_version 1 holds MLP policies only"),
         ({"policy_kind": np.asarray("rnn")}, r"policy_kind 'rnn'"),
         ({"encoder_kind": np.asarray("rnn")}, r"encoder_kind 'rnn'"),
