@@ -14,25 +14,26 @@
 # `device_stage_eval.sh ood_selection [ood] policies/... -- CARRY` (the lists are read here).
 set -uo pipefail
 minutes=$1; shift
+motions=${DEVICE_MOTIONS_ROOT:-/tmp/motions}  # where the clips are written (kept when warm)
 t0=$(date +%s)
 budget_s=$(python3 -c "print(int(float('$minutes') * 60))") || exit 2
 exec > >(tee -a "$OUT/ood.log") 2>&1
 export WHEELS=${WHEELS:-.whl_train}
 source tools/gpu_runs/device_env.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
-python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
+python3 -P -m mjx_async.cli motions generate --out "$motions"/procedural --num 120 --seed 0 \
   2>&1 | tr '\r' '\n' | tail -1 || exit 1
-if [ ! -d /tmp/motions/g1_moves_more ]; then
+if [ ! -d "$motions"/g1_moves_more ]; then
   rm -rf /tmp/g1mm && mkdir -p /tmp/g1mm && tar xzf .eval_motions.tgz -C /tmp/g1mm || exit 1
-  python3 -P -m mjx_async.cli motions import --out /tmp/motions/g1_moves_more --fps 60 \
+  python3 -P -m mjx_async.cli motions import --out "$motions"/g1_moves_more --fps 60 \
     --max-joint-speed 15 /tmp/g1mm/g1_moves_more/*.csv | tail -1 || exit 1
 fi
 guidance=()
 if [[ " $* " == *" async_ca"* ]]; then
-  for set_dir in ood=/tmp/motions/g1_moves_more procedural=/tmp/motions/procedural; do
+  for set_dir in ood="$motions"/g1_moves_more procedural="$motions"/procedural; do
     name=${set_dir%%=*}; dir=${set_dir#*=}; g0=$(date +%s)
     python3 -P -m mjx_async.cli mpc complete --update-rate 10 --motions "$dir" \
-      --out /tmp/guidance_eval/"$name" 2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -1 \
+      --out /tmp/guidance_eval/"$name" 2>&1 | tr '\r' '\n' | { grep -v "plan/s\]$" || true; } | tail -1 \
       || exit 1
     echo "device_ood_eval: 10 Hz guidance of $name in $(( $(date +%s) - g0 )) s"
   done
@@ -50,10 +51,10 @@ if [ "$left_s" -lt 30 ]; then echo "device_ood_eval: no time left; not started";
 echo "device_ood_eval: ood -> .device_reports/ood, ${left_s} s left, $(date -u +%FT%TZ)"
 s0=$(date +%s)
 timeout -k 10 -s INT "$left_s" python3 -P -m mjx_async.cli eval --suite ood \
-  --out .device_reports/ood --motions-pool /tmp/motions/g1_moves_more \
+  --out .device_reports/ood --motions-pool "$motions"/g1_moves_more \
   --motions-list ood1=docs/results/ood_selection/ood1.csv \
   --motions-list ood2=docs/results/ood_selection/ood2.csv \
-  --motions procedural=/tmp/motions/procedural --max-clips 120 --num-envs 152 \
+  --motions procedural="$motions"/procedural --max-clips 120 --num-envs 152 \
   "${guidance[@]}" "${resume[@]}" "$@"
 rc=$?
 echo "device_ood_eval: ood exited with $rc after $(( $(date +%s) - s0 )) s"

@@ -774,6 +774,70 @@ def test_device_eval_resume_job_continues_a_committed_partial_report(tmp_path: P
     assert res.returncode == 2 and "names no REPORT" in res.stdout
 
 
+def _run_device_ood_eval(
+    tmp_path: Path, policies: list[str], committed_json: str = ""
+) -> tuple[subprocess.CompletedProcess[str], list[str], Path]:
+    """device_ood_eval.sh in a bare repo with a fake python3 and a carried
+    .eval_motions.tgz; returns the process, the fake's calls and $OUT."""
+    repo, env, out = _fake_device_repo(tmp_path, "device_ood_eval.sh", _FAKE_EVAL_PYTHON)
+    pool = tmp_path / "pool" / "g1_moves_more"
+    pool.mkdir(parents=True)
+    (pool / "clip.csv").write_text("0\n")
+    with tarfile.open(repo / ".eval_motions.tgz", "w:gz") as tar:
+        tar.add(pool, arcname="g1_moves_more")
+    if committed_json:
+        (repo / "docs/results/ood").mkdir(parents=True)
+        (repo / "docs/results/ood/results.json").write_text(committed_json)
+    env["DEVICE_MOTIONS_ROOT"] = str(tmp_path / "motions")
+    env["SLOW_SUITE"] = "none"
+    res = subprocess.run(
+        ["bash", "tools/gpu_runs/device_ood_eval.sh", "1", *policies],
+        cwd=repo,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    calls = (out / "calls.txt").read_text().splitlines() if (out / "calls.txt").exists() else []
+    return res, calls, out
+
+
+def test_device_ood_eval_runs_the_ood_lists_with_guidance_only_for_ca_slots(
+    tmp_path: Path,
+) -> None:
+    """device_ood_eval.sh imports the carried pool, runs the ood suite on the committed
+    ood1 / ood2 lists and the procedural set, completes guidance (and passes it per set)
+    only when an ASYNC-CA slot is given, resumes a committed resumable report, and packs
+    the report without its motions into $OUT/ood.tgz."""
+    res, calls, out = _run_device_ood_eval(tmp_path / "3pt", ["--policy", "async3pt=s.npz"])
+    assert res.returncode == 0, res.stdout + res.stderr
+    evals = [c for c in calls if "--suite ood" in c]
+    assert len(evals) == 1 and not any("mpc complete" in c for c in calls)
+    assert "--motions-list ood1=docs/results/ood_selection/ood1.csv" in evals[0]
+    assert "--motions-list ood2=docs/results/ood_selection/ood2.csv" in evals[0]
+    assert f"--motions-pool {tmp_path}/3pt/motions/g1_moves_more" in evals[0]
+    assert "--guidance" not in evals[0] and "--resume" not in evals[0]
+    assert any(c.startswith("motions") and " import " in c for c in calls)
+    with tarfile.open(out / "ood.tgz") as tar:
+        names = tar.getnames()
+    assert "ood/index.md" in names and not any("motions" in n for n in names)
+
+    res, calls, _ = _run_device_ood_eval(
+        tmp_path / "ca", ["--policy", "async_ca=c.npz"], committed_json=_RESUMABLE
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    completes = [c for c in calls if "mpc complete" in c]
+    assert len(completes) == 2 and all("--update-rate 10" in c for c in completes)
+    (ev,) = [c for c in calls if "--suite ood" in c]
+    for part in (
+        "ood1=/tmp/guidance_eval/ood",
+        "ood2=/tmp/guidance_eval/ood",
+        "procedural=/tmp/guidance_eval/procedural",
+    ):
+        assert f"--guidance {part}" in ev
+    assert "--resume" in ev
+
+
 def _pack_cache(cache: Path, out: Path, start: int, max_bytes: int) -> tuple[str, Path]:
     out.mkdir(parents=True)
     env = {
