@@ -30,7 +30,8 @@ export JAX_COMPILATION_CACHE_DIR="$root/.device_jax_cache"
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 # .device_reports (device_eval.sh's reports) lives in the root as well, so that a later
 # call on the same warm machine finds its partial reports: the snapshot is new each call.
-for d in .whl .whl_train .whl_brax .device_assets .train_motions .device_runs .device_reports; do
+for d in .whl .whl_train .whl_brax .device_assets .train_motions .ood_motions .eval_motions.tgz \
+  .device_runs .device_reports; do
   if [ -e "$root/$d" ]; then ln -sfn "$root/$d" "$src/$d"; fi
 done
 # The committed results (policy exports, reports, slim runs) are in the tree, not in the

@@ -489,6 +489,9 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     (carried / "ckpt_00000500.npz").write_text("carried")
     (repo / "docs/results/policies").mkdir(parents=True)
     (repo / "docs/results/policies/teacher.npz").write_text("exported")
+    (repo / ".ood_motions/ood1").mkdir(parents=True)
+    (repo / ".ood_motions/ood1/clip.npz").write_text("ood clip")
+    (repo / ".eval_motions.tgz").write_text("unseen pool")
 
     snapshot = tmp_path / "snapshot"
     out = subprocess.run(
@@ -496,6 +499,7 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
             "bash",
             "tools/gpu_runs/device_snapshot_run.sh",
             "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints;"
+            " cat .ood_motions/ood1/clip.npz .eval_motions.tgz;"
             " cat docs/results/policies/teacher.npz",
         ],
         cwd=repo,
@@ -508,6 +512,7 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     assert "docs/results/checkpoints/student" not in out
     assert out.startswith("device_snapshot_run: .device_runs/teacher seeded")
     assert "snapshot\n" in out and "ckpt_00000431.npz" in out
+    assert "ood clip" in out and "unseen pool" in out  # carried motions are linked in
     assert out.endswith("exported")  # the committed exports are linked into the snapshot
     assert sorted(p.name for p in carried.iterdir()) == ["ckpt_00000500.npz"]
     seeded = repo / ".device_runs/teacher/checkpoints/ckpt_00000431.npz"
