@@ -554,3 +554,12 @@ def test_train_from_is_for_student_tasks_with_the_same_architecture(
     assert main([*argv, "--from", str(POLICIES / "student.npz")]) == 2
     assert "architecture differs" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_the_progress_bar_names_the_kind_of_run() -> None:
+    """A post-training run's progress bar says ``post`` (not ``distill``, the config it
+    extends), a student ``distill``, a teacher ``ppo``."""
+    arch = ds.StudentArch()
+    assert runner._progress_label(post.preset("quick", arch)) == "post"
+    assert runner._progress_label(ds.DistillConfig()) == "distill"
+    assert runner._progress_label(ppo.PPOConfig()) == "ppo"

@@ -699,7 +699,7 @@ def run_training(
         initial=min(start, total),
         disable=not progress,
         unit="it",
-        desc=parts[0],
+        desc=_progress_label(cfg),
         dynamic_ncols=True,
     )
     if start < total:  # the bar would sit at its start for the whole first compile
@@ -855,6 +855,18 @@ def _load_naming_changes(
             f"{e}; the config fields changed since the checkpoint ({', '.join(diff)}) change "
             "the state's shapes, so it cannot continue with them"
         ) from e
+
+
+def _progress_label(cfg: Any) -> str:
+    """The progress bar's name for a run of ``cfg``: ``post``, ``decoupled``, ``distill``
+    (a student) or ``ppo`` (a teacher)."""
+    from mjx_async.train import decoupled, post
+
+    if isinstance(cfg, post.PostConfig):
+        return "post"
+    if isinstance(cfg, decoupled.DecoupledConfig):
+        return "decoupled"
+    return "distill" if isinstance(cfg, distill.DistillConfig) else "ppo"
 
 
 def upgraded_config_view(saved: Any, where: str) -> Any:
