@@ -916,8 +916,8 @@ def _add_source_format(p: argparse.ArgumentParser) -> None:
         choices=(23, 29),
         default=None,
         help="23: the pickles are 23-DoF G1 clips (dof_pos [T, 23]), imported with wrist "
-        "pitch/yaw and waist roll/pitch held at the default pose (README); default: 29, or "
-        "what the file's joint list says",
+        "pitch/yaw and waist roll/pitch held at the default pose (docs/motions.md); default: "
+        "29, or what the file's joint list says",
     )
 
 

@@ -114,8 +114,8 @@ def test_close_refuses_to_release_a_viewer_that_does_not_stop(monkeypatch) -> No
     "the MuJoCo viewer in",
 )
 def test_sim2sim_viewer_exits_cleanly_under_xvfb(tmp_path) -> None:
-    """The README's ``deploy sim2sim --viewer`` on a virtual display: two short clips (a
-    window each), then exit status 0 (it was a segmentation fault, -11 / 139)."""
+    """docs/deploying.md's ``deploy sim2sim --viewer`` on a virtual display: two short clips
+    (a window each), then exit status 0 (it was a segmentation fault, -11 / 139)."""
     cmd = ["xvfb-run", "-a", sys.executable, "-X", "faulthandler", "-m", "mjx_async.cli"]
     cmd += ["deploy", "sim2sim", "--clip", "wave:0:1", "--clip", "reach:0:1", "--viewer"]
     cmd += ["--policy", str(STUDENT)]

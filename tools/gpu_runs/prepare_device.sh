@@ -23,7 +23,7 @@ python3 tools/gpu_runs/slim_wheel.py .whl/mujoco_mjx-3.17.0-*.whl .whl_train muj
 bash ../shared/tools/device-wheels.sh .whl_brax brax==0.14.2 jaxopt==0.8.5 \
   ml_collections==1.1.0 zstandard==0.26.0
 # The real clips for training, with the retargeting IK flips (arm joints jumping 1-1.3 rad
-# in one frame) ramped at 15 rad/s (README, "motions import --max-joint-speed"; since
+# in one frame) ramped at 15 rad/s (docs/motions.md, "--max-joint-speed"; since
 # session 5). The TWIST2 walks also lose their capture-start frames (1 each in walk_001,
 # _002 and _005; since session 33, teacher iteration 2055). walk_004 stays out: it has 3
 # such frames, and adding a clip would change the running teacher's reset-sampler shape.
