@@ -473,6 +473,46 @@ def _resolve_options(options: RunOptions | None, fields: dict[str, Any]) -> RunO
     return dataclasses.replace(base, **fields) if fields else base
 
 
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """What the checks of ``run_training`` settle before any state is built or loaded."""
+
+    opts: RunOptions
+    run_dir: Path
+    is_distill: bool
+    total: int
+    mesh: Any
+    main_process: bool
+    progress: bool
+    init_fn: Callable[[jax.Array], Any]
+    config: dict[str, Any]
+    parts: tuple[str, ...]
+    steps_per_iteration: int
+    template: Any
+    checkpoint_env_state: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class _Start:
+    """The state a run's loop starts from, resumed or fresh, and what it continues."""
+
+    state: Any
+    latest: Path | None
+    wall_offset: float
+    # env steps done before this process's first iteration (a resume may change the batch)
+    env_steps_offset: int
+    history: list[dict[str, float]]
+
+
+@dataclasses.dataclass(frozen=True)
+class _LoopEnd:
+    """What the training loop leaves: the last state and checkpoint, and if it stopped early."""
+
+    state: Any
+    last_ckpt: Path | None
+    stopped_early: bool
+
+
 def run_training(
     cfg: ppo.PPOConfig | distill.DistillConfig,
     env: Any,
@@ -508,6 +548,20 @@ def run_training(
         not match the state.
     """
     opts = _resolve_options(options, option_fields)
+    setup = _prepare_run(cfg, env, run_dir, opts, teacher)
+    begin = _start_state(setup)
+    end = _training_loop(cfg, env, teacher, setup, begin)
+    return _finish_run(setup, begin.history, end)
+
+
+def _prepare_run(
+    cfg: ppo.PPOConfig | distill.DistillConfig,
+    env: Any,
+    run_dir: str | os.PathLike[str],
+    opts: RunOptions,
+    teacher: distill.Teacher | None,
+) -> _Setup:
+    """Check the options, build the init fn, create ``run_dir`` and resolve the config."""
     checkpoint_env_state = opts.checkpoint_env_state  # "auto" is decided below
     is_distill = isinstance(cfg, distill.DistillConfig)
     if not is_distill and not isinstance(cfg, ppo.PPOConfig):
@@ -518,6 +572,61 @@ def run_training(
         raise ConfigError("run_training teacher= is for a DistillConfig; cfg is a PPOConfig")
     ppo_cfg: ppo.PPOConfig = cfg.ppo if is_distill else cfg
     total = ppo_cfg.num_iterations if opts.num_iterations is None else opts.num_iterations
+    _check_loop_options(opts, total)
+    mesh = sharding.mesh_for(opts.devices)
+    sharding.check_env_batch(ppo_cfg.num_envs, mesh, "ppo.num_envs" if is_distill else "num_envs")
+    main_process = distributed.is_main_process()
+    progress = opts.progress and main_process
+    init_fn = _make_init_fn(cfg, env, teacher, opts, is_distill)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run_opts = {
+        "seed": opts.seed,
+        "num_iterations": total,
+        "checkpoint_every": opts.checkpoint_every,
+        "keep_last": opts.keep_last,
+        "best_metric": opts.best_metric,
+        "devices": sharding.num_devices(mesh),
+        "checkpoint_env_state": checkpoint_env_state,
+    }
+    env_state_max_bytes = _checked_env_state_max_bytes(opts)
+    if is_distill:
+        run_opts["teacher"] = None if teacher is None else teacher.config
+    config = resolved_config(cfg, env, run_opts)
+    parts = ("distill" if is_distill else "ppo", "env", "networks")
+    steps_per_iteration = ppo_cfg.num_envs * ppo_cfg.num_steps
+
+    template = jax.eval_shape(init_fn, jax.random.PRNGKey(opts.seed))
+    if checkpoint_env_state == "auto":
+        env_bytes = env_state_bytes(template)
+        checkpoint_env_state = env_bytes <= env_state_max_bytes
+        if not checkpoint_env_state and progress:
+            print(
+                f"run_training: checkpoints leave out the env state ({env_bytes / 2**20:.0f} "
+                f"MiB > {env_state_max_bytes / 2**20:.0f} MiB): a resume restarts the "
+                "envs (checkpoint_env_state=True keeps them)",
+                file=sys.stderr,
+            )
+        config["run"]["checkpoint_env_state"] = checkpoint_env_state
+    return _Setup(
+        opts=opts,
+        run_dir=run_dir,
+        is_distill=is_distill,
+        total=total,
+        mesh=mesh,
+        main_process=main_process,
+        progress=progress,
+        init_fn=init_fn,
+        config=config,
+        parts=parts,
+        steps_per_iteration=steps_per_iteration,
+        template=template,
+        checkpoint_env_state=checkpoint_env_state,
+    )
+
+
+def _check_loop_options(opts: RunOptions, total: int) -> None:
+    """Refuse a bad iteration count, checkpoint cadence, seed, plot interval or time limit."""
     for name, value, lo in (
         ("num_iterations", total, 0),
         ("checkpoint_every", opts.checkpoint_every, 1),
@@ -538,10 +647,16 @@ def run_training(
         raise ConfigError(
             f"run_training time_limit_s must be > 0 seconds, got {opts.time_limit_s!r}"
         )
-    mesh = sharding.mesh_for(opts.devices)
-    sharding.check_env_batch(ppo_cfg.num_envs, mesh, "ppo.num_envs" if is_distill else "num_envs")
-    main_process = distributed.is_main_process()
-    progress = opts.progress and main_process
+
+
+def _make_init_fn(
+    cfg: ppo.PPOConfig | distill.DistillConfig,
+    env: Any,
+    teacher: distill.Teacher | None,
+    opts: RunOptions,
+    is_distill: bool,
+) -> Callable[[jax.Array], Any]:
+    """Check ``env`` (and ``teacher``) against ``cfg`` and return its ``key -> state`` init."""
     from mjx_async.train import decoupled, post
 
     if isinstance(cfg, post.PostConfig):  # post-training: ``teacher`` is the frozen pi_0
@@ -559,17 +674,12 @@ def run_training(
     else:
         ppo.check_env(env)
         init_fn = functools.partial(ppo.init, cfg, env)
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    run_opts = {
-        "seed": opts.seed,
-        "num_iterations": total,
-        "checkpoint_every": opts.checkpoint_every,
-        "keep_last": opts.keep_last,
-        "best_metric": opts.best_metric,
-        "devices": sharding.num_devices(mesh),
-        "checkpoint_env_state": checkpoint_env_state,
-    }
+    return init_fn
+
+
+def _checked_env_state_max_bytes(opts: RunOptions) -> int:
+    """Refuse a bad ``checkpoint_env_state`` (or its byte limit); return the byte limit."""
+    checkpoint_env_state = opts.checkpoint_env_state
     if checkpoint_env_state not in (True, False, "auto"):
         raise ConfigError(
             "run_training checkpoint_env_state must be True, False or 'auto', got "
@@ -589,115 +699,122 @@ def run_training(
             "run_training checkpoint_env_state_max_bytes must be an integer >= 0 bytes, got "
             f"{opts.checkpoint_env_state_max_bytes!r}"
         )
-    if is_distill:
-        run_opts["teacher"] = None if teacher is None else teacher.config
-    config = resolved_config(cfg, env, run_opts)
-    parts = ("distill" if is_distill else "ppo", "env", "networks")
-    steps_per_iteration = ppo_cfg.num_envs * ppo_cfg.num_steps
+    return env_state_max_bytes
 
-    template = jax.eval_shape(init_fn, jax.random.PRNGKey(opts.seed))
-    if checkpoint_env_state == "auto":
-        env_bytes = env_state_bytes(template)
-        checkpoint_env_state = env_bytes <= env_state_max_bytes
-        if not checkpoint_env_state and progress:
-            print(
-                f"run_training: checkpoints leave out the env state ({env_bytes / 2**20:.0f} "
-                f"MiB > {env_state_max_bytes / 2**20:.0f} MiB): a resume restarts the "
-                "envs (checkpoint_env_state=True keeps them)",
-                file=sys.stderr,
-            )
-        config["run"]["checkpoint_env_state"] = checkpoint_env_state
+
+def _start_state(setup: _Setup) -> _Start:
+    """Resume from the run's checkpoint (refusing a config change) or build fresh; write config."""
+    opts, run_dir = setup.opts, setup.run_dir
     latest = ckpt.latest_checkpoint(run_dir)
-    wall_offset = 0.0
-    # env steps done before this process's first iteration (a resume may change the batch)
-    env_steps_offset = 0
-    history: list[dict[str, float]] = []
     if latest is not None and not opts.resume:
         raise ConfigError(
             f"run dir {run_dir} already holds checkpoints (latest {latest.name}); pass "
             "--resume to continue it, or choose a new run dir"
         )
     if opts.resume and latest is not None:
-        latest, saved = newest_readable_checkpoint(run_dir, say=main_process)
-        diff = [
-            d
-            for part in parts
-            for d in ckpt.config_diff(
-                upgraded_config_view(saved.config.get(part), part), config[part], part
-            )
-        ]
-        if diff and not opts.allow_config_change:
-            raise ConfigError(
-                f"cannot resume {latest}: the config differs from the checkpoint's in "
-                f"{', '.join(diff)}; pass --allow-config-change to continue "
-                "anyway, or resume with the checkpoint's config"
-            )
-        has_env = any(
-            k.startswith("env_state.") or k == "env_state" for k in ckpt.stored_leaf_names(latest)
-        )
-        # a changed batch cannot continue the stored envs: they restart (the learner stays)
-        batch_changed = any(d.rsplit(".", 1)[-1] == "num_envs" for d in diff)
-        if checkpoint_env_state and has_env and not batch_changed:
-            state, info = _load_naming_changes(latest, template, (), diff)
+        begin = _resume_state(setup)
+    else:
+        if opts.resume and setup.progress:
+            print(f"run_training: nothing to resume in {run_dir}; starting fresh", file=sys.stderr)
+        if setup.mesh is None:
+            state = jax.jit(setup.init_fn)(jax.random.PRNGKey(opts.seed))
         else:
-            learner, info = _load_naming_changes(
-                latest, learner_part(template), sharding.ENV_BATCHED_FIELDS, diff
-            )
-            # every env starts a fresh episode (keyed by the seed and the iteration)
-            fresh = jax.jit(init_fn)(
-                jax.random.fold_in(jax.random.PRNGKey(opts.seed), info.iteration)
-            )
-            state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
-            if progress:
-                why = "the batch changed" if has_env else f"{latest.name} holds no env state"
-                print(
-                    f"run_training: {why}; every env restarts with a fresh reset",
-                    file=sys.stderr,
-                )
-        if mesh is not None:
-            state = sharding.put_state(state, mesh)
-        if diff:
+            shardings = sharding.state_shardings(setup.mesh, setup.template)
+            state = jax.jit(setup.init_fn, out_shardings=shardings)(jax.random.PRNGKey(opts.seed))
+        begin = _Start(state=state, latest=latest, wall_offset=0.0, env_steps_offset=0, history=[])
+    if setup.main_process:
+        _write_json(run_dir / CONFIG_NAME, setup.config)
+    return begin
+
+
+def _resume_state(setup: _Setup) -> _Start:
+    """Load the newest readable checkpoint: the full state, or its learner with fresh envs."""
+    opts, run_dir, config, progress = setup.opts, setup.run_dir, setup.config, setup.progress
+    latest, saved = newest_readable_checkpoint(run_dir, say=setup.main_process)
+    diff = [
+        d
+        for part in setup.parts
+        for d in ckpt.config_diff(
+            upgraded_config_view(saved.config.get(part), part), config[part], part
+        )
+    ]
+    if diff and not opts.allow_config_change:
+        raise ConfigError(
+            f"cannot resume {latest}: the config differs from the checkpoint's in "
+            f"{', '.join(diff)}; pass --allow-config-change to continue "
+            "anyway, or resume with the checkpoint's config"
+        )
+    has_env = any(
+        k.startswith("env_state.") or k == "env_state" for k in ckpt.stored_leaf_names(latest)
+    )
+    # a changed batch cannot continue the stored envs: they restart (the learner stays)
+    batch_changed = any(d.rsplit(".", 1)[-1] == "num_envs" for d in diff)
+    if setup.checkpoint_env_state and has_env and not batch_changed:
+        state, info = _load_naming_changes(latest, setup.template, (), diff)
+    else:
+        learner, info = _load_naming_changes(
+            latest, learner_part(setup.template), sharding.ENV_BATCHED_FIELDS, diff
+        )
+        # every env starts a fresh episode (keyed by the seed and the iteration)
+        fresh = jax.jit(setup.init_fn)(
+            jax.random.fold_in(jax.random.PRNGKey(opts.seed), info.iteration)
+        )
+        state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
+        if progress:
+            why = "the batch changed" if has_env else f"{latest.name} holds no env state"
             print(
-                f"run_training: resuming {latest.name} with changed {', '.join(diff)}",
+                f"run_training: {why}; every env restarts with a fresh reset",
                 file=sys.stderr,
             )
-        wall_offset = info.wall_time_s
-        env_steps_offset = int(info.env_steps) - int(info.iteration) * steps_per_iteration
-        history = [
-            r for r in read_metrics_csv(run_dir / CSV_NAME) if r["iteration"] <= info.iteration
-        ]
-        if progress:
-            print(
-                f"run_training: resuming {run_dir} from iteration {info.iteration}", file=sys.stderr
-            )
-    else:
-        if opts.resume and progress:
-            print(f"run_training: nothing to resume in {run_dir}; starting fresh", file=sys.stderr)
-        if mesh is None:
-            state = jax.jit(init_fn)(jax.random.PRNGKey(opts.seed))
-        else:
-            shardings = sharding.state_shardings(mesh, template)
-            state = jax.jit(init_fn, out_shardings=shardings)(jax.random.PRNGKey(opts.seed))
-    if main_process:
-        _write_json(run_dir / CONFIG_NAME, config)
+    if setup.mesh is not None:
+        state = sharding.put_state(state, setup.mesh)
+    if diff:
+        print(
+            f"run_training: resuming {latest.name} with changed {', '.join(diff)}",
+            file=sys.stderr,
+        )
+    # env steps done before this process's first iteration (a resume may change the batch)
+    env_steps_offset = int(info.env_steps) - int(info.iteration) * setup.steps_per_iteration
+    history = [r for r in read_metrics_csv(run_dir / CSV_NAME) if r["iteration"] <= info.iteration]
+    if progress:
+        print(f"run_training: resuming {run_dir} from iteration {info.iteration}", file=sys.stderr)
+    return _Start(
+        state=state,
+        latest=latest,
+        wall_offset=info.wall_time_s,
+        env_steps_offset=env_steps_offset,
+        history=history,
+    )
 
+
+def _training_loop(
+    cfg: ppo.PPOConfig | distill.DistillConfig,
+    env: Any,
+    teacher: distill.Teacher | None,
+    setup: _Setup,
+    begin: _Start,
+) -> _LoopEnd:
+    """Run the iterations with logs, progress bar, time limit, checkpoints and plots."""
+    opts, run_dir, total, mesh = setup.opts, setup.run_dir, setup.total, setup.mesh
+    steps_per_iteration, history = setup.steps_per_iteration, begin.history
+    state = begin.state
     # (the one-device calls keep their old arity: tests replace these two functions)
-    if is_distill:
+    if setup.is_distill:
         args = (cfg, env, teacher) if mesh is None else (cfg, env, teacher, mesh)
         iteration_fn = _distill_iteration_fn(*args)
     else:
         iteration_fn = _iteration_fn(cfg, env) if mesh is None else _iteration_fn(cfg, env, mesh)
     start = int(sharding.to_host(state.iteration))
-    last_ckpt = latest if opts.resume else None
+    last_ckpt = begin.latest if opts.resume else None
     last_plot_t: float | None = None  # perf_counter of the last checkpoint-time plot
-    csv_log = _CsvLog(run_dir / CSV_NAME, history) if main_process else None
-    tb = _TensorBoard(run_dir / TB_DIR, opts.tensorboard and main_process)
+    csv_log = _CsvLog(run_dir / CSV_NAME, history) if setup.main_process else None
+    tb = _TensorBoard(run_dir / TB_DIR, opts.tensorboard and setup.main_process)
     from tqdm import tqdm
 
     bar = tqdm(
         total=total,
         initial=min(start, total),
-        disable=not progress,
+        disable=not setup.progress,
         unit="it",
         desc=_progress_label(cfg),
         dynamic_ncols=True,
@@ -718,8 +835,8 @@ def run_training(
             dt = time.perf_counter() - t0
             row = {
                 "iteration": float(it),
-                "env_steps": float(env_steps_offset + it * steps_per_iteration),
-                "wall_time_s": wall_offset + time.perf_counter() - t_start,
+                "env_steps": float(begin.env_steps_offset + it * steps_per_iteration),
+                "wall_time_s": begin.wall_offset + time.perf_counter() - t_start,
                 "iteration_time_s": dt,
                 "steps_per_s": steps_per_iteration / max(dt, 1e-9),
                 **values,
@@ -751,41 +868,14 @@ def run_training(
                 out_of_time = elapsed + steady_dt >= opts.time_limit_s
                 out_of_time = distributed.agree(out_of_time)  # every process stops together
             if it % opts.checkpoint_every == 0 or it == total or out_of_time:
-                leaf = _non_finite_leaf(state.params)
-                if leaf is not None:
-                    raise TrainingDivergedError(
-                        f"parameter {leaf!r} is not finite at iteration {it} of {run_dir}; "
-                        f"not saving it (last good checkpoint: {last_ckpt})"
-                    )
-                # A sharded state is gathered to the host first (every process takes
-                # part); only process 0 writes.
-                saved = state if checkpoint_env_state else learner_part(state)
-                saved = saved if mesh is None else sharding.to_host(saved)
-                if main_process:
-                    last_ckpt = ckpt.save_checkpoint(
-                        run_dir,
-                        saved,
-                        iteration=it,
-                        env_steps=env_steps_offset + it * steps_per_iteration,
-                        config=config,
-                        metrics=values,
-                        wall_time_s=row["wall_time_s"],
-                        keep_last=opts.keep_last,
-                        best_metric=opts.best_metric,
-                    )
-                    now = time.perf_counter()
-                    if opts.plots and (
-                        last_plot_t is None or now - last_plot_t >= opts.plot_every_s
-                    ):
-                        _plot_quietly(history, run_dir / PLOT_NAME)
-                        last_plot_t = now
-                else:
-                    last_ckpt = ckpt.checkpoint_path(run_dir, it)
+                last_ckpt, last_plot_t = _write_checkpoint(
+                    setup, begin, state, it, values, row, last_ckpt, last_plot_t
+                )
             if opts.on_iteration is not None:
                 opts.on_iteration(it, row)
             if out_of_time and it < total:
                 stopped_early = True
-                if progress:
+                if setup.progress:
                     print(
                         f"run_training: time limit of {opts.time_limit_s:.0f} s reached at "
                         f"iteration {it}; checkpoint {last_ckpt.name if last_ckpt else '-'} "
@@ -798,14 +888,62 @@ def run_training(
         if csv_log is not None:
             csv_log.close()
         tb.close()
-    if opts.plots and main_process:
-        _plot_quietly(history, run_dir / PLOT_NAME)
+    return _LoopEnd(state=state, last_ckpt=last_ckpt, stopped_early=stopped_early)
+
+
+def _write_checkpoint(
+    setup: _Setup,
+    begin: _Start,
+    state: Any,
+    it: int,
+    values: dict[str, float],
+    row: dict[str, float],
+    last_ckpt: Path | None,
+    last_plot_t: float | None,
+) -> tuple[Path | None, float | None]:
+    """Check the parameters, save iteration ``it`` and maybe redraw; new (last_ckpt, plot time)."""
+    opts, run_dir, mesh = setup.opts, setup.run_dir, setup.mesh
+    leaf = _non_finite_leaf(state.params)
+    if leaf is not None:
+        raise TrainingDivergedError(
+            f"parameter {leaf!r} is not finite at iteration {it} of {run_dir}; "
+            f"not saving it (last good checkpoint: {last_ckpt})"
+        )
+    # A sharded state is gathered to the host first (every process takes
+    # part); only process 0 writes.
+    saved = state if setup.checkpoint_env_state else learner_part(state)
+    saved = saved if mesh is None else sharding.to_host(saved)
+    if setup.main_process:
+        last_ckpt = ckpt.save_checkpoint(
+            run_dir,
+            saved,
+            iteration=it,
+            env_steps=begin.env_steps_offset + it * setup.steps_per_iteration,
+            config=setup.config,
+            metrics=values,
+            wall_time_s=row["wall_time_s"],
+            keep_last=opts.keep_last,
+            best_metric=opts.best_metric,
+        )
+        now = time.perf_counter()
+        if opts.plots and (last_plot_t is None or now - last_plot_t >= opts.plot_every_s):
+            _plot_quietly(begin.history, run_dir / PLOT_NAME)
+            last_plot_t = now
+    else:
+        last_ckpt = ckpt.checkpoint_path(run_dir, it)
+    return last_ckpt, last_plot_t
+
+
+def _finish_run(setup: _Setup, history: list[dict[str, float]], end: _LoopEnd) -> RunResult:
+    """Draw the final plot and return the run's ``RunResult``."""
+    if setup.opts.plots and setup.main_process:
+        _plot_quietly(history, setup.run_dir / PLOT_NAME)
     return RunResult(
-        state=state,
-        run_dir=run_dir,
+        state=end.state,
+        run_dir=setup.run_dir,
         history=history,
-        last_checkpoint=last_ckpt,
-        stopped_early=stopped_early,
+        last_checkpoint=end.last_ckpt,
+        stopped_early=end.stopped_early,
     )
 
 
