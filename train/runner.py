@@ -481,7 +481,7 @@ class _Setup:
     run_dir: Path
     is_distill: bool
     total: int
-    mesh: Any
+    mesh: jax.sharding.Mesh | None
     main_process: bool
     progress: bool
     init_fn: Callable[[jax.Array], Any]
@@ -798,12 +798,7 @@ def _training_loop(
     opts, run_dir, total, mesh = setup.opts, setup.run_dir, setup.total, setup.mesh
     steps_per_iteration, history = setup.steps_per_iteration, begin.history
     state = begin.state
-    # (the one-device calls keep their old arity: tests replace these two functions)
-    if setup.is_distill:
-        args = (cfg, env, teacher) if mesh is None else (cfg, env, teacher, mesh)
-        iteration_fn = _distill_iteration_fn(*args)
-    else:
-        iteration_fn = _iteration_fn(cfg, env) if mesh is None else _iteration_fn(cfg, env, mesh)
+    iteration_fn = _make_iteration_fn(cfg, env, teacher, mesh, setup.is_distill)
     start = int(sharding.to_host(state.iteration))
     last_ckpt = begin.latest if opts.resume else None
     last_plot_t: float | None = None  # perf_counter of the last checkpoint-time plot
@@ -860,13 +855,7 @@ def _training_loop(
                 ret=f"{row.get('episode_return', float('nan')):.3f}",
                 refresh=False,
             )
-            out_of_time = False
-            if opts.time_limit_s is not None:
-                elapsed = time.perf_counter() - t_limit0
-                # the first iteration of a process includes the compile: no forecast from it
-                steady_dt = dt if it > start + 1 else 0.0
-                out_of_time = elapsed + steady_dt >= opts.time_limit_s
-                out_of_time = distributed.agree(out_of_time)  # every process stops together
+            out_of_time = _out_of_time(opts.time_limit_s, t_limit0, dt, it, start)
             if it % opts.checkpoint_every == 0 or it == total or out_of_time:
                 last_ckpt, last_plot_t = _write_checkpoint(
                     setup, begin, state, it, values, row, last_ckpt, last_plot_t
@@ -889,6 +878,35 @@ def _training_loop(
             csv_log.close()
         tb.close()
     return _LoopEnd(state=state, last_ckpt=last_ckpt, stopped_early=stopped_early)
+
+
+def _make_iteration_fn(
+    cfg: ppo.PPOConfig | distill.DistillConfig,
+    env: Any,
+    teacher: distill.Teacher | None,
+    mesh: jax.sharding.Mesh | None,
+    is_distill: bool,
+) -> Callable[[Any], Any]:
+    """The jitted iteration of ``cfg``, on one device or over ``mesh``."""
+    # (the one-device calls keep their old arity: tests replace these two functions)
+    if is_distill:
+        args = (cfg, env, teacher) if mesh is None else (cfg, env, teacher, mesh)
+        return _distill_iteration_fn(*args)
+    return _iteration_fn(cfg, env) if mesh is None else _iteration_fn(cfg, env, mesh)
+
+
+def _out_of_time(
+    time_limit_s: float | None, t_limit0: float, dt: float, it: int, start: int
+) -> bool:
+    """Whether the run stops at iteration ``it`` for its time limit (every process agrees)."""
+    out_of_time = False
+    if time_limit_s is not None:
+        elapsed = time.perf_counter() - t_limit0
+        # the first iteration of a process includes the compile: no forecast from it
+        steady_dt = dt if it > start + 1 else 0.0
+        out_of_time = elapsed + steady_dt >= time_limit_s
+        out_of_time = distributed.agree(out_of_time)  # every process stops together
+    return out_of_time
 
 
 def _write_checkpoint(
