@@ -456,6 +456,12 @@ def run(args: argparse.Namespace) -> int:
         finished = writer.load_finished(suite)
         kept = sum(len(v) for v in finished.values())
         print(f"eval: resuming {args.out}: {kept} finished row result(s) found")
+        for row in writer.not_kept:
+            print(
+                f"eval: --resume: the finished row {row} is not kept: this run gives its "
+                "slot no --policy (pass it again, the same file, to keep the row)",
+                file=sys.stderr,
+            )
     done: list[int] = []
 
     def on_row(partial: SuiteResult) -> None:

@@ -736,6 +736,9 @@ class ReportWriter:
         #: row label -> the key a finished row is saved and kept under (``eval.command.
         #: row_resume_keys``); a label without one uses ``resume_key``.
         self.row_keys: dict[str, dict[str, Any]] = {}
+        #: set by ``load_finished``: finished rows it did not keep because this run gives
+        #: their slot no policy (``"LABEL (SET): POLICY"``), so that the caller can say so
+        self.not_kept: list[str] = []
         self._files: dict[tuple[str, str], _RowFiles] = {}  # (motion set, row label)
 
     def load_finished(self, suite: Any) -> dict[str, list[Any]]:
@@ -748,6 +751,7 @@ class ReportWriter:
         Raises ``ConfigError`` naming the file when one cannot be read."""
         by_label = {row.label: row for row in suite.rows}
         found: dict[str, list[Any]] = {}
+        self.not_kept = []
         folder = self.out / ROWS_DIR
         for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
             try:
@@ -758,6 +762,15 @@ class ReportWriter:
                 saved_key = d.get("resume_key")
                 wanted_key = self.row_keys.get(row.label, self.resume_key)
                 if saved_key != wanted_key and saved_key != self.resume_key:
+                    if (
+                        self.row_keys
+                        and row.label not in self.row_keys
+                        and isinstance(saved_key, dict)
+                        and "policy" in saved_key
+                    ):
+                        self.not_kept.append(
+                            f"{row.label} ({d.get('motion_set', '?')}): {saved_key['policy']}"
+                        )
                     continue
                 res, files = _saved_row(d, row, self.out)
             except (OSError, ValueError, KeyError, TypeError) as e:

@@ -367,6 +367,11 @@ def test_finished_rows_reload_for_a_resume_of_the_same_evaluation_only(tmp_path:
     assert list(more.load_finished(suite)) == ["ASYNC-3PT"]
     more.row_keys = {"ASYNC-3PT": {**row_key, "policy_sha256": "bb"}}  # the file changed
     assert more.load_finished(suite) == {}
+    assert more.not_kept == []  # its slot is given (another file): nothing to warn about
+    # a resume that leaves the row's slot out does not keep it, and says which row it was
+    more.row_keys = {"TEACHER": {**row_key, "policy": "t"}}
+    assert more.load_finished(suite) == {}
+    assert more.not_kept == ["ASYNC-3PT (m): p"]
     saved.write_text('{"label": "ASYNC-3PT", "resume_key"')
     with pytest.raises(ConfigError, match=r"cannot read the finished row .*m__async_3pt\.json"):
         again.load_finished(suite)
