@@ -295,16 +295,9 @@ def teacher_action(teacher: Teacher, teacher_obs: jax.Array) -> jax.Array:
     """The teacher's mean action ``[..., A]`` from raw ``teacher_obs [..., O_tea]``
     (no gradient): ``inference.make_inference_fn`` of its policy and frozen normaliser."""
     # inference imports this module (the student kinds): import it when first called
-    from mjx_async.train.inference import make_inference_fn
+    from mjx_async.train.inference import frozen_mean_action
 
-    act = make_inference_fn(
-        teacher.config,
-        teacher.params,
-        teacher.normalizer,
-        normalize_obs=teacher.normalize_obs,
-        obs_clip=teacher.obs_clip,
-    )
-    return jax.lax.stop_gradient(act(teacher_obs.astype(jnp.float32)))
+    return frozen_mean_action(teacher, teacher_obs)
 
 
 # ----------------------------------------------------------------------------- config

@@ -37,9 +37,10 @@ Which forward serves what. There are two, one per format of the weights:
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import jax
+import jax.numpy as jnp
 
 from mjx_async.errors import ConfigError
 from mjx_async.train import decoupled, distill
@@ -87,3 +88,26 @@ def make_inference_fn(
         return mean(x)
 
     return act
+
+
+class FrozenWeights(Protocol):
+    """Frozen weights that act by their mean: ``distill.Teacher``, ``post.FrozenPolicy``."""
+
+    config: Any
+    params: Any
+    normalizer: NormalizerState
+    normalize_obs: bool
+    obs_clip: float
+
+
+def frozen_mean_action(frozen: FrozenWeights, raw_obs: jax.Array) -> jax.Array:
+    """``[..., A]``: the mean action of ``frozen`` on raw observations, behind
+    ``stop_gradient`` (the distillation teacher, the post-training ``pi_0``)."""
+    act = make_inference_fn(
+        frozen.config,
+        frozen.params,
+        frozen.normalizer,
+        normalize_obs=frozen.normalize_obs,
+        obs_clip=frozen.obs_clip,
+    )
+    return jax.lax.stop_gradient(act(raw_obs.astype(jnp.float32)))

@@ -52,7 +52,7 @@ from mjx_async.pytree import fields_of, pytree_dataclass, static_field
 from mjx_async.train import distill, optim, ppo, sharding
 from mjx_async.train import networks as nets
 from mjx_async.train.env_protocol import Env
-from mjx_async.train.inference import make_inference_fn
+from mjx_async.train.inference import frozen_mean_action
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalizer_from_moments,
@@ -214,14 +214,7 @@ class FrozenPolicy:
 def frozen_action(frozen: FrozenPolicy, raw_obs: jax.Array) -> jax.Array:
     """``a0 [..., A]``: ``pi_0``'s mean on raw student observations (no gradient):
     ``inference.make_inference_fn`` of its student and frozen normaliser."""
-    act = make_inference_fn(
-        frozen.config,
-        frozen.params,
-        frozen.normalizer,
-        normalize_obs=frozen.normalize_obs,
-        obs_clip=frozen.obs_clip,
-    )
-    return jax.lax.stop_gradient(act(raw_obs.astype(jnp.float32)))
+    return frozen_mean_action(frozen, raw_obs)
 
 
 # ----------------------------------------------------------------------------- FK guidance

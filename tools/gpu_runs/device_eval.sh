@@ -37,6 +37,7 @@ budget_s=$(python3 -c "print(int(float('$minutes') * 60))") || exit 2
 exec > >(tee -a "$OUT/eval.log") 2>&1
 export WHEELS=${WHEELS:-.whl_train}
 source tools/gpu_runs/device_env.sh || exit 1
+source tools/gpu_runs/device_motions.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
 # resumable: clips already written by device_train.sh in the same machine are kept
 python3 -P -m mjx_async.cli motions generate --out /tmp/motions/procedural --num 120 --seed 0 \
@@ -52,11 +53,7 @@ for pair in "${pairs[@]}"; do
   for opt in "${parts[@]:2}"; do
     case "$opt" in
       unseen)
-        if [ ! -d /tmp/motions/g1_moves_more ]; then
-          rm -rf /tmp/g1mm && mkdir -p /tmp/g1mm && tar xzf .eval_motions.tgz -C /tmp/g1mm || exit 1
-          python3 -P -m mjx_async.cli motions import --out /tmp/motions/g1_moves_more --fps 60 \
-            --max-joint-speed 15 /tmp/g1mm/g1_moves_more/*.csv | tail -1 || exit 1
-        fi
+        device_unseen_pool /tmp/motions/g1_moves_more || exit 1
         sets+=(g1_moves_more=/tmp/motions/g1_moves_more)
         extra+=(--motions g1_moves_more=/tmp/motions/g1_moves_more);;
       guidance) guided=1;;
@@ -85,11 +82,8 @@ for pair in "${pairs[@]}"; do
   if [ -z "$report" ]; then echo "device_eval: job '$pair' names no REPORT"; exit 2; fi
   if [ "$guided" = 1 ]; then
     for set_dir in "${sets[@]}"; do
-      name=${set_dir%%=*}; dir=${set_dir#*=}; g0=$(date +%s)
-      python3 -P -m mjx_async.cli mpc complete --update-rate 10 --motions "$dir" \
-        --out /tmp/guidance_eval/"$name" 2>&1 | tr '\r' '\n' | grep -v "plan/s\]$" | tail -1 \
-        || exit 1
-      echo "device_eval: 10 Hz guidance of $name in $(( $(date +%s) - g0 )) s"
+      name=${set_dir%%=*}; dir=${set_dir#*=}
+      device_guidance "$name" "$dir" || exit 1
       extra+=(--guidance "$name"=/tmp/guidance_eval/"$name")
     done
   fi

@@ -20,23 +20,15 @@ budget_s=$(python3 -c "print(int(float('$minutes') * 60))") || exit 2
 exec > >(tee -a "$OUT/ood.log") 2>&1
 export WHEELS=${WHEELS:-.whl_train}
 source tools/gpu_runs/device_env.sh || exit 1
+source tools/gpu_runs/device_motions.sh || exit 1
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
 python3 -P -m mjx_async.cli motions generate --out "$motions"/procedural --num 120 --seed 0 \
   2>&1 | tr '\r' '\n' | tail -1 || exit 1
-if [ ! -d "$motions"/g1_moves_more ]; then
-  rm -rf /tmp/g1mm && mkdir -p /tmp/g1mm && tar xzf .eval_motions.tgz -C /tmp/g1mm || exit 1
-  python3 -P -m mjx_async.cli motions import --out "$motions"/g1_moves_more --fps 60 \
-    --max-joint-speed 15 /tmp/g1mm/g1_moves_more/*.csv | tail -1 || exit 1
-fi
+device_unseen_pool "$motions"/g1_moves_more || exit 1
 guidance=()
 if [[ " $* " == *" async_ca"* ]]; then
-  for set_dir in ood="$motions"/g1_moves_more procedural="$motions"/procedural; do
-    name=${set_dir%%=*}; dir=${set_dir#*=}; g0=$(date +%s)
-    python3 -P -m mjx_async.cli mpc complete --update-rate 10 --motions "$dir" \
-      --out /tmp/guidance_eval/"$name" 2>&1 | tr '\r' '\n' | { grep -v "plan/s\]$" || true; } | tail -1 \
-      || exit 1
-    echo "device_ood_eval: 10 Hz guidance of $name in $(( $(date +%s) - g0 )) s"
-  done
+  device_guidance ood "$motions"/g1_moves_more || exit 1
+  device_guidance procedural "$motions"/procedural || exit 1
   guidance=(--guidance ood1=/tmp/guidance_eval/ood --guidance ood2=/tmp/guidance_eval/ood
     --guidance procedural=/tmp/guidance_eval/procedural)
 fi

@@ -620,6 +620,7 @@ def _fake_device_repo(
     repo = tmp_path / "repo"
     (repo / "tools/gpu_runs").mkdir(parents=True)
     shutil.copy(SCRIPTS / script, repo / "tools/gpu_runs")
+    shutil.copy(SCRIPTS / "device_motions.sh", repo / "tools/gpu_runs")  # sourced by both
     (repo / "tools/gpu_runs" / "device_env.sh").write_text("echo device_env: stub\n")
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
