@@ -352,6 +352,25 @@ def body_ori(
     return _kernel(jnp.mean(ang * ang), params.sigma)
 
 
+def keypoint_ori(
+    consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
+) -> Array:
+    """``exp(-mean_k angle_k^2 / sigma^2)`` of the three keypoints (head, palms), each
+    relative to its own pelvis heading frame.
+
+    The orientation the 3-point metrics score (``Rot_loc``, ``Rot_1s``). In ``body_ori``
+    the two wrist links are 2 of 30 bodies, so a hand's yaw error costs the teacher little.
+    """
+    ref_frame = _root_heading_frame(after.ref.root_pos_w, after.ref.root_quat_w)
+    rob_frame = _root_heading_frame(
+        geo.se3_pos(after.robot.root_pose_w), geo.se3_quat(after.robot.root_pose_w)
+    )
+    ref = geo.se3_relative(ref_frame[None], after.ref.keypoint_pose_w)
+    rob = geo.se3_relative(rob_frame[None], after.robot.keypoint_pose_w)
+    ang = geo.quat_angle_between(geo.se3_quat(ref), geo.se3_quat(rob))
+    return _kernel(jnp.mean(ang * ang), params.sigma)
+
+
 def body_linvel(
     consts: EnvConstants, before: EnvState, after: EnvState, params: KernelParams
 ) -> Array:
@@ -519,6 +538,7 @@ REWARD_SPECS: dict[str, RewardSpec] = {
     "anchor_ori": RewardSpec(anchor_ori, KernelParams(sigma=0.4)),
     "body_pos": RewardSpec(body_pos, KernelParams(sigma=0.3)),
     "body_ori": RewardSpec(body_ori, KernelParams(sigma=0.4)),
+    "keypoint_ori": RewardSpec(keypoint_ori, KernelParams(sigma=0.4)),
     "body_linvel": RewardSpec(body_linvel, KernelParams(sigma=1.0)),
     "body_angvel": RewardSpec(body_angvel, KernelParams(sigma=3.14)),
     "feet_pos": RewardSpec(feet_pos, KernelParams(sigma=0.1)),

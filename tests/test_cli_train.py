@@ -111,6 +111,69 @@ def test_physics_group_takes_a_preset_name_then_fields() -> None:
         )
 
 
+def test_reward_terms_are_set_by_name_and_added_by_weight() -> None:
+    base = presets.env_config("teacher")
+    _, env_cfg = presets.apply_overrides(
+        presets.preset("teacher", "quick"),
+        base,
+        [
+            "env.reward.body_ori.sigma=0.3",
+            "env.reward.keypoint_ori.weight=1",
+            "env.reward.torque.weight=-0.02",
+        ],
+    )
+    terms = {t.name: t for t in env_cfg.reward.terms}
+    assert terms["body_ori"].param_dict() == {"sigma": 0.3} and terms["body_ori"].weight == 1.0
+    assert terms["torque"].weight == -0.02
+    # the added term comes last, with its registered default params
+    assert env_cfg.reward.terms[-1].name == "keypoint_ori"
+    assert terms["keypoint_ori"].weight == 1.0 and terms["keypoint_ori"].param_dict() == {
+        "sigma": 0.4
+    }
+    assert [t.name for t in env_cfg.reward.terms[:-1]] == [t.name for t in base.reward.terms]
+    # the result round-trips through a run's config file (a resume rebuilds it)
+    assert presets.config_from_json(ckpt.config_to_json(env_cfg)) == env_cfg
+
+
+@pytest.mark.parametrize(
+    ("task", "assignment", "match"),
+    [
+        (
+            "teacher",
+            "env.reward.nope.weight=1",
+            r"'nope' is neither a field of RewardConfig nor a reward term",
+        ),
+        (
+            "teacher",
+            "env.reward.body_ori.nope=1",
+            r"reward term 'body_ori' has no field 'nope'; it has: weight, sigma",
+        ),
+        ("teacher", "env.reward.body_ori=1", r"name a field of the term"),
+        (
+            "teacher",
+            "env.reward.keypoint_ori.sigma=0.3",
+            r"no term 'keypoint_ori'; add it by setting its weight",
+        ),
+        (
+            "teacher",
+            "env.reward.body_ori.weight=inf",
+            r"RewardTerm\(body_ori\)\.weight must be finite",
+        ),
+        ("teacher", "env.reward.body_ori.sigma=abc", r"body_ori.sigma=abc"),
+        (
+            "student-decoupled",
+            "env.reward.keypoint_ori.weight=1",
+            r"a new term 'keypoint_ori' would belong to no group",
+        ),
+    ],
+)
+def test_bad_reward_overrides_name_the_term(task: str, assignment: str, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        presets.apply_overrides(
+            presets.preset(task, "quick"), presets.env_config(task), [assignment]
+        )
+
+
 @pytest.mark.parametrize(
     ("assignment", "match"),
     [

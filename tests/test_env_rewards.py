@@ -183,3 +183,36 @@ def test_feet_pos_is_heading_relative_and_penalises_a_foot_left_on_the_ground() 
         root_w - jnp.array([0.0, 0.0, 0.2]), geo.se3_quat(robot.root_pose_w)
     )
     assert float(term(None, None, after, rewards.KernelParams(0.1))) == pytest.approx(got, rel=1e-5)
+
+
+def test_keypoint_ori_is_heading_relative_and_scores_a_hand_yaw() -> None:
+    yaw = 0.4
+    kp_quat = geo.quat_from_yaw(jnp.array([0.0, 0.2, -0.1]) + yaw)
+    ref = SimpleNamespace(
+        root_pos_w=jnp.array([0.5, -1.0, 0.78]),
+        root_quat_w=geo.quat_from_yaw(yaw),
+        keypoint_pose_w=geo.se3(
+            jnp.array([[0.5, -1.0, 1.2], [0.7, -0.8, 1.0], [0.7, -1.2, 1.0]]), kp_quat
+        ),
+    )
+    # the robot elsewhere, turned by -1.1 rad: the same keypoint orientations relative to it
+    turn = geo.quat_from_yaw(-1.1)
+    robot = SimpleNamespace(
+        root_pose_w=geo.se3(jnp.array([3.0, 2.0, 0.78]), geo.quat_mul(turn, ref.root_quat_w)),
+        keypoint_pose_w=geo.se3(
+            jnp.array([[3.0, 2.0, 1.2], [3.2, 2.2, 1.0], [3.2, 1.8, 1.0]]),
+            geo.quat_mul(jnp.broadcast_to(turn, (3, 4)), kp_quat),
+        ),
+    )
+    after = SimpleNamespace(ref=ref, robot=robot)
+    term = rewards.REWARD_TERMS["keypoint_ori"]
+    sigma = rewards.REWARD_SPECS["keypoint_ori"].defaults.sigma
+    assert sigma == pytest.approx(0.4)
+    got = float(term(None, None, after, rewards.KernelParams(0.4)))
+    assert got == pytest.approx(1.0, abs=1e-5)
+    # the right hand 0.3 rad off in yaw: mean angle^2 = 0.09 / 3 -> exp(-0.03 / 0.16)
+    quat = geo.se3_quat(robot.keypoint_pose_w)
+    quat = quat.at[2].set(geo.quat_mul(geo.quat_from_yaw(0.3), quat[2]))
+    robot.keypoint_pose_w = geo.se3(geo.se3_pos(robot.keypoint_pose_w), quat)
+    got = float(term(None, None, after, rewards.KernelParams(0.4)))
+    assert got == pytest.approx(math.exp(-0.03 / 0.16), rel=1e-4)

@@ -249,8 +249,78 @@ def _is_physics(obj: Any) -> bool:
     return isinstance(obj, PhysicsConfig)
 
 
+def _is_reward(obj: Any) -> bool:
+    from mjx_async.envs.config import RewardConfig
+
+    return isinstance(obj, RewardConfig)
+
+
+def _replace_reward_term(reward: Any, path: Sequence[str], raw: str, full: str) -> Any:
+    """``reward`` with term ``path[0]``'s ``weight`` or one of its params set from ``raw``:
+    ``env.reward.keypoint_ori.weight=0.5``, ``env.reward.body_ori.sigma=0.3``.
+
+    Setting the weight of a registered term the reward lacks adds it with its default
+    params (not to a ``GroupedRewardConfig``: a new term would have no group).
+    """
+    from mjx_async.envs.config import GroupedRewardConfig, RewardTerm, reward_term
+    from mjx_async.envs.rewards import REWARD_SPECS
+
+    name = path[0]
+    terms = {t.name: t for t in reward.terms}
+    if name not in REWARD_SPECS:
+        raise ConfigError(
+            f"--set {full}: {name!r} is neither a field of {type(reward).__name__} nor a reward "
+            f"term; its terms: {', '.join(terms)}; registered: {', '.join(sorted(REWARD_SPECS))}"
+        )
+    if len(path) != 2:
+        raise ConfigError(
+            f"--set {full}: name a field of the term, e.g. env.reward.{name}.weight=... or "
+            f"env.reward.{name}.<param>=..."
+        )
+    field = path[1]
+    if name not in terms:
+        if field != "weight":
+            raise ConfigError(
+                f"--set {full}: the reward has no term {name!r}; add it by setting its "
+                f"weight first (env.reward.{name}.weight=...)"
+            )
+        if isinstance(reward, GroupedRewardConfig):
+            raise ConfigError(
+                f"--set {full}: the reward is grouped ({type(reward).__name__}); a new term "
+                f"{name!r} would belong to no group"
+            )
+        term = reward_term(name, 0.0)
+    else:
+        term = terms[name]
+    weight, params = float(term.weight), dict(term.params)
+    if field == "weight":
+        weight = _parse_value(raw, weight, f"--set {full}")
+    elif field in params:
+        params[field] = _parse_value(raw, params[field], f"--set {full}")
+    else:
+        raise ConfigError(
+            f"--set {full}: reward term {name!r} has no field {field!r}; it has: weight"
+            f"{''.join(', ' + k for k in params)}"
+        )
+    try:
+        new_term = RewardTerm(term.name, weight, tuple(params.items()))
+    except ConfigError as e:
+        raise ConfigError(f"--set {full}: {e}") from e
+    if name in terms:
+        new_terms = tuple(new_term if t.name == name else t for t in reward.terms)
+    else:
+        new_terms = (*reward.terms, new_term)
+    return dataclasses.replace(reward, terms=new_terms)
+
+
 def _replace_path(obj: Any, path: Sequence[str], raw: str, full: str) -> Any:
-    """``obj`` with the field at ``path`` set from ``raw`` (validated by each dataclass)."""
+    """``obj`` with the field at ``path`` set from ``raw`` (validated by each dataclass).
+
+    Inside a ``RewardConfig`` a reward term is addressed by its name (see
+    ``_replace_reward_term``).
+    """
+    if _is_reward(obj) and path[0] not in {f.name for f in dataclasses.fields(obj)}:
+        return _replace_reward_term(obj, path, raw, full)
     if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
         raise ConfigError(f"--set {full}: {'.'.join(path)} is not inside a config dataclass")
     names = [f.name for f in dataclasses.fields(obj)]
