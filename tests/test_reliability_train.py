@@ -6,18 +6,22 @@ built."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from reliability_common import tree_digest, unwritable
 
 from mjx_async.cli import TRAIN_RECORD, main
 from mjx_async.errors import ConfigError, RunFolderError
+from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import checkpoint as ckpt
 from mjx_async.train import runner
-from mjx_async.train.toy import PointMass, point_mass_ppo_config
+from mjx_async.train.toy import PointMass, PointMassState, point_mass_ppo_config
 
 KW = dict(progress=False, tensorboard=False, plots=False, checkpoint_every=1)
 
@@ -69,6 +73,46 @@ def test_changed_num_envs_allowed_keeps_the_learner_and_restarts_the_envs(
     err = capsys.readouterr().err
     assert "the batch changed; every env restarts" in err and "ppo.num_envs" in err
     assert int(out.state.iteration) == 3 and out.state.env_state.pos_m.shape[0] == 16
+
+
+@pytree_dataclass
+class _ExtraState(PointMassState):
+    extra: jax.Array
+
+
+class _PointMassExtra(PointMass):
+    """The point mass with one more env-state leaf (as a reward term added to the G1 env:
+    ``--set env.reward.keypoint_ori.weight=1`` adds ``env_state.reward_terms[...]``)."""
+
+    def reset(self, key: jax.Array) -> _ExtraState:
+        s = super().reset(key)
+        fields = {f.name: getattr(s, f.name) for f in dataclasses.fields(s)}
+        return _ExtraState(**fields, extra=jnp.zeros((), jnp.float32))
+
+
+def test_a_change_of_the_env_state_leaves_keeps_the_learner_and_restarts_the_envs(
+    run2: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    kw = {**KW, "progress": True}
+    learner = ckpt.read_checkpoint(ckpt.latest_checkpoint(run2))[0]
+    out = runner.run_training(
+        _cfg(learning_rate=1e-3),
+        _PointMassExtra(),
+        run2,
+        resume=True,
+        allow_config_change=True,
+        checkpoint_env_state=True,
+        num_iterations=2,
+        **kw,
+    )
+    err = capsys.readouterr().err
+    assert "change the env state's leaves; every env restarts" in err and "learning_rate" in err
+    assert int(out.state.iteration) == 2 and out.state.env_state.extra.shape == (8,)
+    # the learner is the checkpoint's; the envs are fresh (their positions differ)
+    np.testing.assert_array_equal(
+        np.asarray(out.state.params.value[0].w), learner["params.value[0].w"]
+    )
+    assert not np.array_equal(np.asarray(out.state.env_state.pos_m), learner["env_state.pos_m"])
 
 
 def test_corrupt_metrics_csv_names_the_file_and_line(run2: Path) -> None:
@@ -272,3 +316,20 @@ def test_field_added_since_the_save_off_its_default_is_named(run2: Path) -> None
             dataclasses.replace(cfg, **{name: changed}), PointMass(), run2, resume=True, **KW
         )
     assert tree_digest(run2) == before
+
+
+def test_metrics_csv_widens_its_header_for_a_new_column(tmp_path: Path) -> None:
+    path = tmp_path / runner.CSV_NAME
+    log = runner._CsvLog(path, [])
+    log.write({"iteration": 1.0, "reward/body_ori": 0.5})
+    log.close()
+    # a resume whose reward gained a term: the old row keeps its cells, the new one is nan
+    log = runner._CsvLog(path, runner.read_metrics_csv(path))
+    log.write({"iteration": 2.0, "reward/body_ori": 0.6, "reward/keypoint_ori": 0.7})
+    log.write({"iteration": 3.0, "reward/body_ori": 0.7, "reward/keypoint_ori": 0.8})
+    log.close()
+    rows = runner.read_metrics_csv(path)
+    assert [r["iteration"] for r in rows] == [1.0, 2.0, 3.0]
+    assert np.isnan(rows[0]["reward/keypoint_ori"]) and rows[0]["reward/body_ori"] == 0.5
+    assert [r["reward/keypoint_ori"] for r in rows[1:]] == [0.7, 0.8]
+    assert not path.with_name(path.name + ".tmp").exists()

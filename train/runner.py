@@ -226,25 +226,37 @@ def read_metrics_csv(path: str | os.PathLike[str]) -> list[dict[str, float]]:
 
 
 class _CsvLog:
-    """Append-only CSV with a header fixed by the first row; flushed every row."""
+    """Append-only CSV, flushed every row. Its header is the first row's keys; a later row
+    with more keys (a resume that added a reward term) widens it: the file is rewritten
+    once, atomically, the earlier rows' new cells empty (``nan`` when read back)."""
 
     def __init__(self, path: Path, rows: list[dict[str, float]]) -> None:
         self.path = path
-        self.columns: list[str] | None = list(rows[0]) if rows else None
-        tmp = path.with_name(path.name + ".tmp")
+        self.rows = list(rows)
+        self.columns: list[str] = []
+        for r in self.rows:
+            self.columns += [k for k in r if k not in self.columns]
+        self._file = self._rewrite()
+
+    def _rewrite(self) -> Any:
+        tmp = self.path.with_name(self.path.name + ".tmp")
         with open(tmp, "w", newline="") as f:
             if self.columns:
-                w = csv.DictWriter(f, self.columns)
+                w = csv.DictWriter(f, self.columns, restval="")
                 w.writeheader()
-                w.writerows(rows)
-        os.replace(tmp, path)
-        self._file = open(path, "a", newline="")  # noqa: SIM115 (closed in close())
+                w.writerows(self.rows)
+        os.replace(tmp, self.path)
+        return open(self.path, "a", newline="")
 
     def write(self, row: dict[str, float]) -> None:
-        if self.columns is None:
-            self.columns = list(row)
-            csv.DictWriter(self._file, self.columns).writeheader()
-        csv.DictWriter(self._file, self.columns, extrasaction="ignore").writerow(row)
+        self.rows.append(row)
+        added = [k for k in row if k not in self.columns]
+        if added:
+            self.columns += added
+            self._file.close()
+            self._file = self._rewrite()
+        else:
+            csv.DictWriter(self._file, self.columns, restval="").writerow(row)
         self._file.flush()
 
     def close(self) -> None:
@@ -749,9 +761,17 @@ def _resume_state(setup: _Setup) -> _Start:
     )
     # a changed batch cannot continue the stored envs: they restart (the learner stays)
     batch_changed = any(d.rsplit(".", 1)[-1] == "num_envs" for d in diff)
+    why = "the batch changed" if has_env else f"{latest.name} holds no env state"
+    state = None
     if setup.checkpoint_env_state and has_env and not batch_changed:
-        state, info = _load_naming_changes(latest, setup.template, (), diff)
-    else:
+        try:
+            state, info = _load_naming_changes(latest, setup.template, (), diff)
+        except ckpt.CheckpointError:
+            if not _env_state_differs(latest, setup.template):
+                raise
+            # e.g. a reward term added: the stored envs lack its leaves; they restart
+            why = f"the changed {', '.join(diff)} change the env state's leaves"
+    if state is None:
         learner, info = _load_naming_changes(
             latest, learner_part(setup.template), sharding.ENV_BATCHED_FIELDS, diff
         )
@@ -761,7 +781,6 @@ def _resume_state(setup: _Setup) -> _Start:
         )
         state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
         if progress:
-            why = "the batch changed" if has_env else f"{latest.name} holds no env state"
             print(
                 f"run_training: {why}; every env restarts with a fresh reset",
                 file=sys.stderr,
@@ -995,6 +1014,14 @@ def newest_readable_checkpoint(
     raise ckpt.CheckpointError(
         f"no readable checkpoint in {ckpt.checkpoint_dir(run_dir)}: {'; '.join(skipped)}"
     )
+
+
+def _env_state_differs(path: Path, like: Any) -> bool:
+    """Whether the checkpoint's env-state leaves are not the names of ``like``'s."""
+    stored = {k for k in ckpt.stored_leaf_names(path) if k.startswith("env_state")}
+    paths = jax.tree_util.tree_flatten_with_path(like)[0]
+    wanted = {k for k in (ckpt.leaf_key(p) for p, _ in paths) if k.startswith("env_state")}
+    return stored != wanted
 
 
 def _load_naming_changes(
