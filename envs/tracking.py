@@ -597,6 +597,29 @@ class TrackingEnv:
         state = state.replace(metrics=self.metrics(state))
         return _strong(self._with_noise(self._with_observations(state), k_noise))
 
+    def with_data(self, bank: MotionBank, guidance: GuidanceBank | None) -> TrackingEnv:
+        """This env reading ``bank`` and ``guidance`` (a shallow copy; nothing else changes).
+
+        For a jitted function that takes the clips as an argument instead of closing over
+        them: traced arrays of the same shapes (``env.bank``, ``env.guidance`` passed
+        through ``jax.jit``) keep the clips out of the compiled program's constants, which
+        otherwise hold every clip (GBs for long real clips, compiled slowly).
+
+        Raises:
+          ConfigError: a bank or guidance of other clips (names) than this env's, or
+            guidance given to an env built without it (or the reverse).
+        """
+        if tuple(bank.names) != tuple(self.bank.names):
+            raise ConfigError("with_data: the bank's clips are not this env's (names differ)")
+        if (guidance is None) != (self.guidance is None):
+            raise ConfigError(
+                "with_data: guidance must be given exactly when the env was built with it"
+            )
+        env = copy.copy(self)
+        env.bank = bank
+        env.guidance = guidance
+        return env
+
     def with_fixed_pace(self, pace: Array | float) -> TrackingEnv:
         """This env with every episode at ``pace`` (a shallow copy; ``pace`` may be a traced
         float32 scalar, so that one compiled evaluation serves every pace: the ``speed``

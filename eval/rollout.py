@@ -480,16 +480,22 @@ class Evaluator:
         record_plans = settings.record_plans
         offset, dynamic, paced = self._offset, self._dynamic_period, self._dynamic_pace
 
-        def env_at(period: Any, pace: Any) -> Any:
-            e = env.with_update_period(period) if dynamic else env
+        # The clips (and their guidance) are arguments of the compiled functions, not
+        # constants closed over: long real clips are GBs, which XLA compiles slowly.
+        data_arg = hasattr(env, "with_data")
+        self._data = jax.device_put((env.bank, env.guidance)) if data_arg else None
+
+        def env_at(period: Any, pace: Any, data: Any) -> Any:
+            e = env.with_data(*data) if data_arg else env
+            e = e.with_update_period(period) if dynamic else e
             return e.with_fixed_pace(pace) if paced else e
 
         def chunk(
-            state: Any, rate: Any, period: Any, pace: Any, params: Any
+            state: Any, rate: Any, period: Any, pace: Any, params: Any, data: Any
         ) -> tuple[Any, dict[str, Any]]:
             def body(carry: tuple[Any, Any, Any], _: Any) -> tuple[tuple[Any, Any, Any], Any]:
                 state, rate, period = carry
-                e = env_at(period, pace)
+                e = env_at(period, pace, data)
                 if replay:
                     nxt = jax.vmap(functools.partial(replay_step, e))(state)
                 else:
@@ -505,8 +511,8 @@ class Evaluator:
             )
             return state, rec
 
-        def reset(keys: Any, clips: Any, frames: Any, period: Any, pace: Any) -> Any:
-            return jax.vmap(env_at(period, pace).reset_at)(keys, clips, frames)
+        def reset(keys: Any, clips: Any, frames: Any, period: Any, pace: Any, data: Any) -> Any:
+            return jax.vmap(env_at(period, pace, data).reset_at)(keys, clips, frames)
 
         self._chunk_fn = jax.jit(chunk)
         self._reset_fn = jax.jit(reset)
@@ -658,13 +664,14 @@ class Evaluator:
                 jnp.zeros(B, jnp.int32),
                 period,
                 pace_arg,
+                self._data,
             )
             chunks: list[dict[str, np.ndarray]] = []
             steps = bank_steps[padded]
             fell = np.zeros(B, bool)
             t = 0
             while t < int(steps[:real].max()):
-                state, rec = self._chunk_fn(state, rate_arg, period, pace_arg, params)
+                state, rec = self._chunk_fn(state, rate_arg, period, pace_arg, params, self._data)
                 rec = jax.device_get(rec)
                 chunks.append(rec)
                 k = min(self.settings.chunk_steps, total - t)

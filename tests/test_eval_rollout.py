@@ -327,3 +327,32 @@ def test_progress_says_when_it_compiles_and_after_each_batch(env) -> None:
     again: list[str] = []
     ev.run(progress=again.append)
     assert [x.split(" (")[0] for x in again] == ["batch 1/2 done", "batch 2/2 done"]
+
+
+def test_the_clips_are_arguments_of_the_compiled_evaluation_not_constants(env, hold) -> None:
+    """Closed over, the bank (and any guidance) became constants of the compiled program:
+    2.1 GB for the ood suite's 152 clips, which XLA compiled for over 25 min on a CPU."""
+    import jax
+    import jax.numpy as jnp
+
+    ev, _ = hold
+    bank_bytes = sum(np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(env.bank))
+    assert bank_bytes > 100_000
+    b = ev.batch
+    args = (
+        ev._keys(ev.clip_ids[:b]),
+        jnp.asarray(ev.clip_ids[:b], jnp.int32),
+        jnp.zeros(b, jnp.int32),
+        ev._period_steps(None),
+        jnp.float32(1.0),
+        ev._data,
+    )
+    state = ev._reset_fn(*args)
+    traced = [
+        ev._reset_fn.trace(*args),
+        ev._chunk_fn.trace(state, jnp.float32(1.0), args[3], args[4], ev._params, ev._data),
+    ]
+    for t in traced:
+        consts = sum(getattr(c, "nbytes", 0) for c in t.jaxpr.consts)
+        # the model's and the robot's own arrays remain; no clip array is among them
+        assert consts < bank_bytes / 4, (consts, bank_bytes)
