@@ -603,7 +603,8 @@ class TrackingEnv:
         For a jitted function that takes the clips as an argument instead of closing over
         them: traced arrays of the same shapes (``env.bank``, ``env.guidance`` passed
         through ``jax.jit``) keep the clips out of the compiled program's constants, which
-        otherwise hold every clip (GBs for long real clips, compiled slowly).
+        otherwise hold every clip (GBs for long real clips, compiled slowly). The bank's
+        ``lengths`` stay this env's own (concrete: host code reads them).
 
         Raises:
           ConfigError: a bank or guidance of other clips (names) than this env's, or
@@ -616,7 +617,9 @@ class TrackingEnv:
                 "with_data: guidance must be given exactly when the env was built with it"
             )
         env = copy.copy(self)
-        env.bank = bank
+        # the clip lengths stay concrete: host code sizes things by them (the reset
+        # sampler's bins); they are N integers
+        env.bank = bank.replace(lengths=self.bank.lengths)
         env.guidance = guidance
         return env
 

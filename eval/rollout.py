@@ -482,7 +482,7 @@ class Evaluator:
 
         # The clips (and their guidance) are arguments of the compiled functions, not
         # constants closed over: long real clips are GBs, which XLA compiles slowly.
-        data_arg = hasattr(env, "with_data")
+        data_arg = callable(getattr(type(env), "with_data", None))  # not a forwarding wrapper
         self._data = jax.device_put((env.bank, env.guidance)) if data_arg else None
 
         def env_at(period: Any, pace: Any, data: Any) -> Any:

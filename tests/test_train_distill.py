@@ -600,3 +600,49 @@ def test_distill_iteration_on_tracking_env(tracking_env) -> None:
     assert float(metrics.update.parts.estimator_loss) > 0.0
     lambda_act = float(metrics.update.parts.lambda_act)
     np.testing.assert_allclose(lambda_act, 0.75, rtol=1e-6)  # iteration 1
+
+
+def test_the_training_iteration_takes_the_clips_as_an_argument(tracking_env) -> None:
+    """Closed over, every clip (and any MPC guidance) is a constant of the compiled
+    iteration: GBs with long real clips, compiled slowly. JAX warns above
+    ``jax_captured_constants_warn_bytes``; set to a quarter of the bank, it stays quiet."""
+    import warnings
+
+    bank_bytes = sum(np.asarray(x).nbytes for x in jax.tree.leaves(tracking_env.bank))
+    cfg = ds.DistillConfig(
+        ppo=ppo.PPOConfig(
+            num_envs=2,
+            num_steps=2,
+            num_iterations=1,
+            num_epochs=1,
+            num_minibatches=1,
+            value_hidden=(8,),
+        ),
+        student=ds.StudentArch(
+            encoder_hidden=(8,), latent_size=4, estimator_hidden=(8,), policy_hidden=(8,)
+        ),
+    )
+    teacher = ds.random_teacher(
+        jax.random.PRNGKey(1),
+        tracking_env.teacher_observation_size,
+        tracking_env.action_size,
+        hidden=(8,),
+    )
+    from mjx_async.train.env_protocol import env_data, env_with_data
+
+    data = env_data(tracking_env)
+    old = jax.config.jax_captured_constants_warn_bytes
+    jax.config.update("jax_captured_constants_warn_bytes", bank_bytes // 4)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            init = jax.jit(lambda k, d: ds.init(cfg, env_with_data(tracking_env, d), teacher, k))
+            state = init(jax.random.PRNGKey(0), data)
+            state, _ = ds.make_distill_iteration(cfg, tracking_env, teacher)(state)
+            jax.block_until_ready(state)
+            # the same iteration closing over the env does capture the clips
+            jax.jit(lambda s: ds.train_iteration(cfg, tracking_env, teacher, s)).lower(state)
+    finally:
+        jax.config.update("jax_captured_constants_warn_bytes", old)
+    big = [str(w.message) for w in caught if "large amount of constants" in str(w.message)]
+    assert len(big) == 1, big  # the closing-over trace only

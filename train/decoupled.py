@@ -62,7 +62,7 @@ from mjx_async.pytree import pytree_dataclass
 from mjx_async.robot import JOINT_NAMES, UPPER_BODY_JOINT_NAMES
 from mjx_async.train import distill, optim, ppo, rollout_common, sharding
 from mjx_async.train import networks as nets
-from mjx_async.train.env_protocol import Env
+from mjx_async.train.env_protocol import Env, env_data, env_with_data
 from mjx_async.train.normalizer import normalize, normalizer_update
 
 #: The two modules, in the order of every ``[..., M]`` axis of this module.
@@ -869,8 +869,11 @@ def make_decoupled_iteration(
         sharded = sharding.shard_jit(step, mesh, state_like, leading=1)
         teacher_on_mesh = sharding.put_replicated(teacher, mesh)
         return lambda state: sharded(teacher_on_mesh, ppo.unalias(state))
-    jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=1)
-    return lambda state: jitted(teacher, ppo.unalias(state))
+    data = env_data(env)  # the clips are an argument, not constants of the program
+    jitted = jax.jit(
+        lambda d, t, s: train_iteration(cfg, env_with_data(env, d), t, s), donate_argnums=2
+    )
+    return lambda state: jitted(data, teacher, ppo.unalias(state))
 
 
 # ----------------------------------------------------------------------------- export

@@ -62,7 +62,7 @@ from mjx_async.numpy_policy import NORMALIZER_EPS, NumpyPolicy
 from mjx_async.pytree import fields_of, pytree_dataclass, static_field
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, ppo, rollout_common, sharding
-from mjx_async.train.env_protocol import Env, init_reset_sampler
+from mjx_async.train.env_protocol import Env, env_data, env_with_data, init_reset_sampler
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
@@ -1040,9 +1040,12 @@ def make_distill_iteration(
             return sharded(teacher_on_mesh, ppo.unalias(state))
 
         return sharded_iteration
-    jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=1)
+    data = env_data(env)  # the clips are an argument, not constants of the program
+    jitted = jax.jit(
+        lambda d, t, s: train_iteration(cfg, env_with_data(env, d), t, s), donate_argnums=2
+    )
 
     def iteration(state: DistillState) -> tuple[DistillState, DistillIterationMetrics]:
-        return jitted(teacher, ppo.unalias(state))
+        return jitted(data, teacher, ppo.unalias(state))
 
     return iteration

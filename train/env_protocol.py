@@ -130,3 +130,25 @@ def reset_sampler_stats(env: Any, sampler: Any) -> Any:
     if sampler is None or not callable(stats):
         return None
     return stats(sampler)
+
+
+def env_data(env: Any) -> Any:
+    """The clip arrays of an env whose class has ``with_data`` (``(bank, guidance)``, on
+    the device), to pass to a jitted function as an argument; ``None`` for any other env.
+
+    A jitted training iteration that closes over the env holds every clip as a constant of
+    its program (and the MPC guidance with it): with long real clips that is GBs, which
+    XLA compiles slowly. ``env_with_data`` inside the jitted function reads them from the
+    argument instead.
+    """
+    # the env's own class must define it: a wrapper that forwards attributes to an inner
+    # env would hand back the inner env, without the wrapper
+    if not callable(getattr(type(env), "with_data", None)):
+        return None
+    return jax.device_put((env.bank, env.guidance))
+
+
+def env_with_data(env: Any, data: Any) -> Any:
+    """``env`` reading the (traced) clip arrays ``data`` of ``env_data``; ``env`` itself
+    when ``data`` is ``None``."""
+    return env if data is None else env.with_data(*data)

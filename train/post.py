@@ -51,7 +51,7 @@ from mjx_async.errors import ConfigError, MjxAsyncError
 from mjx_async.pytree import fields_of, pytree_dataclass, static_field
 from mjx_async.train import distill, optim, ppo, sharding
 from mjx_async.train import networks as nets
-from mjx_async.train.env_protocol import Env
+from mjx_async.train.env_protocol import Env, env_data, env_with_data
 from mjx_async.train.inference import frozen_mean_action
 from mjx_async.train.normalizer import (
     NormalizerState,
@@ -515,10 +515,13 @@ def make_post_iteration(
         sharded = sharding.shard_jit(step, mesh, state_like, leading=1)
         consts = sharding.put_replicated((frozen, fk), mesh)
         return lambda state: sharded(consts, ppo.unalias(state))
-    jitted = jax.jit(
-        lambda consts, s: train_iteration(cfg, env, consts[0], consts[1], s), donate_argnums=1
-    )
-    return lambda state: jitted((frozen, fk), ppo.unalias(state))
+    data = env_data(env)  # the clips are an argument, not constants of the program
+
+    def one(d: Any, consts: Any, s: distill.DistillState) -> Any:
+        return train_iteration(cfg, env_with_data(env, d), consts[0], consts[1], s)
+
+    jitted = jax.jit(one, donate_argnums=2)
+    return lambda state: jitted(data, (frozen, fk), ppo.unalias(state))
 
 
 # ----------------------------------------------------------------------------- loading pi_0

@@ -46,7 +46,7 @@ from mjx_async.errors import ConfigError
 from mjx_async.pytree import pytree_dataclass
 from mjx_async.train import networks as nets
 from mjx_async.train import optim, rollout_common, sharding
-from mjx_async.train.env_protocol import Env, init_reset_sampler
+from mjx_async.train.env_protocol import Env, env_data, env_with_data, init_reset_sampler
 from mjx_async.train.normalizer import (
     NormalizerState,
     normalize,
@@ -824,10 +824,11 @@ def make_iteration(
         step = functools.partial(train_iteration, cfg, env, mesh=mesh)
         sharded = sharding.shard_jit(step, mesh, state_like)
         return lambda state: sharded(unalias(state))
-    jitted = jax.jit(functools.partial(train_iteration, cfg, env), donate_argnums=0)
+    data = env_data(env)  # the clips are an argument, not constants of the program
+    jitted = jax.jit(lambda d, s: train_iteration(cfg, env_with_data(env, d), s), donate_argnums=1)
 
     def iteration(state: TrainState) -> tuple[TrainState, IterationMetrics]:
-        return jitted(unalias(state))
+        return jitted(data, unalias(state))
 
     return iteration
 

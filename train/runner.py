@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -51,6 +50,7 @@ import numpy as np
 from mjx_async.errors import ConfigError, MjxAsyncError, RunFolderError
 from mjx_async.train import checkpoint as ckpt
 from mjx_async.train import distill, distributed, ppo, sharding
+from mjx_async.train.env_protocol import env_data, env_with_data
 
 CONFIG_NAME = "config.json"
 CSV_NAME = "metrics.csv"
@@ -496,7 +496,9 @@ class _Setup:
     mesh: jax.sharding.Mesh | None
     main_process: bool
     progress: bool
-    init_fn: Callable[[jax.Array], Any]
+    init_fn: Callable[..., Any]
+    #: the env's clip arrays (``env_protocol.env_data``), ``init_fn``'s second argument
+    env_data: Any
     config: dict[str, Any]
     parts: tuple[str, ...]
     steps_per_iteration: int
@@ -629,6 +631,7 @@ def _prepare_run(
         main_process=main_process,
         progress=progress,
         init_fn=init_fn,
+        env_data=env_data(env),
         config=config,
         parts=parts,
         steps_per_iteration=steps_per_iteration,
@@ -667,25 +670,36 @@ def _make_init_fn(
     teacher: distill.Teacher | None,
     opts: RunOptions,
     is_distill: bool,
-) -> Callable[[jax.Array], Any]:
-    """Check ``env`` (and ``teacher``) against ``cfg`` and return its ``key -> state`` init."""
+) -> Callable[..., Any]:
+    """Check ``env`` (and ``teacher``) against ``cfg`` and return its init,
+    ``init_fn(key, data=None) -> state``: ``data`` is the env's clip arrays
+    (``env_protocol.env_data``) passed to a jitted init as an argument, so that the clips
+    are not constants of its program."""
     from mjx_async.train import decoupled, post
 
-    if isinstance(cfg, post.PostConfig):  # post-training: ``teacher`` is the frozen pi_0
+    is_post = isinstance(cfg, post.PostConfig)  # post-training: ``teacher`` is the frozen pi_0
+    is_decoupled = isinstance(cfg, decoupled.DecoupledConfig)  # the Decoupled baseline
+    if is_post:
         post.check_env(env, teacher, cfg)  # type: ignore[arg-type]
-        init_fn: Callable[[jax.Array], Any] = functools.partial(post.init, cfg, env, teacher)
-    elif isinstance(cfg, decoupled.DecoupledConfig):  # two modules (the Decoupled baseline)
+    elif is_decoupled:
         decoupled.check_env(env, teacher, cfg)
-        init_fn = functools.partial(decoupled.init, cfg, env, teacher)
     elif is_distill:
         distill.check_env(env, teacher, cfg)
-        init_fn = functools.partial(distill.init, cfg, env, teacher)
-        if opts.warm_start is not None:
-            cold, pretrained = init_fn, opts.warm_start
-            init_fn = lambda key: post.warm_state(cold(key), pretrained)  # noqa: E731
     else:
         ppo.check_env(env)
-        init_fn = functools.partial(ppo.init, cfg, env)
+    pretrained = opts.warm_start
+
+    def init_fn(key: jax.Array, data: Any = None) -> Any:
+        e = env_with_data(env, data)
+        if is_post:
+            return post.init(cfg, e, teacher, key)  # type: ignore[arg-type]
+        if is_decoupled:
+            return decoupled.init(cfg, e, teacher, key)
+        if not is_distill:
+            return ppo.init(cfg, e, key)  # type: ignore[arg-type]
+        state = distill.init(cfg, e, teacher, key)  # type: ignore[arg-type]
+        return state if pretrained is None else post.warm_state(state, pretrained)
+
     return init_fn
 
 
@@ -729,10 +743,12 @@ def _start_state(setup: _Setup) -> _Start:
         if opts.resume and setup.progress:
             print(f"run_training: nothing to resume in {run_dir}; starting fresh", file=sys.stderr)
         if setup.mesh is None:
-            state = jax.jit(setup.init_fn)(jax.random.PRNGKey(opts.seed))
+            state = jax.jit(setup.init_fn)(jax.random.PRNGKey(opts.seed), setup.env_data)
         else:
             shardings = sharding.state_shardings(setup.mesh, setup.template)
-            state = jax.jit(setup.init_fn, out_shardings=shardings)(jax.random.PRNGKey(opts.seed))
+            state = jax.jit(setup.init_fn, out_shardings=shardings)(
+                jax.random.PRNGKey(opts.seed), setup.env_data
+            )
         begin = _Start(state=state, latest=latest, wall_offset=0.0, env_steps_offset=0, history=[])
     if setup.main_process:
         _write_json(run_dir / CONFIG_NAME, setup.config)
@@ -777,7 +793,7 @@ def _resume_state(setup: _Setup) -> _Start:
         )
         # every env starts a fresh episode (keyed by the seed and the iteration)
         fresh = jax.jit(setup.init_fn)(
-            jax.random.fold_in(jax.random.PRNGKey(opts.seed), info.iteration)
+            jax.random.fold_in(jax.random.PRNGKey(opts.seed), info.iteration), setup.env_data
         )
         state = learner.replace(**{f: getattr(fresh, f) for f in sharding.ENV_BATCHED_FIELDS})
         if progress:
