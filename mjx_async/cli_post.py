@@ -2,7 +2,8 @@
 
 The env is the student's own: the ``env`` of its checkpoint's run (``train.json``) or of
 its export's metadata (``async3pt`` for ASYNC-3PT, ``async_ca`` for ASYNC-CA), with the
-env config of its checkpoint (an export: the registry default), then ``--set env.*``.
+env config of its checkpoint (an export: the registry default) less the terminations
+``post.POST_DROPPED_TERMINATIONS``, then ``--set env.*``.
 Everything about ``--from`` is checked before anything is written. The algorithm is
 ``mjx_async.train.post``.
 """
@@ -105,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
     env_sets = [s for s in args.set if s.startswith(presets.ENV_PREFIX)]
     algo_sets = [s for s in args.set if not s.startswith(presets.ENV_PREFIX)]
     placeholder = post.PostConfig()
+    env_cfg = post.post_env_config(env_cfg)
     _, env_cfg = presets.apply_overrides(placeholder, env_cfg, env_sets)
     motions = [Path(m) for m in args.motions]
     env = cli._build_env(env_name, env_cfg, motions, args.guidance)

@@ -81,8 +81,10 @@ def test_overrides_walk_the_dataclasses() -> None:
             "lambda_act_end=0.25",
             "env.planner.update_rate_hz=2",
             "env.action_scale=0.5",
+            "env.termination.terms=anchor_height, anchor_orientation,nan_state",
         ],
     )
+    assert env_cfg.termination.terms == ("anchor_height", "anchor_orientation", "nan_state")
     assert cfg.ppo.num_envs == 6 and cfg.ppo.value_hidden == (32, 16)
     assert cfg.ppo.learning_rate == 1.0 and isinstance(cfg.ppo.learning_rate, float)
     assert cfg.ppo.value_clip_eps is None and cfg.ppo.normalize_obs is False

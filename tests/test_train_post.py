@@ -483,6 +483,9 @@ def test_train_post_end_to_end_resume_and_export(tiny_motions: Path, tmp_path: P
     assert main([*argv, "--iterations", "2"]) == 0
     record = json.loads((run / TRAIN_RECORD).read_text())
     assert record["task"] == "post" and record["env_name"] == "async3pt"
+    # the student's env less ee_height (post.POST_DROPPED_TERMINATIONS): falls still end
+    terms = json.loads((run / runner.CONFIG_NAME).read_text())["env"]["termination"]["terms"]
+    assert "ee_height" not in terms and {"anchor_height", "anchor_orientation"} <= set(terms)
     assert main([*argv, "--resume"]) == 0
     rows = runner.read_metrics_csv(run / runner.CSV_NAME)
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
@@ -563,3 +566,16 @@ def test_the_progress_bar_names_the_kind_of_run() -> None:
     assert runner._progress_label(post.preset("quick", arch)) == "post"
     assert runner._progress_label(ds.DistillConfig()) == "distill"
     assert runner._progress_label(ppo.PPOConfig()) == "ppo"
+
+
+def test_the_post_env_drops_the_whole_body_end_effector_termination() -> None:
+    from mjx_async.envs.registry import get_config
+
+    for name in ("async3pt", "async_ca"):
+        student = get_config(name)
+        assert "ee_height" in student.termination.terms
+        cfg = post.post_env_config(student)
+        assert cfg.termination.terms == tuple(
+            t for t in student.termination.terms if t != "ee_height"
+        )
+        assert cfg.reward == student.reward and cfg.planner == student.planner

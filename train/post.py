@@ -138,6 +138,23 @@ class PostConfig(distill.DistillConfig):
             )
 
 
+#: Termination terms a post-training env drops from its student's env: ``ee_height`` (a
+#: hand or foot 0.25 m off its reference height) is a whole-body tracking criterion. On the
+#: real OOD clips it ended 92 % of the post-training episodes after about 1 s (47 steps),
+#: while evaluation ends a rollout only when the robot falls: the policy never trained
+#: past the first second of a clip. Falls (``anchor_height``, ``anchor_orientation``) and
+#: the 0.5 m lag (``anchor_xy``) still end an episode.
+POST_DROPPED_TERMINATIONS: tuple[str, ...] = ("ee_height",)
+
+
+def post_env_config(env_cfg: Any) -> Any:
+    """The env config a post-training run uses: its student's, without
+    ``POST_DROPPED_TERMINATIONS`` (``--set env.termination.terms=...`` still sets them)."""
+    term = env_cfg.termination
+    kept = tuple(t for t in term.terms if t not in POST_DROPPED_TERMINATIONS)
+    return dataclasses.replace(env_cfg, termination=dataclasses.replace(term, terms=kept))
+
+
 def post_config(**changes: Any) -> PostConfig:
     """A fresh default post-training config; ``changes`` override any field."""
     return dataclasses.replace(PostConfig(), **changes)

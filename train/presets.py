@@ -231,6 +231,9 @@ def _parse_value(raw: str, current: Any, where: str) -> Any:
             value = (value,)
         elif isinstance(value, list):
             value = tuple(value)
+        elif isinstance(value, str) and all(isinstance(c, str) for c in current):
+            # names: a,b,c (a tuple of strings, e.g. env.termination.terms)
+            value = tuple(w.strip() for w in value.split(",") if w.strip())
         if not isinstance(value, tuple):
             raise ConfigError(f"{where}: expected a tuple like 256,128, got {raw!r}")
     elif isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
