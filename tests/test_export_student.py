@@ -467,3 +467,20 @@ def test_student_without_estimator_head_exports_and_matches_jax(tmp_path: Path) 
     total, parts = distill.distill_loss(cfg, net, state.params, mb, 1.0, 1.0)
     assert np.isfinite(float(total))
     assert float(parts.estimator_loss) == 0.0 and float(parts.action_loss) > 0.0
+
+
+def test_the_sizing_env_of_an_async_ca_export_does_not_warn_about_guidance(caplog) -> None:
+    """`export` sizes the observations on an env built without guidance; the warning that
+    such an env stands in the motion's own base concerns rollouts, not an export."""
+    import logging
+
+    from mjx_async import cli
+    from mjx_async.envs import guidance as guide_lib
+    from mjx_async.envs.registry import get_config
+
+    before = guide_lib._warned_reference
+    with caplog.at_level(logging.WARNING, logger=guide_lib.__name__):
+        env = cli._sizing_env("async_ca", get_config("async_ca"))
+    assert env.guidance is None and env.uses_guidance
+    assert not [r for r in caplog.records if "no MPC guidance given" in r.getMessage()]
+    assert guide_lib._warned_reference == before  # a later env without guidance still warns
