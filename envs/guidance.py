@@ -40,9 +40,10 @@ plan, not of the env's (robot-anchored) plan, which only exists at run time.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import jax
@@ -338,6 +339,19 @@ def warn_reference_guidance(env_name: str = "") -> None:
         f"{env_name}: " if env_name else "",
         SOURCE_REFERENCE,
     )
+
+
+@contextlib.contextmanager
+def reference_guidance_unannounced() -> Iterator[None]:
+    """Build envs without ``warn_reference_guidance``'s message (e.g. one that only sizes an
+    export's observations, never rolled out); an env built afterwards still warns."""
+    global _warned_reference
+    before = _warned_reference
+    _warned_reference = True
+    try:
+        yield
+    finally:
+        _warned_reference = before
 
 
 # --------------------------------------------------------------------------- lookup

@@ -65,6 +65,7 @@ import numpy as np
 from mjx_async.errors import ConfigError
 from mjx_async.eval.metrics import RolloutBatch
 from mjx_async.eval.policies import EvalPolicy
+from mjx_async.train.env_protocol import env_data, env_with_data
 
 #: Per-step scalar fields of a record (besides the arrays of the robot / reference).
 METRIC_KEYS: tuple[str, ...] = (
@@ -482,11 +483,10 @@ class Evaluator:
 
         # The clips (and their guidance) are arguments of the compiled functions, not
         # constants closed over: long real clips are GBs, which XLA compiles slowly.
-        data_arg = callable(getattr(type(env), "with_data", None))  # not a forwarding wrapper
-        self._data = jax.device_put((env.bank, env.guidance)) if data_arg else None
+        self._data = env_data(env)
 
         def env_at(period: Any, pace: Any, data: Any) -> Any:
-            e = env.with_data(*data) if data_arg else env
+            e = env_with_data(env, data)
             e = e.with_update_period(period) if dynamic else e
             return e.with_fixed_pace(pace) if paced else e
 

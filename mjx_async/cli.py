@@ -8,7 +8,6 @@ not use. Errors of the project's hierarchy print one clear line and exit with st
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 import sys
 from collections.abc import Sequence
@@ -671,16 +670,10 @@ def _sizing_env(env_name: str, env_cfg: object) -> object:
     bank = MotionBank.from_clips([generate_clip("reach", 0, 2.0)])
     # an ASYNC-CA env built without guidance warns that it stands in the motion's own base:
     # true, and irrelevant here (nothing of this env is rolled out)
-    from mjx_async.envs import guidance as guide_lib
+    from mjx_async.envs.guidance import reference_guidance_unannounced
 
-    log = logging.getLogger(guide_lib.__name__)
-    level, warned = log.level, guide_lib._warned_reference
-    log.setLevel(logging.ERROR)
-    try:
+    with reference_guidance_unannounced():
         return make_env(env_name, bank, env_cfg)  # type: ignore[arg-type]
-    finally:
-        log.setLevel(level)
-        guide_lib._warned_reference = warned  # a later env without guidance still warns
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
