@@ -165,3 +165,42 @@ def test_schedule_config_rejects_bad_values() -> None:
         optim.ScheduleConfig("exponential")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=r"ScheduleConfig\.total_steps"):
         optim.ScheduleConfig("linear", 1e-3, 0.0, 0)
+
+
+def test_a_leaf_held_by_step_scale_starts_at_steps_of_lr_not_several_times_it() -> None:
+    """Post-training's critic warm-up holds the actor still for hundreds of steps. Held by
+    ``step_scale = 0`` its moments follow its gradient, and its first step is ~lr; held by
+    a zero gradient, its moments start from zero late in the shared step count and its
+    first steps are 2-4.4x lr (the first actor iteration's KL blow-up)."""
+    cfg = optim.AdamConfig()
+    lr, g, held = 1e-3, {"w": jnp.full((3,), 0.5)}, 600
+    p0 = {"w": jnp.zeros((3,))}
+
+    def first_steps(scale_held: float, grad_held: float) -> np.ndarray:
+        params, state = p0, optim.adam_init(p0)
+        for _ in range(held):
+            gh = jax.tree_util.tree_map(lambda x: grad_held * x, g)
+            params, state = optim.adam_step(params, gh, state, lr, cfg, {"w": scale_held})
+        assert np.all(np.asarray(params["w"]) == 0.0)  # held still either way
+        sizes = []
+        for _ in range(20):
+            before = np.asarray(params["w"])
+            params, state = optim.adam_step(params, g, state, lr, cfg, {"w": 1.0})
+            sizes.append(float(np.max(np.abs(np.asarray(params["w"]) - before))))
+        return np.asarray(sizes)
+
+    by_scale = first_steps(0.0, 1.0)
+    by_zero_grad = first_steps(1.0, 0.0)
+    np.testing.assert_allclose(by_scale, lr, rtol=1e-4)
+    assert by_zero_grad[0] > 2.0 * lr and by_zero_grad.max() > 4.0 * lr
+
+
+def test_step_scale_none_is_the_plain_step_bitwise() -> None:
+    params, grad = _problem()
+    state = optim.adam_init(params)
+    g = grad(params)
+    ones = jax.tree_util.tree_map(lambda _: jnp.ones(()), params)
+    a, sa = optim.adam_step(params, g, state, 1e-3, optim.AdamConfig())
+    b, sb = optim.adam_step(params, g, state, 1e-3, optim.AdamConfig(), ones)
+    for x, y in zip(jax.tree_util.tree_leaves((a, sa)), jax.tree_util.tree_leaves((b, sb))):
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes()

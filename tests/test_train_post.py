@@ -224,10 +224,28 @@ def test_gradients_flow_only_into_pi_1_and_the_gate_freezes_the_actor(g1: Any) -
     same = params.replace(student=frozen.params)
     _, parts = post.post_loss(cfg, net, fk, frozen, same, same_mb, 1.0, 1.0, 1.0)
     assert float(parts.action_loss) == 0.0 and float(parts.fk_loss) == 0.0
-    # critic warm-up: the actor's gradient is exactly zero, the critic's is not
+    # the gate is recorded, not in the loss: update() gates the actor's step instead
     g_warm = jax.grad(loss)(params, frozen, 0.0)
-    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree_util.tree_leaves(g_warm.student))
-    assert any(float(jnp.max(jnp.abs(x))) > 0.0 for x in jax.tree_util.tree_leaves(g_warm.value))
+    assert _bytes(g_warm) == _bytes(g_params)
+
+
+def test_the_critic_warm_up_holds_the_actor_still_while_its_moments_follow_its_gradient(
+    g1: Any,
+) -> None:
+    env = _synth_env(g1)
+    cfg = _synth_post_cfg(critic_warmup_iterations=1)
+    frozen = _frozen(cfg, env)
+    fk = post.guidance_fk(cfg, env)
+    state = post.init(cfg, env, frozen, jax.random.PRNGKey(0))
+    state, batch, _ = post.rollout(cfg, env, frozen, state)
+    warm, _ = post.update(cfg, env, frozen, fk, state, batch)  # iteration 0: warm-up
+    assert _bytes(warm.params.student) == _bytes(state.params.student)
+    assert _bytes(warm.params.value) != _bytes(state.params.value)
+    # Adam's moments of the held actor are those of its real gradient, not zeros
+    moments = jax.tree_util.tree_leaves(warm.opt_state.mu.student)
+    assert any(float(jnp.max(jnp.abs(m))) > 0.0 for m in moments)
+    acting, _ = post.update(cfg, env, frozen, fk, state.replace(iteration=1), batch)
+    assert _bytes(acting.params.student) != _bytes(state.params.student)
 
 
 def test_pi_0_acts_through_make_inference_fn(g1: Any) -> None:
@@ -292,7 +310,7 @@ def test_post_loss_and_its_gradient_are_the_hand_composed_ones_bitwise(g1: Any) 
             + cfg.lambda_fk * fkl
             + lam_se * se.total
         )
-        return gate * actor + p.vf_coef * vl
+        return actor + p.vf_coef * vl
 
     def loss(prm: Any) -> jax.Array:
         return post.post_loss(cfg, net, fk, frozen, prm, mb, lam_act, lam_se, gate)[0]

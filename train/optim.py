@@ -88,6 +88,7 @@ def adam_step(
     state: AdamState,
     lr: jax.Array | float,
     cfg: AdamConfig,
+    step_scale: PyTree | None = None,
 ) -> tuple[PyTree, AdamState]:
     """One Adam / AdamW step.
 
@@ -97,6 +98,13 @@ def adam_step(
       state: the optimiser state from ``adam_init`` or a previous step.
       lr: learning rate, a float or a ``[]`` array (may be traced: schedules, KL-adaptive).
       cfg: the static hyper-parameters.
+      step_scale: ``None``, or a multiplier of each leaf's step, same structure as
+        ``params`` (leaves ``[]`` or broadcastable). The moments follow ``grads`` whatever
+        the scale, so a leaf held still (scale 0) while its gradient is real starts moving
+        with moments of that gradient, at steps of about ``lr``. Held still by a zero
+        gradient instead, its moments would start from zero late in the shared step count
+        and its first steps would be 2-4.4x ``lr`` after 600 held steps (its second moment is
+        bias-corrected by a step count it never had).
 
     Returns:
       ``(new_params, new_state)``.
@@ -110,13 +118,18 @@ def adam_step(
     corr1 = 1.0 - cfg.b1**t
     corr2 = 1.0 - cfg.b2**t
 
-    def _apply(p: jax.Array, m: jax.Array, v: jax.Array) -> jax.Array:
+    def _apply(p: jax.Array, m: jax.Array, v: jax.Array, scale: Any) -> jax.Array:
         direction = (m / corr1) / (jnp.sqrt(v / corr2) + cfg.eps)
         if cfg.weight_decay:
             direction = direction + cfg.weight_decay * p
+        if scale is not None:
+            direction = scale * direction
         return p - lr * direction
 
-    new_params = jax.tree_util.tree_map(_apply, params, mu, nu)
+    if step_scale is None:
+        new_params = jax.tree_util.tree_map(lambda p, m, v: _apply(p, m, v, None), params, mu, nu)
+    else:
+        new_params = jax.tree_util.tree_map(_apply, params, mu, nu, step_scale)
     return new_params, AdamState(step=step, mu=mu, nu=nu)
 
 

@@ -6,8 +6,8 @@ its ``mjx-async export`` npz) is copied into ``pi_1`` and fine-tuned by PPO on i
 ``pi_0`` is a pseudo-teacher acting (by its mean, on its own frozen normaliser) on the same
 student observation. One minibatch loss::
 
-    L = gate(it) * [ rl_coef * (L_clip - ent_coef * H) + lambda_act * L_act
-                     + lambda_fk * L_fk + lambda_se * L_se ]  + vf_coef * L_value
+    L = rl_coef * (L_clip - ent_coef * H) + lambda_act * L_act + lambda_fk * L_fk
+        + lambda_se * L_se + vf_coef * L_value
 
     L_act = mean_b ||a1_b - a0_b||^2                                   (action level)
     L_fk  = mean_b sum_k w_k ||FK_k(q_tar(a1_b)) - FK_k(q_tar(a0_b))||^2  (FK level)
@@ -22,9 +22,12 @@ the ablations without action- / FK-level guidance (both 0: "without self-guidanc
 
 **Critic warm start.** The value head of a distillation checkpoint is loaded when its
 shapes fit (an npz export has none: a fresh critic); either way the first
-``critic_warmup_iterations`` iterations train the critic alone: ``gate = 0`` for them, so
-the actor's gradient is exactly zero and Adam (whose moments for the actor are still zero)
-leaves ``pi_1 = pi_0`` unchanged while the critic learns the new rewards.
+``critic_warmup_iterations`` iterations train the critic alone: ``actor_gate = 0`` for
+them scales the actor's Adam step to zero (``actor_step_scale``), so ``pi_1 = pi_0`` stays
+unchanged while the critic learns the new rewards. The actor's gradient still feeds its
+Adam moments through the warm-up: gating the loss instead (a zero gradient) left them at
+zero while the shared step count ran on, and the first actor steps were then 2-4.4x the
+learning rate (an approximate KL of 3-48 in the first actor iteration of the paper preset).
 
 Gradients reach ``pi_1`` only: ``pi_0``'s actions are behind ``stop_gradient`` and ``pi_0``
 is a non-donated argument outside the training state. ``pi_1``'s observation normaliser
@@ -409,7 +412,8 @@ def post_loss(
 ) -> tuple[jax.Array, PostLossParts]:
     """Total loss of one minibatch and its parts (module docstring): the distillation
     terms (``distill.loss_parts``) of ``pi_1`` labelled by ``pi_0`` (``frozen_action``
-    on ``mb.raw_obs``), plus ``L_fk`` between the two means."""
+    on ``mb.raw_obs``), plus ``L_fk`` between the two means. ``gate`` (``actor_gate``) is
+    recorded in the parts; it is not in the loss (``update`` gates the actor's step)."""
     p = cfg.ppo
     a0 = frozen_action(frozen, mb.raw_obs)
     terms, out, _ = distill.loss_parts(
@@ -427,8 +431,7 @@ def post_loss(
         + parts.lambda_fk * parts.fk_loss
         + parts.lambda_se * parts.estimator_loss
     )
-    total = parts.actor_gate * actor + p.vf_coef * parts.value_loss
-    return total, parts
+    return actor + p.vf_coef * parts.value_loss, parts
 
 
 @pytree_dataclass
@@ -444,6 +447,19 @@ def actor_gate(cfg: PostConfig, iteration: jax.Array | int) -> jax.Array:
     """1.0 once ``iteration >= critic_warmup_iterations``, else 0.0 (critic-only)."""
     it = jnp.asarray(iteration, jnp.int32)
     return (it >= cfg.critic_warmup_iterations).astype(jnp.float32)
+
+
+def actor_step_scale(
+    params: distill.StudentActorCriticParams, gate: jax.Array | float
+) -> distill.StudentActorCriticParams:
+    """``optim.adam_step``'s ``step_scale`` for ``params``: ``gate`` on every leaf of the
+    student (``pi_1``: policy, log-std, encoder, estimator), 1 on the critic's."""
+    g = jnp.asarray(gate, jnp.float32)
+    one = jnp.ones((), jnp.float32)
+    return distill.StudentActorCriticParams(
+        student=jax.tree_util.tree_map(lambda _: g, params.student),
+        value=jax.tree_util.tree_map(lambda _: one, params.value),
+    )
 
 
 def rollout(
@@ -464,7 +480,8 @@ def update(
     batch: distill.DistillTransition,
     mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[distill.DistillState, ppo.UpdateMetrics]:
-    """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``post_loss``."""
+    """GAE, then ``num_epochs`` x ``num_minibatches`` Adam steps on ``post_loss``, the
+    actor's scaled by ``actor_gate`` (``actor_step_scale``: 0 through the critic warm-up)."""
     p = cfg.ppo
     net = distill.network_config(cfg, env)
     flat = PostMinibatch(
@@ -488,6 +505,7 @@ def update(
         flat,
         k_epochs,
         mesh,
+        step_scale=actor_step_scale(state.params, gate),
     )
     return state.replace(params=params, opt_state=opt_state, lr=lr, key=key), metrics
 

@@ -645,6 +645,7 @@ def sgd_epochs(
     flat: Any,
     key: jax.Array,
     mesh: jax.sharding.Mesh | None = None,
+    step_scale: Any = None,
 ) -> tuple[Any, optim.AdamState, jax.Array, Any]:
     """``cfg.num_epochs`` epochs of ``cfg.num_minibatches`` clipped Adam steps.
 
@@ -660,6 +661,8 @@ def sgd_epochs(
       metrics_of: ``(total_loss, parts, grad_norm, lr) -> metrics pytree`` of one step.
       mesh: the data-parallel mesh (``train.sharding.data_mesh``), or ``None`` (one device:
         nothing is constrained).
+      step_scale: ``optim.adam_step``'s per-leaf step multiplier (e.g. post-training's
+        critic warm-up holds the actor still), or ``None``.
     Returns:
       ``(params, opt_state, lr, metrics)`` with the metrics averaged over all steps.
     """
@@ -671,7 +674,7 @@ def sgd_epochs(
             grads, grad_norm = optim.clip_by_global_norm(grads, cfg.max_grad_norm)
         else:
             grad_norm = optim.global_norm(grads)
-        params, opt_state = optim.adam_step(params, grads, opt_state, lr, cfg.adam)
+        params, opt_state = optim.adam_step(params, grads, opt_state, lr, cfg.adam, step_scale)
         metrics = metrics_of(total, parts, grad_norm, lr)
         if cfg.lr_schedule == "adaptive_kl":
             lr = optim.kl_adaptive_lr(lr, parts.approx_kl, cfg.target_kl, cfg.lr_min, cfg.lr_max)
