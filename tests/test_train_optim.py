@@ -202,5 +202,6 @@ def test_step_scale_none_is_the_plain_step_bitwise() -> None:
     ones = jax.tree_util.tree_map(lambda _: jnp.ones(()), params)
     a, sa = optim.adam_step(params, g, state, 1e-3, optim.AdamConfig())
     b, sb = optim.adam_step(params, g, state, 1e-3, optim.AdamConfig(), ones)
-    for x, y in zip(jax.tree_util.tree_leaves((a, sa)), jax.tree_util.tree_leaves((b, sb))):
+    leaves_a, leaves_b = jax.tree_util.tree_leaves((a, sa)), jax.tree_util.tree_leaves((b, sb))
+    for x, y in zip(leaves_a, leaves_b, strict=True):
         assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
