@@ -131,33 +131,59 @@ def tiled_frames(
     bar_px: int = LABEL_BAR_PX,
     gap_px: int = GAP_PX,
 ) -> Iterator[np.ndarray]:
-    """The streams of frames tiled in step (``tile_frames``), as long as the longest: a
-    stream that ends holds its last frame, and its label then gets `` - `` and its
-    ``ended`` text (e.g. ``"fell at 3.2 s"``; none: ``"ended"``). A stream with no frame
-    is black, the size of the first frame of another stream."""
+    """The streams of frames tiled in step (``tiled_steps`` of their frames, ``None`` for a
+    stream once it has ended), as long as the longest."""
     if len(streams) != len(labels):
         raise ValueError(f"{len(streams)} streams for {len(labels)} labels")
-    notes = list(ended) if ended is not None else ["ended"] * len(streams)
-    iters = [iter(s) for s in streams]
-    last: list[np.ndarray | None] = [None] * len(iters)
-    done = [False] * len(iters)
-    while True:
-        for k, it in enumerate(iters):
-            if done[k]:
-                continue
-            try:
-                last[k] = np.asarray(next(it))
-            except StopIteration:
+
+    def steps() -> Iterator[list[np.ndarray | None]]:
+        iters = [iter(s) for s in streams]
+        done = [False] * len(iters)
+        while True:
+            frames: list[np.ndarray | None] = []
+            for k, it in enumerate(iters):
+                frame = None if done[k] else next(it, None)
+                done[k] = frame is None
+                frames.append(frame)
+            if all(done):
+                return
+            yield frames
+
+    return tiled_steps(steps(), labels, ended=ended, bar_px=bar_px, gap_px=gap_px)
+
+
+def tiled_steps(
+    steps: Iterable[Sequence[np.ndarray | None]],
+    labels: Sequence[str],
+    *,
+    ended: Sequence[str] | None = None,
+    bar_px: int = LABEL_BAR_PX,
+    gap_px: int = GAP_PX,
+) -> Iterator[np.ndarray]:
+    """Each step's frames tiled (``tile_frames``), one per panel; a panel whose frame is
+    ``None`` has ended (for good): it holds its last frame, and its label then gets `` - ``
+    and its ``ended`` text (e.g. ``"fell at 3.2 s"``; none: ``"ended"``). A panel with no
+    frame at all is black, the size of the first frame of another panel."""
+    notes = list(ended) if ended is not None else ["ended"] * len(labels)
+    last: list[np.ndarray | None] = [None] * len(labels)
+    done = [False] * len(labels)
+    for frames in steps:
+        if len(frames) != len(labels):
+            raise ValueError(f"{len(frames)} frames in a step for {len(labels)} labels")
+        for k, f in enumerate(frames):
+            if f is None:
                 done[k] = True
+            elif not done[k]:
+                last[k] = np.asarray(f)
         if all(done):
             return
         shape = next(f.shape for f in last if f is not None)
-        frames = [f if f is not None else np.zeros(shape, np.uint8) for f in last]
+        tiles = [f if f is not None else np.zeros(shape, np.uint8) for f in last]
         shown = [
             f"{lab} - {note}" if d and note else lab
             for lab, note, d in zip(labels, notes, done, strict=True)
         ]
-        yield tile_frames(frames, shown, bar_px=bar_px, gap_px=gap_px)
+        yield tile_frames(tiles, shown, bar_px=bar_px, gap_px=gap_px)
 
 
 def write_frames(frames: Iterable[np.ndarray], path: str | os.PathLike[str], fps: float) -> Path:
@@ -266,21 +292,23 @@ def render_side_by_side(
     width: int = 480,
     height: int = 360,
 ) -> Path:
-    """Render each rollout (``report.episode_qpos``, ``render.render_qpos_frames``) and
-    write them tiled (``tiled_frames``) to ``path``. Raises
-    ``render.RenderUnavailableError`` where no offscreen OpenGL works."""
+    """Render the rollouts (``report.episode_qpos``) in step with one renderer
+    (``render.render_qpos_panels``) and write them tiled (``tiled_steps``) to ``path``.
+    Raises ``render.RenderUnavailableError`` where no offscreen OpenGL works."""
     from mjx_async.eval.report import episode_qpos
-    from mjx_async.render import render_qpos_frames
+    from mjx_async.render import render_qpos_panels
 
-    streams, ended, rates = [], [], []
+    qposes, markers, ended, rates = [], [], [], []
     for r in rollouts:
-        qpos, markers, rate = episode_qpos(r.record, 0, fps)
+        qpos, marks, rate = episode_qpos(r.record, 0, fps)
+        qposes.append(qpos)
+        markers.append(marks)
         rates.append(rate)
-        streams.append(render_qpos_frames(qpos, width=width, height=height, markers_w=markers))
         t = r.fail_step * r.record.control_dt_s
         ended.append(f"fell at {t:.1f} s" if r.fail_step >= 0 else "")
+    steps = render_qpos_panels(qposes, width=width, height=height, markers_w=markers)
     return write_frames(
-        tiled_frames(streams, [r.label for r in rollouts], ended=ended), path, rates[0]
+        tiled_steps(steps, [r.label for r in rollouts], ended=ended), path, rates[0]
     )
 
 

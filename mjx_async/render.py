@@ -9,7 +9,7 @@ CLI) choose it with ``select_gl_backend`` before the first render. Where no back
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,10 +63,50 @@ def render_qpos_frames(
         robot's own, or a plan's waypoints).
     The camera follows the pelvis at a fixed distance and angle.
     """
+    panels = render_qpos_panels(
+        [qpos],
+        width=width,
+        height=height,
+        distance_m=distance_m,
+        azimuth_deg=azimuth_deg,
+        elevation_deg=elevation_deg,
+        markers_w=[markers_w],
+    )
+    for (frame,) in panels:
+        if frame is not None:
+            yield frame
+
+
+def render_qpos_panels(
+    qposes: Sequence[np.ndarray],
+    *,
+    width: int = 480,
+    height: int = 360,
+    distance_m: float = 3.0,
+    azimuth_deg: float = 140.0,
+    elevation_deg: float = -15.0,
+    markers_w: Sequence[np.ndarray | Sequence[np.ndarray] | None] | None = None,
+) -> Iterator[list[np.ndarray | None]]:
+    """Frames of several qpos sequences in step, all from one renderer (one GL context):
+    per step a list with each sequence's RGB frame ``[height, width, 3]``, ``None`` for a
+    sequence that has ended, until the longest ends.
+
+    One renderer per sequence, interleaved, goes wrong when one of them is closed before
+    the others: under EGL the frames of the others then came out upside down.
+
+    Args:
+      qposes: ``[T_i, nq]`` MuJoCo qpos per frame of each sequence.
+      markers_w: ``None``, or one entry per sequence as ``render_qpos_frames``' markers
+        (``None`` for none).
+    The camera follows each pelvis at a fixed distance and angle.
+    """
     import mujoco
 
     from mjx_async.robot import load_render_model
 
+    markers = list(markers_w) if markers_w is not None else [None] * len(qposes)
+    if len(markers) != len(qposes):
+        raise ValueError(f"{len(markers)} marker sequences for {len(qposes)} qpos sequences")
     check_gl_backend(mujoco)
     model = load_render_model()
     data = mujoco.MjData(model)
@@ -80,15 +120,22 @@ def render_qpos_frames(
     camera.distance = distance_m
     camera.azimuth = azimuth_deg
     camera.elevation = elevation_deg
+    steps = max((q.shape[0] for q in qposes), default=0)
     try:
-        for t in range(qpos.shape[0]):
-            data.qpos[:] = qpos[t]
-            mujoco.mj_kinematics(model, data)
-            camera.lookat[:] = [data.qpos[0], data.qpos[1], 0.8]
-            renderer.update_scene(data, camera)
-            if markers_w is not None:
-                add_markers(renderer.scene, markers_w[t])
-            yield renderer.render().copy()
+        for t in range(steps):
+            frames: list[np.ndarray | None] = []
+            for qpos, marks in zip(qposes, markers, strict=True):
+                if t >= qpos.shape[0]:
+                    frames.append(None)
+                    continue
+                data.qpos[:] = qpos[t]
+                mujoco.mj_kinematics(model, data)
+                camera.lookat[:] = [data.qpos[0], data.qpos[1], 0.8]
+                renderer.update_scene(data, camera)
+                if marks is not None:
+                    add_markers(renderer.scene, marks[t])
+                frames.append(renderer.render().copy())
+            yield frames
     finally:
         renderer.close()
 

@@ -149,3 +149,51 @@ def test_eval_video_renders_two_rollouts_side_by_side(tmp_path: Path, egl) -> No
     pad = lambda n: -(-n // cv.PAD_TO) * cv.PAD_TO  # noqa: E731
     assert frames[0].shape == (pad(48 + cv.LABEL_BAR_PX), pad(2 * 64 + cv.GAP_PX), 3)
     assert os.path.getsize(out) > 1000
+
+
+_PANELS_SCRIPT = """
+import numpy as np
+from mjx_async import render
+from mjx_async.robot import load_render_model
+
+q0 = load_render_model().qpos0.copy()
+q0[2] = 0.8
+long = np.tile(q0, (6, 1))
+long[:, 0] = np.linspace(0.0, 0.5, 6)
+short = np.tile(q0, (2, 1))
+steps = list(render.render_qpos_panels([long, short], width=64, height=48))
+assert len(steps) == 6
+assert [f[1] is None for f in steps] == [False, False, True, True, True, True]
+alone = list(render.render_qpos_frames(long, width=64, height=48))
+assert all(np.array_equal(s[0], a) for s, a in zip(steps, alone, strict=True))
+assert not np.array_equal(alone[0], alone[-1])  # the camera follows the moving pelvis
+try:
+    next(render.render_qpos_panels([long, short], markers_w=[None]))
+    raise SystemExit("a marker list of the wrong length was accepted")
+except ValueError as e:
+    assert "marker sequences" in str(e)
+print("panels ok")
+"""
+
+
+def test_panels_render_in_step_from_one_renderer_as_each_alone(egl) -> None:
+    """Two pelvis tracks of different lengths rendered side by side: the longer one's frames
+    after the shorter has ended are those it renders alone. (With one renderer per track,
+    interleaved, closing the shorter one's broke the other's later frames under EGL.) In a
+    subprocess: this process may have imported mujoco without EGL."""
+    env = {**egl, "MUJOCO_GL": "egl", "JAX_PLATFORMS": "cpu"}
+    res = subprocess.run(
+        [sys.executable, "-c", _PANELS_SCRIPT], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0 and "panels ok" in res.stdout, res.stderr[-2000:]
+
+
+def test_tiled_steps_hold_ended_panels_and_refuse_a_wrong_count() -> None:
+    a, b = _frame(16, 16, 10), _frame(16, 16, 99)
+    frames = list(cv.tiled_steps([[a, b], [a, None], [a, None]], ["a", "b"], ended=["", "x"]))
+    bar = cv.LABEL_BAR_PX
+    assert len(frames) == 3
+    assert all(int(f[bar + 1, 16 + cv.GAP_PX + 1, 0]) == 99 for f in frames)
+    assert list(cv.tiled_steps([[None, None]], ["a", "b"])) == []
+    with pytest.raises(ValueError, match="2 labels"):
+        list(cv.tiled_steps([[a]], ["a", "b"]))
