@@ -261,6 +261,21 @@ def success(fallen: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     return ~np.any(f & v, axis=1)
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval ``(low, high)`` (fractions) of a success rate of
+    ``successes`` in ``n`` trials; ``z = 1.96``: 95 %. ``(nan, nan)`` for ``n = 0``.
+    Raises ``MetricsError`` unless ``0 <= successes <= n``."""
+    if not 0 <= successes <= n:
+        raise MetricsError(f"wilson_interval: need 0 <= successes <= n, got {successes} of {n}")
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * float(np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def interval_ids(steps_since_update: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """``[N, T]`` int interval index of each step (-1 on invalid steps).
 

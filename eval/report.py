@@ -133,9 +133,32 @@ def markdown_table(result: Any) -> str:
             f"\nRatios: Pos_1s and Rot_1s over those of the reference row of the same motion "
             f"set ({where}).\n"
         )
+    if "success_rate" in cols:
+        text += success_interval_note(result.rows, multi)
     if notes:
         text += "\nNot available:\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     return text
+
+
+def success_interval_note(rows: Any, multi: bool) -> str:
+    """A note under a table: each evaluated row's successes of its rollouts with their
+    95 % Wilson interval (``metrics.wilson_interval``), so that a difference between rows
+    can be read against the number of clips ("" when no row has counts)."""
+    parts = []
+    for r in rows:
+        if not r.available:
+            continue
+        try:
+            n = int(r.aggregate["num_rollouts"])
+            k = int(r.aggregate["num_success"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        lo, hi = mt.wilson_interval(k, n)
+        where = f"{r.motion_set} / " if multi else ""
+        parts.append(f"{where}{r.label} {k} of {n} ({100 * lo:.0f}-{100 * hi:.0f} %)")
+    if not parts:
+        return ""
+    return "\nSuccesses with 95 % Wilson intervals: " + "; ".join(parts) + ".\n"
 
 
 #: Clips whose reference pelvis moves at least this fast (m/s) count as locomotion.

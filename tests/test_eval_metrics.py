@@ -176,3 +176,20 @@ def test_nan_on_padding_is_ignored_but_on_valid_steps_rejected():
 def test_bad_input(kw, match):
     with pytest.raises(mt.MetricsError, match=match):
         _batch(**kw)
+
+
+def test_wilson_interval_by_hand_and_at_the_edges() -> None:
+    # 8 of 21, by hand: p = 0.381, z = 1.96
+    p, n, z = 8 / 21, 21, 1.96
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    lo, hi = mt.wilson_interval(8, 21)
+    assert lo == pytest.approx(centre - half) and hi == pytest.approx(centre + half)
+    assert lo == pytest.approx(0.2076, abs=1e-3) and hi == pytest.approx(0.5912, abs=1e-3)
+    lo, hi = mt.wilson_interval(0, 11)
+    assert lo == pytest.approx(0.0, abs=1e-12) and 0.25 < hi < 0.26
+    lo, hi = mt.wilson_interval(120, 120)
+    assert hi == pytest.approx(1.0, abs=1e-12) and 0.96 < lo < 0.97
+    assert all(np.isnan(mt.wilson_interval(0, 0)))
+    with pytest.raises(mt.MetricsError, match="3 of 2"):
+        mt.wilson_interval(3, 2)

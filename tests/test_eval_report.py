@@ -151,6 +151,10 @@ def test_report_table_and_csv(tmp_path: Path) -> None:
     assert lines[4].startswith("| ASYNC-3PT | 50.00 | 6.00 | ")
     assert "Sync W.SC: env 'sync_wsc' is not in the registry" in table
     assert "\n/: not applicable" in table  # the "/" cells say what they mean
+    n, k = int(agg["num_rollouts"]), int(agg["num_success"])
+    lo, hi = mt.wilson_interval(k, n)
+    counts = f"{k} of {n} ({100 * lo:.0f}-{100 * hi:.0f} %)"
+    assert f"Successes with 95 % Wilson intervals: TEACHER {counts}; ASYNC-3PT {counts}." in table
     plain = SuiteResult(suite, [missing, ok], {"m": "/x"}, EvalSettings())
     assert "/: not applicable" not in report.markdown_table(plain)
     index = report.write_report(result, tmp_path / "rep")
