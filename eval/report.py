@@ -1014,7 +1014,7 @@ def rewrite_report(report_dir: str | os.PathLike[str]) -> Path:
     Raises ``ConfigError`` naming the file when the folder has no readable report, or an
     evaluated row's saved file is missing or cannot be read."""
     from mjx_async.eval.rollout import EvalSettings
-    from mjx_async.eval.suites import RowResult, SuiteResult, get_suite
+    from mjx_async.eval.suites import RowResult, SuiteResult, add_drift_ratios, get_suite
 
     out = Path(report_dir)
     summary = out / "results.json"
@@ -1069,5 +1069,6 @@ def rewrite_report(report_dir: str | os.PathLike[str]) -> Path:
     writer.resume_key = d.get("resume_key")
     writer.video = any(f.videos is not None or f.video_note for f in files.values())
     writer._files = files
+    add_drift_ratios(rows, suite.ratio_slots)  # saved rows may predate their reference
     result = SuiteResult(suite, rows, motion_sets, settings, rows_total=rows_total)
     return writer._write_summary(result)

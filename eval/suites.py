@@ -552,13 +552,13 @@ def run_suite(
             )
         if on_row is not None:
             results = in_set_order()
-            _add_drift_ratios(results, suite.ratio_slots)
+            add_drift_ratios(results, suite.ratio_slots)
             on_row(SuiteResult(suite, results, sets, settings, rows_total=total))
     if evaluator:
         evaluator.clear()
         release_compiled()
     results = in_set_order()
-    _add_drift_ratios(results, suite.ratio_slots)
+    add_drift_ratios(results, suite.ratio_slots)
     return SuiteResult(suite, results, sets, settings, rows_total=total)
 
 
@@ -739,10 +739,12 @@ def release_compiled() -> None:
     jax.clear_caches()
 
 
-def _add_drift_ratios(results: list[RowResult], ratio_slots: Sequence[str] = ("async_ca",)) -> None:
+def add_drift_ratios(results: list[RowResult], ratio_slots: Sequence[str] = ("async_ca",)) -> None:
     """``pos_1s_ratio`` / ``rot_1s_ratio`` of each available row against the reference row
     of its motion set: the first of ``ratio_slots`` (the suite's) that ran, else the first
-    available row; ``ratio_reference`` names it."""
+    available row; ``ratio_reference`` names it. Run over all of a report's rows whenever
+    one is added or read back (a row saved before its set's reference existed holds a
+    stale ratio)."""
     by_set: dict[str, list[RowResult]] = {}
     for r in results:
         by_set.setdefault(r.motion_set, []).append(r)

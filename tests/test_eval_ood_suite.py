@@ -23,7 +23,7 @@ from mjx_async.eval.suites import (
     MotionList,
     RowResult,
     SuiteResult,
-    _add_drift_ratios,
+    add_drift_ratios,
     find_listed_clips,
     get_suite,
     interval_error_samples,
@@ -313,7 +313,7 @@ def _result(with_reference: bool = True, samples: bool = True) -> SuiteResult:
             RowResult(r[4], s, False, reason="no policy for slot 'async3pt_post'"),
             _row(r[5], s, [0, 0, 1, 0], 20.0, samples),
         ]
-    _add_drift_ratios(rows, suite.ratio_slots)
+    add_drift_ratios(rows, suite.ratio_slots)
     sets = {"ood1": "/o1", "ood2": "/o2", "procedural": "/p"}
     return SuiteResult(suite, rows, sets, EvalSettings())
 
@@ -347,8 +347,13 @@ def test_ood_report_writes_fig5_fig7_and_the_before_after_table(tmp_path: Path) 
     assert len(text_row.splitlines()[-2]) > 100  # the samples on one line
     assert saved["label"] == "ASYNC-CA zero-shot" and "resume_key" in saved
     (out / "plots" / "ood_summary.png").unlink()
+    # a row saved before its set's reference row existed holds a stale ratio (its own):
+    # a replot takes the ratios again from the rows as they are now
+    saved["aggregate"]["pos_1s_ratio"] = saved["aggregate"]["rot_1s_ratio"] = 1.0
+    (out / "rows" / "ood1__async_ca_zero_shot.json").write_text(json.dumps(saved))
     assert "one sample per interval" in report.rewrite_report(out).read_text()
     assert (out / "plots" / "ood_summary.png").is_file()
+    assert "| ood1 | ASYNC-CA zero-shot | 50.00 | 2.00 | 2.00 |" in (out / "table.md").read_text()
 
 
 def test_ood_report_without_the_reference_row_says_so(tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ from mjx_async.eval.suites import (
     SUITES,
     RowResult,
     SuiteResult,
+    add_drift_ratios,
     check_env_sets,
     get_suite,
     parse_motion_args,
@@ -467,6 +468,7 @@ def test_rewrite_report_redraws_from_saved_rows_only(tmp_path: Path) -> None:
     from mjx_async.cli import main
 
     result = _two_set_result()
+    add_drift_ratios(result.rows, result.suite.ratio_slots)  # as evaluate_suite does
     result.rows_total = len(result.rows) + 3  # partial: three rows still to run
     out = tmp_path / "rep"
     writer = report.ReportWriter(out, command="mjx-async eval ...", platform="cpu")
