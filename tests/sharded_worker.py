@@ -12,6 +12,7 @@ asserts on it.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import sys
@@ -117,6 +118,41 @@ def check_distill(out: dict[str, Any], _: Path) -> None:
     out["action_loss"] = float(metrics1.update.parts.action_loss)
 
 
+def check_post(out: dict[str, Any], _: Path) -> None:
+    """Two post-training iterations (the G1-sized synthetic env of test_train_post): the
+    critic warm-up, whose per-leaf Adam step scale holds the actor, then an actor step;
+    on 4 devices vs one."""
+    from test_train_post import _frozen, _synth_env, _synth_post_cfg
+
+    from mjx_async.robot import load_g1
+    from mjx_async.train import post
+
+    env = _synth_env(load_g1())
+    base = _synth_post_cfg()
+    cfg = _synth_post_cfg(
+        ppo=dataclasses.replace(base.ppo, num_envs=8, num_steps=4, num_minibatches=2),
+        critic_warmup_iterations=1,
+    )
+    frozen = _frozen(cfg, env)
+    state1 = jax.jit(functools.partial(post.init, cfg, env, frozen))(jax.random.PRNGKey(4))
+    start = sharding.to_host(state1.params.student)
+    mesh = sharding.data_mesh(NUM_DEVICES)
+    state4 = sharding.put_state(sharding.to_host(state1), mesh)
+    one, four = (
+        post.make_post_iteration(cfg, env, frozen),
+        post.make_post_iteration(cfg, env, frozen, mesh),
+    )
+    state1, _ = one(state1)
+    state4, _ = four(state4)
+    out["warm_actor_diff"] = max(
+        _max_abs_diff(start, state1.params.student), _max_abs_diff(start, state4.params.student)
+    )
+    state1, metrics1 = one(state1)
+    state4, metrics4 = four(state4)
+    out.update(_compare(state1, metrics1, state4, metrics4))
+    out["actor_moved"] = _max_abs_diff(start, state1.params.student)
+
+
 def _run(run_dir: Path, devices: Any, total: int, resume: bool = False) -> runner.RunResult:
     cfg = toy.point_mass_ppo_config(
         num_envs=16, num_steps=8, num_epochs=2, num_minibatches=4, num_iterations=4
@@ -186,6 +222,7 @@ CHECKS = {
     "ppo": check_ppo,
     "ppo_sampled": check_ppo_sampled,
     "distill": check_distill,
+    "post": check_post,
     "resume": check_resume,
     "divisibility": check_divisibility,
 }

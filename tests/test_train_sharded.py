@@ -85,6 +85,13 @@ def test_sharded_distill_iteration_matches_one_device(tmp_path: Path) -> None:
     assert result["action_loss"] > 0  # the teacher term is live
 
 
+def test_sharded_post_iterations_match_one_device(tmp_path: Path) -> None:
+    result = _run_worker("post", tmp_path)
+    _assert_matches(result)
+    assert result["warm_actor_diff"] == 0.0  # the warm-up held pi_1 still on both
+    assert result["actor_moved"] > 0.0  # then it moved
+
+
 def test_checkpoints_resume_across_device_counts(tmp_path: Path) -> None:
     r = _run_worker("resume", tmp_path)
     assert r["first_part_devices"] == FAKE_DEVICES and r["resumed_devices"] == FAKE_DEVICES
