@@ -118,7 +118,7 @@ def adam_step(
     corr1 = 1.0 - cfg.b1**t
     corr2 = 1.0 - cfg.b2**t
 
-    def _apply(p: jax.Array, m: jax.Array, v: jax.Array, scale: Any) -> jax.Array:
+    def _apply(p: jax.Array, m: jax.Array, v: jax.Array, scale: Any = None) -> jax.Array:
         direction = (m / corr1) / (jnp.sqrt(v / corr2) + cfg.eps)
         if cfg.weight_decay:
             direction = direction + cfg.weight_decay * p
@@ -126,10 +126,8 @@ def adam_step(
             direction = scale * direction
         return p - lr * direction
 
-    if step_scale is None:
-        new_params = jax.tree_util.tree_map(lambda p, m, v: _apply(p, m, v, None), params, mu, nu)
-    else:
-        new_params = jax.tree_util.tree_map(_apply, params, mu, nu, step_scale)
+    scales = () if step_scale is None else (step_scale,)
+    new_params = jax.tree_util.tree_map(_apply, params, mu, nu, *scales)
     return new_params, AdamState(step=step, mu=mu, nu=nu)
 
 

@@ -25,9 +25,9 @@ shapes fit (an npz export has none: a fresh critic); either way the first
 ``critic_warmup_iterations`` iterations train the critic alone: ``actor_gate = 0`` for
 them scales the actor's Adam step to zero (``actor_step_scale``), so ``pi_1 = pi_0`` stays
 unchanged while the critic learns the new rewards. The actor's gradient still feeds its
-Adam moments through the warm-up: gating the loss instead (a zero gradient) left them at
-zero while the shared step count ran on, and the first actor steps were then 2-4.4x the
-learning rate (an approximate KL of 3-48 in the first actor iteration of the paper preset).
+Adam moments through the warm-up: gating the loss instead (a zero gradient) would leave
+them at zero while the shared step count ran on, and the first actor steps would then be
+2-4.4x the learning rate (docs/training.md, "Post-training").
 
 Gradients reach ``pi_1`` only: ``pi_0``'s actions are behind ``stop_gradient`` and ``pi_0``
 is a non-donated argument outside the training state. ``pi_1``'s observation normaliser
