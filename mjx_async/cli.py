@@ -1159,10 +1159,12 @@ def _add_mpc_accuracy_parser(psub: _Subparsers) -> None:
         "accuracy",
         help="completed vs true base and keypoint residuals of guidance files",
         description="Pool the guidance files into one table: the completed base against the "
-        "clip's own base (position, and at the last waypoint @H; heading), the keypoint "
-        "residuals against the plan, the reachable fraction and the solve time. 'hold pos' "
-        "and 'hold heading' are the same errors of the baseline that keeps the base where "
-        "it was at planning time, for scale: a completion worth having is well under them.",
+        "clip's own base (position, and at the last waypoint @H; heading), the completed "
+        "upper-body joints against the clip's own, the keypoint residuals against the plan, "
+        "the reachable fraction and the solve time. 'hold pos', 'hold heading' and 'hold "
+        "joints' are the same errors of the baseline that keeps the base and the joints "
+        "where they were at planning time, for scale: a completion worth having is well "
+        "under them.",
     )
     acc.add_argument("paths", type=Path, nargs="+", help="guidance files or folders")
     acc.set_defaults(func=_cmd_mpc_accuracy)

@@ -7,7 +7,10 @@ completed base ``base_pose_bk`` and the reference's own base ``ref_base_pose_bk`
 * base position error ``|p_mpc - p_ref|`` (cm): mean, and mean at the last waypoint;
 * base heading error (deg): the difference of the yaw angles of the two base
   orientations in the world (``R_w_bk R_bk_b``, ``root_pose_w_tk`` of the file);
-* the same two errors of the "hold" baseline (the base stays at ``b_{t_k}``), for scale;
+* upper-body joint error ``|q_up - q_up_ref|`` (deg, mean over the 17 waist and arm
+  joints);
+* the same three errors of the "hold" baseline (the base and the joints stay where they
+  were at ``t_k``), for scale;
 * keypoint residuals against the plan (cm / deg): mean, 95th percentile, max;
 * the fraction of reachable plans and the median solve time (ms).
 """
@@ -32,6 +35,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("hold_pos_cm", "hold pos (cm)"),
     ("heading_deg", "heading (deg)"),
     ("hold_heading_deg", "hold heading (deg)"),
+    ("joints_deg", "joints (deg)"),
+    ("hold_joints_deg", "hold joints (deg)"),
     ("kp_pos_cm", "kp pos (cm)"),
     ("kp_pos_p95_cm", "kp pos p95 (cm)"),
     ("kp_pos_max_cm", "kp pos max (cm)"),
@@ -47,19 +52,24 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
 
 
 def error_arrays(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Per-waypoint errors ``[K, H]`` (and residuals ``[K, H, 3]``) and the valid mask."""
+    """Per-waypoint errors ``[K, H]`` (the joint ones averaged over the joints), the
+    keypoint residuals ``[K, H, 3]`` and the valid mask."""
     base = np.asarray(data["base_pose_bk"], dtype=np.float64)
     ref = np.asarray(data["ref_base_pose_bk"], dtype=np.float64)
     q_w = np.asarray(data["root_pose_w_tk"], dtype=np.float64)[:, None, 3:]
     yaw_mpc = se3np.yaw_from_quat(se3np.quat_mul(q_w, base[..., 3:]))
     yaw_ref = se3np.yaw_from_quat(se3np.quat_mul(q_w, ref[..., 3:]))
     yaw_hold = se3np.yaw_from_quat(np.broadcast_to(q_w, ref[..., 3:].shape))
+    q_up = np.asarray(data["q_up"], dtype=np.float64)
+    q_up_ref = np.asarray(data["ref_q_up"], dtype=np.float64)
     return {
         "valid": np.asarray(data["waypoint_valid"], dtype=bool),
         "base_pos_m": np.linalg.norm(base[..., :3] - ref[..., :3], axis=-1),
         "hold_pos_m": np.linalg.norm(ref[..., :3], axis=-1),
         "heading_rad": np.abs(_wrap(yaw_mpc - yaw_ref)),
         "hold_heading_rad": np.abs(_wrap(yaw_hold - yaw_ref)),
+        "joints_rad": np.mean(np.abs(q_up - q_up_ref), axis=-1),
+        "hold_joints_rad": np.mean(np.abs(q_up_ref[:, :1] - q_up_ref), axis=-1),
         "kp_pos_m": np.asarray(data["residual_pos_m"], dtype=np.float64),
         "kp_rot_rad": np.asarray(data["residual_rot_rad"], dtype=np.float64),
     }
@@ -78,6 +88,8 @@ def summarize(errors: Sequence[dict[str, np.ndarray]], extra: Sequence[dict] = (
         "hold_pos_cm": 100.0 * float(np.mean(cat("hold_pos_m"))),
         "heading_deg": float(np.degrees(np.mean(cat("heading_rad")))),
         "hold_heading_deg": float(np.degrees(np.mean(cat("hold_heading_rad")))),
+        "joints_deg": float(np.degrees(np.mean(cat("joints_rad")))),
+        "hold_joints_deg": float(np.degrees(np.mean(cat("hold_joints_rad")))),
         "kp_pos_cm": 100.0 * float(np.mean(kp_pos)),
         "kp_pos_p95_cm": 100.0 * float(np.percentile(kp_pos, 95)),
         "kp_pos_max_cm": 100.0 * float(np.max(kp_pos)),

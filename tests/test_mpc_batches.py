@@ -149,8 +149,40 @@ def test_accuracy_of_the_completed_base(serial_dir):
     assert rows["all"]["plans"] == 2 * (int(SECONDS * RATE_HZ) + 1)
     assert rows["all"]["base_pos_cm"] < 2.0
     assert rows["all"]["base_pos_cm"] < rows["all"]["hold_pos_cm"]
+    assert 0.0 <= rows["all"]["joints_deg"] < rows["all"]["hold_joints_deg"]
     table = markdown_table(list(rows.items()))
     assert table.count("\n") == 4 and "**all**" in table
+
+
+def test_accuracy_joint_errors_by_hand():
+    """|q_up - ref_q_up| and the hold baseline |ref_q_up[k, 0] - ref_q_up[k, i]|, in deg,
+    pooled over the valid waypoints only."""
+    from mjx_async.mpc.accuracy import error_arrays, summarize
+
+    k, h, j = 1, 3, 17
+    ident = np.tile(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), (k, h, 1))
+    ref_q = np.zeros((k, h, j))
+    ref_q[0, 1] = np.radians(4.0)  # the clip moves 4 deg at waypoint 1
+    ref_q[0, 2] = np.radians(90.0)  # and far at waypoint 2, which is outside the clip
+    q_up = ref_q.copy()
+    q_up[0, 0, :2] = np.radians(17.0)  # 2 of 17 joints off by 17 deg: mean 2 deg
+    q_up[0, 1] = np.radians(1.0)  # 3 deg short of the clip on every joint
+    data = {
+        "base_pose_bk": ident,
+        "ref_base_pose_bk": ident,
+        "root_pose_w_tk": ident[:, 0],
+        "waypoint_valid": np.array([[True, True, False]]),
+        "q_up": q_up,
+        "ref_q_up": ref_q,
+        "residual_pos_m": np.zeros((k, h, 3)),
+        "residual_rot_rad": np.zeros((k, h, 3)),
+    }
+    err = error_arrays(data)
+    np.testing.assert_allclose(np.degrees(err["joints_rad"][0, :2]), [2.0, 3.0])
+    np.testing.assert_allclose(np.degrees(err["hold_joints_rad"][0, :2]), [0.0, 4.0])
+    row = summarize([err])
+    assert row["joints_deg"] == pytest.approx(2.5)
+    assert row["hold_joints_deg"] == pytest.approx(2.0)
 
 
 def test_plot_of_a_completed_plan(serial_dir, tmp_path):
