@@ -1,0 +1,52 @@
+"""Study: how much of ASYNC-CA's loss on real motion is the MPC guidance's error?
+
+``make ORACLE_DIR GUIDANCE_DIR...`` writes, for every ``mpc complete`` file, a copy whose
+completed guidance (``base_pose_bk``, ``q_up``) is replaced by the clip's own values that
+the same file carries for evaluation (``ref_base_pose_bk``, ``ref_q_up``). Evaluating an
+ASYNC-CA policy with ``--guidance SET=ORACLE_DIR`` then gives it a perfect completion: the
+gap to the row with the real guidance is what the completion's error costs.
+
+This is a lab tool (an oracle no deployed controller has), not part of the product.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+ORACLE_KEYS = {"base_pose_bk": "ref_base_pose_bk", "q_up": "ref_q_up"}
+
+
+def make_oracle(out_dir: Path, guidance_dirs: list[Path]) -> int:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for folder in guidance_dirs:
+        for src in sorted(folder.glob("*.npz")):
+            with np.load(src, allow_pickle=False) as z:
+                if "ref_q_up" not in z.files:
+                    continue  # mpc_complete.json's companions, motions
+                data = {k: z[k] for k in z.files}
+            for key, ref in ORACLE_KEYS.items():
+                data[key] = data[ref].copy()
+            tmp = out_dir / (src.stem + ".tmp.npz")
+            np.savez(tmp, **data)
+            tmp.replace(out_dir / src.name)
+            n += 1
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    mk = sub.add_parser("make", help="oracle copies of guidance files")
+    mk.add_argument("out", type=Path)
+    mk.add_argument("guidance", type=Path, nargs="+")
+    args = ap.parse_args()
+    n = make_oracle(args.out, args.guidance)
+    print(f"guidance_oracle: {n} file(s) -> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
