@@ -270,7 +270,10 @@ class TerminationConfig:
         term ``anchor_xy``, active in every training env: ``tracking_termination``).
       orientation_error: |g_ref - g| of the projected gravity (unitless, in [0, 2]).
       end_effector_height_error_m: |z_ref - z| of either hand keypoint or foot site.
-      fall_height_m: pelvis height under which the ``fallen`` metric is set.
+      fall_height_m: pelvis height under which the ``fallen`` metric is set (and the
+        ``fallen`` term ends an episode).
+      tilt_error: |g - (0, 0, -1)| of the projected gravity (unitless, in [0, 2]; 1.0 is
+        60 deg) beyond which the ``tilt`` term ends an episode.
     """
 
     terms: tuple[str, ...] = ("anchor_height", "anchor_orientation", "ee_height", "nan_state")
@@ -279,6 +282,7 @@ class TerminationConfig:
     orientation_error: float = 0.8
     end_effector_height_error_m: float = 0.25
     fall_height_m: float = 0.35
+    tilt_error: float = 1.0
 
     def __post_init__(self) -> None:
         from mjx_async.envs.terminations import TERMINATION_TERMS
@@ -297,6 +301,7 @@ class TerminationConfig:
             name, "end_effector_height_error_m", self.end_effector_height_error_m, 1e-3, 10.0
         )
         _check_range(name, "fall_height_m", self.fall_height_m, 0.0, 2.0)
+        _check_range(name, "tilt_error", self.tilt_error, 1e-3, 2.0)
 
 
 def _check_interval(owner: str, field: str, value: tuple, lo: float, hi: float) -> None:

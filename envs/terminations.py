@@ -45,6 +45,22 @@ def anchor_orientation(state: Any, cfg: Any) -> Array:
     return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.orientation_error
 
 
+def fallen(state: Any, cfg: Any) -> Array:
+    """Pelvis below ``fall_height_m``: the evaluation's failure (``eval.rollout``), as a
+    training term. It reads the robot alone, not the reference."""
+    return geo.se3_pos(state.robot.root_pose_w)[..., 2] < cfg.fall_height_m
+
+
+def tilt(state: Any, cfg: Any) -> Array:
+    """``|g - g_up|`` of the projected gravity exceeds ``tilt_error``, ``g_up = (0, 0, -1)``:
+    the pelvis tilted from upright (1.0 is 60 deg), whatever the reference does. Unlike
+    ``anchor_orientation`` it does not end an episode where the clip leans and the robot
+    stays upright."""
+    g = state.robot.projected_gravity_b
+    d = g - jnp.asarray([0.0, 0.0, -1.0], g.dtype)
+    return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.tilt_error
+
+
 def ee_height(state: Any, cfg: Any) -> Array:
     """A hand keypoint or a foot site is off its reference height by the threshold."""
     hands = slice(1, 3)
@@ -67,6 +83,8 @@ TERMINATION_TERMS: dict[str, TerminationFn] = {
     "anchor_xy": anchor_xy,
     "anchor_orientation": anchor_orientation,
     "ee_height": ee_height,
+    "fallen": fallen,
+    "tilt": tilt,
     "nan_state": nan_state,
 }
 

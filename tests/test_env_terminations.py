@@ -76,3 +76,55 @@ def test_anchor_xy_is_or_ed_with_the_other_terms() -> None:
     np.testing.assert_allclose(
         float(jnp.linalg.norm(full.ref.root_pos_w[:2] - full.robot.root_pose_w[:2])), 1.0
     )
+
+
+def _upright_state(height_m: float, tilt_rad: float) -> SimpleNamespace:
+    """A robot whose pelvis is at ``height_m``, rolled by ``tilt_rad`` (the reference is
+    irrelevant to both terms, so it stands somewhere else entirely)."""
+    quat = geo.quat_mul(
+        geo.quat_from_yaw(1.1), geo.quat_from_axis_angle(jnp.asarray([1.0, 0.0, 0.0]), tilt_rad)
+    )
+    robot = SimpleNamespace(
+        root_pose_w=geo.se3(jnp.asarray([3.0, -1.0, height_m]), quat),
+        projected_gravity_b=geo.projected_gravity(quat),
+    )
+    ref = SimpleNamespace(
+        root_pos_w=jnp.asarray([0.0, 0.0, 0.2]), root_quat_w=geo.quat_from_yaw(0.0)
+    )
+    return SimpleNamespace(robot=robot, ref=ref)
+
+
+@pytest.mark.parametrize(
+    ("height_m", "expected"), [(0.78, False), (0.351, False), (0.349, True), (0.05, True)]
+)
+def test_fallen_is_the_evaluation_failure(height_m: float, expected: bool) -> None:
+    cfg = TerminationConfig()
+    assert cfg.fall_height_m == 0.35
+    assert bool(terminations.fallen(_upright_state(height_m, 0.0), cfg)) is expected
+
+
+@pytest.mark.parametrize(
+    ("tilt_deg", "expected"), [(0.0, False), (59.0, False), (61.0, True), (90.0, True)]
+)
+def test_tilt_is_measured_from_upright_not_from_the_reference(
+    tilt_deg: float, expected: bool
+) -> None:
+    """|g - (0, 0, -1)| = 2 sin(theta / 2): 1.0 at 60 deg; the reference's own lean (here
+    0) and the yaw (1.1 rad) play no part."""
+    cfg = TerminationConfig()
+    state = _upright_state(0.78, np.radians(tilt_deg))
+    got = float(jnp.linalg.norm(state.robot.projected_gravity_b - jnp.asarray([0.0, 0.0, -1.0])))
+    np.testing.assert_allclose(got, 2.0 * np.sin(np.radians(tilt_deg) / 2.0), atol=1e-6)
+    assert bool(terminations.tilt(state, cfg)) is expected
+    assert bool(terminations.tilt(state, TerminationConfig(tilt_error=0.1))) is (tilt_deg > 5.8)
+    with pytest.raises(ConfigError, match="tilt_error"):
+        TerminationConfig(tilt_error=0.0)
+
+
+def test_fallen_and_tilt_are_named_terms() -> None:
+    cfg = TerminationConfig(terms=("fallen", "tilt"))
+    flags = terminations.term_flags(_upright_state(0.78, 0.0), cfg)
+    assert list(flags) == ["fallen", "tilt"]
+    assert not bool(terminations.terminated(_upright_state(0.78, 0.0), cfg))
+    assert bool(terminations.terminated(_upright_state(0.78, np.radians(75.0)), cfg))
+    assert bool(terminations.terminated(_upright_state(0.2, 0.0), cfg))
