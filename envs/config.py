@@ -272,8 +272,9 @@ class TerminationConfig:
       end_effector_height_error_m: |z_ref - z| of either hand keypoint or foot site.
       fall_height_m: pelvis height under which the ``fallen`` metric is set (and the
         ``fallen`` term ends an episode).
-      tilt_error: |g - (0, 0, -1)| of the projected gravity (unitless, in [0, 2]; 1.0 is
-        60 deg) beyond which the ``tilt`` term ends an episode.
+      tilt_error: |g - (0, 0, -1)| of the projected gravity (unitless, in [0, 2]; 1.2 is
+        about 74 deg, 1.0 is 60) beyond which the ``tilt`` term ends an episode. The real
+        G1 Moves clips tilt their own pelvis up to 60 deg (karate, stretches).
     """
 
     terms: tuple[str, ...] = ("anchor_height", "anchor_orientation", "ee_height", "nan_state")
@@ -282,7 +283,7 @@ class TerminationConfig:
     orientation_error: float = 0.8
     end_effector_height_error_m: float = 0.25
     fall_height_m: float = 0.35
-    tilt_error: float = 1.0
+    tilt_error: float = 1.2
 
     def __post_init__(self) -> None:
         from mjx_async.envs.terminations import TERMINATION_TERMS

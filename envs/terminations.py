@@ -53,7 +53,7 @@ def fallen(state: Any, cfg: Any) -> Array:
 
 def tilt(state: Any, cfg: Any) -> Array:
     """``|g - g_up|`` of the projected gravity exceeds ``tilt_error``, ``g_up = (0, 0, -1)``:
-    the pelvis tilted from upright (1.0 is 60 deg), whatever the reference does. Unlike
+    the pelvis tilted from upright (1.2 is about 74 deg), whatever the reference does. Unlike
     ``anchor_orientation`` it does not end an episode where the clip leans and the robot
     stays upright."""
     g = state.robot.projected_gravity_b

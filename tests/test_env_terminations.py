@@ -104,13 +104,14 @@ def test_fallen_is_the_evaluation_failure(height_m: float, expected: bool) -> No
 
 
 @pytest.mark.parametrize(
-    ("tilt_deg", "expected"), [(0.0, False), (59.0, False), (61.0, True), (90.0, True)]
+    ("tilt_deg", "expected"),
+    [(0.0, False), (59.0, False), (73.0, False), (75.0, True), (90.0, True)],
 )
 def test_tilt_is_measured_from_upright_not_from_the_reference(
     tilt_deg: float, expected: bool
 ) -> None:
-    """|g - (0, 0, -1)| = 2 sin(theta / 2): 1.0 at 60 deg; the reference's own lean (here
-    0) and the yaw (1.1 rad) play no part."""
+    """|g - (0, 0, -1)| = 2 sin(theta / 2): 1.2 at 73.7 deg; the reference's own lean
+    (here 0) and the yaw (1.1 rad) play no part."""
     cfg = TerminationConfig()
     state = _upright_state(0.78, np.radians(tilt_deg))
     got = float(jnp.linalg.norm(state.robot.projected_gravity_b - jnp.asarray([0.0, 0.0, -1.0])))
@@ -126,5 +127,5 @@ def test_fallen_and_tilt_are_named_terms() -> None:
     flags = terminations.term_flags(_upright_state(0.78, 0.0), cfg)
     assert list(flags) == ["fallen", "tilt"]
     assert not bool(terminations.terminated(_upright_state(0.78, 0.0), cfg))
-    assert bool(terminations.terminated(_upright_state(0.78, np.radians(75.0)), cfg))
+    assert bool(terminations.terminated(_upright_state(0.78, np.radians(80.0)), cfg))
     assert bool(terminations.terminated(_upright_state(0.2, 0.0), cfg))
