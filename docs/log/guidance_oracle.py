@@ -6,6 +6,11 @@ the same file carries for evaluation (``ref_base_pose_bk``, ``ref_q_up``). Evalu
 ASYNC-CA policy with ``--guidance SET=ORACLE_DIR`` then gives it a perfect completion: the
 gap to the row with the real guidance is what the completion's error costs.
 
+``make --mode hold`` writes the opposite: guidance that holds the base and the upper-body
+joints where they were at the planning time (every waypoint the base at ``b_tk``, the joints
+of the first waypoint), carrying no information about the plan's future; the gap to the
+real guidance is how much the policy uses it.
+
 This is a lab tool (an oracle no deployed controller has), not part of the product.
 """
 
@@ -19,7 +24,15 @@ import numpy as np
 ORACLE_KEYS = {"base_pose_bk": "ref_base_pose_bk", "q_up": "ref_q_up"}
 
 
-def make_oracle(out_dir: Path, guidance_dirs: list[Path]) -> int:
+def _hold(data: dict[str, np.ndarray]) -> None:
+    base = np.zeros_like(data["base_pose_bk"])
+    base[..., 3] = 1.0  # the identity pose: the base at b_tk, in b_tk
+    data["base_pose_bk"] = base
+    q = data["q_up"]
+    data["q_up"] = np.broadcast_to(q[:, :1], q.shape).copy()
+
+
+def make_oracle(out_dir: Path, guidance_dirs: list[Path], mode: str = "oracle") -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     n = 0
     for folder in guidance_dirs:
@@ -28,8 +41,11 @@ def make_oracle(out_dir: Path, guidance_dirs: list[Path]) -> int:
                 if "ref_q_up" not in z.files:
                     continue  # mpc_complete.json's companions, motions
                 data = {k: z[k] for k in z.files}
-            for key, ref in ORACLE_KEYS.items():
-                data[key] = data[ref].copy()
+            if mode == "hold":
+                _hold(data)
+            else:
+                for key, ref in ORACLE_KEYS.items():
+                    data[key] = data[ref].copy()
             tmp = out_dir / (src.stem + ".tmp.npz")
             np.savez(tmp, **data)
             tmp.replace(out_dir / src.name)
@@ -43,8 +59,9 @@ def main() -> None:
     mk = sub.add_parser("make", help="oracle copies of guidance files")
     mk.add_argument("out", type=Path)
     mk.add_argument("guidance", type=Path, nargs="+")
+    mk.add_argument("--mode", choices=("oracle", "hold"), default="oracle")
     args = ap.parse_args()
-    n = make_oracle(args.out, args.guidance)
+    n = make_oracle(args.out, args.guidance, args.mode)
     print(f"guidance_oracle: {n} file(s) -> {args.out}")
 
 
