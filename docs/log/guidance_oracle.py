@@ -9,7 +9,8 @@ gap to the row with the real guidance is what the completion's error costs.
 ``make --mode hold`` writes the opposite: guidance that holds the base and the upper-body
 joints where they were at the planning time (every waypoint the base at ``b_tk``, the joints
 of the first waypoint), carrying no information about the plan's future; the gap to the
-real guidance is how much the policy uses it.
+real guidance is how much the policy uses it. ``hold_base`` / ``hold_joints`` hold only
+the base or only the joints and keep the other half of the completion.
 
 This is a lab tool (an oracle no deployed controller has), not part of the product.
 """
@@ -24,12 +25,14 @@ import numpy as np
 ORACLE_KEYS = {"base_pose_bk": "ref_base_pose_bk", "q_up": "ref_q_up"}
 
 
-def _hold(data: dict[str, np.ndarray]) -> None:
-    base = np.zeros_like(data["base_pose_bk"])
-    base[..., 3] = 1.0  # the identity pose: the base at b_tk, in b_tk
-    data["base_pose_bk"] = base
-    q = data["q_up"]
-    data["q_up"] = np.broadcast_to(q[:, :1], q.shape).copy()
+def _hold(data: dict[str, np.ndarray], base: bool = True, joints: bool = True) -> None:
+    if base:
+        pose = np.zeros_like(data["base_pose_bk"])
+        pose[..., 3] = 1.0  # the identity pose: the base at b_tk, in b_tk
+        data["base_pose_bk"] = pose
+    if joints:
+        q = data["q_up"]
+        data["q_up"] = np.broadcast_to(q[:, :1], q.shape).copy()
 
 
 def make_oracle(out_dir: Path, guidance_dirs: list[Path], mode: str = "oracle") -> int:
@@ -41,8 +44,8 @@ def make_oracle(out_dir: Path, guidance_dirs: list[Path], mode: str = "oracle") 
                 if "ref_q_up" not in z.files:
                     continue  # mpc_complete.json's companions, motions
                 data = {k: z[k] for k in z.files}
-            if mode == "hold":
-                _hold(data)
+            if mode.startswith("hold"):
+                _hold(data, base=mode != "hold_joints", joints=mode != "hold_base")
             else:
                 for key, ref in ORACLE_KEYS.items():
                     data[key] = data[ref].copy()
@@ -59,7 +62,9 @@ def main() -> None:
     mk = sub.add_parser("make", help="oracle copies of guidance files")
     mk.add_argument("out", type=Path)
     mk.add_argument("guidance", type=Path, nargs="+")
-    mk.add_argument("--mode", choices=("oracle", "hold"), default="oracle")
+    mk.add_argument(
+        "--mode", choices=("oracle", "hold", "hold_base", "hold_joints"), default="oracle"
+    )
     args = ap.parse_args()
     n = make_oracle(args.out, args.guidance, args.mode)
     print(f"guidance_oracle: {n} file(s) -> {args.out}")
