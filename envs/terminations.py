@@ -38,11 +38,16 @@ def anchor_xy(state: Any, cfg: Any) -> Array:
     return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.anchor_xy_error_m
 
 
+def _gravity_distance(g_a: Array, g_b: Array) -> Array:
+    """``|g_a - g_b|`` of two projected-gravity vectors ``[..., 3]`` (unitless, in [0, 2])."""
+    d = g_a - g_b
+    return jnp.sqrt(jnp.sum(d * d, axis=-1))
+
+
 def anchor_orientation(state: Any, cfg: Any) -> Array:
     """``|g_ref - g|`` of the projected gravity exceeds ``orientation_error``."""
     g_ref = geo.projected_gravity(state.ref.root_quat_w)
-    d = g_ref - state.robot.projected_gravity_b
-    return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.orientation_error
+    return _gravity_distance(g_ref, state.robot.projected_gravity_b) > cfg.orientation_error
 
 
 def fallen(state: Any, cfg: Any) -> Array:
@@ -57,8 +62,7 @@ def tilt(state: Any, cfg: Any) -> Array:
     ``anchor_orientation`` it does not end an episode where the clip leans and the robot
     stays upright."""
     g = state.robot.projected_gravity_b
-    d = g - jnp.asarray([0.0, 0.0, -1.0], g.dtype)
-    return jnp.sqrt(jnp.sum(d * d, axis=-1)) > cfg.tilt_error
+    return _gravity_distance(jnp.asarray([0.0, 0.0, -1.0], g.dtype), g) > cfg.tilt_error
 
 
 def ee_height(state: Any, cfg: Any) -> Array:

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_async.fileio import atomic_savez
+
 ORACLE_KEYS = {"base_pose_bk": "ref_base_pose_bk", "q_up": "ref_q_up"}
 
 
@@ -49,9 +51,7 @@ def make_oracle(out_dir: Path, guidance_dirs: list[Path], mode: str = "oracle") 
             else:
                 for key, ref in ORACLE_KEYS.items():
                     data[key] = data[ref].copy()
-            tmp = out_dir / (src.stem + ".tmp.npz")
-            np.savez(tmp, **data)
-            tmp.replace(out_dir / src.name)
+            atomic_savez(out_dir / src.name, data)
             n += 1
     return n
 
