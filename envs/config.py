@@ -275,6 +275,9 @@ class TerminationConfig:
       tilt_error: |g - (0, 0, -1)| of the projected gravity (unitless, in [0, 2]; 1.2 is
         about 74 deg, 1.0 is 60) beyond which the ``tilt`` term ends an episode. The real
         G1 Moves clips tilt their own pelvis up to 60 deg (karate, stretches).
+      max_joint_speed_rad_s: a joint speed (rad/s) that only a physics blow-up reaches
+        (several times what the G1's motors can drive): beyond it the state counts as
+        blown up (term ``nan_state``, and the env pays no reward for that step).
     """
 
     terms: tuple[str, ...] = ("anchor_height", "anchor_orientation", "ee_height", "nan_state")
@@ -284,6 +287,7 @@ class TerminationConfig:
     end_effector_height_error_m: float = 0.25
     fall_height_m: float = 0.35
     tilt_error: float = 1.2
+    max_joint_speed_rad_s: float = 100.0
 
     def __post_init__(self) -> None:
         from mjx_async.envs.terminations import TERMINATION_TERMS
@@ -303,6 +307,7 @@ class TerminationConfig:
         )
         _check_range(name, "fall_height_m", self.fall_height_m, 0.0, 2.0)
         _check_range(name, "tilt_error", self.tilt_error, 1e-3, 2.0)
+        _check_range(name, "max_joint_speed_rad_s", self.max_joint_speed_rad_s, 1.0, 1e6)
 
 
 def _check_interval(owner: str, field: str, value: tuple, lo: float, hi: float) -> None:

@@ -75,10 +75,18 @@ def ee_height(state: Any, cfg: Any) -> Array:
 
 
 def nan_state(state: Any, cfg: Any) -> Array:
-    """Any non-finite value in the robot state (physics blew up)."""
-    del cfg
+    """The physics blew up: a non-finite value in the robot state, or a joint faster than
+    ``cfg.max_joint_speed_rad_s``.
+
+    A blow-up can stay finite for a step or more before it turns NaN: joints spinning many
+    times faster than any G1 motor can drive them, with joint-limit and torque penalties
+    that swamp a whole PPO batch (a post-training run's mean step reward went from 0.6 to
+    -1e4 and its value loss to NaN).
+    """
     leaves = jax.tree.leaves(state.robot)
-    return ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    too_fast = jnp.any(jnp.abs(state.robot.joint_vel) > cfg.max_joint_speed_rad_s, axis=-1)
+    return ~finite | too_fast
 
 
 #: name -> termination term.

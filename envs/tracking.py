@@ -754,10 +754,14 @@ class TrackingEnv:
         )
         term_flags = term_lib.term_flags(after, cfg.termination)
         terminated = term_lib.any_flag(term_flags)
+        # A step into a blown-up state pays nothing, whether or not ``nan_state`` ends the
+        # episode: its penalties (1e4 and more) would swamp the whole PPO batch.
+        blown_up = term_lib.nan_state(after, cfg.termination)
         terms = {}
         for name, weight, params in self._reward_terms:
             value = weight * REWARD_TERMS[name](self.consts, state, after, params)
-            terms[name] = jnp.where(jnp.isfinite(value), value, 0.0).astype(jnp.float32)
+            paid = jnp.isfinite(value) & ~blown_up
+            terms[name] = jnp.where(paid, value, 0.0).astype(jnp.float32)
         groups = None
         if self.reward_groups:  # one reward per group; the scalar reward is their sum
             reward, groups = grouped_reward(terms, self.reward_groups)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -129,3 +130,43 @@ def test_fallen_and_tilt_are_named_terms() -> None:
     assert not bool(terminations.terminated(_upright_state(0.78, 0.0), cfg))
     assert bool(terminations.terminated(_upright_state(0.78, np.radians(80.0)), cfg))
     assert bool(terminations.terminated(_upright_state(0.2, 0.0), cfg))
+
+
+class _Robot(NamedTuple):  # a pytree, as RobotState is
+    root_pose_w: jnp.ndarray
+    joint_vel: jnp.ndarray
+
+
+def _robot_with(joint_vel: np.ndarray, height_m: float = 0.78) -> SimpleNamespace:
+    root = geo.se3(jnp.asarray([0.0, 0.0, height_m]), geo.quat_from_yaw(0.0))
+    return SimpleNamespace(robot=_Robot(root, jnp.asarray(joint_vel, jnp.float32)))
+
+
+@pytest.mark.parametrize(
+    ("speed_rad_s", "expected"),
+    [(0.0, False), (-35.0, False), (99.0, False), (101.0, True), (-4.0e3, True)],
+)
+def test_nan_state_catches_a_finite_blow_up(speed_rad_s: float, expected: bool) -> None:
+    """One joint (the 12th) at the given speed, the other 28 at rest: beyond
+    ``max_joint_speed_rad_s`` (100) either way the state counts as blown up."""
+    cfg = TerminationConfig()
+    assert cfg.max_joint_speed_rad_s == 100.0
+    qd = np.zeros(29)
+    qd[11] = speed_rad_s
+    assert bool(terminations.nan_state(_robot_with(qd), cfg)) is expected
+    assert (
+        bool(terminations.nan_state(_robot_with(qd), TerminationConfig(max_joint_speed_rad_s=2e4)))
+        is False
+    )
+
+
+def test_nan_state_catches_non_finite_values_and_checks_its_threshold() -> None:
+    cfg = TerminationConfig()
+    assert not bool(terminations.nan_state(_robot_with(np.zeros(29)), cfg))
+    assert bool(terminations.nan_state(_robot_with(np.zeros(29), height_m=np.nan), cfg))
+    qd = np.zeros(29)
+    qd[0] = np.inf
+    assert bool(terminations.nan_state(_robot_with(qd), cfg))
+    for bad in (0.0, -5.0, float("nan")):
+        with pytest.raises(ConfigError, match="max_joint_speed_rad_s"):
+            TerminationConfig(max_joint_speed_rad_s=bad)

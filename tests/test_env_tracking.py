@@ -155,6 +155,25 @@ def test_termination_when_the_robot_falls(env, fns) -> None:
     assert not any(np.asarray(v).any() for v in s.termination_terms.values())
 
 
+def test_a_blown_up_step_ends_the_episode_and_pays_nothing(env, fns, rollout) -> None:
+    """Env 0's joints spun up to 1e4 rad/s (a blow-up the physics has not turned NaN yet)
+    ends its episode on ``nan_state`` with every reward term 0; env 1 steps as usual."""
+    s = fns.reset(jax.random.split(jax.random.PRNGKey(7), NUM_ENVS))
+    qvel = s.data.qvel.at[0, 6:].set(1.0e4)
+    s = s.replace(data=s.data.replace(qvel=qvel))
+    s2 = fns.step(s, jnp.zeros((NUM_ENVS, env.action_size)))
+    assert np.asarray(s2.termination_terms["nan_state"]).tolist() == [True, False]
+    assert np.asarray(s2.terminated).tolist() == [True, False]
+    terms = {k: np.asarray(v) for k, v in s2.reward_terms.items()}
+    assert all(v[0] == 0.0 for v in terms.values())
+    assert any(v[1] != 0.0 for v in terms.values())
+    assert float(s2.reward[0]) == 0.0 and float(s2.reward[1]) != 0.0
+    # 100 steps of uniform random actions never come near the blow-up threshold
+    assert not np.asarray(rollout.termination_terms["nan_state"]).any()
+    limit = env.config.termination.max_joint_speed_rad_s
+    assert np.abs(rollout.data.qvel[..., 6:]).max() < limit / 2
+
+
 def test_teacher_env_shapes(bank) -> None:
     teacher = TrackingEnv(bank, teacher_config())
     key = jax.random.split(jax.random.PRNGKey(0), NUM_ENVS)
