@@ -2,8 +2,8 @@
 
 The env is the student's own: the ``env`` of its checkpoint's run (``train.json``) or of
 its export's metadata (``async3pt`` for ASYNC-3PT, ``async_ca`` for ASYNC-CA), with the
-env config of its checkpoint (an export: the registry default) less the terminations
-``post.POST_DROPPED_TERMINATIONS``, then ``--set env.*``.
+env config of its checkpoint (an export: the registry default) ended by falls alone
+(``post.POST_TERMINATIONS``), then ``--set env.*``.
 Everything about ``--from`` is checked before anything is written. The algorithm is
 ``mjx_async.train.post``.
 """

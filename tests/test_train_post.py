@@ -501,9 +501,9 @@ def test_train_post_end_to_end_resume_and_export(tiny_motions: Path, tmp_path: P
     assert main([*argv, "--iterations", "2"]) == 0
     record = json.loads((run / TRAIN_RECORD).read_text())
     assert record["task"] == "post" and record["env_name"] == "async3pt"
-    # the student's env less ee_height (post.POST_DROPPED_TERMINATIONS): falls still end
+    # the student's env, ended by falls alone (post.POST_TERMINATIONS)
     terms = json.loads((run / runner.CONFIG_NAME).read_text())["env"]["termination"]["terms"]
-    assert "ee_height" not in terms and {"anchor_height", "anchor_orientation"} <= set(terms)
+    assert terms == ["fallen", "tilt", "nan_state"]
     assert main([*argv, "--resume"]) == 0
     rows = runner.read_metrics_csv(run / runner.CSV_NAME)
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
@@ -586,14 +586,24 @@ def test_the_progress_bar_names_the_kind_of_run() -> None:
     assert runner._progress_label(ppo.PPOConfig()) == "ppo"
 
 
-def test_the_post_env_drops_the_whole_body_end_effector_termination() -> None:
+def test_the_post_env_ends_episodes_on_falls_only() -> None:
     from mjx_async.envs.registry import get_config
 
     for name in ("async3pt", "async_ca"):
         student = get_config(name)
-        assert "ee_height" in student.termination.terms
+        assert {"ee_height", "anchor_xy", "anchor_height"} <= set(student.termination.terms)
         cfg = post.post_env_config(student)
-        assert cfg.termination.terms == tuple(
-            t for t in student.termination.terms if t != "ee_height"
-        )
+        assert cfg.termination.terms == ("fallen", "tilt", "nan_state")
+        # the thresholds and everything else stay the student's
+        assert cfg.termination.fall_height_m == student.termination.fall_height_m == 0.35
         assert cfg.reward == student.reward and cfg.planner == student.planner
+
+
+def test_the_paper_preset_post_trains_at_a_small_step() -> None:
+    """lr 3e-5: at 1e-4 a falls-only ASYNC-CA run clipped a fifth of its samples an
+    iteration and blew up (docs/results/checkpoints/ca_post_sg_fall)."""
+    cfg = post.preset("paper", ds.StudentArch())
+    assert cfg.ppo.learning_rate == 3e-5
+    assert (cfg.ppo.num_envs, cfg.ppo.num_steps, cfg.ppo.num_iterations) == (4096, 24, 300)
+    assert cfg.critic_warmup_iterations == 30
+    assert post.preset("quick", ds.StudentArch()).ppo.learning_rate == 1e-4

@@ -141,21 +141,23 @@ class PostConfig(distill.DistillConfig):
             )
 
 
-#: Termination terms a post-training env drops from its student's env: ``ee_height`` (a
-#: hand or foot 0.25 m off its reference height) is a whole-body tracking criterion. On the
-#: real OOD clips it ended 92 % of the post-training episodes after about 1 s (47 steps),
-#: while evaluation ends a rollout only when the robot falls: the policy never trained
-#: past the first second of a clip. Falls (``anchor_height``, ``anchor_orientation``) and
-#: the 0.5 m lag (``anchor_xy``) still end an episode.
-POST_DROPPED_TERMINATIONS: tuple[str, ...] = ("ee_height",)
+#: Termination terms of a post-training env: the robot fell (``fallen``: pelvis below
+#: ``fall_height_m``, the evaluation's own failure; ``tilt``: pelvis beyond ``tilt_error``
+#: from upright) or its physics blew up (``nan_state``). The student's tracking terms are
+#: dropped: ``ee_height`` ended 92 % of the episodes on the real OOD clips after ~1 s, the
+#: 0.5 m lag ``anchor_xy`` 62-76 % after ~4.5 s, and ``anchor_height`` /
+#: ``anchor_orientation`` (which compare the pelvis with the clip's) fire 1.5x as often as
+#: true falls, so the policy never learned what evaluation asks: not to fall over a whole
+#: clip. With these terms every episode end is a fall, and ASYNC-CA post-trained on ood1
+#: survives more of the clips (docs/results/post_fall_cpu).
+POST_TERMINATIONS: tuple[str, ...] = ("fallen", "tilt", "nan_state")
 
 
 def post_env_config(env_cfg: Any) -> Any:
-    """The env config a post-training run uses: its student's, without
-    ``POST_DROPPED_TERMINATIONS`` (``--set env.termination.terms=...`` still sets them)."""
-    term = env_cfg.termination
-    kept = tuple(t for t in term.terms if t not in POST_DROPPED_TERMINATIONS)
-    return dataclasses.replace(env_cfg, termination=dataclasses.replace(term, terms=kept))
+    """The env config a post-training run uses: its student's, with the termination terms
+    ``POST_TERMINATIONS`` (``--set env.termination.terms=...`` still sets others)."""
+    term = dataclasses.replace(env_cfg.termination, terms=POST_TERMINATIONS)
+    return dataclasses.replace(env_cfg, termination=term)
 
 
 def post_config(**changes: Any) -> PostConfig:
@@ -170,7 +172,11 @@ def preset(name: str, student: distill.StudentArch) -> PostConfig:
     * ``quick``: 4 envs x 16 steps, 6 iterations, 2 of them critic-only, 2 epochs x 2
       minibatches, critic 64-64, lr 1e-4 constant.
     * ``paper``: 4,096 envs x 24 steps, 300 iterations, the first 30 critic-only, 5 epochs
-      x 4 minibatches, critic 512-256-128, lr 1e-4 constant, no entropy bonus.
+      x 4 minibatches, critic 512-256-128, lr 3e-5 constant, no entropy bonus. At 1e-4
+      the falls-only ASYNC-CA run clipped 15-34 % of its samples an iteration (KL
+      0.011-0.029, above ``target_kl``), its entropy fell 8.3 -> 6.1 in 160 actor
+      iterations and it blew up at iteration 195; at 3e-5 it clipped 6-15 % (KL
+      0.005-0.011) and its policy survived more of the OOD clips (docs/results/post_fall_cpu).
 
     Both: ``lambda_act = 1``, ``lambda_fk = 1`` (legs x4), ``lambda_se = 1``.
     """
@@ -196,7 +202,7 @@ def preset(name: str, student: distill.StudentArch) -> PostConfig:
             gamma=0.99,
             gae_lambda=0.95,
             ent_coef=0.0,
-            learning_rate=1e-4,
+            learning_rate=3e-5,
             policy_hidden=(512, 256, 128),
             value_hidden=(512, 256, 128),
         )
