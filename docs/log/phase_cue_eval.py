@@ -12,6 +12,8 @@ CLI has no flag for the last two; it changes no library behaviour:
   plans at 2 Hz like the ``speed`` suite.
 * ``no_time_index``: the no-time-index student (slot and env ``async3pt_no_time_index``)
   with the whole loop at pace ``s`` (the ``speed`` suite's rows, for that student).
+* ``teacher``: the privileged teacher (slot and env ``teacher``) with the whole loop at
+  pace ``s``: whether the policy the students distil from can walk at the pace.
 
 With ``--out`` a case writes an ordinary report folder (``report.ReportWriter``, as
 ``mjx-async eval`` does; without its ``rows/``, which only the built-in suites can read
@@ -136,45 +138,45 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         )
 
 
+def _sweep(label: str, slot: str, field: str) -> tuple[SuiteRow, ...]:
+    """One row per rate ``r`` of ``SPEED_RATES`` with ``r`` as the row's ``field``
+    (``pace`` or ``time_index_rate``), plans at the ``speed`` suite's rate."""
+    return tuple(
+        SuiteRow(
+            f"{label} {r:g}x",
+            slot,
+            slot,
+            update_rate_hz=SPEED_UPDATE_RATE_HZ,
+            x=r,
+            **{field: r},
+        )
+        for r in SPEED_RATES
+    )
+
+
 def make_suite(case: str) -> tuple[Suite, str]:
     """The suite of ``case`` and the slot its policy fills."""
     if case == "pace":
         return get_suite("speed"), "async3pt"
     if case == "index":
-        rows = tuple(
-            SuiteRow(
-                f"ASYNC-3PT index {r:g}x",
-                "async3pt",
-                "async3pt",
-                update_rate_hz=SPEED_UPDATE_RATE_HZ,
-                time_index_rate=r,
-                x=r,
-            )
-            for r in SPEED_RATES
-        )
+        rows = _sweep("ASYNC-3PT index", "async3pt", "time_index_rate")
         title = "Observed time index alone at rate s (clip and planner at the true clock)"
         return Suite("speed_index_only", title, rows, SPEED_COLUMNS, x_label=X_LABEL), "async3pt"
     if case == "no_time_index":
         slot = "async3pt_no_time_index"
-        rows = tuple(
-            SuiteRow(
-                f"w/o time index {r:g}x",
-                slot,
-                slot,
-                update_rate_hz=SPEED_UPDATE_RATE_HZ,
-                pace=r,
-                x=r,
-            )
-            for r in SPEED_RATES
-        )
+        rows = _sweep("w/o time index", slot, "pace")
         title = "No-time-index student with the whole loop at pace s"
         return Suite("speed_no_time_index", title, rows, SPEED_COLUMNS, x_label=X_LABEL), slot
+    if case == "teacher":
+        rows = _sweep("TEACHER", "teacher", "pace")
+        title = "The privileged teacher with the whole loop at pace s"
+        return Suite("speed_teacher", title, rows, SPEED_COLUMNS, x_label=X_LABEL), "teacher"
     raise SystemExit(f"unknown case {case!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("case", choices=("pace", "index", "no_time_index"))
+    p.add_argument("case", choices=("pace", "index", "no_time_index", "teacher"))
     p.add_argument("--policy", required=True)
     p.add_argument("--motions", required=True, help="folder of internal npz clips")
     p.add_argument("--out", default=None, help="report folder (none: no report)")
