@@ -527,6 +527,31 @@ class EnvConfig:
         return n
 
 
+def pace_outruns_plans(cfg: EnvConfig) -> str | None:
+    """Why the fastest pace of ``cfg.pace`` runs out of plan, or ``None`` when it does not.
+
+    A plan spans ``H tau`` of clip time, so at pace ``s`` it is consumed in ``H tau / s``
+    wall seconds; when that is shorter than the update period ``1 / update_rate_hz``, the
+    index saturates at the last waypoint until the next plan comes. A student trained so
+    sees no plan for the rest of each period at high pace and cannot learn to go faster
+    (a pace fine-tune with plans at 1 Hz walked no faster at 1.5x than at 1x).
+    """
+    if not cfg.pace.enabled or cfg.planner.synchronous:
+        return None
+    span_s = cfg.planner.horizon * cfg.planner.tau_s
+    consumed_s = span_s / cfg.pace.high
+    period_s = 1.0 / cfg.planner.update_rate_hz
+    if consumed_s >= period_s - 1e-9:
+        return None
+    need_hz = cfg.pace.high / span_s
+    return (
+        f"EnvConfig.pace.high={cfg.pace.high:g} outruns the planner: a plan spans "
+        f"{span_s:g} s of clip, {consumed_s:.2f} s of wall time at that pace, but plans come "
+        f"every {period_s:.2f} s (planner.update_rate_hz={cfg.planner.update_rate_hz:g}); "
+        f"set env.planner.update_rate_hz >= {need_hz:g} or lower env.pace.high"
+    )
+
+
 # --------------------------------------------------------------------------- factories
 
 

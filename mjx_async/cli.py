@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -303,6 +304,7 @@ def _build_env(
     """The named env on the clips of ``motions``: a folder of internal npz clips, or a
     list of such folders (clip names must be unique across them). ``guidance``: folders of
     ``mpc complete`` files for an env that reads guidance (``envs.guidance``)."""
+    from mjx_async.envs.config import pace_outruns_plans
     from mjx_async.envs.guidance import config_uses_guidance, load_guidance_for
     from mjx_async.envs.registry import make_env
     from mjx_async.errors import ConfigError
@@ -311,6 +313,9 @@ def _build_env(
 
     if guidance and not config_uses_guidance(env_cfg):
         raise ConfigError(f"env {env_name!r} reads no guidance; drop --guidance")
+    outrun = pace_outruns_plans(env_cfg)  # type: ignore[arg-type]
+    if outrun is not None:
+        warnings.warn(outrun, stacklevel=2)
     folders = [motions] if isinstance(motions, str | Path) else list(motions)  # type: ignore[call-overload]
     clips, seen = [], {}
     for folder in folders:

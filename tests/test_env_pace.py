@@ -158,3 +158,31 @@ def test_episodes_draw_their_pace_in_range(bank) -> None:
     assert 0.35 < ones.mean() < 0.65  # prob 0.5 of drawing, else 1
     assert np.ptp(paces[~ones]) > 0.5
     np.testing.assert_allclose(np.asarray(states.cache.index_rate), paces)
+
+
+def test_a_pace_that_outruns_the_planner_is_named() -> None:
+    """H tau = 20 x 0.05 = 1 s of clip per plan: at pace 1.5 it lasts 0.67 s of wall time,
+    shorter than the 1 s between plans at 1 Hz (the student default), not than 0.5 s at
+    2 Hz; a 1.5 pace needs plans at >= 1.5 Hz."""
+    from mjx_async.envs.config import PlannerConfig, pace_outruns_plans
+
+    cfg = paced_config(high=1.5)
+    assert cfg.planner.update_rate_hz == 1.0
+    msg = pace_outruns_plans(cfg)
+    assert msg is not None
+    assert "pace.high=1.5" in msg and "0.67 s" in msg and "update_rate_hz >= 1.5" in msg
+    at_2hz = dataclasses.replace(cfg, planner=PlannerConfig(update_rate_hz=2.0))
+    assert pace_outruns_plans(at_2hz) is None
+    assert pace_outruns_plans(paced_config(high=1.0)) is None  # 1 s of plan every 1 s
+    assert pace_outruns_plans(student_config()) is None  # no pace
+    sync = dataclasses.replace(cfg, planner=PlannerConfig(synchronous=True))
+    assert pace_outruns_plans(sync) is None
+
+
+def test_training_warns_when_the_pace_outruns_the_planner(tmp_path) -> None:
+    from mjx_async.cli import _build_env
+    from mjx_async.motion.clip import save_clip
+
+    save_clip(generate_clip("walk_straight", 0, 3.0), tmp_path / "walk.npz")
+    with pytest.warns(UserWarning, match="outruns the planner"):
+        _build_env("async3pt", paced_config(high=1.5), tmp_path)
