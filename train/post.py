@@ -148,8 +148,8 @@ class PostConfig(distill.DistillConfig):
 #: 0.5 m lag ``anchor_xy`` 62-76 % after ~4.5 s, and ``anchor_height`` /
 #: ``anchor_orientation`` (which compare the pelvis with the clip's) fire 1.5x as often as
 #: true falls, so the policy never learned what evaluation asks: not to fall over a whole
-#: clip. With these terms every episode end is a fall, and ASYNC-CA post-trained on ood1
-#: survives more of the clips (docs/results/post_fall_cpu).
+#: clip. With these terms every episode end is a fall (docs/results/post_fall_cpu has
+#: what the first ASYNC-CA run made of them).
 POST_TERMINATIONS: tuple[str, ...] = ("fallen", "tilt", "nan_state")
 
 
@@ -176,7 +176,7 @@ def preset(name: str, student: distill.StudentArch) -> PostConfig:
       the falls-only ASYNC-CA run clipped 15-34 % of its samples an iteration (KL
       0.011-0.029, above ``target_kl``), its entropy fell 8.3 -> 6.1 in 160 actor
       iterations and it blew up at iteration 195; at 3e-5 it clipped 6-15 % (KL
-      0.005-0.011) and its policy survived more of the OOD clips (docs/results/post_fall_cpu).
+      0.005-0.011) and tracked the OOD clips as well (docs/results/post_fall_cpu).
 
     Both: ``lambda_act = 1``, ``lambda_fk = 1`` (legs x4), ``lambda_se = 1``.
     """
