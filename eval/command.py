@@ -311,7 +311,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="which experiment of the paper",
     )
     p.add_argument("--out", type=Path, required=True, help="report folder REPORT")
-    p.add_argument("--seed", type=int, default=0, help="evaluation PRNG seed")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="evaluation PRNG seed (it changes nothing unless --set gives the env randomness: "
+        "plan jitter, latency or drops; the default evaluation draws nothing)",
+    )
     p.add_argument("--max-clips", type=int, default=None, help="evaluate only the first N clips")
     p.add_argument(
         "--max-seconds", type=float, default=None, help="evaluate at most this long per clip"
