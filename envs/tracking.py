@@ -755,8 +755,11 @@ class TrackingEnv:
         term_flags = term_lib.term_flags(after, cfg.termination)
         terminated = term_lib.any_flag(term_flags)
         # A step into a blown-up state pays nothing, whether or not ``nan_state`` ends the
-        # episode: its penalties (1e4 and more) would swamp the whole PPO batch.
-        blown_up = term_lib.nan_state(after, cfg.termination)
+        # episode: its penalties (1e4 and more) would swamp the whole PPO batch. The term's
+        # flag is reused when it is active (it nearly always is).
+        blown_up = term_flags.get("nan_state")
+        if blown_up is None:
+            blown_up = term_lib.nan_state(after, cfg.termination)
         terms = {}
         for name, weight, params in self._reward_terms:
             value = weight * REWARD_TERMS[name](self.consts, state, after, params)
