@@ -101,7 +101,7 @@ def resume_key(
                 "suite": suite_name,
                 "policies": sorted(args.policy),
                 "motion_sets": {k: str(v) for k, v in motion_sets.items()},
-                "settings": dataclasses.asdict(settings),
+                "settings": canonical_settings(dataclasses.asdict(settings)),
                 "env_sets": list(args.set),
                 # only when given, so that keys written before the option hold
                 **({"guidance": sorted(args.guidance)} if getattr(args, "guidance", None) else {}),
@@ -110,6 +110,23 @@ def resume_key(
             }
         )
     )
+
+
+#: ``EvalSettings`` fields added after reports with a ``resume_key`` were written, with the
+#: value those reports were made with. A setting at that value is left out of a key, so a
+#: report written before the field (no entry) and one written after (the default) both
+#: stay resumable.
+SETTINGS_ADDED_LATER: dict[str, Any] = {"pace": None}
+
+
+def canonical_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """``settings`` (a resume key's ``EvalSettings`` as a dict) without the fields of
+    ``SETTINGS_ADDED_LATER`` that hold their earlier value."""
+    return {
+        k: v
+        for k, v in settings.items()
+        if not (k in SETTINGS_ADDED_LATER and v == SETTINGS_ADDED_LATER[k])
+    }
 
 
 def _npz_forward(args: argparse.Namespace) -> str:
@@ -130,7 +147,10 @@ _KEY_DEFAULTS: dict[str, Any] = {"npz_forward": "numpy"}
 
 
 def _shared(key: dict[str, Any]) -> dict[str, Any]:
-    return {k: key.get(k, _KEY_DEFAULTS.get(k)) for k in SHARED_KEY_FIELDS}
+    shared = {k: key.get(k, _KEY_DEFAULTS.get(k)) for k in SHARED_KEY_FIELDS}
+    if isinstance(shared["settings"], dict):
+        shared["settings"] = canonical_settings(shared["settings"])
+    return shared
 
 
 def policy_digest(spec: str) -> str | None:

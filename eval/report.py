@@ -730,6 +730,14 @@ def _saved_samples(d: Any) -> dict[str, list[Any]] | None:
     }
 
 
+def _canonical_key(key: Any) -> Any:
+    from mjx_async.eval.command import canonical_settings
+
+    if isinstance(key, dict) and isinstance(key.get("settings"), dict):
+        return {**key, "settings": canonical_settings(key["settings"])}
+    return key
+
+
 class ReportWriter:
     """Writes the report folder row by row, so that a suite that stops part-way (an
     error, a kill, a device's time limit) leaves the rows it finished.
@@ -782,9 +790,9 @@ class ReportWriter:
                 row = by_label.get(d["label"])
                 if row is None:
                     continue
-                saved_key = d.get("resume_key")
-                wanted_key = self.row_keys.get(row.label, self.resume_key)
-                if saved_key != wanted_key and saved_key != self.resume_key:
+                saved_key = _canonical_key(d.get("resume_key"))
+                wanted_key = _canonical_key(self.row_keys.get(row.label, self.resume_key))
+                if saved_key != wanted_key and saved_key != _canonical_key(self.resume_key):
                     if (
                         self.row_keys
                         and row.label not in self.row_keys

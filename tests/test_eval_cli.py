@@ -154,6 +154,30 @@ def test_npz_forward_enters_the_resume_key_only_when_not_the_default(tmp_path: P
         build_parser().parse_args([*base, "--npz-forward", "torch"])
 
 
+def test_a_setting_added_later_keeps_older_reports_resumable(tmp_path: Path) -> None:
+    """A report made before ``EvalSettings.pace`` existed has no ``pace`` in its key: a
+    resume at the default pace keeps it, a resume at another pace is refused by name."""
+    from mjx_async.cli import build_parser
+    from mjx_async.eval import command
+    from mjx_async.eval.rollout import EvalSettings
+
+    args = build_parser().parse_args(
+        ["eval", "--policy", "p.npz", "--suite", "table2", "--out", str(tmp_path)]
+    )
+    key = command.resume_key(args, "table2", {"m": "/m"}, EvalSettings())
+    assert "pace" not in key["settings"] and key["settings"]["max_steps"] is None
+    old = json.loads(json.dumps(key))  # as written before the field existed
+    (tmp_path / "results.json").write_text(json.dumps({"resume_key": old}))
+    command._check_resumable(tmp_path, key)
+    with_default = {**old, "settings": {**old["settings"], "pace": None}}  # written since
+    (tmp_path / "results.json").write_text(json.dumps({"resume_key": with_default}))
+    command._check_resumable(tmp_path, key)
+    paced = command.resume_key(args, "table2", {"m": "/m"}, EvalSettings(pace=1.5))
+    assert paced["settings"]["pace"] == 1.5
+    with pytest.raises(ConfigError, match="settings differ"):
+        command._check_resumable(tmp_path, paced)
+
+
 def test_eval_gpu_deterministic_is_the_default_and_can_be_turned_off() -> None:
     """The parsed eval and repeat_check commands ask for deterministic GPU ops unless told
     --no-gpu-deterministic."""

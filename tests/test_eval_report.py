@@ -370,6 +370,14 @@ def test_finished_rows_reload_for_a_resume_of_the_same_evaluation_only(tmp_path:
     more.resume_key = {**key, "policies": ["async3pt=p", "teacher=t"]}
     more.row_keys = {"ASYNC-3PT": row_key, "TEACHER": {**row_key, "policy": "t"}}
     assert list(more.load_finished(suite)) == ["ASYNC-3PT"]
+    # a row key written before a setting existed matches one with that setting's default
+    more.row_keys = {"ASYNC-3PT": {**row_key, "settings": {"seed": 0}}}
+    row_file["resume_key"] = {**row_key, "settings": {"seed": 0, "pace": None}}
+    saved3 = tmp_path / "rep3" / "rows" / "m__async_3pt.json"
+    saved3.write_text(json.dumps(row_file))
+    assert list(more.load_finished(suite)) == ["ASYNC-3PT"]
+    more.row_keys = {"ASYNC-3PT": {**row_key, "settings": {"seed": 0, "pace": 1.5}}}
+    assert more.load_finished(suite) == {}
     more.row_keys = {"ASYNC-3PT": {**row_key, "policy_sha256": "bb"}}  # the file changed
     assert more.load_finished(suite) == {}
     assert more.not_kept == []  # its slot is given (another file): nothing to warn about
