@@ -66,10 +66,17 @@ def _cmd_motions_import(args: argparse.Namespace) -> int:
         on_replace=lambda p: print(f"replaced {p}"),
         default_fps=args.fps,
         dof=args.dof,
+        segment_seconds=args.segment_seconds,
+        on_too_short=lambda c: print(
+            f"{c.source or c.name}: {c.duration_s:.1f} s, shorter than one segment: skipped"
+        ),
     )
     for p in paths:
         print(p)
-    print(f"imported {len(paths)} clip(s) into {args.out}")
+    what = (
+        "clip(s)" if args.segment_seconds is None else f"segment(s) of {args.segment_seconds:g} s"
+    )
+    print(f"imported {len(paths)} {what} into {args.out}")
     return 0
 
 
@@ -1014,6 +1021,15 @@ def _add_motions_import_parser(msub: _Subparsers) -> None:
         action="store_true",
         help="replace clips of the same names in OUT (each is named); without it they are "
         "refused and nothing is written",
+    )
+    imp.add_argument(
+        "--segment-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="write each clip as its consecutive S-second segments NAME__s0, NAME__s1, ... "
+        "(a shorter tail is dropped; more evaluation outcomes from few long clips); "
+        "default: whole clips",
     )
     _add_source_format(imp)
     imp.set_defaults(func=_cmd_motions_import)

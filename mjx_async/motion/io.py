@@ -556,6 +556,8 @@ def import_motions(
     *,
     default_fps: float | None = None,
     dof: int | None = None,
+    segment_seconds: float | None = None,
+    on_too_short: Callable[[MotionClip], None] | None = None,
 ) -> list[Path]:
     """Convert motion files to internal npz clips in ``out_dir``; all or nothing.
 
@@ -582,6 +584,11 @@ def import_motions(
         the clip metadata). A clip whose start never settles is an error.
       overwrite: replace clips of the same names in ``out_dir`` (else refused).
       on_replace: called with each existing clip that was replaced, once all are written.
+      segment_seconds: if given, write each clip (after the repairs above) as its
+        consecutive segments of this length instead (``motion.segment.segment_clip``:
+        ``NAME__s0``, ``NAME__s1``, ...; a shorter tail is dropped). A clip shorter than
+        one segment gives none; none at all is a ``MotionError``.
+      on_too_short: called with each clip that gave no segment, before anything is written.
     Returns:
       the written paths, in source order.
     """
@@ -599,6 +606,8 @@ def import_motions(
         clips = [trim_start(c) for c in clips]
     if max_joint_speed_radps is not None:
         clips = [repair_clip(c, max_joint_speed_radps) for c in clips]
+    if segment_seconds is not None:
+        files, clips = _segments_of(files, clips, segment_seconds, on_too_short)
     targets: dict[str, Path] = {}
     for f, clip in zip(files, clips, strict=True):
         fname = clip_file_name(clip.name)
@@ -623,6 +632,32 @@ def import_motions(
         if on_replace is not None:
             on_replace(path)
     return list(result.written)
+
+
+def _segments_of(
+    files: list[Path],
+    clips: list[MotionClip],
+    seconds: float,
+    on_too_short: Callable[[MotionClip], None] | None,
+) -> tuple[list[Path], list[MotionClip]]:
+    """The segments of ``clips`` (``motion.segment.segment_clip``), each with its source."""
+    from mjx_async.motion.segment import check_segment_seconds, segment_clip
+
+    seconds = check_segment_seconds(seconds)
+    seg_files: list[Path] = []
+    segs: list[MotionClip] = []
+    for f, clip in zip(files, clips, strict=True):
+        parts = segment_clip(clip, seconds)
+        if not parts and on_too_short is not None:
+            on_too_short(clip)
+        seg_files += [f] * len(parts)
+        segs += parts
+    if not segs:
+        raise MotionError(
+            f"no clip of {', '.join(str(f) for f in files)} lasts one segment of {seconds:g} s "
+            "(nothing written)"
+        )
+    return seg_files, segs
 
 
 def load_motion_dir(directory: str | os.PathLike[str]) -> list[MotionClip]:
