@@ -12,6 +12,11 @@
 # MINUTES is spent gets SIGINT; its finished rows are packed into $OUT/ood.tgz (unpack with
 # `tar xzf FILES_AT/ood.tgz -C docs/results`). The log goes to $OUT/ood.log. Stage with
 # `device_stage_eval.sh ood_selection [ood] policies/... -- CARRY` (the lists are read here).
+#
+# SEGMENT_SECONDS=S evaluates the ood1 / ood2 clips cut into consecutive S-second segments
+# (`motions import --segment-seconds S`: more outcomes from the same motion, as in
+# docs/results/post_fall_cpu) into the report `ood_segS` (resumed from docs/results/ood_segS),
+# packed as $OUT/ood_segS.tgz; the procedural set stays whole.
 set -uo pipefail
 minutes=$1; shift
 motions=${DEVICE_MOTIONS_ROOT:-/tmp/motions}  # where the clips are written (kept when warm)
@@ -25,33 +30,53 @@ nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader
 python3 -P -m mjx_async.cli motions generate --out "$motions"/procedural --num 120 --seed 0 \
   2>&1 | tr '\r' '\n' | tail -1 || exit 1
 device_unseen_pool "$motions"/g1_moves_more || exit 1
+seg=${SEGMENT_SECONDS:-}
+report=ood
+sets=(--motions-pool "$motions"/g1_moves_more
+  --motions-list ood1=docs/results/ood_selection/ood1.csv
+  --motions-list ood2=docs/results/ood_selection/ood2.csv)
+pool_guidance="$motions"/g1_moves_more
+if [ -n "$seg" ]; then
+  report=ood_seg$seg
+  for name in ood1 ood2; do
+    dest="$motions"/seg${seg}_$name
+    if [ ! -d "$dest" ]; then
+      clips=$(python3 -c "import csv, sys; print(' '.join('$motions/g1_moves_more/' + r['clip'] + '.npz' for r in csv.DictReader(open(sys.argv[1])) if r['selected'] == 'True' and r['set'] == '$name'))" docs/results/ood_selection/$name.csv) || exit 1
+      # shellcheck disable=SC2086
+      python3 -P -m mjx_async.cli motions import --out "$dest" --segment-seconds "$seg" $clips \
+        | tail -1 || exit 1
+    fi
+  done
+  rm -rf "$motions"/seg${seg}_all && mkdir -p "$motions"/seg${seg}_all
+  cp "$motions"/seg${seg}_ood1/*.npz "$motions"/seg${seg}_ood2/*.npz "$motions"/seg${seg}_all/
+  sets=(--motions ood1="$motions"/seg${seg}_ood1 --motions ood2="$motions"/seg${seg}_ood2)
+  pool_guidance="$motions"/seg${seg}_all
+fi
 guidance=()
 if [[ " $* " == *" async_ca"* ]]; then
-  device_guidance ood "$motions"/g1_moves_more || exit 1
+  device_guidance $report "$pool_guidance" || exit 1
   device_guidance procedural "$motions"/procedural || exit 1
-  guidance=(--guidance ood1=/tmp/guidance_eval/ood --guidance ood2=/tmp/guidance_eval/ood
+  guidance=(--guidance ood1=/tmp/guidance_eval/$report --guidance ood2=/tmp/guidance_eval/$report
     --guidance procedural=/tmp/guidance_eval/procedural)
 fi
 mkdir -p .device_reports
 resume=()
-if [ ! -e .device_reports/ood/results.json ] && [ -d docs/results/ood ]; then
-  mkdir -p .device_reports/ood && cp -r docs/results/ood/. .device_reports/ood/
+if [ ! -e .device_reports/$report/results.json ] && [ -d docs/results/$report ]; then
+  mkdir -p .device_reports/$report && cp -r docs/results/$report/. .device_reports/$report/
 fi
-if grep -qs '"resume_key": {' .device_reports/ood/results.json; then resume=(--resume); fi
+if grep -qs '"resume_key": {' .device_reports/$report/results.json; then resume=(--resume); fi
 left_s=$(( budget_s - ($(date +%s) - t0) - 10 ))  # 10 s to pack
 if [ "$left_s" -lt 30 ]; then echo "device_ood_eval: no time left; not started"; exit 1; fi
-echo "device_ood_eval: ood -> .device_reports/ood, ${left_s} s left, $(date -u +%FT%TZ)"
+echo "device_ood_eval: ood -> .device_reports/$report, ${left_s} s left, $(date -u +%FT%TZ)"
 s0=$(date +%s)
 timeout -k 10 -s INT "$left_s" python3 -P -m mjx_async.cli eval --suite ood \
-  --out .device_reports/ood --motions-pool "$motions"/g1_moves_more \
-  --motions-list ood1=docs/results/ood_selection/ood1.csv \
-  --motions-list ood2=docs/results/ood_selection/ood2.csv \
+  --out .device_reports/$report "${sets[@]}" \
   --motions procedural="$motions"/procedural --max-clips 120 --num-envs 152 \
   "${guidance[@]}" "${resume[@]}" "$@"
 rc=$?
 echo "device_ood_eval: ood exited with $rc after $(( $(date +%s) - s0 )) s"
-if [ -d .device_reports/ood ]; then
-  tar czf "$OUT/ood.tgz" -C .device_reports --exclude="ood/motions" ood
+if [ -d .device_reports/$report ]; then
+  tar czf "$OUT/$report.tgz" -C .device_reports --exclude="$report/motions" $report
 fi
 ls -la "$OUT"
 exit $rc

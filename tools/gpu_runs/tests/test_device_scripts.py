@@ -595,7 +595,14 @@ _FAKE_EVAL_PYTHON = r"""#!/usr/bin/env bash
 # python3 of the device_eval.sh test: `-c` goes to the real Python; `-m mjx_async.cli
 # eval` writes a one-row report and then sleeps for the suite named in $SLOW_SUITE.
 if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
-if [ "$4" = "motions" ]; then echo "motions $*" >> "$OUT/calls.txt"; exit 0; fi
+if [ "$4" = "motions" ]; then
+  echo "motions $*" >> "$OUT/calls.txt"
+  while [ $# -gt 0 ]; do  # an import writes one clip into its --out
+    if [ "$1" = "--out" ]; then mkdir -p "$2" && echo clip > "$2/$(basename "$2").npz"; fi
+    shift
+  done
+  exit 0
+fi
 echo "eval $*" >> "$OUT/calls.txt"
 suite=""; out=""
 while [ $# -gt 0 ]; do
@@ -781,11 +788,17 @@ def test_device_eval_resume_job_continues_a_committed_partial_report(tmp_path: P
 
 
 def _run_device_ood_eval(
-    tmp_path: Path, policies: list[str], committed_json: str = ""
+    tmp_path: Path, policies: list[str], committed_json: str = "", segment_seconds: str = ""
 ) -> tuple[subprocess.CompletedProcess[str], list[str], Path]:
     """device_ood_eval.sh in a bare repo with a fake python3 and a carried
     .eval_motions.tgz; returns the process, the fake's calls and $OUT."""
     repo, env, out = _fake_device_repo(tmp_path, "device_ood_eval.sh", _FAKE_EVAL_PYTHON)
+    lists = repo / "docs/results/ood_selection"
+    lists.mkdir(parents=True)
+    for name, rows in {"ood1": ("a,True,ood1", "b,False,"), "ood2": ("c,True,ood2",)}.items():
+        (lists / f"{name}.csv").write_text("clip,selected,set\n" + "\n".join(rows) + "\n")
+    if segment_seconds:
+        env["SEGMENT_SECONDS"] = segment_seconds
     pool = tmp_path / "pool" / "g1_moves_more"
     pool.mkdir(parents=True)
     (pool / "clip.csv").write_text("0\n")
@@ -842,6 +855,30 @@ def test_device_ood_eval_runs_the_ood_lists_with_guidance_only_for_ca_slots(
     ):
         assert f"--guidance {part}" in ev
     assert "--resume" in ev
+
+
+def test_device_ood_eval_cuts_the_ood_clips_into_segments_when_asked(tmp_path: Path) -> None:
+    """SEGMENT_SECONDS=10: the selected clips of each list are imported as 10 s segments,
+    their guidance is completed once for both sets, the suite runs on the segment folders
+    (not the lists) into the report ood_seg10, packed as $OUT/ood_seg10.tgz."""
+    res, calls, out = _run_device_ood_eval(
+        tmp_path, ["--policy", "async_ca=c.npz"], segment_seconds="10"
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    motions = tmp_path / "motions"
+    segs = [c for c in calls if "--segment-seconds 10" in c]
+    assert len(segs) == 2
+    assert f"--out {motions}/seg10_ood1" in segs[0] and f"{motions}/g1_moves_more/a.npz" in segs[0]
+    assert "b.npz" not in segs[0]  # not selected
+    assert segs[1].endswith(f"{motions}/g1_moves_more/c.npz")
+    completes = [c for c in calls if "mpc complete" in c]
+    assert any(f"--motions {motions}/seg10_all" in c for c in completes)
+    (ev,) = [c for c in calls if "--suite ood" in c]
+    assert "--out .device_reports/ood_seg10" in ev and "--motions-list" not in ev
+    assert f"--motions ood1={motions}/seg10_ood1" in ev
+    assert "--guidance ood2=/tmp/guidance_eval/ood_seg10" in ev
+    with tarfile.open(out / "ood_seg10.tgz") as tar:
+        assert "ood_seg10/index.md" in tar.getnames()
 
 
 def _pack_cache(cache: Path, out: Path, start: int, max_bytes: int) -> tuple[str, Path]:
@@ -902,7 +939,14 @@ _FAKE_REPEAT_PYTHON = r"""#!/usr/bin/env bash
 # run with --no-gpu-deterministic DIFFERENT (exit 1), the one with --gpu-deterministic
 # IDENTICAL (exit 0), or, with $CRASH set, fails with exit 3.
 if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
-if [ "$4" = "motions" ]; then echo "motions $*" >> "$OUT/calls.txt"; exit 0; fi
+if [ "$4" = "motions" ]; then
+  echo "motions $*" >> "$OUT/calls.txt"
+  while [ $# -gt 0 ]; do  # an import writes one clip into its --out
+    if [ "$1" = "--out" ]; then mkdir -p "$2" && echo clip > "$2/$(basename "$2").npz"; fi
+    shift
+  done
+  exit 0
+fi
 echo "repeat $*" >> "$OUT/calls.txt"
 [ -n "${CRASH:-}" ] && exit 3
 out=""; det=0
