@@ -116,7 +116,7 @@ def resume_key(
 #: value those reports were made with. A setting at that value is left out of a key, so a
 #: report written before the field (no entry) and one written after (the default) both
 #: stay resumable.
-SETTINGS_ADDED_LATER: dict[str, Any] = {"pace": None}
+SETTINGS_ADDED_LATER: dict[str, Any] = {"pace": None, "action_noise_std": 0.0}
 
 
 def canonical_settings(settings: dict[str, Any]) -> dict[str, Any]:
@@ -335,8 +335,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--seed",
         type=int,
         default=0,
-        help="evaluation PRNG seed (it changes nothing unless --set gives the env randomness: "
-        "plan jitter, latency or drops; the default evaluation draws nothing)",
+        help="evaluation PRNG seed (it changes nothing unless --action-noise or --set gives "
+        "the evaluation randomness: plan jitter, latency or drops; the default draws nothing)",
+    )
+    p.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        metavar="STD",
+        help="add Gaussian noise of this std (action units) to every action, as training's "
+        "sampled actions explore (a robustness check, and the conditions a PPO fine-tune "
+        "trains in); a clip then gives a new outcome per --seed; default 0: none",
     )
     p.add_argument("--max-clips", type=int, default=None, help="evaluate only the first N clips")
     p.add_argument(
@@ -437,6 +446,7 @@ def run(args: argparse.Namespace) -> int:
         max_clips=args.max_clips,
         max_steps=max_steps,
         record_plans=bool(args.mcap),
+        action_noise_std=float(getattr(args, "action_noise", 0.0) or 0.0),
     )
     if args.video_clips < 1:
         raise ConfigError(f"--video-clips must be >= 1, got {args.video_clips}")

@@ -910,7 +910,12 @@ class ReportWriter:
         lines += [
             "",
             f"Settings: seed {s.seed}, {s.num_envs} envs per batch, max clips "
-            f"{s.max_clips or 'all'}, max steps per clip {s.max_steps or 'whole clip'}.",
+            f"{s.max_clips or 'all'}, max steps per clip {s.max_steps or 'whole clip'}"
+            + (
+                f", action noise std {s.action_noise_std:g}."
+                if getattr(s, "action_noise_std", 0.0)
+                else "."
+            ),
             "",
             "Units: success in %, positions in cm, rotations in degrees, linear velocities in "
             "m/s, angular velocities in rad/s, joint margin as a fraction of the joint range; "

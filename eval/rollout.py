@@ -102,6 +102,10 @@ class EvalSettings:
         ``pace``; a rollout lasts ``(length - 1) / pace`` steps). ``None``: 1 in an env
         with a pace; an env without one takes only ``None``.
       record_plans: also record the tracked plan ``[H, 3, 7]`` every step (MCAP logs).
+      action_noise_std: std of Gaussian noise added to every action before the env clips
+        and scales it (action units: ``EnvConfig.action_scale`` rad of PD target each), as
+        PPO's sampled actions explore in training; drawn from each env's state key, so a
+        seed gives the same noise again. ``0``: the policy's own actions (the default).
     """
 
     seed: int = 0
@@ -113,6 +117,7 @@ class EvalSettings:
     update_rate_hz: float | None = None
     pace: float | None = None
     record_plans: bool = False
+    action_noise_std: float = 0.0
 
     def __post_init__(self) -> None:
         for name, lo in (("num_envs", 1), ("chunk_steps", 1), ("seed", 0)):
@@ -123,6 +128,13 @@ class EvalSettings:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
                 raise ConfigError(f"EvalSettings.{name} must be None or an integer >= 1, got {v!r}")
+        a = self.action_noise_std
+        if not (
+            isinstance(a, int | float) and not isinstance(a, bool) and math.isfinite(a) and a >= 0
+        ):
+            raise ConfigError(
+                f"EvalSettings.action_noise_std must be a finite number >= 0, got {a!r}"
+            )
         r = self.time_index_rate
         if not (isinstance(r, int | float) and math.isfinite(r) and 0.0 < r <= 10.0):
             raise ConfigError(f"EvalSettings.time_index_rate must be in (0, 10], got {r!r}")
@@ -386,6 +398,14 @@ def replay_step(env: Any, state: Any) -> Any:
     )
 
 
+def _action_noise(key: Any, size: int) -> Any:
+    """Standard normal action noise of one env's step, from its state key (folded with a
+    constant, so the env's own draws from that key are not repeated)."""
+    import jax
+
+    return jax.random.normal(jax.random.fold_in(key, 0x0A17), (size,))
+
+
 def scaled_time_index(env: Any, steps_since_update: Any, rate: float) -> Any:
     """``min(floor(rate n dt / tau), H - 1) / H``: ``[N]`` (the observation's encoding)."""
     import jax.numpy as jnp
@@ -480,6 +500,7 @@ class Evaluator:
         replay = policy.mode == "replay"
         record_plans = settings.record_plans
         offset, dynamic, paced = self._offset, self._dynamic_period, self._dynamic_pace
+        noise_std = float(settings.action_noise_std)
 
         # The clips (and their guidance) are arguments of the compiled functions, not
         # constants closed over: long real clips are GBs, which XLA compiles slowly.
@@ -503,7 +524,12 @@ class Evaluator:
                     if offset is not None:
                         ti = scaled_time_index(e, state.cache.steps_since_update, rate)
                         obs = obs.at[:, offset].set(ti)
-                    nxt = jax.vmap(e.step_no_reset)(state, apply(params, obs))
+                    action = apply(params, obs)
+                    if noise_std > 0.0:
+                        action = action + noise_std * jax.vmap(_action_noise, (0, None))(
+                            state.key, action.shape[-1]
+                        )
+                    nxt = jax.vmap(e.step_no_reset)(state, action)
                 return (nxt, rate, period), record_step(e, state, nxt, record_plans)
 
             (state, _, _), rec = jax.lax.scan(

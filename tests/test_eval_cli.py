@@ -166,6 +166,9 @@ def test_a_setting_added_later_keeps_older_reports_resumable(tmp_path: Path) -> 
     )
     key = command.resume_key(args, "table2", {"m": "/m"}, EvalSettings())
     assert "pace" not in key["settings"] and key["settings"]["max_steps"] is None
+    assert "action_noise_std" not in key["settings"]  # at its default, as before it existed
+    noisy = command.resume_key(args, "table2", {"m": "/m"}, EvalSettings(action_noise_std=0.3))
+    assert noisy["settings"]["action_noise_std"] == 0.3
     old = json.loads(json.dumps(key))  # as written before the field existed
     (tmp_path / "results.json").write_text(json.dumps({"resume_key": old}))
     command._check_resumable(tmp_path, key)

@@ -356,3 +356,30 @@ def test_the_clips_are_arguments_of_the_compiled_evaluation_not_constants(env, h
         consts = sum(getattr(c, "nbytes", 0) for c in t.jaxpr.consts)
         # the model's and the robot's own arrays remain; no clip array is among them
         assert consts < bank_bytes / 4, (consts, bank_bytes)
+
+
+def test_action_noise_is_seeded_per_clip_and_off_by_default(env, hold) -> None:
+    """``action_noise_std`` perturbs every action (hold's zero actions become a random walk
+    of PD targets): the same seed gives the same rollouts, another seed others, a clip's
+    noise does not depend on its batch companions; bad values are refused by name."""
+    import dataclasses
+
+    _, quiet = hold
+    ev = Evaluator(env, hold_policy(), dataclasses.replace(SETTINGS, action_noise_std=1.0))
+    noisy = ev.run()
+    q, q0 = noisy.fields["robot.joint_pos"], quiet.fields["robot.joint_pos"]
+    assert np.abs(q[:, 5] - q0[:, 5]).max() > 1e-3  # the noise moved the joints
+    again = ev.run()
+    np.testing.assert_array_equal(q, again.fields["robot.joint_pos"])
+    try:
+        ev.clip_ids = np.asarray([1, 1])
+        alone = ev.run()
+    finally:
+        ev.clip_ids = np.asarray([0, 1])
+    np.testing.assert_array_equal(q[1, :10], alone.fields["robot.joint_pos"][0, :10])
+    ev.settings = dataclasses.replace(ev.settings, seed=1)
+    other = ev.run()
+    assert np.abs(other.fields["robot.joint_pos"][:, 5] - q[:, 5]).max() > 1e-3
+    for bad in (-0.1, float("nan"), float("inf"), True):
+        with pytest.raises(ConfigError, match="action_noise_std must be a finite number >= 0"):
+            EvalSettings(action_noise_std=bad)
