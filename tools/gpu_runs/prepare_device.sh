@@ -38,4 +38,14 @@ fi
 if [ -d ../shared/motions/g1_moves_more ]; then
   tar czf .eval_motions.tgz -C ../shared/motions g1_moves_more
 fi
-du -sh .whl .whl_train .whl_brax .device_assets .train_motions .eval_motions.tgz
+# The ood1 / ood2 post-training and evaluation sets (docs/results/ood_selection), imported
+# as the training clips are (carried as .ood_motions; `TRAIN_MOTIONS=.ood_motions/ood1`).
+if [ -d ../shared/motions/g1_moves_more ] && [ -f docs/results/ood_selection/ood1.csv ]; then
+  rm -rf .ood_motions
+  for s in ood1 ood2; do
+    # shellcheck disable=SC2046
+    .venv/bin/mjx-async motions import --out .ood_motions/"$s" --fps 60 --max-joint-speed 15 \
+      $(.venv/bin/python -c "import csv, sys; print(' '.join('../shared/motions/g1_moves_more/' + r['clip'] + '.csv' for r in csv.DictReader(open(sys.argv[1]))))" docs/results/ood_selection/"$s".csv)
+  done
+fi
+du -sh .whl .whl_train .whl_brax .device_assets .train_motions .eval_motions.tgz .ood_motions
