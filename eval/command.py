@@ -95,6 +95,8 @@ def resume_key(
     args: argparse.Namespace, suite_name: str, motion_sets: Mapping[str, Any], settings: Any
 ) -> dict[str, Any]:
     """What must match for ``--resume`` to keep a report's finished rows (as JSON values)."""
+    from mjx_async.eval.rollout import canonical_settings
+
     return json.loads(
         json.dumps(
             {
@@ -110,23 +112,6 @@ def resume_key(
             }
         )
     )
-
-
-#: ``EvalSettings`` fields added after reports with a ``resume_key`` were written, with the
-#: value those reports were made with. A setting at that value is left out of a key, so a
-#: report written before the field (no entry) and one written after (the default) both
-#: stay resumable.
-SETTINGS_ADDED_LATER: dict[str, Any] = {"pace": None, "action_noise_std": 0.0}
-
-
-def canonical_settings(settings: dict[str, Any]) -> dict[str, Any]:
-    """``settings`` (a resume key's ``EvalSettings`` as a dict) without the fields of
-    ``SETTINGS_ADDED_LATER`` that hold their earlier value."""
-    return {
-        k: v
-        for k, v in settings.items()
-        if not (k in SETTINGS_ADDED_LATER and v == SETTINGS_ADDED_LATER[k])
-    }
 
 
 def _npz_forward(args: argparse.Namespace) -> str:
@@ -147,6 +132,8 @@ _KEY_DEFAULTS: dict[str, Any] = {"npz_forward": "numpy"}
 
 
 def _shared(key: dict[str, Any]) -> dict[str, Any]:
+    from mjx_async.eval.rollout import canonical_settings
+
     shared = {k: key.get(k, _KEY_DEFAULTS.get(k)) for k in SHARED_KEY_FIELDS}
     if isinstance(shared["settings"], dict):
         shared["settings"] = canonical_settings(shared["settings"])

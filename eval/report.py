@@ -41,7 +41,7 @@ import numpy as np
 from mjx_async.errors import ConfigError
 from mjx_async.eval import metrics as mt
 from mjx_async.eval import plots
-from mjx_async.eval.rollout import METRIC_KEYS
+from mjx_async.eval.rollout import METRIC_KEYS, canonical_settings
 from mjx_async.readers import read_json_object
 
 #: column key -> (header, scale, decimals) (``metrics.METRIC_COLUMNS``).
@@ -731,8 +731,6 @@ def _saved_samples(d: Any) -> dict[str, list[Any]] | None:
 
 
 def _canonical_key(key: Any) -> Any:
-    from mjx_async.eval.command import canonical_settings
-
     if isinstance(key, dict) and isinstance(key.get("settings"), dict):
         return {**key, "settings": canonical_settings(key["settings"])}
     return key

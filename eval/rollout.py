@@ -152,6 +152,23 @@ class EvalSettings:
             raise ConfigError(f"EvalSettings.pace must be None or in [0.25, 2], got {v!r}")
 
 
+#: ``EvalSettings`` fields added after reports with a ``resume_key`` were written, with the
+#: value those reports were made with. A setting at that value is left out of a key, so a
+#: report written before the field (no entry) and one written after (the default) both
+#: stay resumable.
+SETTINGS_ADDED_LATER: dict[str, Any] = {"pace": None, "action_noise_std": 0.0}
+
+
+def canonical_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """``settings`` (``dataclasses.asdict`` of an ``EvalSettings``, as in a resume key)
+    without the fields of ``SETTINGS_ADDED_LATER`` that hold their earlier value."""
+    return {
+        k: v
+        for k, v in settings.items()
+        if not (k in SETTINGS_ADDED_LATER and v == SETTINGS_ADDED_LATER[k])
+    }
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalRecord:
     """Host arrays of one evaluation: ``N`` rollouts (one per clip) of up to ``T`` steps.

@@ -591,11 +591,9 @@ def test_a_run_over_the_calls_total_return_limit_is_packed_slim(tmp_path: Path) 
     }
 
 
-_FAKE_EVAL_PYTHON = r"""#!/usr/bin/env bash
-# python3 of the device_eval.sh test: `-c` goes to the real Python; `-m mjx_async.cli
-# eval` writes a one-row report and then sleeps for the suite named in $SLOW_SUITE.
-if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
-if [ "$4" = "motions" ]; then
+# The fake python3's `-m mjx_async.cli motions ...`: logged, and an import writes one clip
+# into its --out (shared by the fake pythons below).
+_FAKE_MOTIONS_CMD = r"""if [ "$4" = "motions" ]; then
   echo "motions $*" >> "$OUT/calls.txt"
   while [ $# -gt 0 ]; do  # an import writes one clip into its --out
     if [ "$1" = "--out" ]; then mkdir -p "$2" && echo clip > "$2/$(basename "$2").npz"; fi
@@ -603,7 +601,17 @@ if [ "$4" = "motions" ]; then
   done
   exit 0
 fi
-echo "eval $*" >> "$OUT/calls.txt"
+"""
+
+
+_FAKE_EVAL_PYTHON = (
+    r"""#!/usr/bin/env bash
+# python3 of the device_eval.sh test: `-c` goes to the real Python; `-m mjx_async.cli
+# eval` writes a one-row report and then sleeps for the suite named in $SLOW_SUITE.
+if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
+"""
+    + _FAKE_MOTIONS_CMD
+    + r"""echo "eval $*" >> "$OUT/calls.txt"
 suite=""; out=""
 while [ $# -gt 0 ]; do
   case "$1" in --suite) suite=$2; shift;; --out) out=$2; shift;; esac; shift
@@ -617,6 +625,7 @@ if [ "$suite" = "$SLOW_SUITE" ]; then
 fi
 exit 0
 """
+)
 
 
 def _fake_device_repo(
@@ -933,21 +942,16 @@ def test_pack_cache_brings_back_what_fits_and_skips_raw_entries_far_over_the_lim
     assert not tgz.exists()
 
 
-_FAKE_REPEAT_PYTHON = r"""#!/usr/bin/env bash
+_FAKE_REPEAT_PYTHON = (
+    r"""#!/usr/bin/env bash
 # python3 of the device_repeat_check.sh test: `-c` goes to the real Python; motion
 # generation is logged; repeat_check logs its arguments, writes its --out, and finds the
 # run with --no-gpu-deterministic DIFFERENT (exit 1), the one with --gpu-deterministic
 # IDENTICAL (exit 0), or, with $CRASH set, fails with exit 3.
 if [ "$1" = "-c" ]; then exec "$REAL_PYTHON" "$@"; fi
-if [ "$4" = "motions" ]; then
-  echo "motions $*" >> "$OUT/calls.txt"
-  while [ $# -gt 0 ]; do  # an import writes one clip into its --out
-    if [ "$1" = "--out" ]; then mkdir -p "$2" && echo clip > "$2/$(basename "$2").npz"; fi
-    shift
-  done
-  exit 0
-fi
-echo "repeat $*" >> "$OUT/calls.txt"
+"""
+    + _FAKE_MOTIONS_CMD
+    + r"""echo "repeat $*" >> "$OUT/calls.txt"
 [ -n "${CRASH:-}" ] && exit 3
 out=""; det=0
 while [ $# -gt 0 ]; do
@@ -958,6 +962,7 @@ done
 echo "{\"identical\": $([ $det = 1 ] && echo true || echo false)}" > "$out"
 [ $det = 1 ]
 """
+)
 
 
 def _run_repeat_check(tmp_path: Path, crash: bool = False) -> tuple[int, Path]:
