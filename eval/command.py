@@ -131,7 +131,9 @@ SHARED_KEY_FIELDS: tuple[str, ...] = (
 _KEY_DEFAULTS: dict[str, Any] = {"npz_forward": "numpy"}
 
 
-def _shared(key: dict[str, Any]) -> dict[str, Any]:
+def shared_key(key: dict[str, Any]) -> dict[str, Any]:
+    """The ``SHARED_KEY_FIELDS`` of a report's ``resume_key`` (a left-out field at its
+    default, the settings canonical): what every row of one report shares."""
     from mjx_async.eval.rollout import canonical_settings
 
     shared = {k: key.get(k, _KEY_DEFAULTS.get(k)) for k in SHARED_KEY_FIELDS}
@@ -182,7 +184,7 @@ def row_resume_keys(
     the others run; rows made on another platform run again, so that a report's
     ``Platform:`` line holds for all its rows. Rows with no policy get no key (they are
     not evaluated)."""
-    shared = _shared(key)
+    shared = shared_key(key)
     shared["platform"] = platform
     digests: dict[str, str | None] = {}
     keys: dict[str, dict[str, Any]] = {}
@@ -210,7 +212,7 @@ def _check_resumable(out: Path, key: dict[str, Any]) -> None:
             f"--resume: the report in {out} has no resume_key (written before --resume "
             "existed); evaluate again without --resume"
         )
-    then, now = _shared(old), _shared(key)
+    then, now = shared_key(old), shared_key(key)
     changed = [k for k in SHARED_KEY_FIELDS if then[k] != now[k]]
     if changed:
         k = changed[0]

@@ -1452,6 +1452,37 @@ def _add_replot_parser(sub: _Subparsers) -> None:
     replot.set_defaults(func=_cmd_replot)
 
 
+def _cmd_merge_reports(args: argparse.Namespace) -> int:
+    from mjx_async.eval.report_merge import merge_reports
+    from mjx_async.outputs import check_output_dir
+
+    check_output_dir(args.out, "--out")
+    print(merge_reports(args.reports, args.out))
+    return 0
+
+
+def _add_merge_reports_parser(sub: _Subparsers) -> None:
+    """``mjx-async merge-reports``."""
+    merge = sub.add_parser(
+        "merge-reports",
+        help="merge evaluation reports of one suite, each with some of its rows, into one",
+        description="Write OUT as one report holding every finished row of the REPORT "
+        "folders: evaluations of the same suite, motion sets, settings and platform that "
+        "each ran some of its rows (e.g. device calls that could not carry every policy). "
+        "The rows' files are copied and the tables and plots drawn over all of them, "
+        "evaluating nothing; OUT can be resumed with every report's --policy slots. "
+        "Reports of other evaluations, or a row finished in two of them, are refused "
+        "(mjx_async.eval.report_merge).",
+    )
+    merge.add_argument(
+        "reports", nargs="+", type=Path, metavar="REPORT", help="report folder of 'mjx-async eval'"
+    )
+    merge.add_argument(
+        "--out", type=Path, required=True, help="new (or empty) folder for the merged report"
+    )
+    merge.set_defaults(func=_cmd_merge_reports)
+
+
 def _add_select_ood_parser(sub: _Subparsers) -> None:
     """``mjx-async select-ood``."""
     ood = sub.add_parser(
@@ -1629,6 +1660,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_parser(sub)
     _add_eval_video_parser(sub)
     _add_replot_parser(sub)
+    _add_merge_reports_parser(sub)
     _add_select_ood_parser(sub)
     bsub = _add_bench_parser(sub)
     from mjx_async.deploy.cli import add_parsers as add_deploy_parsers
