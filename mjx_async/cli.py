@@ -451,6 +451,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from mjx_async.errors import ConfigError
     from mjx_async.train import distributed, presets
 
+    if getattr(args, "prior", None) is not None:
+        raise ConfigError(
+            f"train {args.task} takes no --prior (the frozen pi_0 of train post's "
+            "self-guidance, when it is not --from)"
+        )
     if args.from_policy is not None and presets.TASKS[args.task].algorithm != "distill":
         raise ConfigError(
             f"train {args.task} takes no --from (a student task warm-starts from a "
@@ -1329,6 +1334,15 @@ def _add_train_parser(sub: _Subparsers) -> None:
         "`mjx-async export` npz); its env is used. A student task: start a fresh run from "
         "that student (policy, estimator, normaliser, critic where it fits; fresh Adam), "
         "e.g. to fine-tune it with --set env.pace.low=0.5 --set env.pace.high=1.5",
+    )
+    train.add_argument(
+        "--prior",
+        type=Path,
+        default=None,
+        metavar="POLICY",
+        help="post only: the frozen pi_0 that self-guidance pulls toward, when it is not "
+        "--from (default: --from). Continues an earlier post-training: --from its export "
+        "or checkpoint, --prior the student it was post-trained from",
     )
     train.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh run")
     train.add_argument(

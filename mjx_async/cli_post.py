@@ -19,14 +19,15 @@ from typing import Any
 from mjx_async.errors import ConfigError, MjxAsyncError
 
 
-def _source_env(path: Path) -> tuple[str, Any]:
-    """``(env_name, env_config)`` of the pretrained student at ``path`` (read only)."""
+def _source_env(path: Path, flag: str = "--from") -> tuple[str, Any]:
+    """``(env_name, env_config)`` of the pretrained student at ``path`` (read only);
+    errors name it as the option ``flag`` gave it."""
     from mjx_async.envs.registry import get_config
     from mjx_async.train import checkpoint as ckpt
     from mjx_async.train.post import is_export_name
     from mjx_async.train.presets import config_from_json
 
-    where = f"--from {path}"
+    where = f"{flag} {path}"
     if is_export_name(path):
         from mjx_async.numpy_policy import NumpyPolicy, PolicyFormatError
 
@@ -73,7 +74,9 @@ def _source_env(path: Path) -> tuple[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``train post`` (``args`` of ``mjx-async train``; ``args.from_policy`` is ``--from``)."""
+    """``train post`` (``args`` of ``mjx-async train``; ``args.from_policy`` is ``--from``,
+    the policy ``pi_1`` starts from, and ``args.prior`` the frozen ``pi_0``, by default
+    ``--from``)."""
     started = time.perf_counter()
     from mjx_async import cli
     from mjx_async.outputs import check_output_dir
@@ -103,6 +106,22 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{record_path}: run {run_dir} is not a post-training run")
     source = Path(args.from_policy)
     env_name, env_cfg = _source_env(source)
+    prior = None if getattr(args, "prior", None) is None else Path(args.prior)
+    if prior is not None:
+        prior_env, _ = _source_env(prior, "--prior")
+        if prior_env != env_name:
+            raise ConfigError(
+                f"--prior {prior}: a student of env {prior_env!r}, --from {source} one of "
+                f"{env_name!r}; pi_0 and the policy post-training starts from share one env"
+            )
+    if args.resume and record_path.is_file():
+        saved = cli._read_train_record(record_path).get("prior")
+        given = None if prior is None else str(prior.resolve())
+        if saved != given:
+            raise ConfigError(
+                f"--resume: run {run_dir} self-guides toward --prior {saved or '(its --from)'}"
+                f", this command toward {given or '(its --from)'}; give the run's --prior"
+            )
     env_sets = [s for s in args.set if s.startswith(presets.ENV_PREFIX)]
     algo_sets = [s for s in args.set if not s.startswith(presets.ENV_PREFIX)]
     placeholder = post.PostConfig()
@@ -112,9 +131,10 @@ def run(args: argparse.Namespace) -> int:
     env = cli._build_env(env_name, env_cfg, motions, args.guidance)
     args.task = "post"
     cli._check_guidance_source(env, args)
-    frozen, arch = post.load_pretrained(source, env)
+    start, arch = post.load_pretrained(source, env)
+    frozen = start if prior is None else post.load_pretrained(prior, env, "--prior")[0]
     cfg, _ = presets.apply_overrides(post.preset(args.preset, arch), env_cfg, algo_sets)
-    post.check_env(env, frozen, cfg)
+    post.check_env(env, frozen, cfg)  # names the --prior file when its network differs
     run_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "task": "post",
@@ -125,6 +145,10 @@ def run(args: argparse.Namespace) -> int:
         "guidance": [str(g) for g in args.guidance or ()],
         "reference_guidance": bool(args.reference_guidance),
         "from": str(source.resolve()),
-        "from_source": frozen.source,
+        "from_source": start.source,
+        **({} if prior is None else {"prior": str(prior.resolve()), "prior_source": frozen.source}),
     }
-    return cli._train_with_record(cfg, env, run_dir, frozen, record, args, started, "post")
+    warm = None if prior is None else start  # pi_1 starts from --from, pi_0 is --prior
+    return cli._train_with_record(
+        cfg, env, run_dir, frozen, record, args, started, "post", warm_start=warm
+    )

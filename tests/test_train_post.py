@@ -523,6 +523,56 @@ def test_train_post_end_to_end_resume_and_export(tiny_motions: Path, tmp_path: P
     assert action.shape == (29,) and np.all(np.isfinite(action))
 
 
+def test_post_from_a_post_trained_policy_guides_toward_its_prior(
+    tiny_motions: Path, tmp_path: Path, capsys
+) -> None:
+    """``train post --from POST --prior PI_0``: pi_1 starts at POST's weights while
+    self-guidance compares it with PI_0 (L_act > 0 from the first iteration, where a run
+    without --prior has pi_1 = pi_0 and L_act = 0); the record names the prior and a
+    resume that gives another one is refused."""
+    from mjx_async.cli import TRAIN_RECORD, main
+    from mjx_async.train import checkpoint as ckpt
+
+    student = POLICIES / "student.npz"
+    with np.load(student) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["layer_3_b"] = arrays["layer_3_b"] + np.float32(0.05)  # another policy
+    moved = tmp_path / "student_post.npz"
+    np.savez(moved, **arrays)
+    sets = [a for s in TINY for a in ("--set", s)]
+    base = ["train", "post", "--motions", str(tiny_motions), "--preset", "quick", *sets]
+    base += ["--checkpoint-every", "1", "--iterations", "1"]
+    run = tmp_path / "cont"
+    argv = [*base, "--from", str(moved), "--prior", str(student), "--out", str(run)]
+    assert main(argv) == 0
+    first, _ = ckpt.read_checkpoint(ckpt.checkpoint_path(run, 1))
+    np.testing.assert_array_equal(first["params.student.policy.mean[3].b"], arrays["layer_3_b"])
+    record = json.loads((run / TRAIN_RECORD).read_text())
+    assert record["prior"] == str(student.resolve()) and "--prior" in record["prior_source"]
+    assert record["from"] == str(moved.resolve())
+    plain = tmp_path / "plain"
+    assert main([*base, "--from", str(moved), "--out", str(plain)]) == 0
+    mse = [
+        float(runner.read_metrics_csv(r / runner.CSV_NAME)[0]["action_mse"]) for r in (run, plain)
+    ]
+    assert mse[0] > 1e-4 and mse[1] == 0.0
+    # a resume toward another prior (or none) is refused before it trains
+    resume = [*base[:-2], "--iterations", "2", "--resume", "--from", str(moved), "--out", str(run)]
+    assert main(resume) == 2
+    assert "self-guides toward --prior" in capsys.readouterr().err
+    assert main([*resume, "--prior", str(moved)]) == 2
+    assert len(runner.read_metrics_csv(run / runner.CSV_NAME)) == 1
+    # bad priors are named as --prior
+    teacher = str(POLICIES / "teacher.npz")
+    out = tmp_path / "bad"
+    assert main([*base, "--from", str(moved), "--prior", teacher, "--out", str(out)]) == 2
+    assert "--prior" in (err := capsys.readouterr().err) and "is not a student" in err
+    argv = ["train", "student", "--preset", "quick", "--out", str(out), "--prior", str(student)]
+    assert main(argv) == 2
+    assert "takes no --prior" in capsys.readouterr().err
+    assert not out.exists()
+
+
 # ----------------------------------------------------------------------------- warm start
 
 

@@ -352,10 +352,19 @@ def check_env(env: Env, frozen: FrozenPolicy, cfg: PostConfig) -> None:
         )
 
 
-def init(cfg: PostConfig, env: Env, frozen: FrozenPolicy, key: jax.Array) -> distill.DistillState:
-    """``distill.init`` with ``pi_1 = pi_0`` (params, log-std, normaliser) and ``pi_0``'s
-    critic when it has one of the config's shape."""
-    return warm_state(distill.init(cfg, env, None, key), frozen)
+def init(
+    cfg: PostConfig,
+    env: Env,
+    frozen: FrozenPolicy,
+    key: jax.Array,
+    start: FrozenPolicy | None = None,
+) -> distill.DistillState:
+    """``distill.init`` with ``pi_1`` starting as ``start`` (params, log-std, normaliser,
+    and its critic when it has one of the config's shape); ``start`` defaults to
+    ``frozen`` (``pi_0``). Another ``start`` continues an earlier post-training (its
+    export or checkpoint) while self-guidance keeps pulling toward the original ``pi_0``
+    (``train post --from POST --prior PI_0``)."""
+    return warm_state(distill.init(cfg, env, None, key), frozen if start is None else start)
 
 
 def warm_state(state: distill.DistillState, frozen: FrozenPolicy) -> distill.DistillState:
@@ -599,9 +608,12 @@ def _arch_from_export(policy: Any, init_log_std: float) -> distill.StudentArch:
     )
 
 
-def load_pretrained(path: Path, env: Any) -> tuple[FrozenPolicy, distill.StudentArch]:
+def load_pretrained(
+    path: Path, env: Any, flag: str = "--from"
+) -> tuple[FrozenPolicy, distill.StudentArch]:
     """``pi_0`` from a student npz export, a distillation checkpoint file or a student run
-    folder (its latest checkpoint), checked against ``env``'s observation.
+    folder (its latest checkpoint), checked against ``env``'s observation; errors name
+    it as the option ``flag`` gave it.
 
     Returns ``(pi_0, its StudentArch)`` (an export's is read off its layer shapes).
     Nothing is written.
@@ -615,7 +627,7 @@ def load_pretrained(path: Path, env: Any) -> tuple[FrozenPolicy, distill.Student
     from mjx_async.train.normalizer import normalizer_init
     from mjx_async.train.presets import config_from_json
 
-    where = f"--from {path}"
+    where = f"{flag} {path}"
     layout = distill.obs_layout(env)
     if is_export_name(path):
         try:
@@ -671,7 +683,7 @@ def load_pretrained(path: Path, env: Any) -> tuple[FrozenPolicy, distill.Student
                 f"{where}: no checkpoint in {ckpt.checkpoint_dir(path)} (pass a student run "
                 "folder, one of its checkpoints, or its `mjx-async export` npz)"
             )
-        path, where = found, f"--from {found}"
+        path, where = found, f"{flag} {found}"
     elif not path.is_file():
         raise ConfigError(f"{where}: no such file or folder")
     try:

@@ -470,8 +470,9 @@ class RunOptions:
     checkpoint_env_state_max_bytes: int | None = None
     #: A pretrained student (``post.FrozenPolicy``, from ``post.load_pretrained``) that a
     #: fresh distillation run starts from (``post.warm_state``: its policy, estimator,
-    #: normaliser and, where it fits, critic; fresh Adam moments). Ignored on resume, whose
-    #: checkpoint holds the state.
+    #: normaliser and, where it fits, critic; fresh Adam moments); for post-training, the
+    #: ``pi_1`` it starts from when that is not its ``pi_0`` (``post.init``'s ``start``).
+    #: Ignored on resume, whose checkpoint holds the state.
     warm_start: Any = None
 
 
@@ -692,7 +693,7 @@ def _make_init_fn(
     def init_fn(key: jax.Array, data: Any = None) -> Any:
         e = env_with_data(env, data)
         if is_post:
-            return post.init(cfg, e, teacher, key)  # type: ignore[arg-type]
+            return post.init(cfg, e, teacher, key, start=pretrained)  # type: ignore[arg-type]
         if is_decoupled:
             return decoupled.init(cfg, e, teacher, key)
         if not is_distill:
