@@ -81,9 +81,16 @@ def merge_reports(sources: Sequence[str | os.PathLike[str]], out: str | os.PathL
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(f"merge-reports: --out {out} already holds files; give a new folder")
 
+    from mjx_async.eval.suites import get_suite
+
     summaries = [_summary(s) for s in sources]
     first, first_path = summaries[0], sources[0] / "results.json"
     base = shared_key(first["resume_key"])
+    try:
+        suite = get_suite(str(base["suite"]))
+    except ConfigError as e:
+        raise ConfigError(f"merge-reports: {first_path}: {e}") from e
+    row_order = {row.label: i for i, row in enumerate(suite.rows)}
     guidance = _guidance_by_set(first, first_path)
     rows: dict[tuple[str, str], tuple[Path, dict[str, Any]]] = {}  # finished rows
     missing: dict[tuple[str, str], dict[str, Any]] = {}  # not available in a source
@@ -110,6 +117,11 @@ def merge_reports(sources: Sequence[str | os.PathLike[str]], out: str | os.PathL
                 )
         for entry in d["rows"]:
             at = (str(entry.get("motion_set")), str(entry.get("method")))
+            if at[1] not in row_order:
+                raise ConfigError(
+                    f"merge-reports: {path} names a row {at[1]!r} that suite "
+                    f"{suite.name!r} does not have"
+                )
             if entry.get("status") != "ok":
                 missing.setdefault(at, entry)
                 continue
@@ -127,14 +139,10 @@ def merge_reports(sources: Sequence[str | os.PathLike[str]], out: str | os.PathL
                     )
             rows[at] = (source, saved)
 
-    from mjx_async.eval.suites import get_suite
-
-    suite = get_suite(base["suite"])
     set_order = {name: i for i, name in enumerate(first["motion_sets"])}
-    row_order = {row.label: i for i, row in enumerate(suite.rows)}
     entries: list[dict[str, Any]] = []
     for at in sorted(
-        {*rows, *missing}, key=lambda a: (set_order.get(a[0], 1 << 30), row_order.get(a[1], 0))
+        {*rows, *missing}, key=lambda a: (set_order.get(a[0], len(set_order)), row_order[a[1]])
     ):
         if at in rows:
             source, saved = rows[at]

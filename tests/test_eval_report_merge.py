@@ -166,6 +166,12 @@ def test_merge_refuses_parts_that_cannot_share_a_report(tmp_path: Path) -> None:
     shutil.copy2(b / "rows" / "ood1__baseline_sync_w_asc.json", broken / "rows")
     (broken / "per_clip" / "ood1__baseline_sync_w_asc.csv").unlink()
     refused(r"names per_clip/ood1__baseline_sync_w_asc\.csv, which is not in", a, broken)
+    odd = tmp_path / "odd"
+    shutil.copytree(b, odd)
+    summary = json.loads((odd / "results.json").read_text())
+    summary["rows"][0]["method"] = "Another controller"
+    (odd / "results.json").write_text(json.dumps(summary))
+    refused(r"names a row 'Another controller' that suite 'ood' does not have", a, odd)
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     with pytest.raises(ConfigError, match="already holds files"):
