@@ -17,8 +17,16 @@
 # (`motions import --segment-seconds S`: more outcomes from the same motion, as in
 # docs/results/post_fall_cpu) into the report `ood_segS` (resumed from docs/results/ood_segS),
 # packed as $OUT/ood_segS.tgz; the procedural set stays whole.
+#
+# OOD_REPORT=NAME names the report instead (resumed from .device_reports/NAME or
+# docs/results/NAME, packed as $OUT/NAME.tgz; the guidance stays keyed on the motions):
+# one report per group of policies or per seed in one warm machine, e.g.
+# `OOD_REPORT=ood_seg10_ca_s2`, later joined by `mjx-async merge-reports`.
 set -uo pipefail
 minutes=$1; shift
+if [ -n "${OOD_REPORT:-}" ] && [[ ! "$OOD_REPORT" =~ ^[A-Za-z0-9_][A-Za-z0-9_.-]*$ ]]; then
+  echo "device_ood_eval: OOD_REPORT=$OOD_REPORT is not a plain folder name" >&2; exit 2
+fi
 motions=${DEVICE_MOTIONS_ROOT:-/tmp/motions}  # where the clips are written (kept when warm)
 t0=$(date +%s)
 budget_s=$(python3 -c "print(int(float('$minutes') * 60))") || exit 2
@@ -59,6 +67,7 @@ if [[ " $* " == *" async_ca"* ]]; then
   guidance=(--guidance ood1=/tmp/guidance_eval/$report --guidance ood2=/tmp/guidance_eval/$report
     --guidance procedural=/tmp/guidance_eval/procedural)
 fi
+if [ -n "${OOD_REPORT:-}" ]; then report=$OOD_REPORT; fi
 mkdir -p .device_reports
 resume=()
 if [ ! -e .device_reports/$report/results.json ] && [ -d docs/results/$report ]; then

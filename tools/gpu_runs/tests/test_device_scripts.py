@@ -797,7 +797,11 @@ def test_device_eval_resume_job_continues_a_committed_partial_report(tmp_path: P
 
 
 def _run_device_ood_eval(
-    tmp_path: Path, policies: list[str], committed_json: str = "", segment_seconds: str = ""
+    tmp_path: Path,
+    policies: list[str],
+    committed_json: str = "",
+    segment_seconds: str = "",
+    report_name: str = "",
 ) -> tuple[subprocess.CompletedProcess[str], list[str], Path]:
     """device_ood_eval.sh in a bare repo with a fake python3 and a carried
     .eval_motions.tgz; returns the process, the fake's calls and $OUT."""
@@ -808,6 +812,8 @@ def _run_device_ood_eval(
         (lists / f"{name}.csv").write_text("clip,selected,set\n" + "\n".join(rows) + "\n")
     if segment_seconds:
         env["SEGMENT_SECONDS"] = segment_seconds
+    if report_name:
+        env["OOD_REPORT"] = report_name
     pool = tmp_path / "pool" / "g1_moves_more"
     pool.mkdir(parents=True)
     (pool / "clip.csv").write_text("0\n")
@@ -888,6 +894,30 @@ def test_device_ood_eval_cuts_the_ood_clips_into_segments_when_asked(tmp_path: P
     assert "--guidance ood2=/tmp/guidance_eval/ood_seg10" in ev
     with tarfile.open(out / "ood_seg10.tgz") as tar:
         assert "ood_seg10/index.md" in tar.getnames()
+
+
+def test_device_ood_eval_names_its_report_when_asked(tmp_path: Path) -> None:
+    """OOD_REPORT=NAME: the suite writes and packs the report NAME (one per group of
+    policies or seed on one machine), the guidance keeps its folder; a name that is not a
+    plain folder name is refused before anything runs."""
+    res, calls, out = _run_device_ood_eval(
+        tmp_path / "named",
+        ["--policy", "async_ca=c.npz"],
+        segment_seconds="10",
+        report_name="ood_seg10_ca_s2",
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    (ev,) = [c for c in calls if "--suite ood" in c]
+    assert "--out .device_reports/ood_seg10_ca_s2" in ev
+    assert "--guidance ood1=/tmp/guidance_eval/ood_seg10" in ev
+    with tarfile.open(out / "ood_seg10_ca_s2.tgz") as tar:
+        assert "ood_seg10_ca_s2/index.md" in tar.getnames()
+    assert not (out / "ood_seg10.tgz").exists()
+    res, calls, _ = _run_device_ood_eval(
+        tmp_path / "bad", ["--policy", "async3pt=s.npz"], report_name="../x"
+    )
+    assert res.returncode == 2 and "not a plain folder name" in res.stderr
+    assert calls == []  # refused before the set-up
 
 
 def _pack_cache(cache: Path, out: Path, start: int, max_bytes: int) -> tuple[str, Path]:
