@@ -165,7 +165,6 @@ def merge_reports(sources: Sequence[str | os.PathLike[str]], out: str | os.PathL
         "command": " ; ".join(c for c in commands if c),
         "platform": first.get("platform", ""),
         "resume_key": resume_key,
-        "merged_from": [str(s) for s in sources],
         "rows": entries,
     }
     out.mkdir(parents=True, exist_ok=True)
