@@ -1,6 +1,6 @@
 """One report from several evaluation reports of the same suite (``mjx-async merge-reports``).
 
-An evaluation that does not fit one run (a device call's time or upload limit, policies
+An evaluation that does not fit one run (a job's time or memory limit, policies
 arriving one by one) is made as several reports with the same motion sets, settings and
 platform, each evaluating some of the suite's rows. ``merge_reports(sources, out)`` writes
 them as one report folder, as if one ``eval`` had made every row: the finished rows'

@@ -1482,7 +1482,7 @@ def _add_merge_reports_parser(sub: _Subparsers) -> None:
         help="merge evaluation reports of one suite, each with some of its rows, into one",
         description="Write OUT as one report holding every finished row of the REPORT "
         "folders: evaluations of the same suite, motion sets, settings and platform that "
-        "each ran some of its rows (e.g. device calls that could not carry every policy). "
+        "each ran some of its rows (e.g. jobs that could not load every policy at once). "
         "The rows' files are copied and the tables and plots drawn over all of them, "
         "evaluating nothing; OUT can be resumed with every report's --policy slots. "
         "Reports of other evaluations, or a row finished in two of them, are refused "

@@ -102,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     if args.resume:
         read_metrics_csv(run_dir / CSV_NAME)
     record_path = run_dir / cli.TRAIN_RECORD
-    if record_path.is_file() and cli._read_train_record(record_path).get("task") != "post":
+    old_record = cli._read_train_record(record_path) if record_path.is_file() else None
+    if old_record is not None and old_record.get("task") != "post":
         raise ConfigError(f"{record_path}: run {run_dir} is not a post-training run")
     source = Path(args.from_policy)
     env_name, env_cfg = _source_env(source)
@@ -114,8 +115,8 @@ def run(args: argparse.Namespace) -> int:
                 f"--prior {prior}: a student of env {prior_env!r}, --from {source} one of "
                 f"{env_name!r}; pi_0 and the policy post-training starts from share one env"
             )
-    if args.resume and record_path.is_file():
-        saved = cli._read_train_record(record_path).get("prior")
+    if args.resume and old_record is not None:
+        saved = old_record.get("prior")
         given = None if prior is None else str(prior.resolve())
         if saved != given:
             raise ConfigError(
