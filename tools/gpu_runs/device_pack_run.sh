@@ -5,7 +5,11 @@
 # if the whole run packs to more than 7 parts or to more than DEVICE_PACK_MAX_BYTES
 # (56 MiB, leaving room for the log; a student's best.npz and latest checkpoint together
 # are 86 MB), pack only what a resume needs (the latest checkpoint, the logs and the
-# config) instead, so that a call never brings back a run with a part missing.
+# config) instead, so that a call never brings back a run with a part missing. When even
+# that is over the limit (the Decoupled student's checkpoint: two students and two critics,
+# 85 MB), a copy of the latest checkpoint with Adam's moments as bfloat16 is packed
+# (tools/gpu_runs/compact_run.py, as device_unpack_run.sh would store it anyway: 56 MB,
+# still resumable); the machine's own copy keeps its float32 moments.
 #
 #   bash tools/gpu_runs/device_pack_run.sh RUN
 set -euo pipefail
@@ -26,6 +30,25 @@ if [ "$parts" -gt 7 ] || [ "$bytes" -gt "$max_bytes" ]; then
   echo "$latest" >> "$list"
   if [ -e ".device_runs/${latest%.npz}.json" ]; then echo "${latest%.npz}.json" >> "$list"; fi
   tar czf - -C .device_runs -T "$list" | split -b 15m - "$OUT/$run.tgz.part-"
+  parts=$(ls "$OUT/$run".tgz.part-* | wc -l)
+  bytes=$(cat "$OUT/$run".tgz.part-* | wc -c)
+  if [ "$parts" -gt 7 ] || [ "$bytes" -gt "$max_bytes" ]; then
+    echo "device_pack_run: the latest checkpoint alone packs to $parts parts, $bytes bytes;" \
+      "packing a copy with its Adam moments as bfloat16"
+    rm -f "$OUT/$run".tgz.part-*
+    tmp=$(mktemp -d)
+    (cd .device_runs && tar cf - -T "$list") | tar xf - -C "$tmp"
+    "${MJX_ASYNC_PYTHON:-python3}" "$(dirname "$0")/compact_run.py" "$tmp/$run"
+    tar czf - -C "$tmp" -T "$list" | split -b 15m - "$OUT/$run.tgz.part-"
+    rm -rf "$tmp"
+    bytes=$(cat "$OUT/$run".tgz.part-* | wc -c)
+    if [ "$bytes" -gt "$max_bytes" ]; then
+      echo "device_pack_run: $run's compact latest checkpoint still packs to $bytes bytes" \
+        "(over $max_bytes): it cannot come back whole; nothing packed" >&2
+      rm -f "$OUT/$run".tgz.part-* "$list"
+      exit 1
+    fi
+  fi
   rm -f "$list"
 fi
 ls -la "$OUT"

@@ -1030,3 +1030,141 @@ def test_device_repeat_check_runs_both_modes_and_keeps_each_verdict(tmp_path: Pa
     assert "off exited with 1" in log and "on exited with 0" in log
     crashed, _ = _run_repeat_check(tmp_path / "crash", crash=True)
     assert crashed == 3
+
+
+def _learner_run(run: Path, size: int, iteration: int = 20) -> None:
+    """A run folder with one real checkpoint of ``size`` float32 parameters and Adam
+    moments of that size (random, so incompressible), its config and metrics."""
+    import numpy as np
+
+    from mjx_async.train import checkpoint as ckpt
+
+    rng = np.random.default_rng(iteration)
+    learner = collections.namedtuple("learner", "params opt_state")
+    adam = collections.namedtuple("adam", "mu nu step")
+    params = collections.namedtuple("params", "w")
+    moments = rng.normal(size=size).astype(np.float32)
+    state = learner(
+        params(rng.normal(size=size).astype(np.float32)),
+        adam(moments, moments**2, np.int32(iteration)),
+    )
+    ckpt.save_checkpoint(
+        run, state, iteration=iteration, env_steps=iteration, config={}, keep_last=1
+    )
+    (run / "config.json").write_text("{}")
+    (run / "metrics.csv").write_text(f"iteration\n{iteration}\n")
+
+
+def test_a_latest_checkpoint_over_the_return_limit_comes_back_compact(tmp_path: Path) -> None:
+    """The Decoupled student's latest checkpoint alone (85 MB) is over what a call brings
+    back: the pack then holds a copy with Adam's moments as bfloat16 (exact parameters,
+    resumable), the machine's copy keeps float32; a checkpoint over the limit even so is
+    refused with nothing packed."""
+    import numpy as np
+
+    from mjx_async.train import checkpoint as ckpt
+
+    repo = tmp_path / "repo"
+    run = repo / ".device_runs" / "student"
+    _learner_run(run, 60_000)
+    path = run / "checkpoints/ckpt_00000020.npz"
+    full_size = path.stat().st_size  # ~720 kB: params + two moments, float32
+    machine_copy = path.read_bytes()
+    out = tmp_path / "out"
+    out.mkdir()
+    env = {**os.environ, "OUT": str(out), "MJX_ASYNC_PYTHON": sys.executable}
+    env["DEVICE_PACK_MAX_BYTES"] = str(int(0.8 * full_size))  # the compact copy is ~2/3
+    done = subprocess.run(
+        ["bash", str(SCRIPTS / "device_pack_run.sh"), "student"],
+        cwd=repo,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "packing a copy with its Adam moments as bfloat16" in done.stdout
+    assert _packed_names(out) == {
+        "student/checkpoints/ckpt_00000020.npz",
+        "student/checkpoints/ckpt_00000020.json",
+        "student/config.json",
+        "student/metrics.csv",
+    }
+    back = tmp_path / "back/student/checkpoints/ckpt_00000020.npz"
+    back.parent.mkdir(parents=True)
+    with tarfile.open(out.parent / "joined.tgz") as tar:
+        for name in ("ckpt_00000020.npz", "ckpt_00000020.json"):
+            member = tar.extractfile(f"student/checkpoints/{name}")
+            assert member is not None
+            (back.parent / name).write_bytes(member.read())
+    assert back.stat().st_size < 0.75 * full_size
+    arrays, info = ckpt.read_checkpoint(back)
+    want, _ = ckpt.read_checkpoint(path)
+    assert info.iteration == 20
+    np.testing.assert_array_equal(arrays["params.w"], want["params.w"])
+    np.testing.assert_allclose(arrays["opt_state.mu"], want["opt_state.mu"], rtol=2**-8)
+    assert path.read_bytes() == machine_copy  # the machine's copy is untouched
+
+    env["DEVICE_PACK_MAX_BYTES"] = str(int(0.5 * full_size))  # under the compact copy too
+    failed = subprocess.run(
+        ["bash", str(SCRIPTS / "device_pack_run.sh"), "student"],
+        cwd=repo,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert failed.returncode == 1
+    assert "cannot come back whole; nothing packed" in failed.stderr
+    assert not list(out.glob("student.tgz.part-*"))
+
+
+def test_a_run_too_big_for_one_call_goes_up_in_two_and_is_joined(tmp_path: Path) -> None:
+    """device_stage_upload.sh shares a run's parts between two carried folders under the
+    per-folder limit; device_join_upload.sh, on the machine that kept the first call's
+    folder, checks the sha256 and rebuilds .device_runs/RUN exactly; a part from another
+    staging, or a first folder that is gone, is refused naming what is wrong."""
+    here = tmp_path / "here"
+    (here / "tools/gpu_runs").mkdir(parents=True)
+    for name in ("device_stage_upload.sh", "device_join_upload.sh"):
+        shutil.copy(SCRIPTS / name, here / "tools/gpu_runs" / name)
+    run = here / ".device_runs" / "decoupled"
+    _learner_run(run, 50_000)
+    env = {**os.environ, "UPLOAD_PART_BYTES": "100k", "UPLOAD_FOLDER_BYTES": "400000"}
+    staged = subprocess.run(
+        ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
+        cwd=here,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert staged.stdout.count("device_stage_upload: .device_upload_") == 2
+    for folder in (".device_upload_a", ".device_upload_b"):
+        parts = sorted((here / folder).glob("decoupled.tgz.part-*"))
+        assert parts and sum(p.stat().st_size for p in parts) <= 400_000
+
+    device = tmp_path / "device"
+    (device / "tools/gpu_runs").mkdir(parents=True)
+    shutil.copy(SCRIPTS / "device_join_upload.sh", device / "tools/gpu_runs")
+    join = ["bash", "tools/gpu_runs/device_join_upload.sh"]
+
+    def _run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([*join, *args], cwd=device, capture_output=True, text=True)
+
+    shutil.copytree(here / ".device_upload_b", device / ".device_upload_b")
+    gone = _run("decoupled")  # call 1's folder never arrived (or the machine went back)
+    assert gone.returncode == 1 and "no part of decoupled in .device_upload_a" in gone.stderr
+    shutil.copytree(here / ".device_upload_a", device / ".device_upload_a")
+    assert "holds decoupled's first half" in _run("--check", "decoupled").stdout
+    (device / ".device_runs/decoupled").mkdir(parents=True)  # an older copy is replaced
+    (device / ".device_runs/decoupled/stale.txt").write_text("old")
+    assert _run("decoupled").returncode == 0
+    for f in run.rglob("*"):
+        if f.is_file():
+            rel = f.relative_to(run)
+            assert (device / ".device_runs/decoupled" / rel).read_bytes() == f.read_bytes()
+    assert not (device / ".device_runs/decoupled/stale.txt").exists()
+
+    last = sorted((device / ".device_upload_b").glob("decoupled.tgz.part-*"))[-1]
+    last.write_bytes(last.read_bytes()[:-1] + b"x")  # a part of another staging
+    bad = _run("decoupled")
+    assert bad.returncode == 1 and "have sha256" in bad.stderr
