@@ -15,7 +15,7 @@
 # warm; device_join_upload.sh joins both halves into .device_runs/RUN after checking the
 # stream's sha256 (written into .device_upload_b). Stage the tree of call 2 as usual
 # (device_stage_eval.sh KEEP ...), without the run's committed checkpoint. Exit 1 when the
-# run needs more than two folders.
+# run needs more than two folders, 2 when it packs to one part (it fits one call).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 run=${1:?usage: device_stage_upload.sh RUN}
@@ -29,10 +29,18 @@ rm -rf .device_upload_a .device_upload_b
 mkdir -p .device_upload_a .device_upload_b
 tmp=$(mktemp -d)
 tar czf - -C .device_runs "$run" | split -b "${UPLOAD_PART_BYTES:-15m}" - "$tmp/$run.tgz.part-"
-sum=0; folder=.device_upload_a
-for part in "$tmp/$run".tgz.part-*; do
+parts=("$tmp/$run".tgz.part-*)
+if [ ${#parts[@]} -lt 2 ]; then
+  rm -rf "$tmp" .device_upload_a .device_upload_b
+  echo "device_stage_upload: $run packs to one part: it fits one call (device_stage_resume.sh)" >&2
+  exit 2
+fi
+sum=0; folder=.device_upload_a; last=$(( ${#parts[@]} - 1 ))
+for i in "${!parts[@]}"; do
+  part=${parts[$i]}
   size=$(stat -c %s "$part")
-  if [ "$folder" = .device_upload_a ] && [ $((sum + size)) -gt "$limit" ]; then
+  # the first folder takes what fits, the second at least the last part
+  if [ "$folder" = .device_upload_a ] && { [ $((sum + size)) -gt "$limit" ] || [ "$i" = "$last" ]; }; then
     folder=.device_upload_b; sum=0
   fi
   if [ $((sum + size)) -gt "$limit" ]; then
@@ -43,7 +51,7 @@ for part in "$tmp/$run".tgz.part-*; do
   mv "$part" "$folder"/
   sum=$((sum + size))
 done
-cat .device_upload_a/"$run".tgz.part-* .device_upload_b/"$run".tgz.part-* 2>/dev/null \
+cat .device_upload_a/"$run".tgz.part-* .device_upload_b/"$run".tgz.part-* \
   | sha256sum | cut -d' ' -f1 > .device_upload_b/"$run".sha256
 rm -rf "$tmp"
 for f in .device_upload_a .device_upload_b; do

@@ -1142,6 +1142,32 @@ def test_a_run_too_big_for_one_call_goes_up_in_two_and_is_joined(tmp_path: Path)
         parts = sorted((here / folder).glob("decoupled.tgz.part-*"))
         assert parts and sum(p.stat().st_size for p in parts) <= 400_000
 
+    a_bytes = sum(p.stat().st_size for p in (here / ".device_upload_a").iterdir())
+    for part_bytes, folder_bytes, code, said in (
+        ("10m", "400000", 2, "packs to one part"),  # small enough for one call
+        ("100k", "150000", 1, "needs more than two folders"),
+    ):
+        env.update(UPLOAD_PART_BYTES=part_bytes, UPLOAD_FOLDER_BYTES=folder_bytes)
+        refused = subprocess.run(
+            ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
+            cwd=here,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        assert refused.returncode == code and said in refused.stderr
+        assert not (here / ".device_upload_a").exists()
+    env.update(UPLOAD_PART_BYTES="100k", UPLOAD_FOLDER_BYTES="400000")
+    subprocess.run(
+        ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
+        cwd=here,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert sum(p.stat().st_size for p in (here / ".device_upload_a").iterdir()) == a_bytes
+
     device = tmp_path / "device"
     (device / "tools/gpu_runs").mkdir(parents=True)
     shutil.copy(SCRIPTS / "device_join_upload.sh", device / "tools/gpu_runs")
