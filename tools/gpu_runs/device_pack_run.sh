@@ -14,34 +14,34 @@
 #   bash tools/gpu_runs/device_pack_run.sh RUN
 set -euo pipefail
 run=$1
-rm -f "$OUT/$run".tgz.part-*
 max_bytes=${DEVICE_PACK_MAX_BYTES:-$((56 * 1024 * 1024))}
-tar czf - -C .device_runs "$run" | split -b 15m - "$OUT/$run.tgz.part-"
-parts=$(ls "$OUT/$run".tgz.part-* | wc -l)
-bytes=$(cat "$OUT/$run".tgz.part-* | wc -c)
-if [ "$parts" -gt 7 ] || [ "$bytes" -gt "$max_bytes" ]; then
+# pack_from DIR [LIST]: RUN under DIR (or the files LIST names) into $OUT/RUN.tgz.part-*,
+# setting $parts and $bytes; status 1 when that is over 7 parts or $max_bytes
+pack_from() {
+  rm -f "$OUT/$run".tgz.part-*
+  if [ -n "${2:-}" ]; then tar czf - -C "$1" -T "$2"; else tar czf - -C "$1" "$run"; fi \
+    | split -b 15m - "$OUT/$run.tgz.part-"
+  parts=$(ls "$OUT/$run".tgz.part-* | wc -l)
+  bytes=$(cat "$OUT/$run".tgz.part-* | wc -c)
+  [ "$parts" -le 7 ] && [ "$bytes" -le "$max_bytes" ]
+}
+if ! pack_from .device_runs; then
   echo "device_pack_run: $run packs to $parts parts, $bytes bytes (over 7 or $max_bytes);" \
     "packing its latest checkpoint only"
-  rm -f "$OUT/$run".tgz.part-*
   latest=$(cd .device_runs && ls "$run"/checkpoints/ckpt_*.npz | sort | tail -1)
   list=$(mktemp)
   (cd .device_runs && find "$run" \( -path "$run/checkpoints" -o -path "$run/tb" \) -prune \
     -o -type f -print) > "$list"
   echo "$latest" >> "$list"
   if [ -e ".device_runs/${latest%.npz}.json" ]; then echo "${latest%.npz}.json" >> "$list"; fi
-  tar czf - -C .device_runs -T "$list" | split -b 15m - "$OUT/$run.tgz.part-"
-  parts=$(ls "$OUT/$run".tgz.part-* | wc -l)
-  bytes=$(cat "$OUT/$run".tgz.part-* | wc -c)
-  if [ "$parts" -gt 7 ] || [ "$bytes" -gt "$max_bytes" ]; then
+  if ! pack_from .device_runs "$list"; then
     echo "device_pack_run: the latest checkpoint alone packs to $parts parts, $bytes bytes;" \
       "packing a copy with its Adam moments as bfloat16"
-    rm -f "$OUT/$run".tgz.part-*
     tmp=$(mktemp -d)
     (cd .device_runs && tar cf - -T "$list") | tar xf - -C "$tmp"
     "${MJX_ASYNC_PYTHON:-python3}" "$(dirname "$0")/compact_run.py" "$tmp/$run"
-    tar czf - -C "$tmp" -T "$list" | split -b 15m - "$OUT/$run.tgz.part-"
+    pack_from "$tmp" "$list" || true
     rm -rf "$tmp"
-    bytes=$(cat "$OUT/$run".tgz.part-* | wc -c)
     if [ "$bytes" -gt "$max_bytes" ]; then
       echo "device_pack_run: $run's compact latest checkpoint still packs to $bytes bytes" \
         "(over $max_bytes): it cannot come back whole; nothing packed" >&2

@@ -537,19 +537,26 @@ def test_committed_checkpoints_stay_out_of_the_device_snapshot() -> None:
         assert out.strip().endswith("export-ignore: set"), path
 
 
-def _pack(repo: Path, out: Path, max_bytes: int | None = None) -> str:
-    env = {**os.environ, "OUT": str(out)}
+def _pack_run(
+    repo: Path, out: Path, max_bytes: int | None = None, check: bool = True
+) -> subprocess.CompletedProcess[str]:
+    """device_pack_run.sh of the run ``student`` in ``repo`` into ``out`` (this Python
+    compacts, when the pack needs it)."""
+    env = {**os.environ, "OUT": str(out), "MJX_ASYNC_PYTHON": sys.executable}
     if max_bytes is not None:
         env["DEVICE_PACK_MAX_BYTES"] = str(max_bytes)
-    done = subprocess.run(
+    return subprocess.run(
         ["bash", str(SCRIPTS / "device_pack_run.sh"), "student"],
         cwd=repo,
         env=env,
         capture_output=True,
         text=True,
-        check=True,
+        check=check,
     )
-    return done.stdout
+
+
+def _pack(repo: Path, out: Path, max_bytes: int | None = None) -> str:
+    return _pack_run(repo, out, max_bytes).stdout
 
 
 def _packed_names(out: Path) -> set[str]:
@@ -1072,16 +1079,7 @@ def test_a_latest_checkpoint_over_the_return_limit_comes_back_compact(tmp_path: 
     machine_copy = path.read_bytes()
     out = tmp_path / "out"
     out.mkdir()
-    env = {**os.environ, "OUT": str(out), "MJX_ASYNC_PYTHON": sys.executable}
-    env["DEVICE_PACK_MAX_BYTES"] = str(int(0.8 * full_size))  # the compact copy is ~2/3
-    done = subprocess.run(
-        ["bash", str(SCRIPTS / "device_pack_run.sh"), "student"],
-        cwd=repo,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    done = _pack_run(repo, out, max_bytes=int(0.8 * full_size))  # the compact copy is ~2/3
     assert "packing a copy with its Adam moments as bfloat16" in done.stdout
     assert _packed_names(out) == {
         "student/checkpoints/ckpt_00000020.npz",
@@ -1104,14 +1102,7 @@ def test_a_latest_checkpoint_over_the_return_limit_comes_back_compact(tmp_path: 
     np.testing.assert_allclose(arrays["opt_state.mu"], want["opt_state.mu"], rtol=2**-8)
     assert path.read_bytes() == machine_copy  # the machine's copy is untouched
 
-    env["DEVICE_PACK_MAX_BYTES"] = str(int(0.5 * full_size))  # under the compact copy too
-    failed = subprocess.run(
-        ["bash", str(SCRIPTS / "device_pack_run.sh"), "student"],
-        cwd=repo,
-        env=env,
-        capture_output=True,
-        text=True,
-    )
+    failed = _pack_run(repo, out, max_bytes=int(0.5 * full_size), check=False)  # under it too
     assert failed.returncode == 1
     assert "cannot come back whole; nothing packed" in failed.stderr
     assert not list(out.glob("student.tgz.part-*"))
@@ -1124,19 +1115,22 @@ def test_a_run_too_big_for_one_call_goes_up_in_two_and_is_joined(tmp_path: Path)
     staging, or a first folder that is gone, is refused naming what is wrong."""
     here = tmp_path / "here"
     (here / "tools/gpu_runs").mkdir(parents=True)
-    for name in ("device_stage_upload.sh", "device_join_upload.sh"):
-        shutil.copy(SCRIPTS / name, here / "tools/gpu_runs" / name)
+    shutil.copy(SCRIPTS / "device_stage_upload.sh", here / "tools/gpu_runs")
     run = here / ".device_runs" / "decoupled"
     _learner_run(run, 50_000)
-    env = {**os.environ, "UPLOAD_PART_BYTES": "100k", "UPLOAD_FOLDER_BYTES": "400000"}
-    staged = subprocess.run(
-        ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
-        cwd=here,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+
+    def _stage(part_bytes: str, folder_bytes: str) -> subprocess.CompletedProcess[str]:
+        env = {**os.environ, "UPLOAD_PART_BYTES": part_bytes, "UPLOAD_FOLDER_BYTES": folder_bytes}
+        return subprocess.run(
+            ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
+            cwd=here,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+
+    staged = _stage("100k", "400000")
+    assert staged.returncode == 0
     assert staged.stdout.count("device_stage_upload: .device_upload_") == 2
     for folder in (".device_upload_a", ".device_upload_b"):
         parts = sorted((here / folder).glob("decoupled.tgz.part-*"))
@@ -1147,25 +1141,10 @@ def test_a_run_too_big_for_one_call_goes_up_in_two_and_is_joined(tmp_path: Path)
         ("10m", "400000", 2, "packs to one part"),  # small enough for one call
         ("100k", "150000", 1, "needs more than two folders"),
     ):
-        env.update(UPLOAD_PART_BYTES=part_bytes, UPLOAD_FOLDER_BYTES=folder_bytes)
-        refused = subprocess.run(
-            ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
-            cwd=here,
-            env=env,
-            capture_output=True,
-            text=True,
-        )
+        refused = _stage(part_bytes, folder_bytes)
         assert refused.returncode == code and said in refused.stderr
         assert not (here / ".device_upload_a").exists()
-    env.update(UPLOAD_PART_BYTES="100k", UPLOAD_FOLDER_BYTES="400000")
-    subprocess.run(
-        ["bash", "tools/gpu_runs/device_stage_upload.sh", "decoupled"],
-        cwd=here,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    assert _stage("100k", "400000").returncode == 0
     assert sum(p.stat().st_size for p in (here / ".device_upload_a").iterdir()) == a_bytes
 
     device = tmp_path / "device"
