@@ -35,11 +35,16 @@ stage_shed_results() {
 }
 
 # Bytes a call would send: the working tree's files that git tracks or does not ignore
-# (deleted ones are gone from disk) and every file under the given carry paths.
+# (deleted ones are gone from disk) and every file under the given carry paths, each
+# rounded up to a 4 KiB block. The device counts more than the files' bytes: a tree of
+# 66.9 MB of bytes (1,300 small files) was refused against 64 MiB, and one of 66.6 MB in
+# blocks was taken, so blocks are the safe count (a folder of a thousand tiny files costs
+# 4 MB: pack it into one archive).
 stage_sent_bytes() {
   (git ls-files -z --cached --others --exclude-standard | while IFS= read -r -d '' f; do
     [ -f "$f" ] && printf '%s\0' "$f"; done; for c in "$@"; do
-    find "$c" -type f -print0; done) | xargs -0 -r stat -c %s | awk '{s += $1} END {print s + 0}'
+    find "$c" -type f -print0; done) | xargs -0 -r stat -c %s |
+    awk '{s += int(($1 + 4095) / 4096) * 4096} END {print s + 0}'
 }
 
 # Say what the call would send (``stage_sent_bytes`` of the carry paths) against

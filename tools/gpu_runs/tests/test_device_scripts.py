@@ -18,6 +18,11 @@ import pytest
 SCRIPTS = Path(__file__).resolve().parents[1]  # tools/gpu_runs
 
 
+def _blocks(size: int) -> int:
+    """A file's size as the staging scripts count it: rounded up to 4 KiB blocks."""
+    return -(-size // 4096) * 4096
+
+
 def _load(name: str) -> object:
     spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
     assert spec is not None and spec.loader is not None
@@ -269,11 +274,15 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
             ["bash", str(script), *args], capture_output=True, text=True, env=env, cwd=repo
         )
 
-    tracked = sum(
-        (repo / f).stat().st_size for f in git("ls-files").splitlines() if (repo / f).is_file()
+    shed = {"docs/results/policies/student.npz", "docs/results/policies/teacher_2571.npz"}
+    shed |= {"docs/results/videos_student/videos/procedural__w/walk.mp4"}
+    shed |= {"docs/results/videos_student/index.md"}
+    sent = sum(
+        _blocks((repo / f).stat().st_size)
+        for f in git("ls-files").splitlines()
+        if (repo / f).is_file() and f not in shed
     )
-    sent = tracked + len(weights) + 5000
-    sent -= len(b"student.npz" * 100) + len(b"teacher_2571.npz" * 100) + 700 + len("# videos\n")
+    sent += _blocks(len(weights)) + _blocks(5000)
     done = stage("student_sync", ".whl", limit=sent)
     assert done.returncode == 0, done.stderr
     assert f"the call sends {sent} bytes of {sent}" in done.stdout
@@ -426,9 +435,12 @@ def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
             ["bash", str(script), *args], capture_output=True, text=True, env=env, cwd=repo
         )
 
-    tracked = sum((repo / f).stat().st_size for f in git("ls-files").splitlines())
-    shed = 700 + 30 + 90
-    sent = tracked - shed + 5000
+    shed = {"student_no_time_index.npz", "table2/index.md", "checkpoints/student/metrics.csv"}
+    kept = [size for name, size in files.items() if not any(name.endswith(x) for x in shed)]
+    tracked = [".gitignore", "tools/gpu_runs/device_stage_eval.sh"]
+    tracked.append("tools/gpu_runs/device_stage_lib.sh")
+    sent = sum(_blocks((repo / f).stat().st_size) for f in tracked)
+    sent += sum(_blocks(size) for size in kept) + _blocks(5000)
     keep = ("policies/teacher_2571.npz", "policies/student.npz", "table1/")
     done = stage(*keep, "--", ".whl", limit=sent)
     assert done.returncode == 0, done.stderr
