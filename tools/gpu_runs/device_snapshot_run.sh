@@ -27,6 +27,15 @@ done
 # (brought back by tools/gpu_runs/device_pack_cache.sh) seeds it on a fresh machine. A chunk
 # whose compile is cached skips the training iteration's ~60 s compile.
 export JAX_COMPILATION_CACHE_DIR="$root/.device_jax_cache"
+# A cache staged by tools/gpu_runs/device_stage_cache.sh arrives as one archive (the call's
+# size counts each file in blocks, and the autotune entries are a thousand tiny files):
+# unpack it in place, once.
+carried="$root/.device_jax_cache/carried_cache.tgz"
+if [ -e "$carried" ]; then
+  tar xzf "$carried" -C "$root/.device_jax_cache" && rm -f "$carried" || exit 1
+  echo "device_snapshot_run: the carried compilation cache unpacked" \
+    "($(find "$root/.device_jax_cache" -type f | wc -l) entries)"
+fi
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 # .device_reports (device_eval.sh's reports) lives in the root as well, so that a later
 # call on the same warm machine finds its partial reports: the snapshot is new each call.

@@ -23,10 +23,13 @@ rm -f .device_runs/"$run"/checkpoints/best.npz .device_runs/"$run"/checkpoints/b
 JAX_PLATFORMS=cpu "${MJX_ASYNC_PYTHON:-.venv/bin/python}" tools/gpu_runs/compact_run.py \
   .device_runs/"$run"
 # XLA's compilation cache, when the call brought it back (tools/gpu_runs/device_pack_cache.sh):
-# merged into .device_jax_cache, carried by the next teacher chunk.
+# merged into .device_jax_cache, carried by the next teacher chunk; into the held copy,
+# .device_jax_cache.local, while device_stage_cache.sh has a carried cache staged.
 if [ -e "$files/jax_cache.tgz" ]; then
-  mkdir -p .device_jax_cache && tar xzf "$files/jax_cache.tgz" -C .device_jax_cache
-  du -sh .device_jax_cache
+  cache_dir=.device_jax_cache
+  [ -d .device_jax_cache.local ] && cache_dir=.device_jax_cache.local
+  mkdir -p "$cache_dir" && tar xzf "$files/jax_cache.tgz" -C "$cache_dir"
+  du -sh "$cache_dir"
 fi
 rm -rf docs/results/checkpoints/"$run" && mkdir -p docs/results/checkpoints
 cp -a .device_runs/"$run" docs/results/checkpoints/"$run"

@@ -127,6 +127,14 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
     blob = (files / "whole.tgz").read_bytes()
     (files / "teacher.tgz.part-aa").write_bytes(blob[: len(blob) // 2])
     (files / "teacher.tgz.part-ab").write_bytes(blob[len(blob) // 2 :])
+    # the call's compilation cache, while a carried cache is staged (device_stage_cache.sh):
+    # merged into the held copy, not into the staged folder that --undo throws away
+    (tmp_path / "entry").write_text("compiled")
+    with tarfile.open(files / "jax_cache.tgz", "w:gz") as tar:
+        tar.add(tmp_path / "entry", arcname="jit_new-cache")
+    (repo / ".device_jax_cache").mkdir()
+    (repo / ".device_jax_cache/carried_cache.tgz").write_text("staged")
+    (repo / ".device_jax_cache.local").mkdir()
 
     env = {**os.environ, "MJX_ASYNC_PYTHON": sys.executable}
     subprocess.run(
@@ -136,6 +144,8 @@ def test_a_device_run_is_unpacked_committed_and_restored(tmp_path: Path) -> None
         check=True,
         env=env,
     )
+    assert (repo / ".device_jax_cache.local/jit_new-cache").read_text() == "compiled"
+    assert sorted(p.name for p in (repo / ".device_jax_cache").iterdir()) == ["carried_cache.tgz"]
     full = repo / "runs/teacher/checkpoints/ckpt_00000020.npz"
     assert (repo / "runs/teacher/checkpoints/best.npz").is_file()
     assert full.stat().st_size == full_size  # runs/ keeps the float32 moments
@@ -1185,3 +1195,72 @@ def test_a_run_too_big_for_one_call_goes_up_in_two_and_is_joined(tmp_path: Path)
     last.write_bytes(last.read_bytes()[:-1] + b"x")  # a part of another staging
     bad = _run("decoupled")
     assert bad.returncode == 1 and "have sha256" in bad.stderr
+
+
+def test_a_staged_compilation_cache_travels_as_one_archive_and_unpacks_on_the_device(
+    tmp_path: Path,
+) -> None:
+    """device_stage_cache.sh holds this machine's merged cache aside and puts the named
+    archive in .device_jax_cache (one file, not a thousand tiny ones); device_snapshot_run.sh
+    unpacks it there once; --undo brings the merged cache back; a second staging while one
+    is held, or an archive that is not one, is refused with nothing moved."""
+    repo = tmp_path / "repo"
+    (repo / "tools/gpu_runs").mkdir(parents=True)
+    for script in ("device_stage_cache.sh", "device_snapshot_run.sh"):
+        shutil.copy(SCRIPTS / script, repo / "tools/gpu_runs")
+    merged = repo / ".device_jax_cache"
+    (merged / "autotune_dir").mkdir(parents=True)
+    (merged / "jit_old-cache").write_text("merged entry")
+    entries = tmp_path / "entries"
+    (entries / "xla_autotune").mkdir(parents=True)
+    for i in range(30):
+        (entries / "xla_autotune" / f"e{i}").write_text(f"tune {i}")
+    (entries / "jit_decoupled-cache").write_text("program")
+    archive = tmp_path / "decoupled.tgz"
+    with tarfile.open(archive, "w:gz") as tar:
+        tar.add(entries / "xla_autotune", arcname="xla_autotune")
+        tar.add(entries / "jit_decoupled-cache", arcname="jit_decoupled-cache")
+
+    def stage(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            ["bash", "tools/gpu_runs/device_stage_cache.sh", *args],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+        )
+
+    bad = tmp_path / "bad.tgz"
+    bad.write_text("not an archive")
+    refused = stage(str(bad))
+    assert refused.returncode == 2 and "not a readable .tgz" in refused.stderr
+    assert (merged / "jit_old-cache").read_text() == "merged entry"  # nothing moved
+
+    done = stage(str(archive))
+    assert done.returncode == 0, done.stderr
+    assert "31 entries" in done.stdout
+    assert sorted(p.name for p in merged.iterdir()) == ["carried_cache.tgz"]
+    held = repo / ".device_jax_cache.local"
+    assert (held / "jit_old-cache").read_text() == "merged entry"
+    again = stage(str(archive))
+    assert again.returncode == 3 and "run --undo first" in again.stderr
+    assert (held / "jit_old-cache").read_text() == "merged entry"
+
+    # on the device: the snapshot run unpacks the archive into the cache folder, once
+    tarfile.open(repo / ".device_src.tar", "w").close()  # an empty snapshot
+    snapshot = tmp_path / "snapshot"
+    out = subprocess.run(
+        ["bash", "tools/gpu_runs/device_snapshot_run.sh", 'ls "$JAX_COMPILATION_CACHE_DIR"'],
+        cwd=repo,
+        env={**os.environ, "DEVICE_SNAPSHOT_DIR": str(snapshot)},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "the carried compilation cache unpacked (31 entries)" in out
+    assert out.split("\n", 1)[1].split() == ["jit_decoupled-cache", "xla_autotune"]
+    assert (merged / "xla_autotune/e29").read_text() == "tune 29"
+
+    undone = stage("--undo")
+    assert undone.returncode == 0, undone.stderr
+    assert not held.exists()
+    assert sorted(p.name for p in merged.iterdir()) == ["autotune_dir", "jit_old-cache"]
