@@ -194,6 +194,27 @@ def _git(repo: Path, *args: str) -> str:
     ).stdout.strip()
 
 
+def _snapshot_run(repo: Path, snapshot: Path, command: str) -> str:
+    """device_snapshot_run.sh of ``command`` in ``repo``, unpacking into ``snapshot``; its
+    stdout."""
+    return subprocess.run(
+        ["bash", "tools/gpu_runs/device_snapshot_run.sh", command],
+        cwd=repo,
+        env={**os.environ, "DEVICE_SNAPSHOT_DIR": str(snapshot)},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+
+
+def _sent_blocks(repo: Path, shed: set[str], *carried: int) -> int:
+    """What the staging scripts count for a call: the tracked files still on disk except
+    ``shed`` (repository paths), plus ``carried`` file sizes, each in 4 KiB blocks."""
+    tracked = _git(repo, "ls-files").splitlines()
+    sizes = [(repo / f).stat().st_size for f in tracked if (repo / f).is_file() and f not in shed]
+    return sum(_blocks(size) for size in [*sizes, *carried])
+
+
 def _commit_then_move_checkpoint_out(repo: Path, run: Path) -> str:
     """A new git repo of ``repo`` whose first commit holds ``run``/checkpoints and whose
     second moves them out of the tree, naming the first in ``run``/checkpoint_commit (as
@@ -287,12 +308,7 @@ def test_stage_resume_brings_a_checkpoint_back_sheds_exports_and_checks_the_size
     shed = {"docs/results/policies/student.npz", "docs/results/policies/teacher_2571.npz"}
     shed |= {"docs/results/videos_student/videos/procedural__w/walk.mp4"}
     shed |= {"docs/results/videos_student/index.md"}
-    sent = sum(
-        _blocks((repo / f).stat().st_size)
-        for f in git("ls-files").splitlines()
-        if (repo / f).is_file() and f not in shed
-    )
-    sent += _blocks(len(weights)) + _blocks(5000)
+    sent = _sent_blocks(repo, shed, len(weights), 5000)
     done = stage("student_sync", ".whl", limit=sent)
     assert done.returncode == 0, done.stderr
     assert f"the call sends {sent} bytes of {sent}" in done.stdout
@@ -445,12 +461,9 @@ def test_stage_eval_keeps_the_named_exports_and_report_and_checks_the_size(
             ["bash", str(script), *args], capture_output=True, text=True, env=env, cwd=repo
         )
 
-    shed = {"student_no_time_index.npz", "table2/index.md", "checkpoints/student/metrics.csv"}
-    kept = [size for name, size in files.items() if not any(name.endswith(x) for x in shed)]
-    tracked = [".gitignore", "tools/gpu_runs/device_stage_eval.sh"]
-    tracked.append("tools/gpu_runs/device_stage_lib.sh")
-    sent = sum(_blocks((repo / f).stat().st_size) for f in tracked)
-    sent += sum(_blocks(size) for size in kept) + _blocks(5000)
+    shed = {"policies/student_no_time_index.npz", "table2/index.md"}
+    shed |= {"checkpoints/student/metrics.csv"}
+    sent = _sent_blocks(repo, {f"docs/results/{name}" for name in shed}, 5000)
     keep = ("policies/teacher_2571.npz", "policies/student.npz", "table1/")
     done = stage(*keep, "--", ".whl", limit=sent)
     assert done.returncode == 0, done.stderr
@@ -516,20 +529,13 @@ def test_the_snapshot_run_seeds_uncarried_runs_from_the_committed_copies(
     (repo / ".eval_motions.tgz").write_text("unseen pool")
 
     snapshot = tmp_path / "snapshot"
-    out = subprocess.run(
-        [
-            "bash",
-            "tools/gpu_runs/device_snapshot_run.sh",
-            "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints;"
-            " cat .ood_motions/ood1/clip.npz .eval_motions.tgz;"
-            " cat docs/results/policies/teacher.npz",
-        ],
-        cwd=repo,
-        env={**os.environ, "DEVICE_SNAPSHOT_DIR": str(snapshot)},
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+    out = _snapshot_run(
+        repo,
+        snapshot,
+        "cat code.txt; ls .device_runs/teacher/checkpoints .device_runs/student/checkpoints;"
+        " cat .ood_motions/ood1/clip.npz .eval_motions.tgz;"
+        " cat docs/results/policies/teacher.npz",
+    )
     assert "seeded from docs/results/checkpoints/teacher" in out
     assert "docs/results/checkpoints/student" not in out
     assert out.startswith("device_snapshot_run: .device_runs/teacher seeded")
@@ -1248,14 +1254,7 @@ def test_a_staged_compilation_cache_travels_as_one_archive_and_unpacks_on_the_de
     # on the device: the snapshot run unpacks the archive into the cache folder, once
     tarfile.open(repo / ".device_src.tar", "w").close()  # an empty snapshot
     snapshot = tmp_path / "snapshot"
-    out = subprocess.run(
-        ["bash", "tools/gpu_runs/device_snapshot_run.sh", 'ls "$JAX_COMPILATION_CACHE_DIR"'],
-        cwd=repo,
-        env={**os.environ, "DEVICE_SNAPSHOT_DIR": str(snapshot)},
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+    out = _snapshot_run(repo, snapshot, 'ls "$JAX_COMPILATION_CACHE_DIR"')
     assert "the carried compilation cache unpacked (31 entries)" in out
     assert out.split("\n", 1)[1].split() == ["jit_decoupled-cache", "xla_autotune"]
     assert (merged / "xla_autotune/e29").read_text() == "tune 29"
