@@ -345,6 +345,50 @@ def test_imitation_gradient_only_through_lambda_act(synth) -> None:
     assert _norm(g1.student.policy.log_std) == 0.0  # L_act uses the mean only
 
 
+def test_hold_log_std_stops_only_the_log_std_gradient(synth) -> None:
+    """``hold_log_std``: the PPO and entropy terms no longer reach the log-std, every other
+    gradient is unchanged, and training leaves the log-std where ``init`` put it."""
+    cfg, env, net, params, mb = synth
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, ent_coef=0.01))
+    held = dataclasses.replace(cfg, hold_log_std=True)
+    g_free = _grads(cfg, net, params, mb, 1.0, 0.5)
+    g_held = _grads(held, net, params, mb, 1.0, 0.5)
+    assert _norm(g_free.student.policy.log_std) > 0.0
+    assert _norm(g_held.student.policy.log_std) == 0.0
+    for part in ("mean",):
+        for a, b in zip(
+            jax.tree.leaves(getattr(g_free.student.policy, part)),
+            jax.tree.leaves(getattr(g_held.student.policy, part)),
+            strict=True,
+        ):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)
+    for a, b in zip(jax.tree.leaves(g_free.value), jax.tree.leaves(g_held.value), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # The loss itself is the same number.
+    np.testing.assert_array_equal(
+        np.asarray(ds.distill_loss(cfg, net, params, mb, 1.0, 0.5)[0]),
+        np.asarray(ds.distill_loss(held, net, params, mb, 1.0, 0.5)[0]),
+    )
+    teacher = _synth_teacher()
+    teacher = teacher.replace(
+        params=teacher.params.replace(log_std=jnp.array([-1.3, -0.7], jnp.float32))
+    )
+    short = dataclasses.replace(held.ppo, num_iterations=3)
+    for hold in (True, False):
+        run_cfg = dataclasses.replace(held, ppo=short, hold_log_std=hold, log_std_from_teacher=True)
+        final, _ = jax.jit(ds.make_distill_train(run_cfg, env, teacher))(jax.random.PRNGKey(3))
+        log_std = np.asarray(final.params.student.policy.log_std)
+        if hold:
+            np.testing.assert_array_equal(log_std, np.float32([-1.3, -0.7]))
+        else:
+            assert not np.array_equal(log_std, np.float32([-1.3, -0.7]))
+    with pytest.raises(ConfigError, match="hold_log_std must be true or false"):
+        _synth_cfg(hold_log_std="yes")
+    decay = dataclasses.replace(cfg.ppo, adam=dataclasses.replace(cfg.ppo.adam, weight_decay=1e-4))
+    with pytest.raises(ConfigError, match="weight decay"):
+        _synth_cfg(hold_log_std=True, ppo=decay)
+
+
 def test_student_log_std_starts_at_the_teachers() -> None:
     """The student explores with the teacher's learned noise (log_std_from_teacher), its
     mean network freshly initialised; student-scratch and a teacher-less run keep

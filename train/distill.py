@@ -389,6 +389,10 @@ class DistillConfig:
         comparison, docs/log/benchmarks_2026-12.md).
         Off by default, as in the runs saved before the field existed; the presets of the
         imitating student tasks turn it on.
+      hold_log_std: keep the action log-std where ``init`` put it (the PPO terms get no
+        gradient through it, so Adam leaves it unchanged; needs no weight decay): a student
+        that keeps the teacher's exploration noise instead of learning its own. Off by
+        default.
       student: the student architecture.
     """
 
@@ -404,6 +408,7 @@ class DistillConfig:
     frame_rot_weight: float = 1.0
     height_weight: float = 1.0
     log_std_from_teacher: bool = False
+    hold_log_std: bool = False
     student: StudentArch = dataclasses.field(default_factory=StudentArch)
 
     def __post_init__(self) -> None:
@@ -429,10 +434,16 @@ class DistillConfig:
                 continue
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 raise ConfigError(f"DistillConfig.{field} must be an integer >= {lo}, got {v!r}")
-        if not isinstance(self.log_std_from_teacher, bool):
+        for field in ("log_std_from_teacher", "hold_log_std"):
+            if not isinstance(getattr(self, field), bool):
+                raise ConfigError(
+                    f"DistillConfig.{field} must be true or false, got {getattr(self, field)!r}"
+                )
+        if self.hold_log_std and self.ppo.adam.weight_decay:
             raise ConfigError(
-                "DistillConfig.log_std_from_teacher must be true or false, got "
-                f"{self.log_std_from_teacher!r}"
+                "DistillConfig.hold_log_std holds the log-std by a zero gradient, which "
+                f"weight decay ({self.ppo.adam.weight_decay!r}) would still move: set "
+                "ppo.adam.weight_decay to 0 or hold_log_std to false"
             )
 
     @property
@@ -864,9 +875,10 @@ def loss_parts(
     # The mean is read by L_act, then the PPO terms (then post_loss's L_fk): the backward
     # pass adds the cotangents of its uses in reverse, so this order sets their rounding.
     act = action_loss(out.mean, mb.teacher_action)
-    log_prob = nets.gaussian_log_prob(out.mean, out.log_std, mb.action)
+    log_std = jax.lax.stop_gradient(out.log_std) if cfg.hold_log_std else out.log_std
+    log_prob = nets.gaussian_log_prob(out.mean, log_std, mb.action)
     values = nets.value_apply(net.value, params.value, mb.obs)
-    rl = ppo.loss_parts(cfg.ppo, mb, log_prob, values, out.log_std)
+    rl = ppo.loss_parts(cfg.ppo, mb, log_prob, values, log_std)
     if out.estimate.shape[-1]:
         se = estimator_loss(
             out.estimate,
