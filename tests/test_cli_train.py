@@ -225,6 +225,28 @@ def test_config_from_json_takes_fields_added_since_the_run_at_their_default() ->
         presets.config_from_json(bare)
 
 
+def test_held_noise_is_set_from_the_command_line_and_kept_in_the_run_config() -> None:
+    """``--set hold_log_std=true`` (with a chosen ``student.init_log_std``) reaches the
+    distillation config, survives the run's config.json, and a run saved before the field
+    existed loads with the noise free, as it trained."""
+    cfg, env_cfg = presets.apply_overrides(
+        presets.preset("student-ca", "paper"),
+        presets.env_config("student-ca"),
+        ["hold_log_std=true", "log_std_from_teacher=false", "student.init_log_std=-1.35"],
+    )
+    assert cfg.hold_log_std and not cfg.log_std_from_teacher
+    assert cfg.student.init_log_std == -1.35
+    view = ckpt.config_to_json(cfg)
+    assert presets.config_from_json(view) == cfg
+    del view["hold_log_std"]
+    assert presets.config_from_json(view).hold_log_std is False
+    assert presets.preset("student-ca", "paper").hold_log_std is False
+    with pytest.raises(ConfigError, match="hold_log_std"):
+        presets.apply_overrides(
+            presets.preset("student-ca", "paper"), env_cfg, ["hold_log_std=maybe"]
+        )
+
+
 # ----------------------------------------------------------------------------- CLI errors
 
 
