@@ -355,13 +355,12 @@ def test_hold_log_std_stops_only_the_log_std_gradient(synth) -> None:
     g_held = _grads(held, net, params, mb, 1.0, 0.5)
     assert _norm(g_free.student.policy.log_std) > 0.0
     assert _norm(g_held.student.policy.log_std) == 0.0
-    for part in ("mean",):
-        for a, b in zip(
-            jax.tree.leaves(getattr(g_free.student.policy, part)),
-            jax.tree.leaves(getattr(g_held.student.policy, part)),
-            strict=True,
-        ):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)
+    for a, b in zip(
+        jax.tree.leaves(g_free.student.policy.mean),
+        jax.tree.leaves(g_held.student.policy.mean),
+        strict=True,
+    ):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)
     for a, b in zip(jax.tree.leaves(g_free.value), jax.tree.leaves(g_held.value), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # The loss itself is the same number.

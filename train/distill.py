@@ -390,9 +390,9 @@ class DistillConfig:
         Off by default, as in the runs saved before the field existed; the presets of the
         imitating student tasks turn it on.
       hold_log_std: keep the action log-std where ``init`` put it (the PPO terms get no
-        gradient through it, so Adam leaves it unchanged; needs no weight decay): a student
-        that keeps the teacher's exploration noise instead of learning its own. Off by
-        default.
+        gradient through it, so Adam leaves it unchanged; needs no weight decay): the
+        exploration noise held fixed, at the teacher's with ``log_std_from_teacher``, else
+        at ``student.init_log_std``. Off by default.
       student: the student architecture.
     """
 
